@@ -63,7 +63,12 @@ NAV_COMMANDS = frozenset(
     }
 )
 POSITION_FRAMES = frozenset(
-    {MavFrame.GLOBAL, MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_INT, MavFrame.GLOBAL_RELATIVE_ALT_INT}
+    {
+        MavFrame.GLOBAL,
+        MavFrame.GLOBAL_RELATIVE_ALT,
+        MavFrame.GLOBAL_INT,
+        MavFrame.GLOBAL_RELATIVE_ALT_INT,
+    }
 )
 RELATIVE_FRAMES = frozenset({MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT})
 MAX_MISSION_ITEMS = 700
@@ -101,7 +106,11 @@ def validate_item(item: MissionItem, count: int) -> tuple[MissionResult, str]:
         return MissionResult.INVALID_SEQUENCE, f"seq {item.seq} outside 0..{count - 1}"
     for i, v in enumerate((item.param1, item.param2, item.param3, item.param4, item.z)):
         if not math.isfinite(v):
-            code = MissionResult.INVALID_PARAM7 if i == 4 else MissionResult(MissionResult.INVALID_PARAM1 + i)
+            code = (
+                MissionResult.INVALID_PARAM7
+                if i == 4
+                else MissionResult(MissionResult.INVALID_PARAM1 + i)
+            )
             return code, f"item {item.seq}: non-finite parameter"
     if item.seq == 0:  # home slot: any position frame, not flown
         return MissionResult.ACCEPTED, ""
@@ -111,7 +120,10 @@ def validate_item(item: MissionItem, count: int) -> tuple[MissionResult, str]:
         return MissionResult.UNSUPPORTED, f"item {item.seq}: command {item.command} not supported"
     if cmd in NAV_COMMANDS and cmd != MavCmd.NAV_RETURN_TO_LAUNCH:
         if item.frame not in POSITION_FRAMES:
-            return MissionResult.UNSUPPORTED_FRAME, f"item {item.seq}: frame {item.frame} not supported"
+            return (
+                MissionResult.UNSUPPORTED_FRAME,
+                f"item {item.seq}: frame {item.frame} not supported",
+            )
         if not -900_000_000 <= item.x <= 900_000_000:
             return MissionResult.INVALID_PARAM5_X, f"item {item.seq}: latitude out of range"
         if not -1_800_000_000 <= item.y <= 1_800_000_000:

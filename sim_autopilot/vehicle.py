@@ -147,8 +147,14 @@ class SimVehicle:
         thrust: float | None,
     ) -> bool:
         """Accept a SET_ATTITUDE_TARGET (already split by type_mask); False if rejected."""
-        vals = [*(q_body_to_ned or ()), *(body_rates_radps or ()), *(() if thrust is None else (thrust,))]
-        if not all(math.isfinite(v) for v in vals) or (thrust is not None and not 0.0 <= thrust <= 1.0):
+        vals = [
+            *(q_body_to_ned or ()),
+            *(body_rates_radps or ()),
+            *(() if thrust is None else (thrust,)),
+        ]
+        if not all(math.isfinite(v) for v in vals) or (
+            thrust is not None and not 0.0 <= thrust <= 1.0
+        ):
             self.counters.rejected_setpoints += 1
             return False
         q = None
@@ -202,12 +208,16 @@ class SimVehicle:
     # --- simulation -----------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
         for _ in range(n):
-            self._pos += self.dt_s * self._va * np.array([math.cos(self._psi), math.sin(self._psi), 0.0])
+            self._pos += (
+                self.dt_s * self._va * np.array([math.cos(self._psi), math.sin(self._psi), 0.0])
+            )
             self.time_s += self.dt_s
 
     def snapshot(self) -> VehicleSnapshot:
         c = self.config
-        lat, lon, alt = pymap3d.ned2geodetic(*self._pos, c.home_lat_deg, c.home_lon_deg, c.home_alt_m)
+        lat, lon, alt = pymap3d.ned2geodetic(
+            *self._pos, c.home_lat_deg, c.home_lon_deg, c.home_alt_m
+        )
         vel = self._va * np.array([math.cos(self._psi), math.sin(self._psi), 0.0])
         cy, sy = math.cos(self._psi / 2), math.sin(self._psi / 2)
         return VehicleSnapshot(
