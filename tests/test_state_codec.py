@@ -1,0 +1,374 @@
+"""Wire codec of VehicleState / StatusMessage: exact layout, round trips, every reject reason."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from swarm_companion.state import (
+    STATE_SIZE,
+    STATUS_SIZE,
+    HealthFlags,
+    PayloadError,
+    PayloadReason,
+    Role,
+    StatusMessage,
+    VehicleState,
+    decode_state,
+    decode_status,
+    encode_state,
+    encode_status,
+    seq_newer,
+)
+
+
+def make_state(**overrides: object) -> VehicleState:
+    # 30 deg bank, level: q = [cos 15deg, sin 15deg, 0, 0]
+    half = math.radians(15.0)
+    fields: dict[str, object] = dict(
+        uav_id=3,
+        seq=4_000_000_123,
+        time_s=123.456789,
+        lat_deg=47.397742123456,
+        lon_deg=8.545594987654,
+        alt_m=488.123,
+        vel_ned_mps=(19.5, -3.25, 0.5),
+        q_body_to_ned=(math.cos(half), math.sin(half), 0.0, 0.0),
+        omega_body_radps=(0.01, -0.02, 0.3),
+        airspeed_mps=21.75,
+        armed=True,
+        mode=15,
+        role=Role.FOLLOWER,
+    )
+    fields.update(overrides)
+    return VehicleState(**fields)  # type: ignore[arg-type]
+
+
+def make_status(**overrides: object) -> StatusMessage:
+    fields: dict[str, object] = dict(
+        uav_id=3,
+        seq=77,
+        time_s=50.25,
+        role=Role.FOLLOWER,
+        frontal_id=1,
+        slot_error_m=1.25,
+        mode=15,
+        health=HealthFlags.MAVLINK_OK | HealthFlags.FRONTAL_OK | HealthFlags.IN_SLOT,
+        states_rx=5000,
+        states_dropped=3,
+        setpoints_tx=4999,
+        peers_alive=4,
+    )
+    fields.update(overrides)
+    return StatusMessage(**fields)  # type: ignore[arg-type]
+
+
+def reason_of(data: bytes, decoder: object = decode_state) -> PayloadReason:
+    with pytest.raises(PayloadError) as info:
+        decoder(data)  # type: ignore[operator]
+    return info.value.reason
+
+
+# ---- layout ------------------------------------------------------------------------------------
+
+
+def test_sizes_and_header_bytes() -> None:
+    assert STATE_SIZE == 88
+    assert STATUS_SIZE == 48
+    data = encode_state(make_state())
+    assert len(data) == 88
+    assert data[:4] == b"SW\x01\x01"
+    assert encode_status(make_status())[:4] == b"SW\x01\x02"
+
+
+def test_field_offsets_match_documented_table() -> None:
+    data = encode_state(make_state())
+    assert struct.unpack_from("<H", data, 4)[0] == 3
+    assert data[6] == 2  # role follower
+    assert data[7] == 1  # armed
+    assert struct.unpack_from("<I", data, 8)[0] == 4_000_000_123
+    assert struct.unpack_from("<d", data, 12)[0] == 123.456789
+    assert struct.unpack_from("<d", data, 20)[0] == 47.397742123456
+    assert struct.unpack_from("<d", data, 28)[0] == 8.545594987654
+    assert_allclose(struct.unpack_from("<f", data, 36)[0], 488.123, atol=1e-4)
+    assert_allclose(struct.unpack_from("<3f", data, 40), (19.5, -3.25, 0.5))
+    assert_allclose(struct.unpack_from("<f", data, 52)[0], math.cos(math.radians(15)), rtol=1e-7)
+    assert_allclose(struct.unpack_from("<3f", data, 68), (0.01, -0.02, 0.3), rtol=1e-7)
+    assert_allclose(struct.unpack_from("<f", data, 80)[0], 21.75)
+    assert struct.unpack_from("<I", data, 84)[0] == 15
+
+
+# ---- round trips -------------------------------------------------------------------------------
+
+
+def test_state_round_trip_doubles_exact_float32_within_tolerance() -> None:
+    s = make_state()
+    d = decode_state(encode_state(s))
+    assert (d.uav_id, d.seq, d.armed, d.mode, d.role) == (3, 4_000_000_123, True, 15, Role.FOLLOWER)
+    assert d.time_s == s.time_s
+    assert d.lat_deg == s.lat_deg
+    assert d.lon_deg == s.lon_deg
+    assert abs(d.alt_m - s.alt_m) < 1e-3  # mm at 500 m
+    assert_allclose(d.vel_ned_mps, s.vel_ned_mps, rtol=6e-8)
+    assert_allclose(d.q_body_to_ned, s.q_body_to_ned, rtol=6e-8)
+    assert_allclose(d.omega_body_radps, s.omega_body_radps, rtol=6e-8)
+    assert d.airspeed_mps == 21.75
+    # a second pass is bit-exact: float32 values survive unchanged
+    assert encode_state(d) == encode_state(s)
+    assert decode_state(encode_state(d)) == d
+
+
+def test_altitude_keeps_millimetres_up_to_15km() -> None:
+    for alt_m in (-431.2345, 0.0011, 1234.5678, 9999.9994, 15999.999):
+        d = decode_state(encode_state(make_state(alt_m=alt_m)))
+        assert abs(d.alt_m - alt_m) <= 1e-3, alt_m
+
+
+def test_numpy_inputs_are_accepted_and_frozen_to_tuples() -> None:
+    s = make_state(vel_ned_mps=np.array([1.0, 2.0, 3.0]), seq=np.uint32(9))
+    assert s.vel_ned_mps == (1.0, 2.0, 3.0)
+    assert decode_state(encode_state(s)).seq == 9
+
+
+def test_derived_speed_and_course() -> None:
+    s = make_state(vel_ned_mps=(0.0, -20.0, 1.0))
+    assert_allclose(s.ground_speed_mps, 20.0)
+    assert_allclose(s.course_deg, 270.0)
+    assert_allclose(make_state(vel_ned_mps=(10.0, 10.0, 0.0)).course_deg, 45.0)
+
+
+def test_state_constructor_names_bad_vector() -> None:
+    with pytest.raises(ValueError, match="q_body_to_ned must have 4 elements, got 3"):
+        make_state(q_body_to_ned=(1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="vel_ned_mps must be a sequence"):
+        make_state(vel_ned_mps=None)
+
+
+def test_status_round_trip() -> None:
+    m = make_status()
+    d = decode_status(encode_status(m))
+    assert d == m
+    leader = make_status(role=Role.LEADER, frontal_id=None, slot_error_m=None)
+    d2 = decode_status(encode_status(leader))
+    assert d2.frontal_id is None
+    assert d2.slot_error_m is None
+    assert d2.role is Role.LEADER
+
+
+def test_status_counters_wrap_modulo_2_32() -> None:
+    d = decode_status(encode_status(make_status(states_rx=2**32 + 5)))
+    assert d.states_rx == 5
+
+
+# ---- reject reasons ----------------------------------------------------------------------------
+
+
+def _patch(data: bytes, offset: int, fmt: str, *values: object) -> bytes:
+    buf = bytearray(data)
+    struct.pack_into(fmt, buf, offset, *values)
+    return bytes(buf)
+
+
+GOOD = encode_state(make_state())
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"", PayloadReason.TOO_SHORT),
+        (b"SW\x01", PayloadReason.TOO_SHORT),
+        (b"XX" + GOOD[2:], PayloadReason.BAD_MAGIC),
+        (_patch(GOOD, 2, "<B", 2), PayloadReason.WRONG_VERSION),
+        (_patch(GOOD, 2, "<B", 0), PayloadReason.WRONG_VERSION),
+        (_patch(GOOD, 3, "<B", 2), PayloadReason.WRONG_KIND),
+        (_patch(GOOD, 3, "<B", 9), PayloadReason.WRONG_KIND),
+        (GOOD[:-1], PayloadReason.BAD_LENGTH),
+        (GOOD + b"\x00", PayloadReason.BAD_LENGTH),
+        (_patch(GOOD, 4, "<H", 0), PayloadReason.BAD_ID),
+        (_patch(GOOD, 6, "<B", 3), PayloadReason.BAD_FIELD),
+        (_patch(GOOD, 12, "<d", math.nan), PayloadReason.NON_FINITE),
+        (_patch(GOOD, 20, "<d", math.inf), PayloadReason.NON_FINITE),
+        (_patch(GOOD, 44, "<f", math.nan), PayloadReason.NON_FINITE),
+        (_patch(GOOD, 56, "<f", -math.inf), PayloadReason.NON_FINITE),
+        (_patch(GOOD, 76, "<f", math.nan), PayloadReason.NON_FINITE),
+        (_patch(GOOD, 80, "<f", math.inf), PayloadReason.NON_FINITE),
+        (_patch(GOOD, 12, "<d", -0.5), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 20, "<d", 90.0001), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 28, "<d", -180.5), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 36, "<f", 20001.0), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 36, "<f", -501.0), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 40, "<3f", 150.0, 150.0, 0.0), PayloadReason.IMPOSSIBLE),  # 212 m/s
+        (_patch(GOOD, 52, "<4f", 1.02, 0.0, 0.0, 0.0), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 52, "<4f", 0.0, 0.0, 0.0, 0.0), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 68, "<3f", 0.0, 36.0, 0.0), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 80, "<f", -1.0), PayloadReason.IMPOSSIBLE),
+        (_patch(GOOD, 80, "<f", 250.0), PayloadReason.IMPOSSIBLE),
+    ],
+)
+def test_state_reject_reason(data: bytes, reason: PayloadReason) -> None:
+    assert reason_of(data) is reason
+
+
+def test_limits_are_inclusive_at_the_edge() -> None:
+    edge = make_state(
+        lat_deg=-90.0,
+        lon_deg=180.0,
+        alt_m=20000.0,
+        vel_ned_mps=(200.0, 0.0, 0.0),
+        omega_body_radps=(35.0, -35.0, 0.0),
+        airspeed_mps=200.0,
+        q_body_to_ned=(1.009, 0.0, 0.0, 0.0),
+    )
+    assert decode_state(encode_state(edge)).lat_deg == -90.0
+
+
+def test_reserved_flag_bits_are_ignored() -> None:
+    d = decode_state(_patch(GOOD, 7, "<B", 0xFE))
+    assert d.armed is False
+    assert decode_state(_patch(GOOD, 7, "<B", 0xFF)).armed is True
+
+
+def test_status_is_rejected_on_the_state_decoder_and_vice_versa() -> None:
+    assert reason_of(encode_status(make_status())) is PayloadReason.WRONG_KIND
+    assert reason_of(GOOD, decode_status) is PayloadReason.WRONG_KIND
+
+
+def test_encode_refuses_what_decode_would_reject_with_a_clear_message() -> None:
+    with pytest.raises(PayloadError, match=r"impossible: lat_deg 91\.0 outside \[-90, 90\]") as e:
+        encode_state(make_state(lat_deg=91.0))
+    assert e.value.reason is PayloadReason.IMPOSSIBLE
+    with pytest.raises(PayloadError, match="non_finite: vel_ned_mps contains nan"):
+        encode_state(make_state(vel_ned_mps=(math.nan, 0.0, 0.0)))
+    with pytest.raises(PayloadError, match="bad_field: seq 4294967296 is not a uint32"):
+        encode_state(make_state(seq=2**32))
+    with pytest.raises(PayloadError, match="bad_id: uav_id 70000 outside 1..65535"):
+        encode_state(make_state(uav_id=70000))
+
+
+STATUS_GOOD = encode_status(make_status())
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (STATUS_GOOD[:10], PayloadReason.BAD_LENGTH),
+        (_patch(STATUS_GOOD, 4, "<H", 0), PayloadReason.BAD_ID),
+        (_patch(STATUS_GOOD, 20, "<H", 3), PayloadReason.BAD_ID),  # follows itself
+        (_patch(STATUS_GOOD, 6, "<B", 7), PayloadReason.BAD_FIELD),
+        (_patch(STATUS_GOOD, 12, "<d", math.nan), PayloadReason.NON_FINITE),
+        (_patch(STATUS_GOOD, 24, "<f", math.inf), PayloadReason.NON_FINITE),
+        (_patch(STATUS_GOOD, 24, "<f", -0.5), PayloadReason.IMPOSSIBLE),
+        (_patch(STATUS_GOOD, 12, "<d", -1.0), PayloadReason.IMPOSSIBLE),
+    ],
+)
+def test_status_reject_reason(data: bytes, reason: PayloadReason) -> None:
+    assert reason_of(data, decode_status) is reason
+
+
+def test_status_encode_checks() -> None:
+    with pytest.raises(PayloadError, match="uav 4 cannot follow itself"):
+        encode_status(make_status(uav_id=4, frontal_id=4))
+    with pytest.raises(PayloadError, match="peers_alive 70000 is not a uint16"):
+        encode_status(make_status(peers_alive=70000))
+
+
+# ---- sequence numbers --------------------------------------------------------------------------
+
+
+def test_seq_newer_serial_arithmetic() -> None:
+    assert seq_newer(1, 0)
+    assert not seq_newer(0, 0)
+    assert not seq_newer(0, 1)
+    assert seq_newer(0, 2**32 - 1)  # wrap
+    assert seq_newer(5, 2**32 - 3)
+    assert not seq_newer(2**32 - 3, 5)
+    assert seq_newer(2**31 - 1, 0)
+    assert not seq_newer(2**31, 0)  # half-way is ambiguous: treated as old
+
+
+# ---- fuzz --------------------------------------------------------------------------------------
+
+
+@settings(max_examples=3000, deadline=None)
+@given(st.binary(max_size=200))
+def test_fuzz_random_bytes_only_raise_payload_error(data: bytes) -> None:
+    for decoder in (decode_state, decode_status):
+        try:
+            decoder(data)
+        except PayloadError as exc:
+            assert isinstance(exc.reason, PayloadReason)
+
+
+@settings(max_examples=3000, deadline=None)
+@given(
+    st.integers(min_value=4, max_value=STATE_SIZE - 1),
+    st.binary(min_size=1, max_size=8),
+)
+def test_fuzz_corrupted_valid_state(offset: int, junk: bytes) -> None:
+    buf = bytearray(GOOD)
+    end = min(len(buf), offset + len(junk))
+    buf[offset:end] = junk[: end - offset]
+    try:
+        d = decode_state(bytes(buf))
+    except PayloadError as exc:
+        assert isinstance(exc.reason, PayloadReason)
+        return
+    # accepted: it must re-encode to the same bytes except the ignored reserved flag bits
+    again = bytearray(encode_state(d))
+    buf[7] &= 0x01
+    assert bytes(again) == bytes(buf)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=32)
+
+
+@settings(max_examples=1500, deadline=None)
+@given(
+    st.integers(1, 65535),
+    st.integers(0, 2**32 - 1),
+    st.floats(0.0, 1e7),
+    st.floats(-90.0, 90.0),
+    st.floats(-180.0, 180.0),
+    st.floats(-500.0, 20000.0, width=32),
+    st.tuples(*[st.floats(-115.0, 115.0, width=32)] * 3),
+    st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: sum(x * x for x in q) > 0.01),
+    st.tuples(*[st.floats(-35.0, 35.0, width=32)] * 3),
+    st.floats(0.0, 200.0, width=32),
+)
+def test_fuzz_valid_states_round_trip(
+    uav_id: int,
+    seq: int,
+    time_s: float,
+    lat: float,
+    lon: float,
+    alt: float,
+    vel: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+    omega: tuple[float, float, float],
+    airspeed: float,
+) -> None:
+    norm = math.sqrt(sum(x * x for x in q))
+    q_unit = tuple(x / norm for x in q)
+    s = make_state(
+        uav_id=uav_id,
+        seq=seq,
+        time_s=time_s,
+        lat_deg=lat,
+        lon_deg=lon,
+        alt_m=alt,
+        vel_ned_mps=vel,
+        q_body_to_ned=q_unit,
+        omega_body_radps=omega,
+        airspeed_mps=airspeed,
+    )
+    d = decode_state(encode_state(s))
+    assert (d.uav_id, d.seq, d.time_s, d.lat_deg, d.lon_deg) == (uav_id, seq, time_s, lat, lon)
+    assert d.alt_m == alt  # width=32 floats are exact in float32
+    assert d.vel_ned_mps == vel
+    assert_allclose(d.q_body_to_ned, q_unit, rtol=1e-6, atol=1e-7)
