@@ -247,7 +247,7 @@ def test_encode_refuses_what_decode_would_reject_with_a_clear_message() -> None:
         encode_state(make_state(vel_ned_mps=(math.nan, 0.0, 0.0)))
     with pytest.raises(PayloadError, match="bad_field: seq 4294967296 is not a uint32"):
         encode_state(make_state(seq=2**32))
-    with pytest.raises(PayloadError, match="bad_id: uav_id 70000 outside 1..65535"):
+    with pytest.raises(PayloadError, match=r"bad_id: uav_id 70000 outside 1\.\.65535"):
         encode_state(make_state(uav_id=70000))
 
 
