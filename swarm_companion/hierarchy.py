@@ -1,0 +1,328 @@
+"""Peer loss detection and re-planning of the hierarchy when UAVs are lost or come back.
+
+Two pure pieces, no I/O and no clock reads (every time is passed in, on the daemon's time base,
+which follows the autopilot's clock so it scales with the simulator's speed-up):
+
+* :class:`PeerTracker`, an explicit per-peer state machine fed with state-sample arrivals,
+  Zenoh liveliness PUT/DELETE and clock ticks, emitting typed :class:`PeerTransition` events;
+* :func:`assignment`, which maps a :class:`~swarm_companion.formation.Formation` and the set of
+  live UAVs to each live UAV's role, effective frontal UAV and effective slot offset.
+
+Peer state machine
+------------------
+A peer is ALIVE when (a) a state sample arrived no longer than ``state_timeout_s`` ago and (b) its
+liveliness token is not known to be gone. It is UNKNOWN until it is first ALIVE, and LOST whenever
+it stops being ALIVE after that. Every input re-evaluates the rule for the peer it concerns, and
+:meth:`PeerTracker.tick` re-evaluates every peer:
+
+========  ==========================================  ========  ==================
+from      input                                       to        cause
+========  ==========================================  ========  ==================
+UNKNOWN   state sample, token not gone                ALIVE     STATE_SAMPLE
+LOST      state sample, token not gone                ALIVE     STATE_SAMPLE
+LOST      token PUT, last sample still fresh          ALIVE     TOKEN_PUT
+ALIVE     token DELETE                                LOST      TOKEN_DELETE
+ALIVE     tick with last sample older than timeout    LOST      STATE_TIMEOUT
+========  ==========================================  ========  ==================
+
+A sample is fresh while ``t_s - last_sample_t_s <= state_timeout_s`` (so with the 0.5 s default a
+peer last heard at 0.0 s is ALIVE at 0.5 s and LOST at any later tick). After a token DELETE,
+samples alone do not revive the peer (a late sample in flight must not flap it back): the token has
+to come back. The token lease alone is not enough either, as Zenoh detects a silent peer only after
+its transport lease, hence the state timeout. The 0.5 s default is 25 missed samples at 50 Hz;
+ArduPilot's GCS failsafe uses 3 s (FS_GCS_TIMEOUT) and Paparazzi's formation module 2 s, both for
+slower links than a formation needs.
+
+Re-planning
+-----------
+A follower whose frontal UAV is lost re-attaches to the next live UAV up its chain, with the
+offsets along the skipped part of the chain summed, so its slot stays where it was in the leader
+frame. When the leader is lost, the highest-priority live UAV leads (``new_leader``) and every
+follower left without a live UAV up its chain attaches to it with an offset equal to the
+difference of their leader-frame positions, so the whole shape is kept, translated to the new
+leader. The assignment is a function of the live set alone: when a UAV comes back it takes its
+original slot and rank again, and everyone that had shifted moves back.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import types
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+from swarm_companion.formation import Formation, Vec3
+
+DEFAULT_STATE_TIMEOUT_S = 0.5
+"""Default state staleness timeout, s (ArduPilot uses 3 s, Paparazzi 2 s; see module doc)."""
+
+
+class PeerState(enum.Enum):
+    """What this UAV believes about a peer."""
+
+    UNKNOWN = "unknown"
+    """Never seen alive."""
+    ALIVE = "alive"
+    """Fresh state and liveliness token not gone."""
+    LOST = "lost"
+    """Was alive, then its token went or its state went stale."""
+
+
+class TransitionCause(enum.Enum):
+    """The input that caused a peer transition."""
+
+    STATE_SAMPLE = "state_sample"
+    TOKEN_PUT = "token_put"
+    TOKEN_DELETE = "token_delete"
+    STATE_TIMEOUT = "state_timeout"
+
+
+class _Token(enum.Enum):
+    UNSEEN = "unseen"
+    PRESENT = "present"
+    GONE = "gone"
+
+
+@dataclass(frozen=True)
+class PeerTransition:
+    """One peer state change at ``t_s`` (daemon time base, s)."""
+
+    uav_id: int
+    t_s: float
+    old: PeerState
+    new: PeerState
+    cause: TransitionCause
+    last_sample_t_s: float | None
+    """Arrival time of the peer's latest state sample, s, or None if none arrived yet."""
+
+
+@dataclass
+class _Peer:
+    state: PeerState = PeerState.UNKNOWN
+    last_sample_t_s: float | None = None
+    token: _Token = _Token.UNSEEN
+
+
+def _check_id(uav_id: object) -> int:
+    if isinstance(uav_id, bool) or not isinstance(uav_id, int) or uav_id <= 0:
+        raise ValueError(f"uav_id must be a positive integer, got {uav_id!r}")
+    return uav_id
+
+
+def _check_time(t_s: object) -> float:
+    if isinstance(t_s, bool) or not isinstance(t_s, int | float) or not math.isfinite(t_s):
+        raise ValueError(f"t_s must be a finite time in seconds, got {t_s!r}")
+    return float(t_s)
+
+
+class PeerTracker:
+    """Per-peer UNKNOWN / ALIVE / LOST state machine on a caller-supplied clock.
+
+    Each method returns the transitions it caused, in order, and never reads a clock. Times are
+    arrival times on the receiver's time base (not the sender's stamps: aircraft clocks differ).
+    """
+
+    def __init__(self, state_timeout_s: float = DEFAULT_STATE_TIMEOUT_S) -> None:
+        timeout = _check_time(state_timeout_s)
+        if timeout <= 0.0:
+            raise ValueError(f"state_timeout_s must be positive, got {state_timeout_s!r}")
+        self._timeout_s = timeout
+        self._peers: dict[int, _Peer] = {}
+
+    @property
+    def state_timeout_s(self) -> float:
+        """Staleness timeout, s."""
+        return self._timeout_s
+
+    def _evaluate(
+        self, uav_id: int, peer: _Peer, t_s: float, cause: TransitionCause
+    ) -> list[PeerTransition]:
+        fresh = peer.last_sample_t_s is not None and t_s - peer.last_sample_t_s <= self._timeout_s
+        if fresh and peer.token is not _Token.GONE:
+            target = PeerState.ALIVE
+        elif peer.state is PeerState.UNKNOWN:
+            target = PeerState.UNKNOWN
+        else:
+            target = PeerState.LOST
+        if target is peer.state:
+            return []
+        transition = PeerTransition(uav_id, t_s, peer.state, target, cause, peer.last_sample_t_s)
+        peer.state = target
+        return [transition]
+
+    def on_state(self, uav_id: int, t_s: float) -> list[PeerTransition]:
+        """A state sample from ``uav_id`` arrived at ``t_s``, s."""
+        uav_id, t_s = _check_id(uav_id), _check_time(t_s)
+        peer = self._peers.setdefault(uav_id, _Peer())
+        if peer.last_sample_t_s is None or t_s > peer.last_sample_t_s:
+            peer.last_sample_t_s = t_s
+        return self._evaluate(uav_id, peer, t_s, TransitionCause.STATE_SAMPLE)
+
+    def on_liveliness(self, uav_id: int, alive: bool, t_s: float) -> list[PeerTransition]:
+        """The liveliness token of ``uav_id`` appeared (``alive``) or went, at ``t_s``, s."""
+        uav_id, t_s = _check_id(uav_id), _check_time(t_s)
+        if not isinstance(alive, bool):
+            raise ValueError(f"alive must be a bool, got {alive!r}")
+        peer = self._peers.setdefault(uav_id, _Peer())
+        peer.token = _Token.PRESENT if alive else _Token.GONE
+        cause = TransitionCause.TOKEN_PUT if alive else TransitionCause.TOKEN_DELETE
+        return self._evaluate(uav_id, peer, t_s, cause)
+
+    def tick(self, t_s: float) -> list[PeerTransition]:
+        """Advance the clock to ``t_s``, s: peers whose last sample is too old become LOST."""
+        t_s = _check_time(t_s)
+        events: list[PeerTransition] = []
+        for uav_id in sorted(self._peers):
+            events += self._evaluate(
+                uav_id, self._peers[uav_id], t_s, TransitionCause.STATE_TIMEOUT
+            )
+        return events
+
+    def state_of(self, uav_id: int) -> PeerState:
+        """Current state of a peer (UNKNOWN if never heard of)."""
+        peer = self._peers.get(_check_id(uav_id))
+        return PeerState.UNKNOWN if peer is None else peer.state
+
+    def states(self) -> dict[int, PeerState]:
+        """Current state of every peer heard of."""
+        return {u: p.state for u, p in sorted(self._peers.items())}
+
+    def alive_ids(self) -> frozenset[int]:
+        """Ids of the peers currently ALIVE."""
+        return frozenset(u for u, p in self._peers.items() if p.state is PeerState.ALIVE)
+
+
+class Role(enum.Enum):
+    """A live UAV's job in the current assignment."""
+
+    LEADER = "leader"
+    FOLLOWER = "follower"
+
+
+@dataclass(frozen=True)
+class UavAssignment:
+    """One live UAV's effective place in the hierarchy."""
+
+    uav_id: int
+    role: Role
+    frontal_id: int | None
+    """The UAV to follow, or None for the leader."""
+    offset_frd_m: Vec3
+    """Slot offset in the frontal UAV's FRD frame (x fwd, y right, z down), m; zeros for the leader."""
+    rank: int
+    """Rank in the formation's priority order (0 = the planned leader)."""
+    reattached: bool
+    """True when ``frontal_id`` or ``role`` differs from the formation plan."""
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """Roles, frontal UAVs and slot offsets of the live members of a formation."""
+
+    swarm: str
+    leader_id: int | None
+    """The acting leader, or None when no member is live."""
+    new_leader: bool
+    """True when the planned leader is lost and ``leader_id`` took over (it must fly on: AUTO on
+    the leader's mission, or hold course and altitude)."""
+    uavs: Mapping[int, UavAssignment]
+    """Live members by id, in priority order."""
+    lost_ids: frozenset[int]
+    """Members of the formation that are not live."""
+    ignored_ids: frozenset[int] = field(default_factory=frozenset)
+    """Live ids given that are not in the formation."""
+
+    def __hash__(self) -> int:
+        return hash((self.leader_id, tuple(self.uavs.values()), self.lost_ids))
+
+    def get(self, uav_id: int) -> UavAssignment | None:
+        """The assignment of ``uav_id``, or None if it is not a live member."""
+        return self.uavs.get(uav_id)
+
+    def positions_leader_frd_m(self) -> dict[int, Vec3]:
+        """Each live UAV's slot in the acting leader's FRD frame, m, along the effective chains."""
+        positions: dict[int, Vec3] = {}
+        for uav_id, entry in self.uavs.items():  # priority order: frontal UAVs come first
+            if entry.frontal_id is None:
+                positions[uav_id] = (0.0, 0.0, 0.0)
+            else:
+                base = positions[entry.frontal_id]
+                positions[uav_id] = (
+                    base[0] + entry.offset_frd_m[0],
+                    base[1] + entry.offset_frd_m[1],
+                    base[2] + entry.offset_frd_m[2],
+                )
+        return positions
+
+    def changed_ids(self, previous: Assignment | None) -> tuple[int, ...]:
+        """Live UAVs whose role, frontal UAV or offset differ from ``previous``."""
+        if previous is None:
+            return tuple(self.uavs)
+        return tuple(u for u, a in self.uavs.items() if previous.uavs.get(u) != a)
+
+
+def assignment(formation: Formation, live_ids: Iterable[int]) -> Assignment:
+    """Effective hierarchy for the live members of ``formation``.
+
+    ``live_ids`` are the UAVs to plan for (the daemon passes its own id plus the ALIVE peers).
+    Each live follower's frontal UAV is its first live ancestor in the planned chain, with the
+    planned offsets summed along the skipped links; if no ancestor is live (the planned leader and
+    everyone between are lost) it follows the acting leader with the difference of the two
+    leader-frame positions. The acting leader is the highest-priority live member.
+    """
+    live = frozenset(live_ids)
+    members = [u for u in formation.priority if u in live]
+    ignored = frozenset(u for u in live if u not in formation)
+    lost = frozenset(u for u in formation.priority if u not in live)
+    if not members:
+        return Assignment(formation.swarm, None, False, types.MappingProxyType({}), lost, ignored)
+    acting = members[0]
+    entries: dict[int, UavAssignment] = {
+        acting: UavAssignment(
+            acting,
+            Role.LEADER,
+            None,
+            (0.0, 0.0, 0.0),
+            formation.rank_of(acting),
+            acting != formation.leader_id,
+        )
+    }
+    for uav in members[1:]:
+        slot = formation.slots[uav]
+        if slot.frontal_id in live:
+            frontal, offset = slot.frontal_id, slot.offset_frd_m
+        else:
+            offset = slot.offset_frd_m
+            current = slot.frontal_id
+            while current != formation.leader_id and current not in live:
+                up = formation.slots[current]
+                offset = (
+                    offset[0] + up.offset_frd_m[0],
+                    offset[1] + up.offset_frd_m[1],
+                    offset[2] + up.offset_frd_m[2],
+                )
+                current = up.frontal_id
+            if current in live:
+                frontal = current
+            else:  # the whole chain above is lost, the planned leader included
+                frontal = acting
+                own = formation.offset_from_leader_frd_m(uav)
+                top = formation.offset_from_leader_frd_m(acting)
+                offset = (own[0] - top[0], own[1] - top[1], own[2] - top[2])
+        entries[uav] = UavAssignment(
+            uav,
+            Role.FOLLOWER,
+            frontal,
+            offset,
+            formation.rank_of(uav),
+            frontal != slot.frontal_id,
+        )
+    return Assignment(
+        formation.swarm,
+        acting,
+        acting != formation.leader_id,
+        types.MappingProxyType(entries),
+        lost,
+        ignored,
+    )
