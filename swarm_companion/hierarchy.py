@@ -53,6 +53,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from swarm_companion.formation import Formation, Vec3
+from swarm_companion.state import Role
 
 DEFAULT_STATE_TIMEOUT_S = 0.5
 """Default state staleness timeout, s (ArduPilot uses 3 s, Paparazzi 2 s; see module doc)."""
@@ -193,19 +194,13 @@ class PeerTracker:
         return frozenset(u for u, p in self._peers.items() if p.state is PeerState.ALIVE)
 
 
-class Role(enum.Enum):
-    """A live UAV's job in the current assignment."""
-
-    LEADER = "leader"
-    FOLLOWER = "follower"
-
-
 @dataclass(frozen=True)
 class UavAssignment:
     """One live UAV's effective place in the hierarchy."""
 
     uav_id: int
     role: Role
+    """LEADER or FOLLOWER (the wire enum of :mod:`swarm_companion.state`)."""
     frontal_id: int | None
     """The UAV to follow, or None for the leader."""
     offset_frd_m: Vec3
