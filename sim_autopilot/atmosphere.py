@@ -244,8 +244,9 @@ def _second_order_noise(d: float) -> tuple[float, float, float]:
     Q_mn = ∫_0^d s^(m+n) e^(-2s) ds for the state pair driven by unit white noise.
     """
     if d < 0.1:
-        # Power series: Q_k = Σ_j (-2)^j / j! · d^(j+k+1) / (j+k+1); 12 terms are exact to
-        # double precision for d < 0.1 and avoid the cancellation of the closed form.
+        # Power series: Q_k = Σ_j (-2)^j / j! · d^(j+k+1) / (j+k+1), summed until the terms
+        # fall below double precision (at most 12 for d < 0.1); it avoids the cancellation
+        # of the closed form at small d.
         q0 = 0.0
         q1 = 0.0
         q2 = 0.0
@@ -257,6 +258,8 @@ def _second_order_noise(d: float) -> tuple[float, float, float]:
             q2 += c * dp * d * d / (j + 3)
             c *= -2.0 / (j + 1)
             dp *= d
+            if abs(c) * dp < 1e-17 * d:
+                break
     else:
         e = math.exp(-2.0 * d)
         q0 = 0.5 * (1.0 - e)
@@ -329,6 +332,35 @@ def _dryden_step(
         out[i, 2] = s_w * _SQRT3 * (w1 + _R_VW * w2)
 
 
+_ISA_RHO0_KG_M3 = ISA_P0_PA / (ISA_R_J_PER_KG_K * ISA_T0_K)
+_ISA_EXPONENT = ISA_G0_MPS2 / (ISA_LAPSE_K_PER_M * ISA_R_J_PER_KG_K) - 1.0
+_ISA_T11_K = ISA_T0_K - ISA_LAPSE_K_PER_M * ISA_TROPOPAUSE_M
+
+
+@numba.njit(cache=True)
+def _isa_kernel(alt_m: FloatArray, out: FloatArray) -> None:
+    """ISA density, kg/m^3, at geometric altitudes alt_m, m (flat arrays)."""
+    for i in range(alt_m.shape[0]):
+        h = ISA_EARTH_RADIUS_M * alt_m[i] / (ISA_EARTH_RADIUS_M + alt_m[i])
+        ht = min(h, ISA_TROPOPAUSE_M)
+        rho = _ISA_RHO0_KG_M3 * ((ISA_T0_K - ISA_LAPSE_K_PER_M * ht) / ISA_T0_K) ** _ISA_EXPONENT
+        if h > ISA_TROPOPAUSE_M:
+            rho *= math.exp(-ISA_G0_MPS2 * (h - ISA_TROPOPAUSE_M) / (ISA_R_J_PER_KG_K * _ISA_T11_K))
+        out[i] = rho
+
+
+@numba.njit(cache=True)
+def _shear_kernel(
+    alt_m: FloatArray, wind_ned_mps: FloatArray, exponent: float, ref_alt_m: float, out: FloatArray
+) -> None:
+    """Power-law sheared wind (N, 3), NED m/s, at heights alt_m above ground, m."""
+    for i in range(alt_m.shape[0]):
+        f = (max(alt_m[i], SHEAR_MIN_ALT_M) / ref_alt_m) ** exponent
+        out[i, 0] = wind_ned_mps[0] * f
+        out[i, 1] = wind_ned_mps[1] * f
+        out[i, 2] = wind_ned_mps[2]
+
+
 # ----------------------------------------------------------------------------- public API
 
 
@@ -358,17 +390,12 @@ def isa_density(alt_m: npt.ArrayLike) -> FloatArray:
     """ISA air density, kg/m^3, at geometric altitudes above mean sea level ``alt_m``, m.
 
     Troposphere: ρ = ρ0 (T/T0)^(g0/(L R) − 1) with T = T0 − L H, H the geopotential
-    altitude r0 h / (r0 + h); isothermal above 11 km (valid to 20 km).
+    altitude r0 h / (r0 + h); isothermal above 11 km (valid to 20 km). Any array shape.
     """
-    hg = np.asarray(alt_m, dtype=np.float64)
-    h = ISA_EARTH_RADIUS_M * hg / (ISA_EARTH_RADIUS_M + hg)
-    rho0 = ISA_P0_PA / (ISA_R_J_PER_KG_K * ISA_T0_K)
-    expo = ISA_G0_MPS2 / (ISA_LAPSE_K_PER_M * ISA_R_J_PER_KG_K) - 1.0
-    t11 = ISA_T0_K - ISA_LAPSE_K_PER_M * ISA_TROPOPAUSE_M
-    ht = np.minimum(h, ISA_TROPOPAUSE_M)
-    rho = rho0 * ((ISA_T0_K - ISA_LAPSE_K_PER_M * ht) / ISA_T0_K) ** expo
-    above = np.maximum(h - ISA_TROPOPAUSE_M, 0.0)
-    return np.asarray(rho * np.exp(-ISA_G0_MPS2 * above / (ISA_R_J_PER_KG_K * t11)))
+    h = np.ascontiguousarray(alt_m, dtype=np.float64)
+    out = np.empty(h.shape)
+    _isa_kernel(h.reshape(-1), out.reshape(-1))
+    return out
 
 
 class Atmosphere:
@@ -452,13 +479,10 @@ class Atmosphere:
                 )
             return self._uniform_wind
         h = _as_vector(alt_m, self.n, "alt_m")
-        factor = (np.maximum(h, SHEAR_MIN_ALT_M) / self.config.shear_ref_alt_m) ** (
-            self.config.shear_exponent
-        )
         out = np.empty((self.n, 3))
-        out[:, 0] = self._wind_ned_mps[0] * factor
-        out[:, 1] = self._wind_ned_mps[1] * factor
-        out[:, 2] = self._wind_ned_mps[2]
+        _shear_kernel(
+            h, self._wind_ned_mps, self.config.shear_exponent, self.config.shear_ref_alt_m, out
+        )
         return out
 
     def step_gusts(self, alt_m: npt.ArrayLike, airspeed_mps: npt.ArrayLike) -> FloatArray:
@@ -491,4 +515,6 @@ class Atmosphere:
                     f"got {np.shape(alt_m)}"
                 )
             return self._rho_const
-        return isa_density(_as_vector(alt_m, self.n, "alt_m"))
+        out = np.empty(self.n)
+        _isa_kernel(_as_vector(alt_m, self.n, "alt_m"), out)
+        return out
