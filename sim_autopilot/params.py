@@ -22,8 +22,8 @@ class ParamSpec:
     doc: str
 
 
-# Gains here are the defaults of `autopilot.default_gains()`, derived from the trim model
-# (Beard & McLain ch. 6 successive loop closure); they are exposed so users can retune.
+# Loop gains are `autopilot.design(20.0).gains`: pole placement on the trim model at the paper's
+# 20 m/s (Beard & McLain ch. 6); tests/test_autopilot.py keeps the two in step. Users may retune.
 PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- modes and failsafes
     ParamSpec("GUIDED_TIMEOUT_S", 1.0, 0.1, 30.0, "GUIDED setpoint loss -> LOITER after this, s"),
@@ -46,21 +46,21 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("NAV_K_PATH", 0.02, 0.001, 1.0, "line follower gain, 1/m"),
     ParamSpec("NAV_K_ORBIT", 2.0, 0.1, 20.0, "orbit follower gain"),
     # --- inner-loop gains (attitude and airspeed)
-    ParamSpec("RLL_KP", 0.4, 0.0, 10.0, "roll -> aileron proportional, rad/rad"),
-    ParamSpec("RLL_KD", 0.02, 0.0, 2.0, "roll rate damping, rad/(rad/s)"),
-    ParamSpec("RLL_KI", 0.1, 0.0, 5.0, "roll integral, rad/(rad s)"),
-    ParamSpec("PTCH_KP", -4.0, -50.0, 0.0, "pitch -> elevator proportional (negative), rad/rad"),
-    ParamSpec("PTCH_KD", -0.3, -10.0, 0.0, "pitch rate damping (negative), rad/(rad/s)"),
-    ParamSpec("PTCH_KI", -0.5, -20.0, 0.0, "pitch integral (negative), rad/(rad s)"),
+    ParamSpec("RLL_KP", 1.1938, 0.0, 10.0, "roll -> aileron proportional, rad/rad"),
+    ParamSpec("RLL_KD", 0.0, 0.0, 2.0, "roll rate damping, rad/(rad/s)"),
+    ParamSpec("RLL_KI", 0.1194, 0.0, 5.0, "roll integral, rad/(rad s)"),
+    ParamSpec("PTCH_KP", -6.9676, -50.0, 0.0, "pitch -> elevator proportional (negative), rad/rad"),
+    ParamSpec("PTCH_KD", -0.7344, -10.0, 0.0, "pitch rate damping (negative), rad/(rad/s)"),
+    ParamSpec("PTCH_KI", -3.4838, -20.0, 0.0, "pitch integral (negative), rad/(rad s)"),
     ParamSpec("YAW_DAMP", 0.2, 0.0, 5.0, "yaw damper washout gain"),
     ParamSpec("YAW_DAMP_P", 0.45, 0.01, 5.0, "yaw damper washout pole, rad/s"),
-    ParamSpec("SLIP_KP", 0.5, 0.0, 10.0, "sideslip -> rudder proportional"),
-    ParamSpec("THR_KP", 0.1, 0.0, 5.0, "airspeed -> throttle proportional, 1/(m/s)"),
-    ParamSpec("THR_KI", 0.05, 0.0, 5.0, "airspeed -> throttle integral, 1/(m)"),
-    ParamSpec("CRS_KP", 1.0, 0.0, 10.0, "course -> bank proportional, rad/rad"),
-    ParamSpec("CRS_KI", 0.02, 0.0, 5.0, "course -> bank integral"),
-    ParamSpec("ALT_KP", 0.02, 0.0, 1.0, "altitude -> pitch proportional, rad/m"),
-    ParamSpec("ALT_KI", 0.002, 0.0, 1.0, "altitude -> pitch integral, rad/(m s)"),
+    ParamSpec("SLIP_KP", 2.0, 0.0, 10.0, "sideslip -> rudder proportional, rad/rad"),
+    ParamSpec("THR_KP", 0.8562, 0.0, 5.0, "airspeed -> throttle proportional, 1/(m/s)"),
+    ParamSpec("THR_KI", 0.3315, 0.0, 5.0, "airspeed -> throttle integral, 1/(m)"),
+    ParamSpec("CRS_KP", 1.8349, 0.0, 10.0, "course -> bank proportional, rad/rad"),
+    ParamSpec("CRS_KI", 0.051, 0.0, 5.0, "course -> bank integral"),
+    ParamSpec("ALT_KP", 0.045, 0.0, 1.0, "altitude -> pitch proportional, rad/m"),
+    ParamSpec("ALT_KI", 0.0031, 0.0, 1.0, "altitude -> pitch integral, rad/(m s)"),
     # --- telemetry defaults (Hz); SET_MESSAGE_INTERVAL overrides per message
     ParamSpec("SR_ATTITUDE_HZ", 50.0, 0.0, 200.0, "default ATTITUDE/ATTITUDE_QUATERNION rate"),
     ParamSpec("SR_POSITION_HZ", 50.0, 0.0, 200.0, "default GLOBAL_POSITION_INT/LOCAL_POS rate"),

@@ -7,6 +7,7 @@ advances it with `step()` and reads `snapshot()`. Frames: local NED at the home 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -15,9 +16,34 @@ from enum import Enum
 import numpy as np
 import pymap3d
 
-from .mission import MissionItem
+from . import autopilot as ap
+from .aerosonde import DEFAULT, AerosondeParams
+from .atmosphere import Atmosphere, AtmosphereConfig, Turbulence
+from .dynamics import (
+    AUX_ALPHA,
+    AUX_AX,
+    AUX_AY,
+    AUX_AZ,
+    AUX_BETA,
+    AUX_VA,
+    E0,
+    E3,
+    N_AUX,
+    N_STATE,
+    PD,
+    PE,
+    PN,
+    P,
+    R,
+    U,
+    W,
+    forces_moments,
+)
+from .mission import RELATIVE_FRAMES, MavCmd, MissionItem
 from .modes import FlightMode
 from .params import ParamStore
+from .rotation import euler_to_quat, quat_to_euler
+from .trim import compute_trim
 
 
 @dataclass(frozen=True)
@@ -32,6 +58,9 @@ class VehicleConfig:
     airspeed_mps: float = 20.0
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: str = "none"
+    shear_exponent: float = 0.0
+    shear_ref_alt_m: float = 1000.0
+    isa_density: bool = False
     seed: int = 0
     dt_s: float = 0.01
 
@@ -101,12 +130,43 @@ class _Counters:
     extra: dict[str, int] = field(default_factory=dict)
 
 
+@functools.lru_cache(maxsize=4)
+def _throttle_table(params: AerosondeParams) -> np.ndarray:
+    return ap.throttle_table(params)
+
+
+@dataclass
+class _NavTarget:
+    """A mission item resolved to local coordinates."""
+
+    n_m: float
+    e_m: float
+    alt_rel_m: float
+
+
+@dataclass
+class _AutoState:
+    leg_start_ne: tuple[float, float] = (0.0, 0.0)
+    loiter_angle_rad: float = 0.0
+    loiter_last_phi: float | None = None
+    loiter_on_circle_since_s: float | None = None
+    jump_counts: dict[int, int] = field(default_factory=dict)
+    complete: bool = False
+    hold_ne_alt: tuple[float, float, float] | None = None
+
+
 class SimVehicle:
     """One aircraft. All times are simulated seconds; nothing here reads the wall clock."""
 
-    def __init__(self, config: VehicleConfig, params: ParamStore | None = None) -> None:
+    def __init__(
+        self,
+        config: VehicleConfig,
+        params: ParamStore | None = None,
+        aero: AerosondeParams = DEFAULT,
+    ) -> None:
         self.config = config
         self.params = params if params is not None else ParamStore()
+        self.aero = aero
         self.dt_s = config.dt_s
         self.time_s = 0.0
         self.mode = FlightMode.CRUISE
@@ -114,17 +174,65 @@ class SimVehicle:
         self.counters = _Counters()
         self._events: list[VehicleEvent] = []
         self._mission: list[MissionItem] = []
+        self._targets: dict[int, _NavTarget] = {}
         self.mission_current = 0
+        self._auto = _AutoState()
         self._target: AttitudeTarget | None = None
-        # placeholder kinematics until dynamics land
-        n, e, d = config.start_ned_m
-        self._pos = np.array([n, e, d], dtype=float)
-        self._psi = math.radians(config.heading_deg)
-        self._va = config.airspeed_mps
+        self._guided_since_s = 0.0
+        self.airspeed_target_mps = float(config.airspeed_mps)
+        self._prm = aero.pack()
+        self._thr_table = _throttle_table(aero)
+        self._gains = ap.gain_vector(self.params)
+        self._params_version = self.params.version
+        # per-vehicle arrays, leading dimension 1 (the batch engine uses the same kernels with N)
+        trim = compute_trim(config.airspeed_mps, params=aero)
+        x = trim.state.copy()
+        x[E0 : E3 + 1] = euler_to_quat(0.0, trim.pitch_rad, math.radians(config.heading_deg))
+        x[PN], x[PE], x[PD] = config.start_ned_m
+        self._x = x[None, :].copy()
+        self._act = trim.controls[None, :].copy()
+        self._act_cmd = self._act.copy()
+        self._ap = np.zeros((1, ap.N_AP))
+        self._cmd = np.zeros((1, ap.N_CMD))
+        self._path = np.zeros((1, ap.N_PATH))
+        self._work = np.zeros((1, 6, N_STATE))
+        self._aux = np.zeros((1, N_AUX))
+        self._alt_above_ground = np.zeros(1)
+        self._airspeed = np.zeros(1)
+        self._alt_amsl = np.zeros(1)
+        turb = (
+            Turbulence(config.turbulence)
+            if isinstance(config.turbulence, str)
+            else config.turbulence
+        )
+        self.atmosphere = Atmosphere(
+            AtmosphereConfig(
+                wind_ned_mps=tuple(config.wind_ned_mps),  # type: ignore[arg-type]
+                shear_exponent=config.shear_exponent,
+                shear_ref_alt_m=config.shear_ref_alt_m,
+                turbulence=turb,
+                isa_density=config.isa_density,
+            ),
+            1,
+            np.random.default_rng(config.seed),
+            self.dt_s,
+        )
+        self._wind = self.atmosphere.steady_wind_ned(np.array([-x[PD]]))
+        self._gust = np.zeros((1, 3))
+        self._rho = self.atmosphere.density(np.array([config.home_alt_m - x[PD]]))
+        self._refresh_aux()
+        self._hold_course_rad = math.radians(config.heading_deg)
+        self._hold_alt_m = -x[PD]
+        self._orbit_centre_ne = (x[PN], x[PE])
+        self._enter_mode(FlightMode.CRUISE)
 
     # --- commands -------------------------------------------------------------------------
     def arm(self, armed: bool) -> bool:
-        self.armed = bool(armed)
+        if bool(armed) != self.armed:
+            self.armed = bool(armed)
+            self._emit(EventKind.STATUSTEXT, "Armed" if armed else "Disarmed")
+            if not armed and self.mode in (FlightMode.GUIDED, FlightMode.AUTO):
+                self._set_mode_internal(FlightMode.CRUISE, "disarmed")
         return True
 
     def set_mode(self, mode: FlightMode) -> bool:
@@ -136,8 +244,7 @@ class SimVehicle:
             self._emit(EventKind.STATUSTEXT, "AUTO refused: no mission", severity=4)
             return False
         if mode != self.mode:
-            self.mode = mode
-            self._emit(EventKind.MODE_CHANGED, mode.name)
+            self._set_mode_internal(mode, "")
         return True
 
     def set_attitude_target(
@@ -146,12 +253,17 @@ class SimVehicle:
         body_rates_radps: Sequence[float] | None,
         thrust: float | None,
     ) -> bool:
-        """Accept a SET_ATTITUDE_TARGET (already split by type_mask); False if rejected."""
+        """Accept a SET_ATTITUDE_TARGET (already split by type_mask); False if rejected.
+
+        Accepted in any mode (so a companion may stream before it asks for GUIDED, as PX4
+        offboard requires); acted on only in GUIDED.
+        """
         vals = [
-            *(q_body_to_ned or ()),
-            *(body_rates_radps or ()),
-            *(() if thrust is None else (thrust,)),
+            *(() if q_body_to_ned is None else q_body_to_ned),
+            *(() if body_rates_radps is None else body_rates_radps),
         ]
+        if thrust is not None:
+            vals.append(thrust)
         if not all(math.isfinite(v) for v in vals) or (
             thrust is not None and not 0.0 <= thrust <= 1.0
         ):
@@ -161,41 +273,85 @@ class SimVehicle:
         if q_body_to_ned is not None:
             qa = np.asarray(q_body_to_ned, dtype=float)
             nrm = float(np.linalg.norm(qa))
-            if not 0.5 < nrm < 1.5:
+            if qa.shape != (4,) or not 0.5 < nrm < 1.5:
                 self.counters.rejected_setpoints += 1
                 return False
             q = qa / nrm
-        rates = None if body_rates_radps is None else np.asarray(body_rates_radps, dtype=float)
+        rates = None
+        if body_rates_radps is not None:
+            rates = np.asarray(body_rates_radps, dtype=float)
+            if rates.shape != (3,) or float(np.max(np.abs(rates))) > 10.0:
+                self.counters.rejected_setpoints += 1
+                return False
+        if q is None and rates is None and thrust is None:
+            self.counters.rejected_setpoints += 1
+            return False
         self._target = AttitudeTarget(self.time_s, q, rates, thrust)
         return True
 
     def set_mission(self, items: Sequence[MissionItem]) -> None:
         """Replace the mission (already validated, seq 0 = home). Current resets to 1."""
         self._mission = list(items)
+        self._targets = {}
+        c = self.config
+        for it in self._mission[1:]:
+            if it.command in (
+                MavCmd.NAV_WAYPOINT,
+                MavCmd.NAV_LOITER_UNLIM,
+                MavCmd.NAV_LOITER_TURNS,
+                MavCmd.NAV_LOITER_TIME,
+            ):
+                n, e, _ = pymap3d.geodetic2ned(
+                    it.lat_deg,
+                    it.lon_deg,
+                    c.home_alt_m,
+                    c.home_lat_deg,
+                    c.home_lon_deg,
+                    c.home_alt_m,
+                )
+                alt_rel = it.z if it.frame in RELATIVE_FRAMES else it.z - c.home_alt_m
+                self._targets[it.seq] = _NavTarget(float(n), float(e), float(alt_rel))
         self.mission_current = 1 if len(items) > 1 else 0
+        self._auto = _AutoState(leg_start_ne=(float(self._x[0, PN]), float(self._x[0, PE])))
+        if self.mode == FlightMode.AUTO:
+            if len(items) < 2:
+                self._set_mode_internal(FlightMode.LOITER, "mission cleared")
+            else:
+                self._begin_item()
+        self._emit(EventKind.MISSION_CURRENT, seq=self.mission_current)
 
     def mission_items(self) -> list[MissionItem]:
         return list(self._mission)
 
     def set_mission_current(self, seq: int) -> bool:
-        if not 0 <= seq < len(self._mission):
+        if not 1 <= seq < len(self._mission):
             return False
         self.mission_current = seq
+        self._auto = _AutoState(
+            leg_start_ne=(float(self._x[0, PN]), float(self._x[0, PE])),
+            jump_counts=self._auto.jump_counts,
+        )
+        if self.mode == FlightMode.AUTO:
+            self._begin_item()
         self._emit(EventKind.MISSION_CURRENT, seq=seq)
         return True
 
     def start_mission(self) -> bool:
         """MAV_CMD_MISSION_START: restart at item 1 and switch to AUTO."""
-        if len(self._mission) < 2:
+        if len(self._mission) < 2 or not self.armed:
             return False
         self.mission_current = 1
+        self._auto = _AutoState(leg_start_ne=(float(self._x[0, PN]), float(self._x[0, PE])))
+        if self.mode == FlightMode.AUTO:
+            self._begin_item()
+            return True
         return self.set_mode(FlightMode.AUTO)
 
     def change_speed(self, airspeed_mps: float) -> bool:
         lo, hi = self.params["ARSPD_MIN"], self.params["ARSPD_MAX"]
         if not (math.isfinite(airspeed_mps) and lo <= airspeed_mps <= hi):
             return False
-        self.params.set("ARSPD_CRUISE", airspeed_mps)
+        self.airspeed_target_mps = float(airspeed_mps)
         return True
 
     def return_to_launch(self) -> bool:
@@ -207,45 +363,317 @@ class SimVehicle:
 
     # --- simulation -----------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
+        """Advance n steps of dt_s: mode logic, atmosphere, autopilot, actuators, RK4."""
         for _ in range(n):
-            self._pos += (
-                self.dt_s * self._va * np.array([math.cos(self._psi), math.sin(self._psi), 0.0])
+            if self.params.version != self._params_version:
+                self._gains = ap.gain_vector(self.params)
+                self._params_version = self.params.version
+            self._mode_logic()
+            x = self._x[0]
+            if self.atmosphere._level or self.config.shear_exponent or self.config.isa_density:
+                self._alt_above_ground[0] = -x[PD]
+                self._airspeed[0] = self._aux[0, AUX_VA]
+                self._alt_amsl[0] = self.config.home_alt_m - x[PD]
+                self._wind = self.atmosphere.steady_wind_ned(self._alt_above_ground)
+                self._gust = self.atmosphere.step_gusts(self._alt_above_ground, self._airspeed)
+                self._rho = self.atmosphere.density(self._alt_amsl)
+            ap.fleet_step(
+                self._x,
+                self._act,
+                self._ap,
+                self._cmd,
+                self._path,
+                self._gains,
+                self._thr_table,
+                self._prm,
+                self._wind,
+                self._gust,
+                self._rho,
+                self.dt_s,
+                self._work,
+                self._aux,
+                self._act_cmd,
             )
             self.time_s += self.dt_s
 
     def snapshot(self) -> VehicleSnapshot:
         c = self.config
+        x = self._x[0]
+        aux = self._aux[0]
+        roll, pitch, yaw = quat_to_euler(x[E0], x[E0 + 1], x[E0 + 2], x[E3])
+        q = x[E0 : E3 + 1].copy()
+        vel = _body_to_ned(q, x[U : W + 1])
         lat, lon, alt = pymap3d.ned2geodetic(
-            *self._pos, c.home_lat_deg, c.home_lon_deg, c.home_alt_m
+            x[PN], x[PE], x[PD], c.home_lat_deg, c.home_lon_deg, c.home_alt_m
         )
-        vel = self._va * np.array([math.cos(self._psi), math.sin(self._psi), 0.0])
-        cy, sy = math.cos(self._psi / 2), math.sin(self._psi / 2)
+        gs = math.hypot(vel[0], vel[1])
         return VehicleSnapshot(
             time_s=self.time_s,
-            pos_ned_m=self._pos.copy(),
+            pos_ned_m=x[PN : PD + 1].copy(),
             vel_ned_mps=vel,
-            q_body_to_ned=np.array([cy, 0.0, 0.0, sy]),
-            roll_rad=0.0,
-            pitch_rad=0.0,
-            yaw_rad=self._psi,
-            omega_body_radps=np.zeros(3),
-            accel_body_mps2=np.array([0.0, 0.0, -9.81]),
-            airspeed_mps=self._va,
-            groundspeed_mps=self._va,
-            course_rad=self._psi,
-            alpha_rad=0.0,
-            beta_rad=0.0,
+            q_body_to_ned=q,
+            roll_rad=roll,
+            pitch_rad=pitch,
+            yaw_rad=yaw,
+            omega_body_radps=x[P : R + 1].copy(),
+            accel_body_mps2=np.array([aux[AUX_AX], aux[AUX_AY], aux[AUX_AZ]]),
+            airspeed_mps=float(aux[AUX_VA]),
+            groundspeed_mps=gs,
+            course_rad=math.atan2(vel[1], vel[0]) if gs > 0.1 else yaw,
+            alpha_rad=float(aux[AUX_ALPHA]),
+            beta_rad=float(aux[AUX_BETA]),
             lat_deg=float(lat),
             lon_deg=float(lon),
             alt_amsl_m=float(alt),
-            alt_rel_m=float(-self._pos[2]),
-            climb_mps=0.0,
-            throttle=0.5,
-            elevator_rad=0.0,
-            aileron_rad=0.0,
-            rudder_rad=0.0,
-            wind_ned_mps=np.zeros(3),
+            alt_rel_m=float(-x[PD]),
+            climb_mps=float(-vel[2]),
+            throttle=float(self._act[0, 3]),
+            elevator_rad=float(self._act[0, 0]),
+            aileron_rad=float(self._act[0, 1]),
+            rudder_rad=float(self._act[0, 2]),
+            wind_ned_mps=np.asarray(self._wind[0], dtype=float).copy(),
+        )
+
+    @property
+    def course_command_rad(self) -> float:
+        """The navigation loop's last course command (for tests and telemetry)."""
+        return float(self._ap[0, ap.S_COURSE_CMD])
+
+    # --- mode logic -----------------------------------------------------------------------
+    def _set_mode_internal(self, mode: FlightMode, why: str) -> None:
+        self.mode = mode
+        self._enter_mode(mode)
+        self._emit(EventKind.MODE_CHANGED, mode.name)
+        self._emit(EventKind.STATUSTEXT, f"Mode {mode.name}" + (f": {why}" if why else ""))
+
+    def _enter_mode(self, mode: FlightMode) -> None:
+        x = self._x[0]
+        self._hold_alt_m = float(-x[PD])
+        vel = _body_to_ned(x[E0 : E3 + 1], x[U : W + 1])
+        self._hold_course_rad = math.atan2(vel[1], vel[0])
+        cmd = self._cmd[0]
+        path = self._path[0]
+        cmd[ap.C_KIND] = ap.KIND_NAV
+        cmd[ap.C_COURSE] = self._hold_course_rad
+        cmd[ap.C_ALT] = self._hold_alt_m
+        cmd[ap.C_AIRSPEED] = self.airspeed_target_mps
+        cmd[ap.C_BANK_LIMIT] = math.radians(self.params["NAV_ROLL_DEG"])
+        cmd[ap.C_RATE_MODE] = 0.0
+        path[:] = 0.0
+        if mode == FlightMode.LOITER:
+            self._set_orbit(float(x[PN]), float(x[PE]), self.params["WP_LOITER_RAD"], 1.0)
+        elif mode == FlightMode.RTL:
+            self._set_orbit(0.0, 0.0, self.params["WP_LOITER_RAD"], 1.0)
+        elif mode == FlightMode.GUIDED:
+            self._guided_since_s = self.time_s
+        elif mode == FlightMode.AUTO:
+            if self.mission_current < 1:
+                self.mission_current = 1
+            self._auto = _AutoState(
+                leg_start_ne=(float(x[PN]), float(x[PE])), jump_counts=self._auto.jump_counts
+            )
+            self._begin_item()
+
+    def _set_orbit(self, n: float, e: float, radius_m: float, direction: float) -> None:
+        path = self._path[0]
+        path[ap.PA_KIND] = ap.PATH_ORBIT
+        path[ap.PA_N] = n
+        path[ap.PA_E] = e
+        path[ap.PA_RHO] = radius_m
+        path[ap.PA_DIR] = direction
+
+    def _mode_logic(self) -> None:
+        cmd = self._cmd[0]
+        cmd[ap.C_AIRSPEED] = self.airspeed_target_mps
+        if self.mode == FlightMode.GUIDED:
+            self._guided_logic(cmd)
+        elif self.mode == FlightMode.AUTO:
+            self._auto_logic()
+
+    def _guided_logic(self, cmd: np.ndarray) -> None:
+        t = self._target
+        last = max(self._guided_since_s, t.time_s if t is not None else -math.inf)
+        if self.time_s - last > self.params["GUIDED_TIMEOUT_S"]:
+            self._set_mode_internal(FlightMode.LOITER, "GUIDED setpoint timeout")
+            self._events[-1] = VehicleEvent(
+                EventKind.STATUSTEXT, self.time_s, "GUIDED setpoints lost: LOITER", severity=4
+            )
+            return
+        if t is None or (
+            t.time_s < self._guided_since_s - 1e-9
+            and self.time_s - t.time_s > self.params["GUIDED_TIMEOUT_S"]
+        ):
+            return  # no fresh setpoint yet: hold course and altitude (set on entry)
+        cmd[ap.C_KIND] = ap.KIND_ATTITUDE
+        cmd[ap.C_BANK_LIMIT] = math.radians(self.params["LIM_ROLL_DEG"])
+        if t.q_body_to_ned is not None:
+            roll, pitch, _ = quat_to_euler(*t.q_body_to_ned)
+            cmd[ap.C_ROLL] = roll
+            cmd[ap.C_PITCH] = pitch
+            cmd[ap.C_RATE_MODE] = 0.0
+        else:
+            cmd[ap.C_RATE_MODE] = 1.0
+        if t.body_rates_radps is not None:
+            cmd[ap.C_ROLL_RATE] = t.body_rates_radps[0]
+            cmd[ap.C_PITCH_RATE] = t.body_rates_radps[1]
+        else:
+            cmd[ap.C_ROLL_RATE] = 0.0
+            cmd[ap.C_PITCH_RATE] = 0.0
+        cmd[ap.C_THRUST] = -1.0 if t.thrust is None else t.thrust
+
+    # --- AUTO: mission sequencing ------------------------------------------------------
+    def _begin_item(self) -> None:
+        """Set up the loops for the current item, executing DO_ items on the way."""
+        guard = 0
+        while self.mission_current < len(self._mission) and guard < 1000:
+            guard += 1
+            it = self._mission[self.mission_current]
+            if it.command == MavCmd.DO_CHANGE_SPEED:
+                if it.param2 > 0:
+                    self.change_speed(it.param2)
+                self._item_done(it.seq)
+                continue
+            if it.command == MavCmd.DO_JUMP:
+                target, repeat = int(it.param1), int(it.param2)
+                done = self._auto.jump_counts.get(it.seq, 0)
+                if repeat < 0 or done < repeat:
+                    self._auto.jump_counts[it.seq] = done + 1
+                    self.mission_current = target
+                    self._emit(EventKind.MISSION_CURRENT, seq=target)
+                else:
+                    self._item_done(it.seq)
+                continue
+            if it.command == MavCmd.NAV_RETURN_TO_LAUNCH:
+                self._item_done(it.seq, advance=False)
+                self._set_mode_internal(FlightMode.RTL, "mission RTL")
+                return
+            if it.seq not in self._targets:
+                self._item_done(it.seq)
+                continue
+            self._setup_nav(it)
+            return
+        self._mission_complete()
+
+    def _setup_nav(self, it: MissionItem) -> None:
+        tgt = self._targets[it.seq]
+        cmd = self._cmd[0]
+        path = self._path[0]
+        cmd[ap.C_KIND] = ap.KIND_NAV
+        cmd[ap.C_ALT] = tgt.alt_rel_m
+        cmd[ap.C_BANK_LIMIT] = math.radians(self.params["NAV_ROLL_DEG"])
+        self._auto.loiter_angle_rad = 0.0
+        self._auto.loiter_last_phi = None
+        self._auto.loiter_on_circle_since_s = None
+        if it.command == MavCmd.NAV_WAYPOINT:
+            a_n, a_e = self._auto.leg_start_ne
+            dn, de = tgt.n_m - a_n, tgt.e_m - a_e
+            dist = math.hypot(dn, de)
+            path[:] = 0.0
+            if dist < 1.0:
+                x = self._x[0]
+                dn, de = tgt.n_m - x[PN], tgt.e_m - x[PE]
+                dist = max(math.hypot(dn, de), 1e-6)
+                a_n, a_e = float(x[PN]), float(x[PE])
+            path[ap.PA_KIND] = ap.PATH_LINE
+            path[ap.PA_N], path[ap.PA_E] = a_n, a_e
+            path[ap.PA_QN], path[ap.PA_QE] = dn / dist, de / dist
+        else:
+            radius = abs(it.param3) if it.param3 != 0 else self.params["WP_LOITER_RAD"]
+            direction = -1.0 if it.param3 < 0 else 1.0
+            self._set_orbit(tgt.n_m, tgt.e_m, radius, direction)
+
+    def _auto_logic(self) -> None:
+        if self._auto.complete or self.mission_current >= len(self._mission):
+            return
+        it = self._mission[self.mission_current]
+        tgt = self._targets.get(it.seq)
+        if tgt is None:
+            return
+        x = self._x[0]
+        pn, pe = float(x[PN]), float(x[PE])
+        if it.command == MavCmd.NAV_WAYPOINT:
+            radius = it.param2 if it.param2 > 0 else self.params["WP_RADIUS_M"]
+            dn, de = pn - tgt.n_m, pe - tgt.e_m
+            path = self._path[0]
+            passed = dn * path[ap.PA_QN] + de * path[ap.PA_QE] > 0.0
+            if math.hypot(dn, de) <= radius or passed:
+                self._auto.leg_start_ne = (tgt.n_m, tgt.e_m)
+                self._item_done(it.seq)
+                self._begin_item()
+            return
+        if it.command == MavCmd.NAV_LOITER_UNLIM:
+            return
+        path = self._path[0]
+        rho = path[ap.PA_RHO]
+        dn, de = pn - tgt.n_m, pe - tgt.e_m
+        d = math.hypot(dn, de)
+        on_circle = abs(d - rho) < max(0.25 * rho, 20.0)
+        if not on_circle and self._auto.loiter_last_phi is None:
+            return
+        phi = math.atan2(de, dn)
+        if self._auto.loiter_last_phi is None:
+            self._auto.loiter_last_phi = phi
+            self._auto.loiter_on_circle_since_s = self.time_s
+            return
+        dphi = (phi - self._auto.loiter_last_phi + math.pi) % (2 * math.pi) - math.pi
+        self._auto.loiter_last_phi = phi
+        self._auto.loiter_angle_rad += dphi * path[ap.PA_DIR]
+        since = self._auto.loiter_on_circle_since_s or self.time_s
+        if it.command == MavCmd.NAV_LOITER_TURNS:
+            done = self._auto.loiter_angle_rad >= 2 * math.pi * it.param1
+        else:  # NAV_LOITER_TIME
+            done = self.time_s - since >= it.param1
+        if done:
+            self._auto.leg_start_ne = (pn, pe)
+            self._item_done(it.seq)
+            self._begin_item()
+
+    def _item_done(self, seq: int, advance: bool = True) -> None:
+        self._emit(EventKind.ITEM_REACHED, seq=seq)
+        if advance:
+            self.mission_current = seq + 1
+            if self.mission_current < len(self._mission):
+                self._emit(EventKind.MISSION_CURRENT, seq=self.mission_current)
+
+    def _mission_complete(self) -> None:
+        self._auto.complete = True
+        self.mission_current = max(1, len(self._mission) - 1)
+        x = self._x[0]
+        last = next((self._targets[s] for s in sorted(self._targets, reverse=True)), None)
+        n, e = (last.n_m, last.e_m) if last is not None else (float(x[PN]), float(x[PE]))
+        self._set_orbit(n, e, self.params["WP_LOITER_RAD"], 1.0)
+        self._emit(EventKind.STATUSTEXT, "Mission complete: loitering at the last waypoint")
+
+    def _refresh_aux(self) -> None:
+        fm = np.zeros(6)
+        forces_moments(
+            self._x[0],
+            self._act[0],
+            self._wind[0],
+            self._gust[0],
+            float(self._rho[0]),
+            self._prm,
+            fm,
+            self._aux[0],
         )
 
     def _emit(self, kind: EventKind, text: str = "", seq: int = -1, severity: int = 6) -> None:
         self._events.append(VehicleEvent(kind, self.time_s, text, seq, severity))
+
+
+def _body_to_ned(q: np.ndarray, v_body: np.ndarray) -> np.ndarray:
+    e0, e1, e2, e3 = (float(c) for c in q)
+    u, v, w = (float(c) for c in v_body)
+    return np.array(
+        [
+            (e1 * e1 + e0 * e0 - e2 * e2 - e3 * e3) * u
+            + 2 * (e1 * e2 - e3 * e0) * v
+            + 2 * (e1 * e3 + e2 * e0) * w,
+            2 * (e1 * e2 + e3 * e0) * u
+            + (e2 * e2 + e0 * e0 - e1 * e1 - e3 * e3) * v
+            + 2 * (e2 * e3 - e1 * e0) * w,
+            2 * (e1 * e3 - e2 * e0) * u
+            + 2 * (e2 * e3 + e1 * e0) * v
+            + (e3 * e3 + e0 * e0 - e1 * e1 - e2 * e2) * w,
+        ]
+    )
