@@ -1,0 +1,395 @@
+"""Peer loss state machine on a fake clock, and re-planning of the hierarchy on loss and return."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from swarm_companion.formation import Formation, Slot, TrackingMode, load, v_formation
+from swarm_companion.hierarchy import (
+    DEFAULT_STATE_TIMEOUT_S,
+    Assignment,
+    PeerState,
+    PeerTracker,
+    PeerTransition,
+    TransitionCause,
+    assignment,
+)
+from swarm_companion.state import Role
+
+ALIVE, LOST, UNKNOWN = PeerState.ALIVE, PeerState.LOST, PeerState.UNKNOWN
+
+# --- the peer state machine --------------------------------------------------------------------
+
+
+def test_default_timeout_is_half_a_second() -> None:
+    assert DEFAULT_STATE_TIMEOUT_S == 0.5
+    assert PeerTracker().state_timeout_s == 0.5
+
+
+def test_stale_state_is_lost_just_after_the_timeout() -> None:
+    tracker = PeerTracker()
+    assert tracker.on_state(2, 0.0) == [
+        PeerTransition(2, 0.0, UNKNOWN, ALIVE, TransitionCause.STATE_SAMPLE, 0.0)
+    ]
+    assert tracker.tick(0.49) == []
+    assert tracker.state_of(2) is ALIVE
+    assert tracker.tick(0.5) == []  # an age of exactly the timeout is still fresh
+    assert tracker.state_of(2) is ALIVE
+    assert tracker.tick(0.51) == [
+        PeerTransition(2, 0.51, ALIVE, LOST, TransitionCause.STATE_TIMEOUT, 0.0)
+    ]
+    assert tracker.state_of(2) is LOST
+    assert tracker.tick(0.6) == []  # reported once
+    assert tracker.alive_ids() == frozenset()
+
+
+def test_a_sample_after_loss_makes_the_peer_alive_again() -> None:
+    tracker = PeerTracker()
+    tracker.on_state(4, 10.0)
+    tracker.tick(10.51)
+    assert tracker.on_state(4, 12.0) == [
+        PeerTransition(4, 12.0, LOST, ALIVE, TransitionCause.STATE_SAMPLE, 12.0)
+    ]
+    assert tracker.alive_ids() == frozenset({4})
+
+
+def test_samples_at_50_hz_keep_the_peer_alive() -> None:
+    tracker = PeerTracker()
+    events: list[PeerTransition] = []
+    for k in range(500):  # 10 s of samples at 50 Hz, ticks in between
+        t_s = k * 0.02
+        events += tracker.on_state(3, t_s)
+        events += tracker.tick(t_s + 0.01)
+    assert [(e.new, e.t_s) for e in events] == [(ALIVE, 0.0)]
+
+
+def test_liveliness_delete_loses_immediately_and_put_brings_back() -> None:
+    tracker = PeerTracker()
+    assert tracker.on_liveliness(3, True, 0.9) == []  # a token alone is no state to follow
+    assert tracker.state_of(3) is UNKNOWN
+    tracker.on_state(3, 1.0)
+    assert tracker.on_liveliness(3, False, 1.01) == [
+        PeerTransition(3, 1.01, ALIVE, LOST, TransitionCause.TOKEN_DELETE, 1.0)
+    ]
+    # A sample still in flight when the token went does not revive the peer...
+    assert tracker.on_state(3, 1.02) == []
+    assert tracker.state_of(3) is LOST
+    # ...the token coming back does, while the last sample is fresh.
+    assert tracker.on_liveliness(3, True, 1.1) == [
+        PeerTransition(3, 1.1, LOST, ALIVE, TransitionCause.TOKEN_PUT, 1.02)
+    ]
+
+
+def test_token_back_with_stale_state_waits_for_a_sample() -> None:
+    tracker = PeerTracker()
+    tracker.on_state(5, 0.0)
+    tracker.on_liveliness(5, False, 0.1)
+    assert tracker.on_liveliness(5, True, 2.0) == []
+    assert tracker.state_of(5) is LOST
+    assert tracker.on_state(5, 2.05) == [
+        PeerTransition(5, 2.05, LOST, ALIVE, TransitionCause.STATE_SAMPLE, 2.05)
+    ]
+
+
+def test_delete_of_a_never_seen_peer_is_no_transition() -> None:
+    tracker = PeerTracker()
+    assert tracker.on_liveliness(7, False, 0.0) == []
+    assert tracker.state_of(7) is UNKNOWN
+    assert tracker.on_state(7, 0.1) == []  # its token is gone: stays UNKNOWN
+    assert tracker.states() == {7: UNKNOWN}
+
+
+def test_timeout_is_configurable_like_ardupilots_three_seconds() -> None:
+    tracker = PeerTracker(state_timeout_s=3.0)
+    tracker.on_state(2, 100.0)
+    assert tracker.tick(102.99) == []
+    assert [e.new for e in tracker.tick(103.01)] == [LOST]
+
+
+def test_tick_reports_every_timed_out_peer_in_id_order() -> None:
+    tracker = PeerTracker()
+    for uav, t_s in ((5, 0.0), (2, 0.1), (9, 0.3), (3, 0.2)):
+        tracker.on_state(uav, t_s)
+    events = tracker.tick(0.65)
+    assert [(e.uav_id, e.last_sample_t_s) for e in events] == [(2, 0.1), (5, 0.0)]
+    assert tracker.states() == {2: LOST, 3: ALIVE, 5: LOST, 9: ALIVE}
+    assert tracker.alive_ids() == frozenset({3, 9})
+
+
+def test_out_of_order_sample_times_do_not_age_the_peer() -> None:
+    tracker = PeerTracker()
+    tracker.on_state(2, 1.0)
+    tracker.on_state(2, 0.7)  # older arrival stamp: the newest one is kept
+    assert tracker.tick(1.5) == []
+    assert [e.last_sample_t_s for e in tracker.tick(1.51)] == [1.0]
+
+
+@pytest.mark.parametrize("bad_id", [0, -3, True, "2", 2.0])
+def test_bad_ids_are_refused_with_the_value(bad_id: object) -> None:
+    tracker = PeerTracker()
+    with pytest.raises(ValueError, match=r"uav_id must be a positive integer, got"):
+        tracker.on_state(bad_id, 0.0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("bad_t", [float("nan"), float("inf"), "1.0", None])
+def test_bad_times_are_refused(bad_t: object) -> None:
+    with pytest.raises(ValueError, match=r"t_s must be a finite time"):
+        PeerTracker().tick(bad_t)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"t_s must be a finite time"):
+        PeerTracker().on_liveliness(2, True, bad_t)  # type: ignore[arg-type]
+
+
+def test_bad_timeout_and_alive_flag_are_refused() -> None:
+    with pytest.raises(ValueError, match="state_timeout_s must be positive"):
+        PeerTracker(0.0)
+    with pytest.raises(ValueError, match="alive must be a bool"):
+        PeerTracker().on_liveliness(2, 1, 0.0)  # type: ignore[arg-type]
+
+
+# --- assignment --------------------------------------------------------------------------------
+
+V5 = v_formation(5, 30.0, 30.0, "alpha")
+V9 = v_formation(9, 30.0, 30.0, "alpha")
+
+
+def table(a: Assignment) -> dict[int, tuple[Role, int | None, tuple[float, float, float]]]:
+    return {u: (e.role, e.frontal_id, e.offset_frd_m) for u, e in a.uavs.items()}
+
+
+def test_all_live_is_the_plan() -> None:
+    a = assignment(V5, {1, 2, 3, 4, 5})
+    assert a.leader_id == 1
+    assert a.new_leader is False
+    assert a.lost_ids == frozenset()
+    assert table(a) == {
+        1: (Role.LEADER, None, (0.0, 0.0, 0.0)),
+        2: (Role.FOLLOWER, 1, (-30.0, -30.0, 0.0)),
+        3: (Role.FOLLOWER, 1, (-30.0, 30.0, 0.0)),
+        4: (Role.FOLLOWER, 2, (-30.0, -30.0, 0.0)),
+        5: (Role.FOLLOWER, 3, (-30.0, 30.0, 0.0)),
+    }
+    assert not any(e.reattached for e in a.uavs.values())
+    assert [e.rank for e in a.uavs.values()] == [0, 1, 2, 3, 4]
+    assert a.positions_leader_frd_m() == V5.positions_leader_frd_m()
+
+
+def test_follower_of_a_lost_uav_reattaches_up_its_chain_keeping_its_slot() -> None:
+    a = assignment(V5, {1, 3, 4, 5})
+    assert table(a)[4] == (Role.FOLLOWER, 1, (-60.0, -60.0, 0.0))
+    assert a.uavs[4].reattached is True
+    assert a.uavs[5].reattached is False
+    assert a.lost_ids == frozenset({2})
+    planned = V5.positions_leader_frd_m()
+    assert a.positions_leader_frd_m() == {u: planned[u] for u in (1, 3, 4, 5)}
+
+
+def test_two_lost_in_a_row_are_skipped_together() -> None:
+    a = assignment(V9, {1, 2, 3, 5, 7, 8, 9})  # 4 and 6 lost on the left arm
+    assert table(a)[8] == (Role.FOLLOWER, 2, (-90.0, -90.0, 0.0))
+    planned = V9.positions_leader_frd_m()
+    assert a.positions_leader_frd_m() == {u: planned[u] for u in a.uavs}
+
+
+def test_reattached_slot_is_exact_for_offsets_that_do_not_add_exactly() -> None:
+    slots = {
+        2: Slot(2, 1, (-30.1, -29.7, 0.3)),
+        3: Slot(3, 2, (-30.3, -30.2, -0.1)),
+        4: Slot(4, 3, (-29.9, -30.7, 0.7)),
+    }
+    f = Formation("alpha", (1, 2, 3, 4), slots)
+    a = assignment(f, {1, 4})
+    assert a.uavs[4].frontal_id == 1
+    assert_allclose(a.uavs[4].offset_frd_m, f.offset_from_leader_frd_m(4), rtol=0, atol=1e-12)
+    assert_allclose(a.uavs[4].offset_frd_m, (-90.3, -90.6, 0.9), rtol=0, atol=1e-12)
+
+
+def test_leader_loss_promotes_the_highest_priority_follower() -> None:
+    a = assignment(V5, {2, 3, 4, 5})
+    assert a.leader_id == 2
+    assert a.new_leader is True
+    assert table(a) == {
+        2: (Role.LEADER, None, (0.0, 0.0, 0.0)),
+        3: (Role.FOLLOWER, 2, (0.0, 60.0, 0.0)),  # abreast of the new leader, 60 m right
+        4: (Role.FOLLOWER, 2, (-30.0, -30.0, 0.0)),
+        5: (Role.FOLLOWER, 3, (-30.0, 30.0, 0.0)),
+    }
+    assert a.uavs[2].reattached and a.uavs[3].reattached
+    assert not a.uavs[4].reattached and not a.uavs[5].reattached
+    # The shape is the planned one, translated to the new leader.
+    planned = V5.positions_leader_frd_m()
+    expected = {u: tuple(np.subtract(planned[u], planned[2])) for u in (2, 3, 4, 5)}
+    assert a.positions_leader_frd_m() == expected
+
+
+def test_leader_and_row_one_left_lost_promote_row_one_right() -> None:
+    a = assignment(V5, {3, 4, 5})
+    assert (a.leader_id, a.new_leader) == (3, True)
+    assert table(a) == {
+        3: (Role.LEADER, None, (0.0, 0.0, 0.0)),
+        4: (Role.FOLLOWER, 3, (-30.0, -90.0, 0.0)),
+        5: (Role.FOLLOWER, 3, (-30.0, 30.0, 0.0)),
+    }
+
+
+def test_leader_tracking_mode_shifts_everyone_to_the_new_leader() -> None:
+    f = v_formation(5, 30.0, 30.0, "alpha", TrackingMode.LEADER)
+    a = assignment(f, {2, 3, 4, 5})
+    assert table(a) == {
+        2: (Role.LEADER, None, (0.0, 0.0, 0.0)),
+        3: (Role.FOLLOWER, 2, (0.0, 60.0, 0.0)),
+        4: (Role.FOLLOWER, 2, (-30.0, -30.0, 0.0)),
+        5: (Role.FOLLOWER, 2, (-30.0, 90.0, 0.0)),
+    }
+
+
+def test_rejoin_restores_the_original_assignment_step_by_step() -> None:
+    everyone = {1, 2, 3, 4, 5}
+    original = assignment(V5, everyone)
+    live = set(everyone)
+    history = [original]
+    for change in (-1, -3, +1, -4, +3, +4):
+        if change < 0:
+            live.discard(-change)
+        else:
+            live.add(change)
+        history.append(assignment(V5, live))
+    assert history[-1] == original
+    assert [a.leader_id for a in history] == [1, 2, 2, 1, 1, 1, 1]
+    assert history[3].uavs[5].frontal_id == 1  # 3 still lost: 5 rides on the returned leader
+    assert history[5].uavs[5].frontal_id == 3  # 3 back: 5 follows it again
+    assert history[6].changed_ids(history[5]) == (4,)
+    assert original.changed_ids(None) == (1, 2, 3, 4, 5)
+
+
+def test_nobody_live_and_strangers() -> None:
+    empty = assignment(V5, set())
+    assert (empty.leader_id, empty.new_leader, dict(empty.uavs)) == (None, False, {})
+    assert empty.lost_ids == frozenset({1, 2, 3, 4, 5})
+    a = assignment(V5, {5, 42})
+    assert a.ignored_ids == frozenset({42})
+    assert table(a) == {5: (Role.LEADER, None, (0.0, 0.0, 0.0))}
+    assert a.get(42) is None
+
+
+def test_tracker_and_assignment_together_on_a_fake_clock() -> None:
+    """Leader 1 goes silent from 1.0 s to 3.0 s; UAV 2 takes the lead, then hands it back."""
+    own_id = 4
+    tracker = PeerTracker()
+    plan = load_v5()
+    current = assignment(plan, {own_id})
+    leaders: list[tuple[float, int | None, bool]] = []
+    for k in range(250):  # 5 s at 50 Hz
+        t_s = round(k * 0.02, 10)
+        for peer in (1, 2, 3, 5):
+            if peer == 1 and 1.0 < t_s < 3.0:
+                continue
+            tracker.on_state(peer, t_s)
+        events = tracker.tick(t_s)
+        new = assignment(plan, tracker.alive_ids() | {own_id})
+        if new != current or events:
+            leaders.append((t_s, new.leader_id, new.new_leader))
+        current = new
+    assert leaders == [(0.0, 1, False), (1.52, 2, True), (3.0, 1, False)]
+    assert current == assignment(plan, {1, 2, 3, 4, 5})
+
+
+def load_v5() -> Formation:
+    return load(Path(__file__).resolve().parents[1] / "mission_files" / "formations" / "v5.toml")
+
+
+# --- properties over any subset of live UAVs ----------------------------------------------------
+
+
+def check_invariants(f: Formation, live: set[int]) -> None:
+    a = assignment(f, live)
+    members = [u for u in f.priority if u in live]
+    assert list(a.uavs) == members
+    if not members:
+        assert a.leader_id is None
+        return
+    leader = members[0]
+    assert a.leader_id == leader
+    assert a.new_leader == (leader != f.leader_id)
+    assert [u for u, e in a.uavs.items() if e.role is Role.LEADER] == [leader]
+    for uav, entry in a.uavs.items():
+        if uav == leader:
+            continue
+        assert entry.frontal_id is not None
+        assert entry.frontal_id in a.uavs  # follows a live UAV
+        assert f.rank_of(entry.frontal_id) < f.rank_of(uav)  # of higher priority
+        hops, current = 0, uav
+        while current != leader:
+            frontal = a.uavs[current].frontal_id
+            assert frontal is not None
+            current = frontal
+            hops += 1
+            assert hops <= len(members)
+    planned = f.positions_leader_frd_m()
+    got = a.positions_leader_frd_m()
+    for uav in members:
+        assert_allclose(got[uav], np.subtract(planned[uav], planned[leader]), rtol=0, atol=1e-9)
+    if len(members) > 1:
+        pos = np.array([got[u] for u in members])
+        gaps = [np.linalg.norm(p - q) for p, q in itertools.combinations(pos, 2)]
+        assert min(gaps) >= f.min_separation_m - 1e-9
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    count=st.integers(1, 16),
+    back_m=st.floats(10.0, 80.0),
+    side_m=st.floats(10.0, 80.0),
+    mode=st.sampled_from(list(TrackingMode)),
+    data=st.data(),
+)
+def test_any_live_subset_of_a_v_keeps_chains_and_positions(
+    count: int, back_m: float, side_m: float, mode: TrackingMode, data: st.DataObject
+) -> None:
+    f = v_formation(count, back_m, side_m, "alpha", mode)
+    live = set(data.draw(st.sets(st.sampled_from(f.priority))))
+    check_invariants(f, live)
+
+
+@st.composite
+def tree_formations(draw: st.DrawFn) -> Formation:
+    """Random hierarchies: distinct grid cells 12 m apart, any higher-priority frontal UAV."""
+    n = draw(st.integers(1, 12))
+    ids = draw(st.lists(st.integers(1, 200), min_size=n, max_size=n, unique=True))
+    cells = draw(
+        st.lists(
+            st.tuples(st.integers(-6, 0), st.integers(-6, 6), st.integers(-1, 1)),
+            min_size=n,
+            max_size=n,
+            unique=True,
+        )
+    )
+    pos = {u: (12.0 * c[0], 12.0 * c[1], 12.0 * c[2]) for u, c in zip(ids, cells, strict=True)}
+    slots = {}
+    for k in range(1, n):
+        frontal = ids[draw(st.integers(0, k - 1))]
+        offset = tuple(np.subtract(pos[ids[k]], pos[frontal]).tolist())
+        slots[ids[k]] = Slot(ids[k], frontal, offset)  # type: ignore[arg-type]
+    return Formation("alpha", tuple(ids), slots)
+
+
+@settings(max_examples=300, deadline=None)
+@given(f=tree_formations(), data=st.data())
+def test_any_live_subset_of_any_hierarchy_keeps_chains_and_positions(
+    f: Formation, data: st.DataObject
+) -> None:
+    live = set(data.draw(st.sets(st.sampled_from(f.priority))))
+    check_invariants(f, live)
+
+
+def test_every_subset_of_the_v5_is_consistent() -> None:
+    subsets = [set(c) for r in range(6) for c in itertools.combinations(range(1, 6), r)]
+    assert len(subsets) == 32
+    for live in subsets:
+        check_invariants(V5, live)
