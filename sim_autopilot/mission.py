@@ -139,3 +139,29 @@ def validate_item(item: MissionItem, count: int) -> tuple[MissionResult, str]:
     if cmd == MavCmd.DO_JUMP and not (1 <= item.param1 < count):
         return MissionResult.INVALID_PARAM1, f"item {item.seq}: jump target {item.param1} invalid"
     return MissionResult.ACCEPTED, ""
+
+
+def nav_item(
+    seq: int,
+    command: int,
+    lat_deg: float,
+    lon_deg: float,
+    alt_rel_m: float,
+    param1: float = 0.0,
+    param2: float = 0.0,
+    param3: float = 0.0,
+    param4: float = 0.0,
+) -> MissionItem:
+    """A position item in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (altitude above home)."""
+    return MissionItem(
+        seq=seq,
+        frame=MavFrame.GLOBAL_RELATIVE_ALT_INT,
+        command=command,
+        param1=param1,
+        param2=param2,
+        param3=param3,
+        param4=param4,
+        x=round(lat_deg * 1e7),
+        y=round(lon_deg * 1e7),
+        z=alt_rel_m,
+    )

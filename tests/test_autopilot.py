@@ -1,0 +1,226 @@
+"""Autopilot loops and modes on the full nonlinear model, in simulated time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymap3d
+import pytest
+from numpy.testing import assert_allclose
+
+from sim_autopilot import autopilot as ap
+from sim_autopilot.mission import MavCmd, MissionItem, nav_item
+from sim_autopilot.modes import FlightMode
+from sim_autopilot.params import ParamStore
+from sim_autopilot.rotation import euler_to_quat
+from sim_autopilot.vehicle import EventKind, SimVehicle, VehicleConfig
+
+CFG = VehicleConfig(start_ned_m=(0.0, 0.0, -1000.0), heading_deg=90.0, airspeed_mps=20.0)
+
+
+def _mission(
+    points_ned: list[tuple[float, float, float]], cmds: list[MissionItem] | None = None
+) -> list[MissionItem]:
+    """Home + one NAV_WAYPOINT per local (north, east, alt above home) point."""
+    items = [nav_item(0, MavCmd.NAV_WAYPOINT, CFG.home_lat_deg, CFG.home_lon_deg, 0.0)]
+    for n, e, alt in points_ned:
+        lat, lon, _ = pymap3d.ned2geodetic(
+            n, e, 0.0, CFG.home_lat_deg, CFG.home_lon_deg, CFG.home_alt_m
+        )
+        items.append(nav_item(len(items), MavCmd.NAV_WAYPOINT, float(lat), float(lon), alt))
+    return items
+
+
+def _reached(events: list) -> list[int]:
+    return [e.seq for e in events if e.kind == EventKind.ITEM_REACHED]
+
+
+def test_transfer_coefficients_match_book_at_25mps() -> None:
+    c = ap.transfer_coefficients(25.0)
+    assert_allclose(
+        [c.a_phi1, c.a_phi2, c.a_theta1, c.a_theta2, c.a_theta3],
+        [22.629, 130.884, 5.295, 99.947, -36.112],
+        atol=2e-3,
+    )
+
+
+def test_parameter_defaults_are_the_trim_model_design() -> None:
+    p = ParamStore()
+    for name, value in ap.design(20.0).gains.items():
+        assert p[name] == value, name
+
+
+@pytest.mark.parametrize("bank_deg", [30.0, -30.0])
+def test_roll_step_settles_within_2pct_in_3s_with_small_overshoot(bank_deg: float) -> None:
+    v = SimVehicle(CFG)
+    v.arm(True)
+    assert v.set_mode(FlightMode.GUIDED)
+    q = euler_to_quat(math.radians(bank_deg), 0.1, 0.0)
+    t, roll = [], []
+    for _ in range(250):  # 5 s at 50 Hz
+        assert v.set_attitude_target(q, None, None)
+        v.step(2)
+        s = v.snapshot()
+        t.append(s.time_s)
+        roll.append(math.degrees(s.roll_rad))
+    r = np.array(roll) * math.copysign(1.0, bank_deg)
+    outside = np.nonzero(np.abs(r - abs(bank_deg)) > 0.02 * abs(bank_deg))[0]
+    settle_s = t[outside[-1] + 1] if len(outside) else 0.0
+    assert settle_s < 3.0
+    assert r.max() < 1.10 * abs(bank_deg)
+
+
+def test_altitude_step_of_50m() -> None:
+    v = SimVehicle(CFG)
+    v.step(100)
+    rate = v.params["CLIMB_RATE_MPS"]
+    v._hold_alt_m = 1050.0
+    v._cmd[0, ap.C_ALT] = 1050.0
+    alt, va = [], []
+    for _ in range(int((50.0 / rate + 20.0) / 0.1)):
+        v.step(10)
+        s = v.snapshot()
+        alt.append(s.alt_rel_m)
+        va.append(s.airspeed_mps)
+    a = np.array(alt)
+    first_in = int(np.argmax(np.abs(a - 1050.0) < 1.0)) * 0.1
+    assert first_in < 50.0 / rate + 5.0
+    assert a.max() < 1052.0
+    assert abs(a[-1] - 1050.0) < 0.2
+    assert min(va) > 19.0
+
+
+def test_airspeed_step_of_5mps() -> None:
+    v = SimVehicle(CFG)
+    v.step(100)
+    assert v.change_speed(25.0)
+    va, alt = [], []
+    for _ in range(150):
+        v.step(10)
+        s = v.snapshot()
+        va.append(s.airspeed_mps)
+        alt.append(s.alt_rel_m)
+    a = np.array(va)
+    first_in = int(np.argmax(np.abs(a - 25.0) < 0.25)) * 0.1
+    assert first_in < 5.0
+    assert a.max() < 25.5
+    assert abs(a[-1] - 25.0) < 0.05
+    assert max(abs(h - 1000.0) for h in alt) < 2.0
+
+
+def test_guided_bank_20_thrust_07_then_timeout_to_loiter() -> None:
+    v = SimVehicle(CFG)
+    v.arm(True)
+    assert v.set_mode(FlightMode.GUIDED)
+    q = euler_to_quat(math.radians(20.0), 0.05, 0.0)
+    t0 = v.time_s
+    first_within = None
+    t_last = t0
+    for _ in range(200):  # 4 s at 50 Hz
+        t_last = v.time_s
+        assert v.set_attitude_target(q, None, 0.7)
+        v.step(2)
+        s = v.snapshot()
+        if first_within is None and abs(math.degrees(s.roll_rad) - 20.0) < 2.0:
+            first_within = s.time_s - t0
+    assert first_within is not None and first_within < 3.0
+    assert abs(math.degrees(v.snapshot().roll_rad) - 20.0) < 2.0
+    assert v.snapshot().throttle == pytest.approx(0.7, abs=1e-9)
+    v.drain_events()
+    while v.mode == FlightMode.GUIDED and v.time_s - t_last < 5.0:
+        v.step()
+    assert v.mode == FlightMode.LOITER
+    timeout = v.params["GUIDED_TIMEOUT_S"]
+    assert timeout <= v.time_s - t_last <= timeout + 0.2
+    texts = [e.text for e in v.drain_events() if e.kind == EventKind.STATUSTEXT]
+    assert any("LOITER" in t for t in texts)
+
+
+def test_guided_and_auto_need_arming() -> None:
+    v = SimVehicle(CFG)
+    v.set_mission(_mission([(0.0, 500.0, 1000.0)]))
+    assert not v.set_mode(FlightMode.GUIDED)
+    assert not v.set_mode(FlightMode.AUTO)
+    assert v.mode == FlightMode.CRUISE
+    v.arm(True)
+    assert v.set_mode(FlightMode.AUTO)
+
+
+def test_non_finite_or_bad_setpoints_are_rejected_and_counted() -> None:
+    v = SimVehicle(CFG)
+    assert not v.set_attitude_target([math.nan, 0, 0, 0], None, 0.5)
+    assert not v.set_attitude_target([1, 0, 0, 0], None, 1.5)
+    assert not v.set_attitude_target([0.1, 0, 0, 0], None, 0.5)  # not a unit quaternion
+    assert not v.set_attitude_target(None, [math.inf, 0, 0], None)
+    assert not v.set_attitude_target(None, None, None)
+    assert v.counters.rejected_setpoints == 5
+
+
+def test_cruise_holds_heading_and_altitude() -> None:
+    v = SimVehicle(CFG)
+    v.step(6000)
+    s = v.snapshot()
+    assert abs(s.alt_rel_m - 1000.0) < 0.5
+    assert abs(math.degrees(s.course_rad) - 90.0) < 0.5
+    assert abs(s.pos_ned_m[0]) < 2.0
+    assert_allclose(s.pos_ned_m[1], 1200.0, rtol=2e-3)
+
+
+def test_auto_straight_line_mission_cross_track_and_items_reached() -> None:
+    v = SimVehicle(CFG)
+    # a square-ish route starting off the first leg by 150 m
+    pts = [
+        (150.0, 1500.0, 1000.0),
+        (150.0, 3000.0, 1020.0),
+        (-1350.0, 3000.0, 1020.0),
+        (-1350.0, 1500.0, 1000.0),
+    ]
+    v.set_mission(_mission(pts))
+    v.arm(True)
+    assert v.set_mode(FlightMode.AUTO)
+    reached: list[int] = []
+    xtrack: list[float] = []
+    while len(reached) < 4 and v.time_s < 600.0:
+        v.step(10)
+        reached += _reached(v.drain_events())
+        s = v.snapshot()
+        if v.mission_current == 2 and 1800.0 < s.pos_ned_m[1] < 2800.0:
+            xtrack.append(abs(s.pos_ned_m[0] - 150.0))  # second leg runs east along n = 150
+    assert reached == [1, 2, 3, 4]
+    assert xtrack and max(xtrack) < 2.0
+
+
+def test_auto_loiter_turns_orbit_with_climb_is_a_helix() -> None:
+    params = ParamStore()
+    params.set("CLIMB_RATE_MPS", 0.5)
+    v = SimVehicle(CFG, params)
+    lat, lon, _ = pymap3d.ned2geodetic(0.0, 1000.0, 0.0, CFG.home_lat_deg, CFG.home_lon_deg, 0.0)
+    items = _mission([])
+    items.append(
+        nav_item(
+            1, MavCmd.NAV_LOITER_TURNS, float(lat), float(lon), 1100.0, param1=2.0, param3=400.0
+        )
+    )
+    v.set_mission(items)
+    v.arm(True)
+    assert v.set_mode(FlightMode.AUTO)
+    radius_err: list[float] = []
+    climb: list[float] = []
+    reached: list[int] = []
+    while not reached and v.time_s < 600.0:
+        v.step(10)
+        reached += _reached(v.drain_events())
+        s = v.snapshot()
+        d = math.hypot(s.pos_ned_m[0] - 0.0, s.pos_ned_m[1] - 1000.0)
+        if v.time_s > 120.0:
+            radius_err.append(abs(d - 400.0))
+            if 1010.0 < s.alt_rel_m < 1090.0:
+                climb.append(s.climb_mps)
+    assert reached == [1]
+    assert max(radius_err) < 3.0
+    assert len(climb) > 500
+    assert_allclose(np.mean(climb), 0.5, atol=0.02)
+    assert abs(v.snapshot().alt_rel_m - 1100.0) < 1.0
+    # two turns of 2π·400 m at ~20 m/s plus the run-in: about 250-300 s
+    assert 220.0 < v.time_s < 330.0
