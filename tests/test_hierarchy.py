@@ -371,11 +371,11 @@ def tree_formations(draw: st.DrawFn) -> Formation:
         )
     )
     pos = {u: (12.0 * c[0], 12.0 * c[1], 12.0 * c[2]) for u, c in zip(ids, cells, strict=True)}
-    slots = {}
+    slots: dict[int, Slot] = {}
     for k in range(1, n):
         frontal = ids[draw(st.integers(0, k - 1))]
-        offset = tuple(np.subtract(pos[ids[k]], pos[frontal]).tolist())
-        slots[ids[k]] = Slot(ids[k], frontal, offset)  # type: ignore[arg-type]
+        (x, y, z), (fx, fy, fz) = pos[ids[k]], pos[frontal]
+        slots[ids[k]] = Slot(ids[k], frontal, (x - fx, y - fy, z - fz))
     return Formation("alpha", tuple(ids), slots)
 
 
