@@ -1,0 +1,300 @@
+"""The `sim-autopilot` console script: serve one simulated Aerosonde over MAVLink, or run tools.
+
+    sim-autopilot [--instance I] [--sysid N] [--mavlink udpin:HOST:PORT] [--out udp:HOST:PORT ...]
+                  [--home LAT,LON,ALT_M] [--start EAST_M,NORTH_M,ALT_M] [--heading-deg H]
+                  [--airspeed-mps V] [--speedup K] [--seed S] [--wind-ned-mps N,E,D]
+                  [--turbulence none|light|moderate|severe] [--params FILE]
+    sim-autopilot trim --airspeed-mps V [--turn-radius-m R] [--climb-angle-deg G] [--json]
+    sim-autopilot bench [--json] [--quick]
+
+`--instance I` stands for system id I+1 on udpin:127.0.0.1:(14560 + 10·I), as ArduPilot's
+multi-instance SITL numbers its instances; an explicit --sysid or --mavlink wins. `--start`
+is East, North and altitude above home in metres (the order of the paper's Table 4); inside
+the simulation that is NED (north, east, -altitude) at the home position. Bad arguments give
+one message and exit status 2; SIGINT/SIGTERM end the server with status 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+BASE_PORT = 14560
+PORT_STRIDE = 10
+TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+
+log = logging.getLogger("sim_autopilot")
+
+
+def _floats(n: int, what: str) -> Callable[[str], tuple[float, ...]]:
+    """An argparse type: `n` comma-separated finite numbers."""
+
+    def parse(text: str) -> tuple[float, ...]:
+        parts = text.split(",")
+        try:
+            values = tuple(float(p) for p in parts)
+        except ValueError:
+            values = ()
+        if len(values) != n or not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return values
+
+    return parse
+
+
+def _endpoint(schemes: tuple[str, ...]) -> Callable[[str], tuple[str, int]]:
+    """An argparse type: SCHEME:HOST:PORT with SCHEME in `schemes`, port 1..65535."""
+
+    def parse(text: str) -> tuple[str, int]:
+        parts = text.split(":")
+        if len(parts) != 3 or parts[0] not in schemes or not parts[1]:
+            raise argparse.ArgumentTypeError(f"expected {schemes[0]}:HOST:PORT, got {text!r}")
+        try:
+            port = int(parts[2])
+        except ValueError:
+            port = -1
+        if not 1 <= port <= 65535:
+            raise argparse.ArgumentTypeError(f"port in {text!r} must be 1..65535")
+        return parts[1], port
+
+    return parse
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _sysid(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if not 1 <= v <= 255:
+        raise argparse.ArgumentTypeError(f"system id must be 1..255, got {text!r}")
+    return v
+
+
+def _instance(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 254 or BASE_PORT + PORT_STRIDE * v > 65535:
+        raise argparse.ArgumentTypeError(f"instance must be 0..254, got {text!r}")
+    return v
+
+
+def _radius(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if math.isnan(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"turn radius must be > 0 m (or inf), got {text!r}")
+    return v
+
+
+def serve_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sim-autopilot",
+        description="One simulated Aerosonde with its autopilot, served over MAVLink 2 (UDP). "
+        "Subcommands: 'sim-autopilot trim ...', 'sim-autopilot bench ...'.",
+    )
+    p.add_argument("--instance", type=_instance, help="shortcut: sysid I+1, port 14560+10*I")
+    p.add_argument("--sysid", type=_sysid, help="MAVLink system id (default 1, or instance+1)")
+    p.add_argument(
+        "--mavlink",
+        type=_endpoint(("udpin",)),
+        metavar="udpin:HOST:PORT",
+        help="address to listen on (default udpin:127.0.0.1:14560+10*instance)",
+    )
+    p.add_argument(
+        "--out",
+        type=_endpoint(("udp", "udpout")),
+        action="append",
+        default=[],
+        metavar="udp:HOST:PORT",
+        help="also send all telemetry here (repeatable)",
+    )
+    p.add_argument(
+        "--home",
+        type=_floats(3, "LAT,LON,ALT_M"),
+        metavar="LAT,LON,ALT_M",
+        help="home position: WGS-84 degrees and metres AMSL",
+    )
+    p.add_argument(
+        "--start",
+        type=_floats(3, "EAST_M,NORTH_M,ALT_M"),
+        default=(0.0, 0.0, 1000.0),
+        metavar="EAST_M,NORTH_M,ALT_M",
+        help="start position relative to home: east, north, altitude (m); default 0,0,1000",
+    )
+    p.add_argument("--heading-deg", type=_finite, default=90.0, help="start heading, deg")
+    p.add_argument("--airspeed-mps", type=_positive, default=20.0, help="start airspeed, m/s")
+    p.add_argument("--speedup", type=_positive, default=1.0, help="simulated s per wall s")
+    p.add_argument("--seed", type=int, default=0, help="seed of the turbulence generator")
+    p.add_argument(
+        "--wind-ned-mps",
+        type=_floats(3, "N,E,D"),
+        default=(0.0, 0.0, 0.0),
+        metavar="N,E,D",
+        help="steady wind velocity, NED, m/s",
+    )
+    p.add_argument("--turbulence", choices=TURBULENCE_LEVELS, default="none")
+    p.add_argument("--params", type=Path, metavar="FILE", help="TOML file of NAME = value")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return p
+
+
+def trim_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim-autopilot trim", description="Aerosonde trim point")
+    p.add_argument("--airspeed-mps", type=_positive, required=True)
+    p.add_argument("--turn-radius-m", type=_radius, default=math.inf, help="default inf")
+    p.add_argument("--climb-angle-deg", type=_finite, default=0.0, help="flight-path angle")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def bench_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim-autopilot bench", description="speed benchmark")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quick", action="store_true", help="short run (for tests)")
+    return p
+
+
+def _print_report(report: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(report))
+        return
+    for k, v in report.items():
+        print(f"{k}: {v}")
+
+
+def run_trim(argv: Sequence[str]) -> int:
+    args = trim_parser().parse_args(argv)
+    try:
+        from . import trim  # lazy: only this subcommand needs it
+    except ImportError as e:
+        print(f"sim-autopilot trim: the trim module is not available: {e}", file=sys.stderr)
+        return 1
+    report = trim.trim_report(args.airspeed_mps, args.turn_radius_m, args.climb_angle_deg)
+    _print_report(dict(report), args.json)
+    return 0
+
+
+def run_bench(argv: Sequence[str]) -> int:
+    args = bench_parser().parse_args(argv)
+    try:
+        from . import bench  # type: ignore[attr-defined]  # lazy: only this subcommand
+    except ImportError as e:
+        print(f"sim-autopilot bench: the bench module is not available: {e}", file=sys.stderr)
+        return 1
+    _print_report(dict(bench.run_bench(quick=args.quick)), args.json)
+    return 0
+
+
+def run_server(argv: Sequence[str]) -> int:
+    parser = serve_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level,
+        stream=sys.stderr,
+        format="%(asctime)s sim-autopilot %(levelname)s %(message)s",
+    )
+    instance = args.instance if args.instance is not None else 0
+    sysid = args.sysid if args.sysid is not None else instance + 1
+    bind = args.mavlink or ("127.0.0.1", BASE_PORT + PORT_STRIDE * instance)
+
+    # heavy imports after argument checks, so `--help` and bad arguments answer at once
+    from .mavlink_vehicle import MavlinkServer, MavlinkVehicle
+    from .params import ParamError, ParamStore
+    from .vehicle import SimVehicle, VehicleConfig
+
+    params = ParamStore()
+    if args.params is not None:
+        try:
+            params.load_file(args.params)
+        except ParamError as e:
+            parser.error(f"--params: {e}")
+    east, north, alt = args.start
+    home = {}
+    if args.home is not None:
+        lat, lon, home_alt = args.home
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            parser.error(f"--home: latitude/longitude out of range: {lat}, {lon}")
+        home = {"home_lat_deg": lat, "home_lon_deg": lon, "home_alt_m": home_alt}
+    try:
+        config = VehicleConfig(
+            **home,
+            start_ned_m=(north, east, -alt),
+            heading_deg=args.heading_deg,
+            airspeed_mps=args.airspeed_mps,
+            wind_ned_mps=args.wind_ned_mps,
+            turbulence=args.turbulence,
+            seed=args.seed,
+        )
+        vehicle = SimVehicle(config, params)
+    except ValueError as e:
+        parser.error(f"cannot build the vehicle: {e}")
+    core = MavlinkVehicle(vehicle, sysid, boot_unix_us=round(time.time() * 1e6))
+    try:
+        server = MavlinkServer(core, bind, args.out, speedup=args.speedup)
+    except OSError as e:
+        log.error("cannot listen on udp %s:%d: %s", bind[0], bind[1], e)
+        return 1
+    with server:
+        server.install_signal_handlers()
+        outs = ", ".join(f"{h}:{p}" for h, p in server.outs) or "none"
+        log.info(
+            "sysid %d listening on udp %s:%d, out: %s, speedup %g",
+            sysid,
+            *server.address,
+            outs,
+            args.speedup,
+        )
+        server.run()
+        c = core.counters
+        log.info(
+            "stopped at t=%.2f s simulated: %d datagrams in (%d bad), %d messages out",
+            vehicle.time_s,
+            c.rx_datagrams,
+            c.rx_bad_datagrams,
+            c.tx_messages,
+        )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "trim":
+        return run_trim(args[1:])
+    if args and args[0] == "bench":
+        return run_bench(args[1:])
+    return run_server(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
