@@ -7,6 +7,8 @@ which follows the autopilot's clock so it scales with the simulator's speed-up):
   Zenoh liveliness PUT/DELETE and clock ticks, emitting typed :class:`PeerTransition` events;
 * :func:`assignment`, which maps a :class:`~swarm_companion.formation.Formation` and the set of
   live UAVs to each live UAV's role, effective frontal UAV and effective slot offset.
+* :class:`HierarchyMonitor`, the two together for one UAV: feed it what arrives, read the
+  current assignment and what each input changed.
 
 Peer state machine
 ------------------
@@ -321,3 +323,75 @@ def assignment(formation: Formation, live_ids: Iterable[int]) -> Assignment:
         lost,
         ignored,
     )
+
+
+@dataclass(frozen=True)
+class HierarchyUpdate:
+    """What one input changed: peer transitions and, if it moved, the new assignment."""
+
+    transitions: tuple[PeerTransition, ...]
+    assignment: Assignment
+    """The assignment after this input (the same object as before when nothing moved)."""
+    changed_ids: tuple[int, ...]
+    """Live UAVs whose role, frontal UAV or offset changed with this input (empty if none)."""
+
+
+class HierarchyMonitor:
+    """A :class:`PeerTracker` and the assignment it implies, for one UAV of the formation.
+
+    The own UAV (``own_id``) always counts as live; its own state samples need not be fed.
+    """
+
+    def __init__(
+        self,
+        formation: Formation,
+        own_id: int,
+        state_timeout_s: float = DEFAULT_STATE_TIMEOUT_S,
+    ) -> None:
+        self._own_id = _check_id(own_id)
+        self._tracker = PeerTracker(state_timeout_s)
+        self._formation = formation
+        self._assignment = assignment(formation, {self._own_id})
+
+    @property
+    def formation(self) -> Formation:
+        """The plan in use."""
+        return self._formation
+
+    @property
+    def assignment(self) -> Assignment:
+        """The current assignment."""
+        return self._assignment
+
+    @property
+    def tracker(self) -> PeerTracker:
+        """The peer state machine (read its states; feed it through this monitor)."""
+        return self._tracker
+
+    def own(self) -> UavAssignment | None:
+        """The own UAV's place, or None when it is not in the formation."""
+        return self._assignment.get(self._own_id)
+
+    def _update(self, transitions: list[PeerTransition]) -> HierarchyUpdate:
+        new = assignment(self._formation, self._tracker.alive_ids() | {self._own_id})
+        changed = new.changed_ids(self._assignment)
+        if new != self._assignment:
+            self._assignment = new
+        return HierarchyUpdate(tuple(transitions), self._assignment, changed)
+
+    def on_state(self, uav_id: int, t_s: float) -> HierarchyUpdate:
+        """A peer's state sample arrived at ``t_s``, s."""
+        return self._update(self._tracker.on_state(uav_id, t_s))
+
+    def on_liveliness(self, uav_id: int, alive: bool, t_s: float) -> HierarchyUpdate:
+        """A peer's liveliness token appeared or went at ``t_s``, s."""
+        return self._update(self._tracker.on_liveliness(uav_id, alive, t_s))
+
+    def tick(self, t_s: float) -> HierarchyUpdate:
+        """Advance the clock to ``t_s``, s (call at the control rate)."""
+        return self._update(self._tracker.tick(t_s))
+
+    def set_formation(self, formation: Formation) -> HierarchyUpdate:
+        """Switch to a new plan (e.g. one pushed by the ground station); peer states carry over."""
+        self._formation = formation
+        return self._update([])

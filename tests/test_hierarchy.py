@@ -15,10 +15,12 @@ from swarm_companion.formation import Formation, Slot, TrackingMode, load, v_for
 from swarm_companion.hierarchy import (
     DEFAULT_STATE_TIMEOUT_S,
     Assignment,
+    HierarchyMonitor,
     PeerState,
     PeerTracker,
     PeerTransition,
     TransitionCause,
+    UavAssignment,
     assignment,
 )
 from swarm_companion.state import Role
@@ -393,3 +395,46 @@ def test_every_subset_of_the_v5_is_consistent() -> None:
     assert len(subsets) == 32
     for live in subsets:
         check_invariants(V5, live)
+
+
+# --- the monitor: tracker and assignment for one UAV ------------------------------------------
+
+
+def test_monitor_replans_on_loss_and_return_of_the_frontal_uav() -> None:
+    monitor = HierarchyMonitor(V5, own_id=4)
+    own = monitor.own()
+    assert own is not None and own.role is Role.LEADER  # alone so far
+    first = monitor.on_state(2, 0.0)
+    assert first.changed_ids == (2, 4)
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)
+    monitor.on_state(1, 0.0)
+    assert monitor.assignment.leader_id == 1
+    assert monitor.on_state(1, 0.3).changed_ids == ()
+    # 2 goes: its token is deleted, 4 re-attaches to the leader at once.
+    update = monitor.on_liveliness(2, False, 0.31)
+    assert [t.new for t in update.transitions] == [LOST]
+    assert update.changed_ids == (4,)
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 1, (-60.0, -60.0, 0.0), 3, True)
+    # Nothing new until the leader's samples go stale too.
+    assert monitor.tick(0.8).changed_ids == ()
+    stale = monitor.tick(0.81)
+    assert [(t.uav_id, t.cause) for t in stale.transitions] == [(1, TransitionCause.STATE_TIMEOUT)]
+    assert stale.assignment.leader_id == 4 and stale.assignment.new_leader
+    # Both come back: the plan is restored.
+    monitor.on_liveliness(2, True, 1.0)
+    monitor.on_state(2, 1.0)
+    back = monitor.on_state(1, 1.02)
+    assert back.assignment == assignment(V5, {1, 2, 4})
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)
+
+
+def test_monitor_takes_a_new_plan_and_keeps_peer_states() -> None:
+    monitor = HierarchyMonitor(V5, own_id=6)
+    assert monitor.own() is None  # not in the five-UAV plan
+    for peer in (1, 2, 4):
+        monitor.on_state(peer, 0.0)
+    update = monitor.set_formation(V9)
+    assert update.transitions == ()
+    assert monitor.formation is V9
+    assert monitor.own() == UavAssignment(6, Role.FOLLOWER, 4, (-30.0, -30.0, 0.0), 5, False)
+    assert update.assignment.lost_ids == frozenset({3, 5, 7, 8, 9})
