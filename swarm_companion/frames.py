@@ -64,12 +64,10 @@ def quat_normalize(q: ArrayLike) -> FloatArray:
     attitude carries no information and must be rejected where it enters, not guessed.
     """
     qa = _as_vectors(q, 4, "quaternion")
-    norm = np.linalg.norm(qa, axis=-1, keepdims=True)
-    if not np.all(np.isfinite(qa)) or np.any(norm < 1e-9):
+    norm = np.sqrt(np.einsum("...i,...i->...", qa, qa))[..., None]
+    if not (np.isfinite(norm).all() and (norm >= 1e-9).all()):
         raise ValueError("quaternion: every entry must be finite with a norm above 1e-9")
-    out = qa / norm
-    sign = np.where(out[..., :1] < 0.0, -1.0, 1.0)
-    return np.asarray(out * sign, dtype=np.float64)
+    return np.asarray(np.where(qa[..., :1] < 0.0, -qa, qa) / norm, dtype=np.float64)
 
 
 def quat_conjugate(q: ArrayLike) -> FloatArray:
@@ -103,15 +101,19 @@ def quat_to_dcm(q_body_to_ned: ArrayLike) -> FloatArray:
 
     The input is normalised first, so a slightly denormalised wire value is fine.
     """
-    w, x, y, z = np.moveaxis(quat_normalize(q_body_to_ned), -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
+    q = quat_normalize(q_body_to_ned)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    m = np.empty((*q.shape[:-1], 3, 3))
+    m[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    m[..., 0, 1] = 2 * (x * y - w * z)
+    m[..., 0, 2] = 2 * (x * z + w * y)
+    m[..., 1, 0] = 2 * (x * y + w * z)
+    m[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    m[..., 1, 2] = 2 * (y * z - w * x)
+    m[..., 2, 0] = 2 * (x * z - w * y)
+    m[..., 2, 1] = 2 * (y * z + w * x)
+    m[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return m
 
 
 def dcm_to_quat(dcm_body_to_ned: ArrayLike) -> FloatArray:

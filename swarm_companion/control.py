@@ -1,0 +1,389 @@
+"""Guidance acceleration -> attitude and thrust setpoint, as SET_ATTITUDE_TARGET carries it.
+
+The lower half of the paper's guidance-control chain (Haghighi et al. 2019, Eq. 16 and Fig. 6):
+the commanded NED acceleration from `swarm_companion.guidance` becomes a bank angle (the
+horizontal lateral component, coordinated turn ``tan φ = a_lat / g``, plus feed-forward of the
+frontal UAV's turn rate), a pitch angle (the vertical component, as a flight-path-angle
+change) and a thrust from the commanded airspeed (a PI over airspeed error around the
+Aerosonde's trim throttle), or the airspeed itself for an autopilot that runs its own speed
+loop. Bank, pitch and thrust are limited in value and rate; the rate limiter's memory is an
+explicit `ControlState`.
+
+Units and frames: NED accelerations in m/s², angles in radians (3-2-1 Euler, see
+`swarm_companion.frames`), ``q_body_to_ned`` scalar first, thrust 0..1. One vehicle or a batch
+(leading axes); pure functions, no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from swarm_companion.frames import FloatArray, euler_to_quat
+from swarm_companion.guidance import KinematicState
+
+__all__ = [
+    "TRIM_THROTTLE_TABLE",
+    "AttitudeSetpoint",
+    "ControlLimits",
+    "ControlState",
+    "SetpointController",
+    "ThrottleGains",
+    "ThrustMode",
+    "bank_from_lateral_accel",
+    "body_rates_from_euler_rates",
+    "flight_path_angle_rad",
+    "pitch_from_vertical_accel",
+    "rate_limit",
+    "trim_throttle",
+]
+
+G_MPS2 = 9.81
+"""Gravity, m/s² (Beard & McLain's Aerosonde parameter set, aerosonde.md)."""
+
+TRIM_THROTTLE_TABLE: tuple[tuple[float, float], ...] = (
+    (20.0, 0.555),
+    (25.0, 0.6768),
+    (36.0, 0.965),
+)
+"""Level-flight trim throttle (airspeed m/s, throttle 0..1) of the Aerosonde model.
+
+Source: Beard & McLain, *Small Unmanned Aircraft*, book code ``mavsim_public`` chapter 5 trim
+(0.6768 at 25 m/s) and the same model trimmed at 20 and 36 m/s, as collected in
+``reference/aerosonde.md``. Interpolated linearly, held constant outside the table.
+"""
+
+_EPS_SPEED_MPS = 1e-6
+
+
+class ThrustMode(enum.Enum):
+    """Who closes the airspeed loop.
+
+    ``THROTTLE``: the companion runs a PI from airspeed error to throttle and sends thrust
+    (what SET_ATTITUDE_TARGET's thrust field carries to ArduPlane/PX4).
+    ``AIRSPEED``: the autopilot runs its own speed loop (TECS); the setpoint's thrust is None
+    (type_mask bit 64, "ignore thrust") and ``airspeed_cmd_mps`` is for the link adapter to send
+    (e.g. as MAV_CMD_DO_CHANGE_SPEED).
+    """
+
+    THROTTLE = "throttle"
+    AIRSPEED = "airspeed"
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    """Setpoint limits. Angles in rad, rates in rad/s, thrust 0..1 and 1/s.
+
+    Defaults: bank ±35° (guidance-notes' point-mass study; inside ArduPlane's 45° ROLL_LIMIT
+    and the sim autopilot's LIM_ROLL_DEG 45), bank rate 45°/s, pitch −20°..+20° (inside the
+    book autopilot's ±30°), pitch rate 15°/s, thrust 0..1 at up to 0.5 per second.
+    """
+
+    bank_max_rad: float = math.radians(35.0)
+    bank_rate_max_radps: float = math.radians(45.0)
+    pitch_min_rad: float = math.radians(-20.0)
+    pitch_max_rad: float = math.radians(20.0)
+    pitch_rate_max_radps: float = math.radians(15.0)
+    thrust_min: float = 0.0
+    thrust_max: float = 1.0
+    thrust_rate_max_per_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.bank_max_rad < math.pi / 2:
+            raise ValueError(
+                f"ControlLimits.bank_max_rad must be in (0, pi/2), got {self.bank_max_rad}"
+            )
+        if not -math.pi / 2 < self.pitch_min_rad < self.pitch_max_rad < math.pi / 2:
+            raise ValueError("ControlLimits: need -pi/2 < pitch_min_rad < pitch_max_rad < pi/2")
+        if not 0.0 <= self.thrust_min < self.thrust_max <= 1.0:
+            raise ValueError("ControlLimits: need 0 <= thrust_min < thrust_max <= 1")
+        for name in ("bank_rate_max_radps", "pitch_rate_max_radps", "thrust_rate_max_per_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"ControlLimits.{name} must be > 0")
+
+
+@dataclass(frozen=True)
+class ThrottleGains:
+    """Airspeed -> throttle PI and the pitch-channel horizon.
+
+    ``kp_per_mps`` throttle per m/s of airspeed error (default 0.1: 2 m/s short → +0.2, the sim autopilot's THR_KP),
+    ``ki_per_m`` throttle per m of integrated error (default 0.02), integral limited so it alone
+    never moves throttle by more than ``integral_authority`` (0.3). ``flight_path_tau_s``: the
+    pitch loop's time constant used to turn a vertical acceleration into a flight-path change,
+    ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
+    """
+
+    kp_per_mps: float = 0.1
+    ki_per_m: float = 0.02
+    integral_authority: float = 0.3
+    flight_path_tau_s: float = 1.0
+    g_mps2: float = G_MPS2
+
+
+def trim_throttle(airspeed_mps: ArrayLike) -> FloatArray:
+    """Level-flight trim throttle 0..1 at ``airspeed_mps`` from `TRIM_THROTTLE_TABLE`."""
+    v = np.asarray(airspeed_mps, dtype=np.float64)
+    xs = np.array([p[0] for p in TRIM_THROTTLE_TABLE])
+    ys = np.array([p[1] for p in TRIM_THROTTLE_TABLE])
+    return np.asarray(np.interp(v, xs, ys), dtype=np.float64)
+
+
+def rate_limit(
+    previous: ArrayLike, target: ArrayLike, rate_max_per_s: float, dt_s: float
+) -> FloatArray:
+    """Move from ``previous`` toward ``target`` by at most ``rate_max_per_s · dt_s``."""
+    prev = np.asarray(previous, dtype=np.float64)
+    step = rate_max_per_s * dt_s
+    return np.asarray(prev + np.clip(np.asarray(target) - prev, -step, step), dtype=np.float64)
+
+
+def _horizontal_right(vel_ned_mps: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Unit right-hand horizontal normal of the ground track and the horizontal speed."""
+    v_h = np.hypot(vel_ned_mps[..., 0], vel_ned_mps[..., 1])
+    safe = np.where(v_h > _EPS_SPEED_MPS, v_h, 1.0)
+    # right = down × v_hat = (-v_e, v_n, 0)/|v_h|; north-east-up fallback: east when not moving.
+    right = np.stack(
+        [-vel_ned_mps[..., 1] / safe, vel_ned_mps[..., 0] / safe, np.zeros_like(v_h)], axis=-1
+    )
+    east = np.array([0.0, 1.0, 0.0])
+    right = np.where((v_h > _EPS_SPEED_MPS)[..., None], right, east)
+    return np.asarray(right, dtype=np.float64), np.asarray(v_h, dtype=np.float64)
+
+
+def bank_from_lateral_accel(
+    accel_ned_mps2: ArrayLike,
+    vel_ned_mps: ArrayLike,
+    turn_rate_ff_radps: ArrayLike = 0.0,
+    g_mps2: float = G_MPS2,
+) -> FloatArray:
+    """Coordinated-turn bank angle (rad, + right wing down) for a horizontal lateral accel.
+
+    ``a_lat`` is the acceleration's component along the right-hand horizontal normal of the
+    ground track; the feed-forward turn rate (rad/s, + turning right, e.g. the frontal UAV's
+    yaw rate) adds the centripetal ``V_h·ψ̇``; ``φ = atan((a_lat + V_h·ψ̇)/g)``. Unlimited;
+    `SetpointController` applies the limits. ``a_lat = g`` gives 45°.
+    """
+    accel = np.asarray(accel_ned_mps2, dtype=np.float64)
+    vel = np.asarray(vel_ned_mps, dtype=np.float64)
+    right, v_h = _horizontal_right(vel)
+    a_lat = np.sum(accel * right, axis=-1) + v_h * np.asarray(turn_rate_ff_radps)
+    return np.asarray(np.arctan2(a_lat, g_mps2), dtype=np.float64)
+
+
+def flight_path_angle_rad(vel_ned_mps: ArrayLike) -> FloatArray:
+    """Flight-path angle γ (rad, + climbing) of a NED velocity; 0 when not moving."""
+    vel = np.asarray(vel_ned_mps, dtype=np.float64)
+    v_h = np.hypot(vel[..., 0], vel[..., 1])
+    return np.asarray(np.arctan2(-vel[..., 2], v_h), dtype=np.float64)
+
+
+def pitch_from_vertical_accel(
+    accel_ned_mps2: ArrayLike,
+    vel_ned_mps: ArrayLike,
+    gamma_ref_rad: ArrayLike,
+    alpha_rad: ArrayLike,
+    flight_path_tau_s: float = 1.0,
+) -> FloatArray:
+    """Pitch angle (rad, + nose up) that produces the commanded vertical acceleration.
+
+    ``θ = γ_ref + α + a_up·τ/V``: the reference flight path (e.g. the frontal UAV's), plus the
+    angle of attack the aircraft is flying at (pitch minus flight path, measured), plus the
+    flight-path change a vertical acceleration ``a_up = −a_d`` gives over the pitch loop's
+    time constant τ at speed V. Zero speed gives no acceleration term. Unlimited.
+    """
+    accel = np.asarray(accel_ned_mps2, dtype=np.float64)
+    vel = np.asarray(vel_ned_mps, dtype=np.float64)
+    speed = np.linalg.norm(vel, axis=-1)
+    a_up = -accel[..., 2]
+    dgamma = np.where(
+        speed > _EPS_SPEED_MPS,
+        a_up * flight_path_tau_s / np.where(speed > _EPS_SPEED_MPS, speed, 1.0),
+        0.0,
+    )
+    return np.asarray(np.asarray(gamma_ref_rad) + np.asarray(alpha_rad) + dgamma, dtype=np.float64)
+
+
+def body_rates_from_euler_rates(
+    roll_rad: ArrayLike, pitch_rad: ArrayLike, euler_rate_radps: ArrayLike
+) -> FloatArray:
+    """Body rates ``[p, q, r]`` (..., 3) rad/s for 3-2-1 Euler rates; inverse of Eq. 17–19."""
+    rates = np.asarray(euler_rate_radps, dtype=np.float64)
+    phi = np.asarray(roll_rad, dtype=np.float64)
+    theta = np.asarray(pitch_rad, dtype=np.float64)
+    dphi, dtheta, dpsi = rates[..., 0], rates[..., 1], rates[..., 2]
+    sf, cf, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    p = dphi - dpsi * st
+    q = dtheta * cf + dpsi * sf * ct
+    r = -dtheta * sf + dpsi * cf * ct
+    return np.stack(np.broadcast_arrays(p, q, r), axis=-1)
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """What SET_ATTITUDE_TARGET carries, for one vehicle or a batch.
+
+    ``q_body_to_ned`` (..., 4) from ``roll_rad``, ``pitch_rad``, ``yaw_rad`` (3-2-1; yaw is the
+    current heading: fixed-wing autopilots fly coordinated turns and ignore it);
+    ``thrust`` (...) 0..1 or None (autopilot's own speed loop); ``body_rates_radps`` (..., 3)
+    ``[p, q, r]`` or None; ``airspeed_cmd_mps`` (...) the commanded airspeed in either mode.
+    """
+
+    q_body_to_ned: FloatArray
+    roll_rad: FloatArray
+    pitch_rad: FloatArray
+    yaw_rad: FloatArray
+    thrust: FloatArray | None
+    body_rates_radps: FloatArray | None
+    airspeed_cmd_mps: FloatArray
+
+    @property
+    def type_mask(self) -> int:
+        """SET_ATTITUDE_TARGET type_mask: 1|2|4 ignore body rates, 64 ignore thrust."""
+        mask = 0
+        if self.body_rates_radps is None:
+            mask |= 1 | 2 | 4
+        if self.thrust is None:
+            mask |= 64
+        return mask
+
+
+@dataclass(frozen=True)
+class ControlState:
+    """Rate-limiter and throttle-integrator memory of `SetpointController` (per vehicle)."""
+
+    bank_rad: FloatArray
+    pitch_rad: FloatArray
+    thrust: FloatArray
+    airspeed_integral_m: FloatArray
+
+    @staticmethod
+    def initial(own: KinematicState, thrust: ArrayLike | None = None) -> ControlState:
+        """Start the limiters at the vehicle's present bank and pitch and at ``thrust``.
+
+        ``thrust`` None: the trim throttle at the present airspeed.
+        """
+        roll, pitch = own.euler_rad[..., 0], own.euler_rad[..., 1]
+        thr = trim_throttle(own.airspeed_mps) if thrust is None else np.asarray(thrust, float)
+        return ControlState(
+            bank_rad=roll,
+            pitch_rad=pitch,
+            thrust=np.broadcast_to(np.asarray(thr, dtype=np.float64), roll.shape).copy(),
+            airspeed_integral_m=np.zeros(roll.shape),
+        )
+
+
+@dataclass(frozen=True)
+class SetpointController:
+    """Acceleration + airspeed command -> limited `AttitudeSetpoint` (paper Eq. 16, Fig. 6)."""
+
+    limits: ControlLimits = field(default_factory=ControlLimits)
+    gains: ThrottleGains = field(default_factory=ThrottleGains)
+    thrust_mode: ThrustMode = ThrustMode.THROTTLE
+
+    def step(
+        self,
+        accel_ned_mps2: ArrayLike,
+        own: KinematicState,
+        airspeed_cmd_mps: ArrayLike,
+        dt_s: float,
+        state: ControlState,
+        *,
+        turn_rate_ff_radps: ArrayLike | None = None,
+        gamma_ref_rad: ArrayLike | None = None,
+        euler_rate_cmd_radps: ArrayLike | None = None,
+    ) -> tuple[AttitudeSetpoint, ControlState]:
+        """One control step of ``dt_s`` seconds.
+
+        ``turn_rate_ff_radps``: feed-forward turn rate (rad/s, + right), normally the frontal
+        UAV's filtered yaw rate; ``gamma_ref_rad``: reference flight-path angle (default the
+        own one); ``euler_rate_cmd_radps``: attitude-coordination rate command (guidance
+        `AttitudeCoordination`), sent as body rates when given.
+        """
+        if not math.isfinite(dt_s) or dt_s < 0.0:
+            raise ValueError(f"SetpointController.step: dt_s must be finite and >= 0, got {dt_s}")
+        accel = np.asarray(accel_ned_mps2, dtype=np.float64)
+        v_cmd = np.asarray(airspeed_cmd_mps, dtype=np.float64)
+        if not (np.all(np.isfinite(accel)) and np.all(np.isfinite(v_cmd))):
+            raise ValueError(
+                "SetpointController.step: accel_ned_mps2 and airspeed_cmd_mps must be finite"
+            )
+        lim, gains = self.limits, self.gains
+        vel = own.vel_ned_mps
+        pitch, yaw = own.euler_rad[..., 1], own.euler_rad[..., 2]
+
+        ff = 0.0 if turn_rate_ff_radps is None else turn_rate_ff_radps
+        bank_target = np.clip(
+            bank_from_lateral_accel(accel, vel, ff, gains.g_mps2),
+            -lim.bank_max_rad,
+            lim.bank_max_rad,
+        )
+        bank = np.clip(
+            rate_limit(state.bank_rad, bank_target, lim.bank_rate_max_radps, dt_s),
+            -lim.bank_max_rad,
+            lim.bank_max_rad,
+        )
+
+        gamma_own = flight_path_angle_rad(vel)
+        gamma_ref = gamma_own if gamma_ref_rad is None else np.asarray(gamma_ref_rad)
+        alpha = np.clip(pitch - gamma_own, math.radians(-5.0), math.radians(15.0))
+        pitch_target = np.clip(
+            pitch_from_vertical_accel(accel, vel, gamma_ref, alpha, gains.flight_path_tau_s),
+            lim.pitch_min_rad,
+            lim.pitch_max_rad,
+        )
+        pitch_cmd = np.clip(
+            rate_limit(state.pitch_rad, pitch_target, lim.pitch_rate_max_radps, dt_s),
+            lim.pitch_min_rad,
+            lim.pitch_max_rad,
+        )
+
+        integral = state.airspeed_integral_m
+        thrust_out: FloatArray | None
+        if self.thrust_mode is ThrustMode.THROTTLE:
+            err = v_cmd - own.airspeed_mps
+            base = trim_throttle(v_cmd) + gains.kp_per_mps * err
+            raw = base + gains.ki_per_m * integral
+            pushing_out = ((raw >= lim.thrust_max) & (err > 0.0)) | (
+                (raw <= lim.thrust_min) & (err < 0.0)
+            )
+            integral = np.where(pushing_out, integral, integral + err * dt_s)
+            if gains.ki_per_m > 0.0:
+                bound = gains.integral_authority / gains.ki_per_m
+                integral = np.clip(integral, -bound, bound)
+            thrust_target = np.clip(
+                base + gains.ki_per_m * integral, lim.thrust_min, lim.thrust_max
+            )
+            thrust = np.clip(
+                rate_limit(state.thrust, thrust_target, lim.thrust_rate_max_per_s, dt_s),
+                lim.thrust_min,
+                lim.thrust_max,
+            )
+            thrust_out = thrust
+        else:
+            thrust = state.thrust
+            thrust_out = None
+
+        rates_out: FloatArray | None = None
+        if euler_rate_cmd_radps is not None:
+            rates_out = body_rates_from_euler_rates(bank, pitch_cmd, euler_rate_cmd_radps)
+
+        setpoint = AttitudeSetpoint(
+            q_body_to_ned=euler_to_quat(bank, pitch_cmd, yaw),
+            roll_rad=np.asarray(bank, dtype=np.float64),
+            pitch_rad=np.asarray(pitch_cmd, dtype=np.float64),
+            yaw_rad=yaw,
+            thrust=thrust_out,
+            body_rates_radps=rates_out,
+            airspeed_cmd_mps=np.broadcast_to(v_cmd, np.shape(bank)).astype(np.float64),
+        )
+        new_state = ControlState(
+            bank_rad=np.asarray(bank, dtype=np.float64),
+            pitch_rad=np.asarray(pitch_cmd, dtype=np.float64),
+            thrust=np.asarray(thrust, dtype=np.float64),
+            airspeed_integral_m=np.asarray(integral, dtype=np.float64),
+        )
+        return setpoint, new_state

@@ -1,0 +1,839 @@
+"""Formation guidance core: virtual leader, carrot aim point, pure pursuit and comparison laws.
+
+Pure maths after Haghighi et al. (JATM 2019, ``paper.txt``): the virtual leader of Eq. 12–14,
+the pure-pursuit acceleration of Eq. 15, the along-track speed loop behind Eq. 7, 11 and 16,
+and the attitude coordination of Eq. 17–22. The comparison laws of the paper's Tables 1–3
+(PN, NGL after Park, Deyst & How 2004, PID on the slot error) sit behind one `GuidanceLaw`
+protocol so they can be swapped on the same runs.
+
+Frames and units: positions ``pos_ned_m`` and velocities ``vel_ned_mps`` in the swarm's local
+NED frame (see `swarm_companion.frames`), accelerations ``accel_ned_mps2`` in NED, attitude as
+``q_body_to_ned`` ``[w, x, y, z]``, body rates ``omega_body_radps`` ``[p, q, r]``. Every function
+takes one vehicle (vectors of shape (3,)) or a batch (shape (n, 3)); leading axes broadcast.
+
+No I/O, no clock reads, no random numbers: time steps ``dt_s`` and all memory are passed in
+and returned explicitly, so the daemon, a batch engine and the tests share the same code.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import math
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from swarm_companion.frames import (
+    FloatArray,
+    dcm_to_euler,
+    heading_dcm,
+    quat_normalize,
+    quat_to_dcm,
+)
+
+__all__ = [
+    "AttitudeCoordination",
+    "CoordinationState",
+    "GuidanceConfig",
+    "GuidanceLaw",
+    "GuidanceOutput",
+    "GuidanceState",
+    "KinematicState",
+    "LawState",
+    "NonlinearGuidance",
+    "ProportionalNavigation",
+    "PurePursuit",
+    "SlotFrame",
+    "SlotPid",
+    "SpeedLoop",
+    "SpeedLoopState",
+    "aim_point_ned",
+    "along_track_error_m",
+    "along_track_rate_mps",
+    "euler_rates_from_body_rates",
+    "guidance_step",
+    "pure_pursuit_accel",
+    "slot_frame_dcm",
+    "slot_velocity_ned",
+    "virtual_leader_ned",
+]
+
+_EPS_RANGE_M = 1e-6
+_EPS_SPEED_MPS = 1e-6
+# Below this |sin| of the angle between V and the line of sight the target counts as dead
+# ahead or dead behind: no usable perpendicular direction from the geometry.
+_EPS_SIN = 1e-9
+# Below this horizontal speed the course is undefined and the heading (yaw) is used instead.
+_MIN_COURSE_SPEED_MPS = 1.0
+
+
+def _vec3(x: ArrayLike, name: str) -> FloatArray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.ndim == 0 or arr.shape[-1] != 3:
+        raise ValueError(f"{name}: last axis must have length 3, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: every entry must be finite")
+    return arr
+
+
+def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
+    return np.asarray(np.sum(a * b, axis=-1), dtype=np.float64)
+
+
+def _norm(a: FloatArray) -> FloatArray:
+    return np.asarray(np.linalg.norm(a, axis=-1), dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class KinematicState:
+    """What guidance needs of one vehicle (or a batch: leading axis = vehicle).
+
+    ``pos_ned_m`` (..., 3) position in local NED, m; ``vel_ned_mps`` (..., 3) ground velocity
+    in NED, m/s; ``q_body_to_ned`` (..., 4) attitude ``[w, x, y, z]`` (normalised on entry);
+    ``airspeed_mps`` (...) true airspeed, m/s; ``omega_body_radps`` (..., 3) body rates
+    ``[p, q, r]`` in rad/s, or None when unknown. Inputs are checked: wrong shapes or
+    non-finite values raise ValueError naming the field.
+    """
+
+    pos_ned_m: FloatArray
+    vel_ned_mps: FloatArray
+    q_body_to_ned: FloatArray
+    airspeed_mps: FloatArray
+    omega_body_radps: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "pos_ned_m", _vec3(self.pos_ned_m, "KinematicState.pos_ned_m"))
+        set_(self, "vel_ned_mps", _vec3(self.vel_ned_mps, "KinematicState.vel_ned_mps"))
+        try:
+            q = quat_normalize(self.q_body_to_ned)
+        except ValueError as exc:
+            raise ValueError(f"KinematicState.q_body_to_ned: {exc}") from None
+        set_(self, "q_body_to_ned", q)
+        airspeed = np.asarray(self.airspeed_mps, dtype=np.float64)
+        if not np.all(np.isfinite(airspeed)) or np.any(airspeed < 0.0):
+            raise ValueError("KinematicState.airspeed_mps must be finite and >= 0")
+        set_(self, "airspeed_mps", airspeed)
+        if self.omega_body_radps is not None:
+            set_(
+                self,
+                "omega_body_radps",
+                _vec3(self.omega_body_radps, "KinematicState.omega_body_radps"),
+            )
+        batch = self.pos_ned_m.shape[:-1]
+        for name, shape in (
+            ("vel_ned_mps", self.vel_ned_mps.shape[:-1]),
+            ("q_body_to_ned", self.q_body_to_ned.shape[:-1]),
+            ("airspeed_mps", airspeed.shape),
+        ):
+            if shape != batch:
+                raise ValueError(
+                    f"KinematicState.{name}: batch shape {shape} differs from pos_ned_m's {batch}"
+                )
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Leading (vehicle) shape; () for a single vehicle."""
+        return tuple(self.pos_ned_m.shape[:-1])
+
+    @functools.cached_property
+    def dcm_body_to_ned(self) -> FloatArray:
+        """Rotation matrix (..., 3, 3) of ``q_body_to_ned``; computed once per state."""
+        return quat_to_dcm(self.q_body_to_ned)
+
+    @functools.cached_property
+    def euler_rad(self) -> FloatArray:
+        """3-2-1 Euler angles ``[roll, pitch, yaw]`` (..., 3) in rad; computed once per state."""
+        return np.stack(dcm_to_euler(self.dcm_body_to_ned), axis=-1)
+
+
+# --------------------------------------------------------------------------- virtual leader
+
+
+class SlotFrame(enum.Enum):
+    """Frame in which a slot offset (x forward, y right, z down) is given.
+
+    ``BODY``: the frontal UAV's full body frame, rotated by its DCM (paper Eq. 12–14). In a
+    bank of ``phi`` a wingman ``y`` to the side moves ``y·sin(phi)`` up or down: about 15 m for
+    30 m at 30° of bank, but only 0.3 m in the paper's R = 4 km turns (bank ≈ 0.6°).
+    ``HEADING``: a level frame turned by the frontal UAV's yaw only; the slot stays level in
+    banks and climbs. The default: tight turns and pitch changes do not throw wingmen
+    vertically, and the slot follows where the nose points, as a pilot would fly it.
+    ``COURSE``: a level frame along the frontal UAV's ground track (falls back to the heading
+    below 1 m/s of horizontal ground speed); in a crosswind it keeps the slot behind along
+    the track instead of behind the crabbed nose.
+    """
+
+    BODY = "body"
+    HEADING = "heading"
+    COURSE = "course"
+
+
+def slot_frame_dcm(frontal: KinematicState, frame: SlotFrame = SlotFrame.HEADING) -> FloatArray:
+    """Rotation (..., 3, 3) from the slot frame of ``frame`` to NED for the frontal UAV."""
+    if frame is SlotFrame.BODY:
+        return frontal.dcm_body_to_ned
+    yaw = frontal.euler_rad[..., 2]
+    if frame is SlotFrame.COURSE:
+        v = frontal.vel_ned_mps
+        course = np.arctan2(v[..., 1], v[..., 0])
+        moving = np.hypot(v[..., 0], v[..., 1]) >= _MIN_COURSE_SPEED_MPS
+        yaw = np.where(moving, course, yaw)
+    return heading_dcm(yaw)
+
+
+def virtual_leader_ned(
+    frontal: KinematicState,
+    slot_offset_m: ArrayLike,
+    frame: SlotFrame = SlotFrame.HEADING,
+) -> FloatArray:
+    """Slot (virtual leader) position ``pos_ned_m`` (..., 3), paper Eq. 12–14.
+
+    ``slot_offset_m`` (..., 3) is where the follower should be relative to its frontal UAV,
+    in ``frame`` axes: x forward, y right, z down, metres; a wingman sits behind, so its x is
+    negative (e.g. ``[-30, 30, 0]`` is 30 m behind and 30 m right). The paper writes the
+    reference as leader minus follower (Eq. 11, 14); this function uses follower minus
+    leader, so the slot is ``pos_L + R · offset``.
+    """
+    offset = _vec3(slot_offset_m, "slot_offset_m")
+    rot = slot_frame_dcm(frontal, frame)
+    return np.asarray(
+        frontal.pos_ned_m + np.einsum("...ij,...j->...i", rot, offset), dtype=np.float64
+    )
+
+
+def euler_rates_from_body_rates(
+    roll_rad: ArrayLike, pitch_rad: ArrayLike, omega_body_radps: ArrayLike
+) -> FloatArray:
+    """Euler angle rates ``[roll_dot, pitch_dot, yaw_dot]`` (..., 3) in rad/s, paper Eq. 17–19.
+
+    ``omega_body_radps`` is ``[p, q, r]``. Pitch is clipped to ±89.9° so the result stays
+    finite at gimbal lock (where yaw and roll rates are not separable anyway).
+    """
+    w = _vec3(omega_body_radps, "omega_body_radps")
+    phi = np.asarray(roll_rad, dtype=np.float64)
+    theta = np.clip(np.asarray(pitch_rad, dtype=np.float64), -1.5690509, 1.5690509)
+    p, q, r = w[..., 0], w[..., 1], w[..., 2]
+    sf, cf = np.sin(phi), np.cos(phi)
+    tt, ct = np.tan(theta), np.cos(theta)
+    roll_dot = p + q * sf * tt + r * cf * tt
+    pitch_dot = q * cf - r * sf
+    yaw_dot = (q * sf + r * cf) / ct
+    return np.stack(np.broadcast_arrays(roll_dot, pitch_dot, yaw_dot), axis=-1)
+
+
+def _frame_turn_rate_radps(frontal: KinematicState, frame: SlotFrame) -> FloatArray:
+    """Yaw rate of the level slot frame (rad/s, + turning right); 0 when rates are unknown."""
+    if frontal.omega_body_radps is None:
+        return np.zeros(frontal.batch_shape)
+    euler = frontal.euler_rad
+    roll, pitch = euler[..., 0], euler[..., 1]
+    return np.asarray(
+        euler_rates_from_body_rates(roll, pitch, frontal.omega_body_radps)[..., 2],
+        dtype=np.float64,
+    )
+
+
+def slot_velocity_ned(
+    frontal: KinematicState,
+    slot_offset_m: ArrayLike,
+    frame: SlotFrame = SlotFrame.HEADING,
+) -> FloatArray:
+    """Ground velocity ``vel_ned_mps`` (..., 3) of the slot point.
+
+    The frontal UAV's velocity plus the rotation of the offset with the frame's yaw rate
+    (from the body rates, Eq. 19; no rotation term when they are unknown). A wingman on
+    the outside of a turn of radius R must fly at ``V·(R + y)/R``; this is that speed.
+    Roll and pitch rates of the ``BODY`` frame are neglected.
+    """
+    offset = _vec3(slot_offset_m, "slot_offset_m")
+    rot = slot_frame_dcm(frontal, frame)
+    offset_ned = np.einsum("...ij,...j->...i", rot, offset)
+    yaw_rate = _frame_turn_rate_radps(frontal, frame)
+    # omega = [0, 0, yaw_rate] (NED, down axis): omega x r = yaw_rate · (-r_e, r_n, 0).
+    spin = np.stack(
+        np.broadcast_arrays(
+            -yaw_rate * offset_ned[..., 1], yaw_rate * offset_ned[..., 0], 0.0 * yaw_rate
+        ),
+        axis=-1,
+    )
+    return np.asarray(frontal.vel_ned_mps + spin, dtype=np.float64)
+
+
+def aim_point_ned(
+    slot_ned_m: ArrayLike, slot_vel_ned_mps: ArrayLike, lead_time_s: float = 2.0
+) -> FloatArray:
+    """The "carrot": the slot moved ``lead_time_s`` ahead along its velocity, ``pos_ned_m``.
+
+    Pursuing the slot itself is singular once the follower sits on it (the line of sight
+    swings with every metre of error: an 8–10 m weave in guidance-notes.md); a point 1–3 s
+    ahead gives a well-damped approach (0.4 m RMS there). Paparazzi's formation module uses a
+    2 s carrot. ``lead_time_s`` = 0 gives the slot itself.
+    """
+    if not math.isfinite(lead_time_s) or lead_time_s < 0.0:
+        raise ValueError(f"lead_time_s must be finite and >= 0, got {lead_time_s}")
+    slot = _vec3(slot_ned_m, "slot_ned_m")
+    vel = _vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
+    return np.asarray(slot + lead_time_s * vel, dtype=np.float64)
+
+
+def along_track_error_m(
+    own_pos_ned_m: ArrayLike, slot_ned_m: ArrayLike, track_vel_ned_mps: ArrayLike
+) -> FloatArray:
+    """Along-track slot error (...) in metres: positive when the follower is behind its slot.
+
+    Measured along the horizontal direction of ``track_vel_ned_mps`` (normally the slot's or
+    the frontal UAV's ground velocity). Zero when that velocity has no horizontal part.
+    """
+    own = _vec3(own_pos_ned_m, "own_pos_ned_m")
+    slot = _vec3(slot_ned_m, "slot_ned_m")
+    v = _vec3(track_vel_ned_mps, "track_vel_ned_mps")
+    v_h = v * np.array([1.0, 1.0, 0.0])
+    speed = _norm(v_h)
+    safe = np.where(speed > _EPS_SPEED_MPS, speed, 1.0)
+    along = _dot(slot - own, v_h) / safe
+    return np.asarray(np.where(speed > _EPS_SPEED_MPS, along, 0.0), dtype=np.float64)
+
+
+def along_track_rate_mps(own_vel_ned_mps: ArrayLike, slot_vel_ned_mps: ArrayLike) -> FloatArray:
+    """Rate of `along_track_error_m` (...) in m/s: slot minus own ground velocity, along track.
+
+    The track direction is the slot velocity's horizontal part; zero when it has none.
+    """
+    own = _vec3(own_vel_ned_mps, "own_vel_ned_mps")
+    v = _vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
+    return along_track_error_m(own, v, v)
+
+
+# --------------------------------------------------------------------------- pursuit helpers
+
+
+def _perp_direction(
+    vel_hat: FloatArray, los_hat: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Unit direction perpendicular to V toward the LOS, |sin λ| and cos λ.
+
+    When the LOS is (anti)parallel to V the direction is the right-hand horizontal normal of V
+    (``down × V``), or north when V is vertical, so the sign never flips on round-off.
+    """
+    cos_l = _dot(los_hat, vel_hat)
+    perp = los_hat - cos_l[..., None] * vel_hat
+    sin_l = _norm(perp)
+    down = np.array([0.0, 0.0, 1.0])
+    right = np.cross(down, vel_hat)
+    right_n = _norm(right)
+    north = np.array([1.0, 0.0, 0.0])
+    right = np.where(
+        (right_n > _EPS_SIN)[..., None],
+        right / np.where(right_n > _EPS_SIN, right_n, 1.0)[..., None],
+        north,
+    )
+    ok = sin_l > _EPS_SIN
+    direction = np.where(ok[..., None], perp / np.where(ok, sin_l, 1.0)[..., None], right)
+    return direction, sin_l, cos_l
+
+
+def _los_and_speed(
+    pos_ned_m: FloatArray, vel_ned_mps: FloatArray, target_ned_m: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    rel = target_ned_m - pos_ned_m
+    rng = _norm(rel)
+    speed = _norm(vel_ned_mps)
+    los_hat = rel / np.where(rng > _EPS_RANGE_M, rng, 1.0)[..., None]
+    vel_hat = vel_ned_mps / np.where(speed > _EPS_SPEED_MPS, speed, 1.0)[..., None]
+    return rel, rng, speed, los_hat, vel_hat
+
+
+def pure_pursuit_accel(
+    pos_ned_m: ArrayLike,
+    vel_ned_mps: ArrayLike,
+    target_ned_m: ArrayLike,
+    gain_per_s: float = 1.5,
+) -> FloatArray:
+    """Pure-pursuit acceleration ``accel_ned_mps2`` (..., 3), paper Eq. 15 with the sign fixed.
+
+    ``a = N·|V|·sin(λ)·ê⊥`` where λ is the angle between the velocity V and the line of sight
+    to the target, ê⊥ the unit vector perpendicular to V in the plane of V and the LOS,
+    pointing toward the target, and N = ``gain_per_s`` (1/s). Eq. 15 as printed,
+    ``N (R×V)×V / (|V||R|)``, equals ``-N|V| sin(λ) ê⊥`` (it turns V away from the target;
+    guidance-notes.md); this is its negation, which turns V toward the target.
+
+    The result is perpendicular to V: it turns, it cannot speed up (the speed loop does).
+    Singular and rear-hemisphere cases, all finite and sign-stable:
+
+    - zero range or zero speed: zero acceleration;
+    - target in the rear hemisphere (λ > 90°): the full ``N·|V|`` toward the target, so the
+      follower turns round at once instead of creeping away from an unstable equilibrium;
+    - target exactly behind: the full ``N·|V|`` to the right (``down × V``), deterministically.
+    """
+    if not math.isfinite(gain_per_s) or gain_per_s < 0.0:
+        raise ValueError(f"pure pursuit gain_per_s must be finite and >= 0, got {gain_per_s}")
+    pos = _vec3(pos_ned_m, "pos_ned_m")
+    vel = _vec3(vel_ned_mps, "vel_ned_mps")
+    tgt = _vec3(target_ned_m, "target_ned_m")
+    _, rng, speed, los_hat, vel_hat = _los_and_speed(pos, vel, tgt)
+    direction, sin_l, cos_l = _perp_direction(vel_hat, los_hat)
+    mag = gain_per_s * speed * np.where(cos_l < 0.0, 1.0, sin_l)
+    live = (rng > _EPS_RANGE_M) & (speed > _EPS_SPEED_MPS)
+    return np.asarray(np.where(live[..., None], mag[..., None] * direction, 0.0), dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- law protocol
+
+
+@dataclass(frozen=True)
+class LawState:
+    """Memory of a guidance law between calls; memoryless laws pass it through unchanged.
+
+    ``integral_m_s`` (..., 3): time integral of the NED position error, m·s (PID only).
+    """
+
+    integral_m_s: FloatArray
+
+    @staticmethod
+    def zeros(batch_shape: tuple[int, ...] = ()) -> LawState:
+        """Fresh state for a batch of vehicles (``()`` for one)."""
+        return LawState(integral_m_s=np.zeros((*batch_shape, 3)))
+
+
+class GuidanceLaw(Protocol):
+    """A lateral guidance law: own state and an aim point in, NED acceleration out.
+
+    ``aim_ned_m`` is the point to fly to (normally the carrot of `aim_point_ned`); the
+    frontal UAV's state gives the aim point's motion. The result is a command for the lateral
+    and vertical channels (perpendicular to the own velocity); the along-track channel belongs
+    to `SpeedLoop`. Memory travels in the returned `LawState`.
+    """
+
+    @property
+    def name(self) -> str:
+        """Short label for reports and tables ("PP", "PN", "NGL", "PID")."""
+        ...
+
+    def accel_ned(
+        self,
+        own: KinematicState,
+        aim_ned_m: FloatArray,
+        frontal: KinematicState,
+        dt_s: float,
+        state: LawState,
+    ) -> tuple[FloatArray, LawState]:
+        """Commanded ``accel_ned_mps2`` (..., 3) and the law's next state."""
+        ...
+
+
+def _check_dt(dt_s: float) -> None:
+    if not math.isfinite(dt_s) or dt_s < 0.0:
+        raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+
+
+def _perpendicular_part(accel: FloatArray, vel: FloatArray) -> FloatArray:
+    speed = _norm(vel)
+    v_hat = vel / np.where(speed > _EPS_SPEED_MPS, speed, 1.0)[..., None]
+    along = _dot(accel, v_hat)
+    perp = accel - along[..., None] * v_hat
+    return np.asarray(np.where((speed > _EPS_SPEED_MPS)[..., None], perp, accel), np.float64)
+
+
+@dataclass(frozen=True)
+class PurePursuit:
+    """Pure pursuit (paper Eq. 15, sign fixed): ``a = N·|V|·sin λ`` toward the aim point.
+
+    Default ``gain_per_s`` N = 1.5 1/s. With a carrot ``T`` seconds ahead, the lateral error
+    linearises to ``ψ'' + N ψ' + (N/T) ψ = 0``: ωn = √(N/T), ζ = √(N·T)/2; for T = 2 s that is
+    ωn ≈ 0.87 rad/s, ζ ≈ 0.87, slow enough for a 0.4 s roll lag. Memoryless.
+    """
+
+    gain_per_s: float = 1.5
+    name: str = "PP"
+
+    def accel_ned(
+        self,
+        own: KinematicState,
+        aim_ned_m: FloatArray,
+        frontal: KinematicState,
+        dt_s: float,
+        state: LawState,
+    ) -> tuple[FloatArray, LawState]:
+        _check_dt(dt_s)
+        accel = pure_pursuit_accel(own.pos_ned_m, own.vel_ned_mps, aim_ned_m, self.gain_per_s)
+        return accel, state
+
+
+@dataclass(frozen=True)
+class ProportionalNavigation:
+    """Proportional navigation with a pursuit bias, for the paper's comparison tables.
+
+    ``a = N'·(Ω × V) + K_pp·|V|·sin λ·ê⊥``, with the LOS rate ``Ω = (R × Ṙ)/|R|²`` from the
+    relative position R = aim − own and relative velocity Ṙ = V_frontal − V (the aim point moves
+    with the frontal UAV), N' = ``nav_gain`` (dimensionless, 3–5 is the classic range;
+    default 3). Pure PN only nulls the LOS rate: a follower flying parallel to its slot at the
+    same speed sees no LOS rate and would keep any offset, so a small pure-pursuit term
+    ``pursuit_gain_per_s`` (default 0.5 1/s) is added to make it converge; set it to 0 for
+    textbook PN. Memoryless; the ``Ω × V`` term is perpendicular to V by construction.
+    """
+
+    nav_gain: float = 3.0
+    pursuit_gain_per_s: float = 0.5
+    name: str = "PN"
+
+    def accel_ned(
+        self,
+        own: KinematicState,
+        aim_ned_m: FloatArray,
+        frontal: KinematicState,
+        dt_s: float,
+        state: LawState,
+    ) -> tuple[FloatArray, LawState]:
+        _check_dt(dt_s)
+        aim = _vec3(aim_ned_m, "aim_ned_m")
+        rel = aim - own.pos_ned_m
+        rel_vel = frontal.vel_ned_mps - own.vel_ned_mps
+        rng2 = _dot(rel, rel)
+        omega = np.cross(rel, rel_vel) / np.where(rng2 > _EPS_RANGE_M**2, rng2, 1.0)[..., None]
+        omega = np.where((rng2 > _EPS_RANGE_M**2)[..., None], omega, 0.0)
+        pn = self.nav_gain * np.cross(omega, own.vel_ned_mps)
+        pp = pure_pursuit_accel(own.pos_ned_m, own.vel_ned_mps, aim, self.pursuit_gain_per_s)
+        return np.asarray(pn + pp, dtype=np.float64), state
+
+
+@dataclass(frozen=True)
+class NonlinearGuidance:
+    """Nonlinear guidance logic of Park, Deyst & How (2004): ``a = 2·|V|²/L1 · sin η``.
+
+    η is the angle between the velocity and the line to the reference point at distance L1;
+    here the reference point is the aim point, so L1 is the range to it, floored at
+    ``l1_min_m`` (default 20 m) to bound the gain near the point. With a carrot T seconds
+    ahead (L1 = |V|·T) it is pure pursuit with N = 2/T, and the linearised loop has
+    ζ = 0.707 and ωn = √2/T, the values Park et al. derive. Rear hemisphere and singular
+    cases as in `pure_pursuit_accel`. Memoryless.
+    """
+
+    l1_min_m: float = 20.0
+    name: str = "NGL"
+
+    def accel_ned(
+        self,
+        own: KinematicState,
+        aim_ned_m: FloatArray,
+        frontal: KinematicState,
+        dt_s: float,
+        state: LawState,
+    ) -> tuple[FloatArray, LawState]:
+        _check_dt(dt_s)
+        aim = _vec3(aim_ned_m, "aim_ned_m")
+        _, rng, speed, los_hat, vel_hat = _los_and_speed(own.pos_ned_m, own.vel_ned_mps, aim)
+        direction, sin_eta, cos_eta = _perp_direction(vel_hat, los_hat)
+        l1 = np.maximum(rng, self.l1_min_m)
+        mag = 2.0 * speed**2 / l1 * np.where(cos_eta < 0.0, 1.0, sin_eta)
+        live = (rng > _EPS_RANGE_M) & (speed > _EPS_SPEED_MPS)
+        accel = np.where(live[..., None], mag[..., None] * direction, 0.0)
+        return np.asarray(accel, dtype=np.float64), state
+
+
+@dataclass(frozen=True)
+class SlotPid:
+    """PID on the NED position error to the aim point, projected perpendicular to V.
+
+    ``a = Kp·e + Ki·∫e dt + Kd·ė`` with e = aim − own (m) and ė = V_frontal − V (m/s, the aim
+    point moves with the frontal UAV, so no numerical differentiation). Defaults Kp 0.09 1/s²,
+    Kd 0.42 1/s (a double integrator with ωn = 0.3 rad/s, ζ = 0.7) and Ki 0.005 1/s³; the
+    integral is clamped to ±``integral_limit_m_s`` (default 200 m·s) per axis against windup.
+    The along-velocity part is removed: that channel belongs to the speed loop.
+    Pass the slot itself (no carrot) as the aim point for the paper's "PID on slot error".
+    """
+
+    kp_per_s2: float = 0.09
+    ki_per_s3: float = 0.005
+    kd_per_s: float = 0.42
+    integral_limit_m_s: float = 200.0
+    name: str = "PID"
+
+    def accel_ned(
+        self,
+        own: KinematicState,
+        aim_ned_m: FloatArray,
+        frontal: KinematicState,
+        dt_s: float,
+        state: LawState,
+    ) -> tuple[FloatArray, LawState]:
+        _check_dt(dt_s)
+        aim = _vec3(aim_ned_m, "aim_ned_m")
+        err = aim - own.pos_ned_m
+        err_rate = frontal.vel_ned_mps - own.vel_ned_mps
+        lim = self.integral_limit_m_s
+        integral = np.clip(state.integral_m_s + err * dt_s, -lim, lim)
+        accel = self.kp_per_s2 * err + self.ki_per_s3 * integral + self.kd_per_s * err_rate
+        return _perpendicular_part(accel, own.vel_ned_mps), replace(state, integral_m_s=integral)
+
+
+# --------------------------------------------------------------------------- speed loop
+
+
+@dataclass(frozen=True)
+class SpeedLoopState:
+    """Integral of the along-track slot error, m·s (..., one per vehicle)."""
+
+    integral_m_s: FloatArray
+
+    @staticmethod
+    def zeros(batch_shape: tuple[int, ...] = ()) -> SpeedLoopState:
+        return SpeedLoopState(integral_m_s=np.zeros(batch_shape))
+
+
+@dataclass(frozen=True)
+class SpeedLoop:
+    """Along-track channel (paper Eq. 7, 11, 16): commanded airspeed that closes the slot gap.
+
+    ``V_c = V_ff + Kp·e + Kd·ė + Ki·∫e dt``, clamped to ``[min_airspeed_mps, max_airspeed_mps]``,
+    with e the along-track error (m, + when behind the slot), ė its rate (m/s, the slot's
+    along-track ground speed minus the follower's, `along_track_rate_mps`) and the
+    feed-forward V_ff the frontal UAV's airspeed plus the extra ground speed the slot needs in
+    a turn (outside wingman ``V·(R+y)/R``). Far behind, the command sits at the maximum so the
+    follower closes as fast as the airframe allows; at the slot it matches the frontal UAV.
+
+    With the airspeed following V_c through a lag τ the error obeys
+    ``τ·ë + (1 + Kd)·ė + Kp·e = 0``: the defaults Kp 0.3 1/s (10 m behind → +3 m/s) and
+    Kd 0.5 give ζ ≈ 1 for τ = 2 s. Ki 0.01 1/s² removes steady offsets (e.g. in turns).
+    Anti-windup: the integral only runs within ``integral_zone_m`` (10 m) of the slot, only
+    when the unclamped command is inside the limits or the error drives it back inside
+    (conditional integration), and is clamped to ±``(max - min)/Ki``. Limits 15–36 m/s (the
+    Aerosonde's level top speed is about 37 m/s, aerosonde.md).
+    """
+
+    kp_per_s: float = 0.3
+    kd: float = 0.5
+    ki_per_s2: float = 0.01
+    integral_zone_m: float = 10.0
+    min_airspeed_mps: float = 15.0
+    max_airspeed_mps: float = 36.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.min_airspeed_mps < self.max_airspeed_mps):
+            raise ValueError(
+                "SpeedLoop: need 0 < min_airspeed_mps < max_airspeed_mps, got "
+                f"{self.min_airspeed_mps}, {self.max_airspeed_mps}"
+            )
+        if min(self.kp_per_s, self.kd, self.ki_per_s2, self.integral_zone_m) < 0.0:
+            raise ValueError("SpeedLoop: kp_per_s, kd, ki_per_s2 and integral_zone_m must be >= 0")
+
+    def command(
+        self,
+        along_error_m: ArrayLike,
+        along_rate_mps: ArrayLike,
+        feedforward_airspeed_mps: ArrayLike,
+        dt_s: float,
+        state: SpeedLoopState,
+    ) -> tuple[FloatArray, SpeedLoopState]:
+        """Commanded airspeed (...) in m/s and the next state, from the along-track error."""
+        _check_dt(dt_s)
+        err = np.asarray(along_error_m, dtype=np.float64)
+        rate = np.asarray(along_rate_mps, dtype=np.float64)
+        ff = np.asarray(feedforward_airspeed_mps, dtype=np.float64)
+        if not (np.isfinite(err).all() and np.isfinite(rate).all() and np.isfinite(ff).all()):
+            raise ValueError(
+                "SpeedLoop.command: along_error_m, along_rate_mps and the feed-forward must be finite"
+            )
+        lo, hi = self.min_airspeed_mps, self.max_airspeed_mps
+        base = ff + self.kp_per_s * err + self.kd * rate
+        raw = base + self.ki_per_s2 * state.integral_m_s
+        # Conditional integration: freeze while saturated and the error pushes further out.
+        pushing_out = ((raw >= hi) & (err > 0.0)) | ((raw <= lo) & (err < 0.0))
+        frozen = pushing_out | (np.abs(err) > self.integral_zone_m)
+        integral = np.where(frozen, state.integral_m_s, state.integral_m_s + err * dt_s)
+        if self.ki_per_s2 > 0.0:
+            bound = (hi - lo) / self.ki_per_s2
+            integral = np.clip(integral, -bound, bound)
+        cmd = np.clip(base + self.ki_per_s2 * integral, lo, hi)
+        return np.asarray(cmd, dtype=np.float64), SpeedLoopState(
+            integral_m_s=np.asarray(integral, dtype=np.float64)
+        )
+
+    def feedforward_airspeed_mps(
+        self, frontal: KinematicState, slot_vel_ned_mps: ArrayLike
+    ) -> FloatArray:
+        """Frontal airspeed plus the slot's extra ground speed over the frontal's (m/s)."""
+        v_slot = _vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
+        extra = _norm(v_slot) - _norm(frontal.vel_ned_mps)
+        return np.asarray(frontal.airspeed_mps + extra, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- coordination
+
+
+@dataclass(frozen=True)
+class CoordinationState:
+    """Low-passed frontal Euler rates ``[roll_dot, pitch_dot, yaw_dot]`` (..., 3), rad/s."""
+
+    frontal_euler_rate_radps: FloatArray
+
+    @staticmethod
+    def zeros(batch_shape: tuple[int, ...] = ()) -> CoordinationState:
+        return CoordinationState(frontal_euler_rate_radps=np.zeros((*batch_shape, 3)))
+
+
+@dataclass(frozen=True)
+class AttitudeCoordination:
+    """Attitude coordination with the frontal UAV (paper Eq. 17–22), separate from guidance.
+
+    Eq. 20–22 are first-order filters pulling the follower's attitude toward the frontal
+    UAV's. Here, per Euler angle Θ ∈ (roll, pitch, yaw) with time constant τ:
+
+    - the frontal UAV's Euler rates (Eq. 17–19 from its body rates) pass a first-order
+      low-pass of time constant ``rate_filter_tau_s`` (its state is `CoordinationState`);
+    - the coordination rate command is ``Θ̇_c = Θ̇_L,filtered + (Θ_L − Θ_F)/τ_Θ``: match the
+      frontal UAV's rate and close the angle difference with time constant τ_Θ.
+
+    The filtered yaw rate feeds the bank feed-forward in `swarm_companion.control`, the rate
+    command can ride in SET_ATTITUDE_TARGET's body-rate fields. ``enabled=False`` returns zero
+    commands and resets the filter, so runs with and without coordination compare cleanly.
+    Defaults: τ_roll 1 s, τ_pitch 2 s, τ_yaw 4 s (slower than the guidance loop, ωn ≈ 0.9
+    rad/s, so coordination never fights position keeping), rate filter 0.2 s.
+    """
+
+    tau_roll_s: float = 1.0
+    tau_pitch_s: float = 2.0
+    tau_yaw_s: float = 4.0
+    rate_filter_tau_s: float = 0.2
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        taus = (self.tau_roll_s, self.tau_pitch_s, self.tau_yaw_s)
+        if any(not math.isfinite(t) or t <= 0.0 for t in (*taus, self.rate_filter_tau_s)):
+            raise ValueError("AttitudeCoordination: every time constant must be finite and > 0")
+
+    def command(
+        self,
+        own: KinematicState,
+        frontal: KinematicState,
+        dt_s: float,
+        state: CoordinationState,
+    ) -> tuple[FloatArray, CoordinationState]:
+        """Euler-rate command ``[roll_dot, pitch_dot, yaw_dot]`` (..., 3) rad/s, next state."""
+        _check_dt(dt_s)
+        if not self.enabled:
+            zeros = np.zeros((*own.batch_shape, 3))
+            return zeros, CoordinationState(frontal_euler_rate_radps=zeros.copy())
+        euler_l = frontal.euler_rad
+        euler_f = own.euler_rad
+        if frontal.omega_body_radps is None:
+            rate_l = np.zeros((*frontal.batch_shape, 3))
+        else:
+            rate_l = euler_rates_from_body_rates(
+                euler_l[..., 0], euler_l[..., 1], frontal.omega_body_radps
+            )
+        alpha = 1.0 - math.exp(-dt_s / self.rate_filter_tau_s)
+        filt = state.frontal_euler_rate_radps + alpha * (rate_l - state.frontal_euler_rate_radps)
+        diff = euler_l - euler_f
+        diff[..., 0] = _wrap_pi(diff[..., 0])
+        diff[..., 2] = _wrap_pi(diff[..., 2])
+        taus = np.array([self.tau_roll_s, self.tau_pitch_s, self.tau_yaw_s])
+        cmd = filt + diff / taus
+        return np.asarray(cmd, dtype=np.float64), CoordinationState(
+            frontal_euler_rate_radps=np.asarray(filt, dtype=np.float64)
+        )
+
+
+def _wrap_pi(angle_rad: FloatArray) -> FloatArray:
+    return np.asarray((angle_rad + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- one guidance step
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Everything one follower's guidance step needs besides the states.
+
+    ``law``: the lateral law (default `PurePursuit`); ``slot_frame``: see `SlotFrame`;
+    ``lead_time_s``: the carrot (2 s; use 0 with `SlotPid` for the paper's PID on the slot
+    error, the carrot's along-track offset does not suit it in turns); ``speed_loop``,
+    ``coordination``: the along-track and attitude channels.
+    """
+
+    law: GuidanceLaw = field(default_factory=PurePursuit)
+    slot_frame: SlotFrame = SlotFrame.HEADING
+    lead_time_s: float = 2.0
+    speed_loop: SpeedLoop = field(default_factory=SpeedLoop)
+    coordination: AttitudeCoordination = field(default_factory=AttitudeCoordination)
+
+
+@dataclass(frozen=True)
+class GuidanceState:
+    """Memory of `guidance_step`: the law's, the speed loop's and the coordination filter's."""
+
+    law: LawState
+    speed: SpeedLoopState
+    coordination: CoordinationState
+
+    @staticmethod
+    def zeros(batch_shape: tuple[int, ...] = ()) -> GuidanceState:
+        return GuidanceState(
+            law=LawState.zeros(batch_shape),
+            speed=SpeedLoopState.zeros(batch_shape),
+            coordination=CoordinationState.zeros(batch_shape),
+        )
+
+
+@dataclass(frozen=True)
+class GuidanceOutput:
+    """Result of one guidance step (leading axes as the inputs).
+
+    ``accel_ned_mps2`` lateral/vertical command; ``airspeed_cmd_mps`` from the speed loop;
+    ``slot_ned_m``, ``aim_ned_m`` the virtual leader and the carrot; ``slot_error_m`` the
+    distance to the slot; ``along_error_m`` (+ behind); ``turn_rate_ff_radps`` the filtered
+    frontal yaw rate for the bank feed-forward (+ right); ``euler_rate_cmd_radps`` the
+    coordination command (zeros when coordination is off).
+    """
+
+    accel_ned_mps2: FloatArray
+    airspeed_cmd_mps: FloatArray
+    slot_ned_m: FloatArray
+    aim_ned_m: FloatArray
+    slot_error_m: FloatArray
+    along_error_m: FloatArray
+    turn_rate_ff_radps: FloatArray
+    euler_rate_cmd_radps: FloatArray
+
+
+def guidance_step(
+    own: KinematicState,
+    frontal: KinematicState,
+    slot_offset_m: ArrayLike,
+    config: GuidanceConfig,
+    state: GuidanceState,
+    dt_s: float,
+) -> tuple[GuidanceOutput, GuidanceState]:
+    """One follower guidance step of ``dt_s`` seconds: slot, carrot, law, speed, coordination.
+
+    Works for one follower or a batch (``own``, ``frontal`` and ``slot_offset_m`` with the
+    same leading axes); feed the output to `swarm_companion.control.SetpointController`.
+    """
+    _check_dt(dt_s)
+    slot = virtual_leader_ned(frontal, slot_offset_m, config.slot_frame)
+    slot_vel = slot_velocity_ned(frontal, slot_offset_m, config.slot_frame)
+    aim = aim_point_ned(slot, slot_vel, config.lead_time_s)
+    accel, law_state = config.law.accel_ned(own, aim, frontal, dt_s, state.law)
+    along = along_track_error_m(own.pos_ned_m, slot, slot_vel)
+    along_rate = along_track_rate_mps(own.vel_ned_mps, slot_vel)
+    ff = config.speed_loop.feedforward_airspeed_mps(frontal, slot_vel)
+    airspeed_cmd, speed_state = config.speed_loop.command(along, along_rate, ff, dt_s, state.speed)
+    rate_cmd, coord_state = config.coordination.command(own, frontal, dt_s, state.coordination)
+    if config.coordination.enabled:
+        turn_rate_ff = coord_state.frontal_euler_rate_radps[..., 2]
+    else:
+        turn_rate_ff = _frame_turn_rate_radps(frontal, config.slot_frame)
+    out = GuidanceOutput(
+        accel_ned_mps2=accel,
+        airspeed_cmd_mps=airspeed_cmd,
+        slot_ned_m=slot,
+        aim_ned_m=aim,
+        slot_error_m=_norm(slot - own.pos_ned_m),
+        along_error_m=along,
+        turn_rate_ff_radps=np.asarray(turn_rate_ff, dtype=np.float64),
+        euler_rate_cmd_radps=rate_cmd,
+    )
+    return out, GuidanceState(law=law_state, speed=speed_state, coordination=coord_state)
