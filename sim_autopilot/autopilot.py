@@ -519,3 +519,31 @@ def fleet_step(
 
 
 _ = (N_STATE, V, W)  # re-exported layout constants used by callers
+
+
+@nb.njit(cache=True, parallel=True)
+def fleet_step_parallel(
+    xs: np.ndarray,
+    act: np.ndarray,
+    ap: np.ndarray,
+    cmd: np.ndarray,
+    path: np.ndarray,
+    gains: np.ndarray,
+    thr_table: np.ndarray,
+    prm: np.ndarray,
+    wind_ned: np.ndarray,
+    gust_body: np.ndarray,
+    rho: np.ndarray,
+    dt: float,
+    work: np.ndarray,
+    aux: np.ndarray,
+    act_cmd: np.ndarray,
+) -> None:
+    """`fleet_step` with the vehicle loop spread over the cores (for large N; same arithmetic)."""
+    for k in nb.prange(xs.shape[0]):
+        control_one(xs[k], aux[k], cmd[k], path[k], ap[k], gains, thr_table, prm, rho[k], dt, act_cmd[k])
+        actuate(act[k], act_cmd[k], prm, dt)
+        rk4_one(xs[k], act[k], wind_ned[k], gust_body[k], rho[k], prm, dt, work[k], aux[k])
+
+
+PARALLEL_MIN_N = 64  # below this, thread start-up costs more than it saves
