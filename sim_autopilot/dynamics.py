@@ -214,8 +214,17 @@ def forces_moments(
         - torque
     )
     m_m = qbar * c * (prm[_CM0] + prm[_CMA] * alpha + prm[_CMQ] * qn + prm[_CMDE] * de)
-    n_m = qbar * b * (
-        prm[_CN0] + prm[_CNB] * beta + prm[_CNP] * pn_ + prm[_CNR] * rn + prm[_CNDA] * da + prm[_CNDR] * dr
+    n_m = (
+        qbar
+        * b
+        * (
+            prm[_CN0]
+            + prm[_CNB] * beta
+            + prm[_CNP] * pn_
+            + prm[_CNR] * rn
+            + prm[_CNDA] * da
+            + prm[_CNDR] * dr
+        )
     )
     fm[0] = fax + fgx
     fm[1] = fay + fgy
@@ -251,9 +260,21 @@ def derivatives(
     u, v, w = x[U], x[V], x[W]
     e0, e1, e2, e3 = x[E0], x[E1], x[E2], x[E3]
     p, q, r = x[P], x[Q], x[R]
-    xdot[PN] = (e1 * e1 + e0 * e0 - e2 * e2 - e3 * e3) * u + 2.0 * (e1 * e2 - e3 * e0) * v + 2.0 * (e1 * e3 + e2 * e0) * w
-    xdot[PE] = 2.0 * (e1 * e2 + e3 * e0) * u + (e2 * e2 + e0 * e0 - e1 * e1 - e3 * e3) * v + 2.0 * (e2 * e3 - e1 * e0) * w
-    xdot[PD] = 2.0 * (e1 * e3 - e2 * e0) * u + 2.0 * (e2 * e3 + e1 * e0) * v + (e3 * e3 + e0 * e0 - e1 * e1 - e2 * e2) * w
+    xdot[PN] = (
+        (e1 * e1 + e0 * e0 - e2 * e2 - e3 * e3) * u
+        + 2.0 * (e1 * e2 - e3 * e0) * v
+        + 2.0 * (e1 * e3 + e2 * e0) * w
+    )
+    xdot[PE] = (
+        2.0 * (e1 * e2 + e3 * e0) * u
+        + (e2 * e2 + e0 * e0 - e1 * e1 - e3 * e3) * v
+        + 2.0 * (e2 * e3 - e1 * e0) * w
+    )
+    xdot[PD] = (
+        2.0 * (e1 * e3 - e2 * e0) * u
+        + 2.0 * (e2 * e3 + e1 * e0) * v
+        + (e3 * e3 + e0 * e0 - e1 * e1 - e2 * e2) * w
+    )
     inv_m = 1.0 / prm[_MASS]
     xdot[U] = r * v - q * w + fm[0] * inv_m
     xdot[V] = p * w - r * u + fm[1] * inv_m
@@ -354,7 +375,12 @@ def step_batch(
 
 
 def initial_state(
-    n_m: float, e_m: float, d_m: float, airspeed_mps: float, heading_rad: float, alpha_rad: float = 0.0
+    n_m: float,
+    e_m: float,
+    d_m: float,
+    airspeed_mps: float,
+    heading_rad: float,
+    alpha_rad: float = 0.0,
 ) -> np.ndarray:
     """Wings-level state at a position, heading and airspeed, pitched by alpha (level flight)."""
     x = np.zeros(N_STATE)

@@ -93,7 +93,9 @@ def compute_trim(
         )
 
     z0 = np.array([0.05, 0.0, 0.0, 0.05 + gam, -0.12, 0.0, 0.0, 0.6])
-    sol = least_squares(residual, z0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=5000)
+    sol = least_squares(
+        residual, z0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=5000
+    )
     z = sol.x
     res = float(np.linalg.norm(residual(z)))
     return Trim(
@@ -113,7 +115,9 @@ def compute_trim(
     )
 
 
-def trim_report(airspeed_mps: float, turn_radius_m: float = math.inf, climb_angle_deg: float = 0.0) -> dict[str, float]:
+def trim_report(
+    airspeed_mps: float, turn_radius_m: float = math.inf, climb_angle_deg: float = 0.0
+) -> dict[str, float]:
     """The `sim-autopilot trim --json` object."""
     t = compute_trim(airspeed_mps, turn_radius_m, math.radians(climb_angle_deg))
     return {
