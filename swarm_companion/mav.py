@@ -1,0 +1,12 @@
+"""pymavlink imported for MAVLink 2 (needed for signing): import mavutil/mavlink from here."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+__all__ = ["mavlink", "mavutil"]
