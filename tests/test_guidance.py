@@ -1,0 +1,415 @@
+"""Guidance core against hand-worked numbers: virtual leader, pursuit laws, speed loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from swarm_companion.control import body_rates_from_euler_rates
+from swarm_companion.frames import euler_to_quat
+from swarm_companion.guidance import (
+    AttitudeCoordination,
+    CoordinationState,
+    GuidanceConfig,
+    GuidanceLaw,
+    GuidanceState,
+    KinematicState,
+    LawState,
+    NonlinearGuidance,
+    ProportionalNavigation,
+    PurePursuit,
+    SlotFrame,
+    SlotPid,
+    SpeedLoop,
+    SpeedLoopState,
+    aim_point_ned,
+    along_track_error_m,
+    along_track_rate_mps,
+    euler_rates_from_body_rates,
+    guidance_step,
+    pure_pursuit_accel,
+    slot_velocity_ned,
+    virtual_leader_ned,
+)
+
+DEG = math.pi / 180.0
+
+
+def state(
+    pos: list[float],
+    vel: list[float],
+    roll_deg: float = 0.0,
+    pitch_deg: float = 0.0,
+    yaw_deg: float = 0.0,
+    airspeed: float | None = None,
+    omega: list[float] | None = None,
+) -> KinematicState:
+    speed = float(np.linalg.norm(vel)) if airspeed is None else airspeed
+    return KinematicState(
+        pos_ned_m=np.array(pos, dtype=float),
+        vel_ned_mps=np.array(vel, dtype=float),
+        q_body_to_ned=euler_to_quat(roll_deg * DEG, pitch_deg * DEG, yaw_deg * DEG),
+        airspeed_mps=np.array(speed),
+        omega_body_radps=None if omega is None else np.array(omega, dtype=float),
+    )
+
+
+# --------------------------------------------------------------------------- pure pursuit
+
+
+def test_pp_target_ahead_left_turns_left_with_hand_magnitude() -> None:
+    # V along +x (north); target 100 m ahead, 100 m left (west, -y): λ = 45°.
+    a = pure_pursuit_accel([0, 0, 0], [20, 0, 0], [100, -100, 0], gain_per_s=1.5)
+    # |a| = N |V| sin λ = 1.5 · 20 · sin 45° = 21.2132 m/s², toward the left (-y)
+    assert_allclose(a, [0.0, -21.213203, 0.0], atol=1e-6)
+    assert abs(float(a @ np.array([20.0, 0, 0]))) < 1e-12
+
+
+def test_pp_is_the_negation_of_eq15_as_printed() -> None:
+    rel = np.array([80.0, 35.0, -12.0])
+    vel = np.array([18.0, -4.0, 1.0])
+    n = 2.0
+    printed = n * np.cross(np.cross(rel, vel), vel) / (np.linalg.norm(vel) * np.linalg.norm(rel))
+    ours = pure_pursuit_accel([0, 0, 0], vel, rel, gain_per_s=n)
+    assert_allclose(ours, -printed, rtol=1e-12)
+
+
+def test_pp_vertical_target_above_gives_upward_accel() -> None:
+    # 100 m ahead, 100 m above (z = -100): 45° up, a = 1.5·20·0.7071 upward (-z)
+    a = pure_pursuit_accel([0, 0, 0], [20, 0, 0], [100, 0, -100], gain_per_s=1.5)
+    assert_allclose(a, [0.0, 0.0, -21.213203], atol=1e-6)
+
+
+def test_pp_perpendicular_and_magnitude_random_batch() -> None:
+    rng = np.random.default_rng(11)
+    pos = rng.normal(0, 100, (400, 3))
+    vel = rng.normal(0, 15, (400, 3))
+    tgt = rng.normal(0, 300, (400, 3))
+    a = pure_pursuit_accel(pos, vel, tgt, gain_per_s=0.8)
+    assert a.shape == (400, 3)
+    speed = np.linalg.norm(vel, axis=1)
+    los = tgt - pos
+    cos_l = np.sum(los * vel, axis=1) / (np.linalg.norm(los, axis=1) * speed)
+    sin_l = np.sqrt(1.0 - cos_l**2)
+    expected = 0.8 * speed * np.where(cos_l < 0, 1.0, sin_l)
+    assert_allclose(np.sum(a * vel, axis=1) / speed, 0.0, atol=1e-9)
+    assert_allclose(np.linalg.norm(a, axis=1), expected, rtol=1e-9)
+    # always toward the target side
+    assert np.all(np.sum(a * los, axis=1) >= -1e-9)
+    # the batch equals the per-vehicle path
+    single = np.array(
+        [pure_pursuit_accel(p, v, t, 0.8) for p, v, t in zip(pos, vel, tgt, strict=True)]
+    )
+    assert_allclose(a, single, rtol=1e-12, atol=1e-12)
+
+
+def test_pp_singular_cases_are_finite_and_sign_stable() -> None:
+    # zero range
+    assert_allclose(pure_pursuit_accel([5, 5, 5], [20, 0, 0], [5, 5, 5]), [0, 0, 0])
+    # zero speed
+    assert_allclose(pure_pursuit_accel([0, 0, 0], [0, 0, 0], [100, 50, 0]), [0, 0, 0])
+    # dead behind: full N|V| to the right of V (north -> east)
+    assert_allclose(pure_pursuit_accel([0, 0, 0], [20, 0, 0], [-100, 0, 0], 1.5), [0, 30, 0])
+    # heading east, dead behind: right is south
+    assert_allclose(
+        pure_pursuit_accel([0, 0, 0], [0, 20, 0], [0, -100, 0], 1.5), [-30, 0, 0], atol=1e-12
+    )
+    # just left of dead behind: full magnitude, to the left, no flip to the right
+    a = pure_pursuit_accel([0, 0, 0], [20, 0, 0], [-100, -1e-6, 0], 1.5)
+    assert_allclose(a, [0, -30, 0], atol=1e-9)
+    # rear hemisphere at 135° left: full N|V| = 30 toward the left
+    assert_allclose(
+        pure_pursuit_accel([0, 0, 0], [20, 0, 0], [-100, -100, 0], 1.5), [0, -30, 0], atol=1e-9
+    )
+    # vertical velocity, target straight below: falls back to north, finite
+    a = pure_pursuit_accel([0, 0, 0], [0, 0, -10], [0, 0, 50], 1.0)
+    assert_allclose(a, [10, 0, 0])
+    # dead ahead: nothing to correct
+    assert_allclose(pure_pursuit_accel([0, 0, 0], [20, 0, 0], [100, 0, 0]), [0, 0, 0])
+    assert np.all(
+        np.isfinite(pure_pursuit_accel(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))))
+    )
+
+
+def test_pp_rejects_bad_input_with_names() -> None:
+    with pytest.raises(ValueError, match="target_ned_m"):
+        pure_pursuit_accel([0, 0, 0], [1, 0, 0], [math.nan, 0, 0])
+    with pytest.raises(ValueError, match="gain_per_s"):
+        pure_pursuit_accel([0, 0, 0], [1, 0, 0], [1, 0, 0], gain_per_s=-1.0)
+    with pytest.raises(ValueError, match="vel_ned_mps"):
+        pure_pursuit_accel([0, 0, 0], [1, 0], [1, 0, 0])
+
+
+# --------------------------------------------------------------------------- virtual leader
+
+
+def test_slot_heading_frame_yaw_east_in_bank() -> None:
+    frontal = state([100, 200, -50], [0, 20, 0], roll_deg=30, pitch_deg=5, yaw_deg=90)
+    slot = virtual_leader_ned(frontal, [-30, 30, 0], SlotFrame.HEADING)
+    # heading east: behind is west (-y), right is south (-x); level, bank and pitch ignored
+    assert_allclose(slot, [100 - 30, 200 - 30, -50], atol=1e-9)
+
+
+def test_slot_body_frame_in_a_30_degree_bank_drops_15_m() -> None:
+    frontal = state([0, 0, -100], [20, 0, 0], roll_deg=30)
+    slot = virtual_leader_ned(frontal, [-30, 30, 0], SlotFrame.BODY)
+    # Rx(30°)·[-30, 30, 0] = [-30, 30 cos 30°, 30 sin 30°] = [-30, 25.981, 15] (15 m lower)
+    assert_allclose(slot, [-30, 25.980762, -100 + 15], atol=1e-6)
+    level = virtual_leader_ned(frontal, [-30, 30, 0])
+    assert_allclose(level, [-30, 30, -100], atol=1e-9)
+
+
+def test_slot_body_frame_in_a_10_degree_climb() -> None:
+    frontal = state([0, 0, 0], [19.696, 0, -3.473], pitch_deg=10)
+    slot = virtual_leader_ned(frontal, [-30, 30, 0], SlotFrame.BODY)
+    # Ry(10°)·[-30, 30, 0] = [-30 cos 10°, 30, 30 sin 10°] = [-29.544, 30, 5.209]: behind and below
+    assert_allclose(slot, [-29.544233, 30, 5.209445], atol=1e-6)
+
+
+def test_slot_course_frame_in_crosswind() -> None:
+    frontal = state([0, 0, 0], [20, 5, 0], yaw_deg=0)
+    course = math.atan2(5, 20)
+    slot = virtual_leader_ned(frontal, [-30, 0, 0], SlotFrame.COURSE)
+    assert_allclose(slot, [-30 * math.cos(course), -30 * math.sin(course), 0], atol=1e-9)
+    # hovering (no ground speed): falls back to the heading
+    still = state([0, 0, 0], [0.1, 0, 0], yaw_deg=90)
+    assert_allclose(
+        virtual_leader_ned(still, [-30, 0, 0], SlotFrame.COURSE), [0, -30, 0], atol=1e-9
+    )
+
+
+def test_slot_velocity_in_a_4km_turn() -> None:
+    omega = 20.0 / 4000.0  # yaw rate of a level 4 km turn at 20 m/s
+    bank = math.atan(20.0 * omega / 9.81)
+    rates = body_rates_from_euler_rates(bank, 0.0, [0.0, 0.0, omega])
+    frontal = state([0, 0, 0], [20, 0, 0], roll_deg=bank / DEG, airspeed=20.0, omega=list(rates))
+    v = slot_velocity_ned(frontal, [-30, 30, 0])
+    # ω × r with r = [-30, 30, 0]: (-ω·30, ω·(-30)) = (-0.15, -0.15)
+    assert_allclose(v, [19.85, -0.15, 0.0], atol=1e-9)
+    ff = SpeedLoop().feedforward_airspeed_mps(frontal, v)
+    assert_allclose(ff, 20.0 + math.hypot(19.85, 0.15) - 20.0, atol=1e-9)
+    # without body rates no rotation term
+    no_rates = state([0, 0, 0], [20, 0, 0])
+    assert_allclose(slot_velocity_ned(no_rates, [-30, 30, 0]), [20, 0, 0])
+
+
+def test_aim_point_and_along_track_error() -> None:
+    assert_allclose(aim_point_ned([10, 20, -5], [20, 0, -1], 2.0), [50, 20, -7])
+    assert_allclose(aim_point_ned([10, 20, -5], [20, 0, -1], 0.0), [10, 20, -5])
+    with pytest.raises(ValueError, match="lead_time_s"):
+        aim_point_ned([0, 0, 0], [1, 0, 0], -1.0)
+    # 10 m behind and 7 m to the side of a slot on a north track
+    assert_allclose(along_track_error_m([0, 7, 0], [10, 0, 0], [20, 0, 0]), 10.0)
+    assert_allclose(along_track_error_m([15, 0, 0], [10, 0, 0], [20, 0, 0]), -5.0)
+    assert_allclose(along_track_error_m([0, 0, 0], [10, 0, 0], [0, 0, 3]), 0.0)
+    assert_allclose(along_track_rate_mps([18, 3, 0], [20, 0, 0]), 2.0)
+
+
+def test_euler_rates_from_body_rates_hand_values() -> None:
+    assert_allclose(euler_rates_from_body_rates(0.0, 0.0, [0.1, 0.2, 0.3]), [0.1, 0.2, 0.3])
+    # roll 90°: q drives yaw, r drives -pitch
+    assert_allclose(
+        euler_rates_from_body_rates(math.pi / 2, 0.0, [0, 0.2, 0.3]), [0, -0.3, 0.2], atol=1e-12
+    )
+    rng = np.random.default_rng(5)
+    roll, pitch = rng.uniform(-1, 1, 50), rng.uniform(-1.2, 1.2, 50)
+    w = rng.normal(0, 0.5, (50, 3))
+    back = body_rates_from_euler_rates(roll, pitch, euler_rates_from_body_rates(roll, pitch, w))
+    assert_allclose(back, w, atol=1e-12)
+    assert np.all(np.isfinite(euler_rates_from_body_rates(0.3, math.pi / 2, [0.1, 0.1, 0.1])))
+
+
+# --------------------------------------------------------------------------- comparison laws
+
+OWN = state([0, 0, 0], [20, 0, 0])
+
+
+def test_pn_hand_case_turns_toward_target_drift() -> None:
+    frontal = state([100, 0, 0], [20, 2, 0])
+    law = ProportionalNavigation(nav_gain=3.0, pursuit_gain_per_s=0.5)
+    a, st = law.accel_ned(OWN, np.array([100.0, 0, 0]), frontal, 0.02, LawState.zeros())
+    # Ω = R×Ṙ/|R|² = [0,0,200]/1e4 = 0.02 rad/s; N'·Ω×V = 3·[0, 0.4, 0]; pursuit term 0 dead ahead
+    assert_allclose(a, [0, 1.2, 0], atol=1e-12)
+    assert_allclose(st.integral_m_s, 0.0)
+    # zero range: finite, and the pursuit term vanishes too
+    a0, _ = law.accel_ned(OWN, np.zeros(3), frontal, 0.02, LawState.zeros())
+    assert np.all(np.isfinite(a0))
+    assert_allclose(a0, 0.0)
+
+
+def test_ngl_hand_cases() -> None:
+    frontal = state([40, 40, 0], [20, 0, 0])
+    law = NonlinearGuidance(l1_min_m=20.0)
+    # L1 = 40√2, η = 45°: a = 2·400/(40√2)·sin 45° = 10 m/s² to the right (+y)
+    a, _ = law.accel_ned(OWN, np.array([40.0, 40, 0]), frontal, 0.02, LawState.zeros())
+    assert_allclose(a, [0, 10, 0], atol=1e-9)
+    # inside the L1 floor: L1 = 20, a = 800/20 · sin 45° = 28.284
+    a, _ = law.accel_ned(OWN, np.array([10.0, 10, 0]), frontal, 0.02, LawState.zeros())
+    assert_allclose(a, [0, 28.284271, 0], atol=1e-6)
+
+
+def test_pid_hand_case_and_integral_clamp() -> None:
+    frontal = state([100, 10, -5], [20, 1, 0])
+    law = SlotPid(kp_per_s2=0.09, ki_per_s3=0.005, kd_per_s=0.42, integral_limit_m_s=200.0)
+    st0 = LawState(integral_m_s=np.array([1.0, 2.0, 3.0]))
+    a, st = law.accel_ned(OWN, np.array([100.0, 10, -5]), frontal, 0.1, st0)
+    # integral = [1+10, 2+1, 3-0.5]; a = 0.09·e + 0.005·I + 0.42·[0,1,0], along-V part removed
+    assert_allclose(st.integral_m_s, [11.0, 3.0, 2.5])
+    assert_allclose(a, [0.0, 0.9 + 0.015 + 0.42, -0.45 + 0.0125], atol=1e-12)
+    for _ in range(100):
+        _, st = law.accel_ned(OWN, np.array([100.0, 10, -5]), frontal, 0.1, st)
+    assert_allclose(st.integral_m_s, [200.0, 103.0, -47.5])
+
+
+def test_all_laws_share_the_protocol_and_stay_perpendicular() -> None:
+    laws: list[GuidanceLaw] = [
+        PurePursuit(),
+        ProportionalNavigation(),
+        NonlinearGuidance(),
+        SlotPid(),
+    ]
+    assert [law.name for law in laws] == ["PP", "PN", "NGL", "PID"]
+    rng = np.random.default_rng(2)
+    own = KinematicState(
+        pos_ned_m=rng.normal(0, 50, (20, 3)),
+        vel_ned_mps=rng.normal(0, 10, (20, 3)) + np.array([18.0, 0, 0]),
+        q_body_to_ned=np.tile([1.0, 0, 0, 0], (20, 1)),
+        airspeed_mps=np.full(20, 20.0),
+    )
+    frontal = KinematicState(
+        pos_ned_m=rng.normal(100, 50, (20, 3)),
+        vel_ned_mps=np.tile([20.0, 0, 0], (20, 1)),
+        q_body_to_ned=np.tile([1.0, 0, 0, 0], (20, 1)),
+        airspeed_mps=np.full(20, 20.0),
+    )
+    for law in laws:
+        a, st = law.accel_ned(own, frontal.pos_ned_m, frontal, 0.02, LawState.zeros((20,)))
+        assert a.shape == (20, 3)
+        along = np.sum(a * own.vel_ned_mps, axis=1) / np.linalg.norm(own.vel_ned_mps, axis=1)
+        assert_allclose(along, 0.0, atol=1e-9)
+        assert st.integral_m_s.shape == (20, 3)
+
+
+# --------------------------------------------------------------------------- speed loop
+
+
+def test_speed_loop_hand_case_and_saturation() -> None:
+    loop = SpeedLoop(kp_per_s=0.3, kd=0.5, ki_per_s2=0.01, integral_zone_m=10.0)
+    cmd, st = loop.command(4.0, -1.0, 20.0, 0.1, SpeedLoopState.zeros())
+    # 20 + 0.3·4 − 0.5·1 = 20.7, integral 0.4 m·s → +0.004
+    assert_allclose(st.integral_m_s, 0.4)
+    assert_allclose(cmd, 20.704)
+    # far behind: maximum; far ahead: minimum; at the slot: the frontal airspeed
+    cmd, st = loop.command(
+        np.array([500.0, -500.0, 0.0]), 0.0, 20.0, 0.1, SpeedLoopState.zeros((3,))
+    )
+    assert_allclose(cmd, [36.0, 15.0, 20.0])
+    assert_allclose(st.integral_m_s, [0.0, 0.0, 0.0])  # outside the integral zone
+
+
+def test_speed_loop_anti_windup() -> None:
+    loop = SpeedLoop()
+    st = SpeedLoopState.zeros()
+    # 9 m behind a frontal UAV already at 35 m/s: the command saturates at 36 m/s
+    for _ in range(1000):
+        cmd, st = loop.command(9.0, 0.0, 35.0, 0.1, st)
+        assert float(cmd) == 36.0
+    assert float(st.integral_m_s) == 0.0
+    # the error reverses: the command leaves saturation at once (no stored windup)
+    cmd, st = loop.command(-1.0, 0.0, 35.0, 0.1, st)
+    assert_allclose(cmd, 35.0 - 0.3 - 0.001)
+    # a steady 5 m error integrates only until the command saturates (21.5 + 0.01·I = 36)
+    st = SpeedLoopState.zeros()
+    for _ in range(3000):
+        cmd, st = loop.command(5.0, 0.0, 20.0, 0.5, st)
+    assert 1450.0 <= float(st.integral_m_s) <= 1452.5
+    assert float(cmd) == 36.0
+
+
+def test_speed_loop_rejects_bad_config_and_input() -> None:
+    with pytest.raises(ValueError, match="min_airspeed_mps"):
+        SpeedLoop(min_airspeed_mps=30.0, max_airspeed_mps=20.0)
+    with pytest.raises(ValueError, match="finite"):
+        SpeedLoop().command(math.nan, 0.0, 20.0, 0.1, SpeedLoopState.zeros())
+
+
+# --------------------------------------------------------------------------- coordination
+
+
+def test_coordination_hand_values_and_off_switch() -> None:
+    coord = AttitudeCoordination(
+        tau_roll_s=1.0, tau_pitch_s=2.0, tau_yaw_s=4.0, rate_filter_tau_s=0.2
+    )
+    own = state([0, 0, 0], [20, 0, 0], roll_deg=0, yaw_deg=-179)
+    frontal = state([0, 0, 0], [20, 0, 0], roll_deg=10, pitch_deg=4, yaw_deg=179, omega=[0, 0, 0])
+    cmd, st = coord.command(own, frontal, 0.02, CoordinationState.zeros())
+    # roll 10°/1 s, pitch 4°/2 s, yaw the short way round: −2°/4 s
+    assert_allclose(cmd, [10 * DEG, 2 * DEG, -0.5 * DEG], atol=1e-9)
+    assert_allclose(st.frontal_euler_rate_radps, 0.0)
+    # a steady frontal yaw rate of 0.1 rad/s through the 0.2 s filter for one 0.2 s step
+    level = state([0, 0, 0], [20, 0, 0], omega=[0, 0, 0.1])
+    _, st = coord.command(level, level, 0.2, CoordinationState.zeros())
+    assert_allclose(st.frontal_euler_rate_radps, [0, 0, 0.1 * (1 - math.exp(-1))], atol=1e-12)
+    off = AttitudeCoordination(enabled=False)
+    cmd, st = off.command(own, frontal, 0.02, CoordinationState.zeros())
+    assert_allclose(cmd, 0.0)
+    with pytest.raises(ValueError, match="time constant"):
+        AttitudeCoordination(tau_yaw_s=0.0)
+
+
+# --------------------------------------------------------------------------- one step, batch
+
+
+def test_guidance_step_hand_case_and_batch_equals_single() -> None:
+    frontal = state([1000, 0, -100], [20, 0, 0], airspeed=20.0, omega=[0, 0, 0])
+    own = state([960, 30, -100], [20, 0, 0])
+    out, st = guidance_step(
+        own, frontal, [-30, 30, 0], GuidanceConfig(), GuidanceState.zeros(), 0.02
+    )
+    assert_allclose(out.slot_ned_m, [970, 30, -100])
+    assert_allclose(out.aim_ned_m, [1010, 30, -100])
+    assert_allclose(out.along_error_m, 10.0)
+    assert_allclose(out.slot_error_m, 10.0)
+    assert_allclose(out.airspeed_cmd_mps, 20.0 + 0.3 * 10.0 + 0.01 * 10.0 * 0.02)
+    assert_allclose(out.accel_ned_mps2, 0.0, atol=1e-12)  # aim dead ahead
+    assert_allclose(st.speed.integral_m_s, 10.0 * 0.02)
+    # a batch of three followers equals three single calls
+    rng = np.random.default_rng(9)
+    pos = rng.normal(0, 100, (3, 3))
+    vel = np.array([[20.0, 1, 0], [18, -2, 0.5], [22, 0, -1]])
+    q = euler_to_quat([0.1, -0.2, 0.0], [0.05, 0.0, 0.1], [0.05, -0.1, 0.0])
+    own_b = KinematicState(pos, vel, q, np.array([20.0, 18.0, 22.0]))
+    fr_b = KinematicState(
+        pos + 80.0, np.tile([20.0, 0, 0], (3, 1)), q, np.full(3, 20.0), np.full((3, 3), 0.01)
+    )
+    offsets = np.array([[-30.0, 30, 0], [-30, -30, 0], [-60, 60, 0]])
+    out_b, _ = guidance_step(
+        own_b, fr_b, offsets, GuidanceConfig(), GuidanceState.zeros((3,)), 0.02
+    )
+    for i in range(3):
+        own_i = KinematicState(pos[i], vel[i], q[i], own_b.airspeed_mps[i])
+        fr_i = KinematicState(
+            pos[i] + 80.0, np.array([20.0, 0, 0]), q[i], np.array(20.0), np.full(3, 0.01)
+        )
+        out_i, _ = guidance_step(
+            own_i, fr_i, offsets[i], GuidanceConfig(), GuidanceState.zeros(), 0.02
+        )
+        assert_allclose(out_b.accel_ned_mps2[i], out_i.accel_ned_mps2, rtol=1e-12, atol=1e-12)
+        assert_allclose(out_b.airspeed_cmd_mps[i], out_i.airspeed_cmd_mps, rtol=1e-12)
+        assert_allclose(out_b.euler_rate_cmd_radps[i], out_i.euler_rate_cmd_radps, atol=1e-12)
+
+
+def test_kinematic_state_validation_names_the_field() -> None:
+    with pytest.raises(ValueError, match="pos_ned_m"):
+        state([math.nan, 0, 0], [20, 0, 0])
+    with pytest.raises(ValueError, match="q_body_to_ned"):
+        KinematicState(np.zeros(3), np.zeros(3), np.zeros(4), np.array(20.0))
+    with pytest.raises(ValueError, match="airspeed_mps"):
+        KinematicState(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.array(-1.0))
+    with pytest.raises(ValueError, match="batch shape"):
+        KinematicState(
+            np.zeros((2, 3)), np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (2, 1)), np.zeros(2)
+        )
