@@ -104,6 +104,8 @@ DATA_STREAMS[MSG.MAV_DATA_STREAM_ALL] = tuple(m for ms in DATA_STREAMS.values() 
 ON_REQUEST_ONLY = frozenset({MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION})
 
 # SYS_STATUS sensor and control bits the simulated autopilot has (all present, on, healthy).
+# GEOFENCE is reported healthy (not breached) but not present, as ArduPilot does without a
+# fence; ground stations such as MAVProxy announce a breach otherwise.
 SENSORS = (
     MSG.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | MSG.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -476,7 +478,7 @@ class MavlinkVehicle:
         c = self.counters
         drop = 0 if c.rx_datagrams == 0 else round(10000 * c.rx_bad_datagrams / c.rx_datagrams)
         return mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, SENSORS,
+            SENSORS, SENSORS, SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE,
             _u16(min(self.load_permille, 1000)),
             12600, -1, -1,
             _u16(drop),
