@@ -1,0 +1,345 @@
+"""Acceleration -> setpoint against hand-worked numbers, and a point-mass closed loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from swarm_companion.control import (
+    ControlLimits,
+    ControlState,
+    SetpointController,
+    ThrottleGains,
+    ThrustMode,
+    bank_from_lateral_accel,
+    body_rates_from_euler_rates,
+    flight_path_angle_rad,
+    pitch_from_vertical_accel,
+    rate_limit,
+    trim_throttle,
+)
+from swarm_companion.frames import euler_to_quat
+from swarm_companion.guidance import (
+    GuidanceConfig,
+    GuidanceState,
+    KinematicState,
+    guidance_step,
+)
+
+DEG = math.pi / 180.0
+G = 9.81
+
+
+def own_state(
+    vel: list[float],
+    roll: float = 0.0,
+    pitch: float = 0.0,
+    yaw: float = 0.0,
+    airspeed: float = 20.0,
+) -> KinematicState:
+    return KinematicState(
+        pos_ned_m=np.zeros(3),
+        vel_ned_mps=np.array(vel, dtype=float),
+        q_body_to_ned=euler_to_quat(roll, pitch, yaw),
+        airspeed_mps=np.array(airspeed),
+    )
+
+
+def test_bank_from_lateral_accel_hand_values() -> None:
+    # a_lat = g to the right of a north track: 45° right wing down
+    assert_allclose(bank_from_lateral_accel([0, G, 0], [20, 0, 0]), math.pi / 4)
+    assert_allclose(bank_from_lateral_accel([0, -G, 0], [20, 0, 0]), -math.pi / 4)
+    # heading east, right is south
+    assert_allclose(bank_from_lateral_accel([-G, 0, 0], [0, 20, 0]), math.pi / 4)
+    # vertical and along-track parts do not bank
+    assert_allclose(bank_from_lateral_accel([5, 0, -3], [20, 0, 0]), 0.0)
+    # feed-forward of a 4 km turn at 20 m/s: atan(20 · 0.005 / 9.81)
+    assert_allclose(bank_from_lateral_accel([0, 0, 0], [20, 0, 0], 0.005), math.atan(0.1 / G))
+    # climbing: only the horizontal speed enters the centripetal term
+    assert_allclose(bank_from_lateral_accel([0, 0, 0], [20, 0, -5], 0.005), math.atan(0.1 / G))
+    # not moving: finite
+    assert np.isfinite(bank_from_lateral_accel([0, 3, 0], [0, 0, 0]))
+
+
+def test_pitch_from_vertical_accel_hand_values() -> None:
+    # 2 m/s² up at 20 m/s over τ = 1 s: Δγ = 0.1 rad; plus γ_ref 0.02 and α 0.05
+    assert_allclose(pitch_from_vertical_accel([0, 0, -2], [20, 0, 0], 0.02, 0.05, 1.0), 0.17)
+    assert_allclose(pitch_from_vertical_accel([0, 0, 2], [20, 0, 0], 0.0, 0.0, 1.0), -0.1)
+    assert_allclose(pitch_from_vertical_accel([0, 0, -2], [0, 0, 0], 0.0, 0.05, 1.0), 0.05)
+    assert_allclose(flight_path_angle_rad([20, 0, -20]), math.pi / 4)
+
+
+def test_trim_throttle_table() -> None:
+    assert_allclose(trim_throttle([20.0, 25.0, 36.0]), [0.555, 0.6768, 0.965])
+    assert_allclose(trim_throttle(22.5), (0.555 + 0.6768) / 2)
+    assert_allclose(trim_throttle([10.0, 40.0]), [0.555, 0.965])
+
+
+def test_rate_limit_steps() -> None:
+    assert_allclose(rate_limit(0.0, 1.0, 0.5, 0.1), 0.05)
+    assert_allclose(rate_limit(0.0, -1.0, 0.5, 0.1), -0.05)
+    assert_allclose(rate_limit(0.0, 0.01, 0.5, 0.1), 0.01)
+
+
+def test_body_rates_inverse_hand_value() -> None:
+    # level, wings level: Euler rates are body rates
+    assert_allclose(body_rates_from_euler_rates(0.0, 0.0, [0.1, 0.2, 0.3]), [0.1, 0.2, 0.3])
+    # a coordinated level turn at 30° bank, 0.1 rad/s: q = ψ̇ sin φ, r = ψ̇ cos φ
+    assert_allclose(
+        body_rates_from_euler_rates(30 * DEG, 0.0, [0, 0, 0.1]), [0, 0.05, 0.1 * math.cos(30 * DEG)]
+    )
+
+
+def test_bank_limit_and_rate_limit_step_count() -> None:
+    ctrl = SetpointController()
+    own = own_state([20, 0, 0])
+    st = ControlState.initial(own)
+    banks = []
+    for _ in range(60):
+        sp, st = ctrl.step([0, 3 * G, 0], own, 20.0, 0.02, st)
+        banks.append(float(sp.roll_rad))
+    steps = np.diff([0.0, *banks])
+    # 45°/s · 0.02 s = 0.9° per step until the 35° limit, reached on step ceil(35/0.9) = 39
+    assert_allclose(steps[:38], 0.9 * DEG, rtol=1e-9)
+    assert_allclose(banks[38:], 35 * DEG, rtol=1e-12)
+    assert banks[37] < 35 * DEG
+    assert_allclose(sp.q_body_to_ned, euler_to_quat(35 * DEG, 0.0, 0.0), atol=1e-12)
+
+
+def test_pitch_target_limit_and_rate() -> None:
+    ctrl = SetpointController()
+    # level flight at α = 0.05 rad: 2 m/s² up → target 0.05 + 0.1 = 0.15 rad
+    own = own_state([20, 0, 0], pitch=0.05)
+    st = ControlState.initial(own)
+    sp, st = ctrl.step([0, 0, -2], own, 20.0, 0.02, st)
+    assert_allclose(sp.pitch_rad, 0.05 + 15 * DEG * 0.02)
+    for _ in range(200):
+        sp, st = ctrl.step([0, 0, -2], own, 20.0, 0.02, st)
+    assert_allclose(sp.pitch_rad, 0.15)
+    for _ in range(200):
+        sp, st = ctrl.step([0, 0, -50], own, 20.0, 0.02, st)
+    assert_allclose(sp.pitch_rad, 20 * DEG)
+    for _ in range(300):
+        sp, st = ctrl.step([0, 0, 50], own, 20.0, 0.02, st)
+    assert_allclose(sp.pitch_rad, -20 * DEG)
+
+
+def test_thrust_pi_feedforward_rate_limit_and_anti_windup() -> None:
+    ctrl = SetpointController(gains=ThrottleGains(kp_per_mps=0.1, ki_per_m=0.02))
+    own = own_state([25, 0, 0], airspeed=25.0)
+    st = ControlState.initial(own)
+    assert_allclose(st.thrust, 0.6768)
+    # on speed: trim throttle, nothing to integrate
+    sp, st = ctrl.step([0, 0, 0], own, 25.0, 0.02, st)
+    assert sp.thrust is not None
+    assert_allclose(sp.thrust, 0.6768)
+    # 2 m/s short of a 27 m/s command: target trim(27) + 0.2 + 0.02·(2·0.02); rate 0.5/s
+    sp, st = ctrl.step([0, 0, 0], own, 27.0, 0.02, st)
+    assert sp.thrust is not None
+    assert_allclose(sp.thrust, 0.6768 + 0.01)
+    for _ in range(30):
+        sp, st = ctrl.step([0, 0, 0], own, 27.0, 0.02, st)
+    target = float(trim_throttle(27.0)) + 0.2 + 0.02 * float(st.airspeed_integral_m)
+    assert sp.thrust is not None
+    assert_allclose(sp.thrust, target, rtol=1e-9)
+    assert_allclose(st.airspeed_integral_m, 2.0 * 0.02 * 31)
+    assert 0.9 < float(sp.thrust) < 1.0  # settled below saturation, past the rate limit
+    # a big error saturates at 1.0 and freezes the integral
+    frozen = None
+    for _ in range(300):
+        sp, st = ctrl.step([0, 0, 0], own, 36.0, 0.02, st)
+        if sp.thrust is not None and float(sp.thrust) == 1.0 and frozen is None:
+            frozen = float(st.airspeed_integral_m)
+    assert sp.thrust is not None
+    assert float(sp.thrust) == 1.0
+    assert frozen is not None
+    assert_allclose(st.airspeed_integral_m, frozen)
+
+
+def test_airspeed_mode_hands_speed_through_and_type_mask() -> None:
+    ctrl = SetpointController(thrust_mode=ThrustMode.AIRSPEED)
+    own = own_state([20, 0, 0])
+    st = ControlState.initial(own)
+    sp, st = ctrl.step([0, 2, 0], own, 27.0, 0.02, st)
+    assert sp.thrust is None
+    assert_allclose(sp.airspeed_cmd_mps, 27.0)
+    assert sp.type_mask == 1 | 2 | 4 | 64
+    sp, st = ctrl.step([0, 2, 0], own, 27.0, 0.02, st, euler_rate_cmd_radps=[0.0, 0.0, 0.1])
+    assert sp.type_mask == 64
+    assert sp.body_rates_radps is not None
+    assert_allclose(
+        sp.body_rates_radps, body_rates_from_euler_rates(sp.roll_rad, sp.pitch_rad, [0, 0, 0.1])
+    )
+    thr = SetpointController().step([0, 0, 0], own, 20.0, 0.02, ControlState.initial(own))[0]
+    assert thr.type_mask == 1 | 2 | 4
+
+
+def test_limits_and_inputs_are_checked() -> None:
+    with pytest.raises(ValueError, match="bank_max_rad"):
+        ControlLimits(bank_max_rad=2.0)
+    with pytest.raises(ValueError, match="thrust"):
+        ControlLimits(thrust_min=0.8, thrust_max=0.5)
+    own = own_state([20, 0, 0])
+    with pytest.raises(ValueError, match="accel_ned_mps2"):
+        SetpointController().step([math.nan, 0, 0], own, 20.0, 0.02, ControlState.initial(own))
+
+
+def test_controller_batch_equals_single() -> None:
+    rng = np.random.default_rng(4)
+    n = 5
+    vel = rng.normal(0, 3, (n, 3)) + np.array([20.0, 0, 0])
+    own = KinematicState(
+        np.zeros((n, 3)),
+        vel,
+        euler_to_quat(rng.uniform(-0.3, 0.3, n), rng.uniform(-0.1, 0.1, n), rng.uniform(-3, 3, n)),
+        np.linalg.norm(vel, axis=1),
+    )
+    accel = rng.normal(0, 4, (n, 3))
+    v_cmd = rng.uniform(16, 34, n)
+    ctrl = SetpointController()
+    sp_b, st_b = ctrl.step(
+        accel, own, v_cmd, 0.02, ControlState.initial(own), turn_rate_ff_radps=np.full(n, 0.01)
+    )
+    for i in range(n):
+        own_i = KinematicState(own.pos_ned_m[i], vel[i], own.q_body_to_ned[i], own.airspeed_mps[i])
+        sp_i, st_i = ctrl.step(
+            accel[i], own_i, v_cmd[i], 0.02, ControlState.initial(own_i), turn_rate_ff_radps=0.01
+        )
+        assert_allclose(sp_b.q_body_to_ned[i], sp_i.q_body_to_ned, atol=1e-12)
+        assert sp_b.thrust is not None and sp_i.thrust is not None
+        assert_allclose(sp_b.thrust[i], sp_i.thrust, atol=1e-12)
+        assert_allclose(st_b.airspeed_integral_m[i], st_i.airspeed_integral_m, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- closed loop
+
+ALPHA_RAD = 0.05  # point-mass angle of attack, about the Aerosonde's trim α (aerosonde.md)
+ROLL_LAG_S = 0.4  # first-order bank response, as in guidance-notes' point-mass study
+GAMMA_LAG_S = 0.5
+THRUST_ACCEL_MPS2 = 4.0  # dV/dt per unit of throttle above trim: a crude propulsion model
+
+
+def _plant_trim(v: np.ndarray) -> np.ndarray:
+    return np.asarray(trim_throttle(v) + np.where(v > 36.0, (v - 36.0) * 0.026, 0.0))
+
+
+def _leader(t_s: float, radius_m: np.ndarray) -> KinematicState:
+    """Leader at 20 m/s, 100 m up, north; radius inf = straight, else a right turn."""
+    v = 20.0
+    omega = np.where(np.isinf(radius_m), 0.0, v / np.where(np.isinf(radius_m), 1.0, radius_m))
+    psi = omega * t_s
+    safe_r = np.where(np.isinf(radius_m), 1.0, radius_m)
+    north = np.where(omega == 0.0, v * t_s, safe_r * np.sin(psi))
+    east = np.where(omega == 0.0, 0.0, safe_r * (1.0 - np.cos(psi)))
+    n = radius_m.shape[0]
+    bank = np.arctan(v * omega / G)
+    return KinematicState(
+        pos_ned_m=np.stack([north, east, np.full(n, -100.0)], axis=-1),
+        vel_ned_mps=np.stack([v * np.cos(psi), v * np.sin(psi), np.zeros(n)], axis=-1),
+        q_body_to_ned=euler_to_quat(bank, ALPHA_RAD, psi),
+        airspeed_mps=np.full(n, v),
+        omega_body_radps=body_rates_from_euler_rates(
+            bank, ALPHA_RAD, np.stack([0 * psi, 0 * psi, omega], -1)
+        ),
+    )
+
+
+def test_point_mass_converges_and_holds_the_slot_straight_and_in_a_4km_turn() -> None:
+    """From 500 m behind, 200 m aside and 20 m low, join a 30 m x 30 m slot and hold it.
+
+    Vehicles 0, 1: carrot 2 s (the default), straight and R = 4 km right turn.
+    Vehicles 2, 3: the same, pursuing the slot itself (lead 0): the weave of guidance-notes.
+    """
+    dt, t_end = 0.04, 300.0
+    radius = np.array([np.inf, 4000.0, np.inf, 4000.0])
+    n = radius.size
+    offset = np.array([-30.0, 30.0, 0.0])
+    pos = np.tile([-500.0, 200.0, -80.0], (n, 1))
+    psi, gamma, speed, bank = np.zeros(n), np.zeros(n), np.full(n, 20.0), np.zeros(n)
+    groups = [
+        (slice(0, 2), GuidanceConfig(lead_time_s=2.0)),
+        (slice(2, 4), GuidanceConfig(lead_time_s=0.0)),
+    ]
+    g_states = [GuidanceState.zeros((2,)), GuidanceState.zeros((2,))]
+    ctrl = SetpointController()
+    c_state: ControlState | None = None
+    steps = round(t_end / dt)
+    err = np.empty((steps, n))
+    airspeed_log = np.empty((steps, n))
+    bank_cmd_log = np.empty((steps, n))
+    min_sep = np.full(n, np.inf)
+    for k in range(steps):
+        t = k * dt
+        leader = _leader(t, radius)
+        vel = np.stack(
+            [
+                speed * np.cos(gamma) * np.cos(psi),
+                speed * np.cos(gamma) * np.sin(psi),
+                -speed * np.sin(gamma),
+            ],
+            -1,
+        )
+        own = KinematicState(pos, vel, euler_to_quat(bank, gamma + ALPHA_RAD, psi), speed.copy())
+        if c_state is None:
+            c_state = ControlState.initial(own)
+        accel = np.empty((n, 3))
+        v_cmd = np.empty(n)
+        turn_ff = np.empty(n)
+        for gi, (sl, cfg) in enumerate(groups):
+            own_g = KinematicState(pos[sl], vel[sl], own.q_body_to_ned[sl], speed[sl])
+            lead_g = KinematicState(
+                leader.pos_ned_m[sl],
+                leader.vel_ned_mps[sl],
+                leader.q_body_to_ned[sl],
+                leader.airspeed_mps[sl],
+                None if leader.omega_body_radps is None else leader.omega_body_radps[sl],
+            )
+            out, g_states[gi] = guidance_step(own_g, lead_g, offset, cfg, g_states[gi], dt)
+            accel[sl], v_cmd[sl], turn_ff[sl] = (
+                out.accel_ned_mps2,
+                out.airspeed_cmd_mps,
+                out.turn_rate_ff_radps,
+            )
+            err[k, sl] = out.slot_error_m
+        sp, c_state = ctrl.step(
+            accel, own, v_cmd, dt, c_state,
+            turn_rate_ff_radps=turn_ff,
+            gamma_ref_rad=flight_path_angle_rad(leader.vel_ned_mps),
+        )  # fmt: skip
+        assert sp.thrust is not None
+        airspeed_log[k] = speed
+        bank_cmd_log[k] = sp.roll_rad
+        min_sep = np.minimum(min_sep, np.linalg.norm(pos - leader.pos_ned_m, axis=1))
+        # point-mass plant: lagged bank and flight path, throttle drives airspeed
+        bank = bank + (sp.roll_rad - bank) * dt / ROLL_LAG_S
+        gamma = gamma + (sp.pitch_rad - ALPHA_RAD - gamma) * dt / GAMMA_LAG_S
+        speed = (
+            speed + (THRUST_ACCEL_MPS2 * (sp.thrust - _plant_trim(speed)) - G * np.sin(gamma)) * dt
+        )
+        psi = psi + G * np.tan(bank) / speed * dt
+        pos = pos + vel * dt
+
+    t = np.arange(steps) * dt
+    hold = t >= 150.0
+    rms = np.sqrt(np.mean(err[hold] ** 2, axis=0))
+    # carrot: holds the slot well inside the requirement (1 m straight, 2 m in the turn)
+    assert rms[0] < 1.0
+    assert rms[1] < 2.0
+    assert np.max(err[hold, :2]) < 2.0
+    # converged (last time outside 5 m) between the physical bound 500/(36-20) ≈ 31 s and 90 s
+    last_out = np.array([t[np.nonzero(err[:, i] > 5.0)[0][-1]] for i in range(2)])
+    assert np.all((last_out > 31.0) & (last_out < 90.0)), last_out
+    # it closed at (nearly) top speed and never beyond the 36 m/s limit by more than the lag
+    assert np.all(np.max(airspeed_log[:, :2], axis=0) > 35.0)
+    assert np.all(np.max(airspeed_log[:, :2], axis=0) < 36.5)
+    # setpoints stayed within the bank limit and its rate limit
+    assert np.max(np.abs(bank_cmd_log)) <= 35 * DEG + 1e-12
+    assert np.max(np.abs(np.diff(bank_cmd_log, axis=0))) <= 45 * DEG * dt + 1e-12
+    # the join never came close to the leader
+    assert np.all(min_sep[:2] > 25.0)
+    # pursuing the slot itself weaves (guidance-notes: 8-10 m): far worse than the carrot
+    assert np.all(rms[2:] > 3.0)
+    assert np.all(np.isfinite(err))
