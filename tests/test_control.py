@@ -272,8 +272,7 @@ def test_point_mass_converges_and_holds_the_slot_straight_and_in_a_4km_turn() ->
     bank_cmd_log = np.empty((steps, n))
     min_sep = np.full(n, np.inf)
     for k in range(steps):
-        t = k * dt
-        leader = _leader(t, radius)
+        leader = _leader(k * dt, radius)
         vel = np.stack(
             [
                 speed * np.cos(gamma) * np.cos(psi),
