@@ -8,6 +8,7 @@ waypoint has been reported reached. Prints a summary and writes out/demo_track.p
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import socket
 import subprocess
@@ -130,7 +131,9 @@ def run(speedup: float, out_dir: Path) -> int:
         last_hb = 0.0
         while len(reached) < len(ROUTE_NED) and time.monotonic() < t_end:
             if time.monotonic() - last_hb > 1.0:  # a ground station heartbeats at 1 Hz
-                conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                conn.mav.heartbeat_send(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                )
                 last_hb = time.monotonic()
             m = conn.recv_match(
                 type=["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED"], blocking=True, timeout=1.0
@@ -162,7 +165,7 @@ def _summary(track: list[tuple[float, float, float, float]], reached: dict[int, 
     if len(track) < 2:
         print("no track recorded")
         return
-    dist = sum(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip(track, track[1:], strict=False))
+    dist = sum(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in itertools.pairwise(track))
     alts = [p[3] for p in track]
     print()
     print(f"{'simulated time':<22}{track[-1][0] - track[0][0]:>10.1f} s")
