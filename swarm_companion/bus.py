@@ -153,8 +153,9 @@ def make_config(
 ) -> zenoh.Config:
     """Build a Zenoh config in code: mode, listen/connect endpoints, multicast scouting on/off.
 
-    Endpoints are Zenoh locators such as ``"tcp/127.0.0.1:7447"``. Connections to ``connect``
-    endpoints that are not up yet are retried by Zenoh instead of failing the open.
+    Endpoints are Zenoh locators such as ``"tcp/127.0.0.1:7447"``. Exactly the endpoints given
+    are used: no ``listen`` means this session accepts no connections (Zenoh's own default
+    would listen on every interface), so with scouting off two sessions have one link.
     """
     if mode not in ("peer", "client"):
         raise ValueError(f"Zenoh mode must be 'peer' or 'client', got {mode!r}")
@@ -167,10 +168,8 @@ def make_config(
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "true" if scouting else "false")
-    if listen_list:
-        conf.insert_json5("listen/endpoints", json.dumps(listen_list))
-    if connect_list or mode == "peer":
-        conf.insert_json5("connect/endpoints", json.dumps(connect_list))
+    conf.insert_json5("listen/endpoints", json.dumps(listen_list))
+    conf.insert_json5("connect/endpoints", json.dumps(connect_list))
     return conf
 
 
