@@ -20,6 +20,7 @@ import argparse
 import json
 import logging
 import math
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -216,6 +217,43 @@ def run_bench(argv: Sequence[str]) -> int:
     return 0
 
 
+def resolve_endpoint(
+    instance: int | None, sysid: int | None, mavlink: tuple[str, int] | None
+) -> tuple[int, tuple[str, int]]:
+    """(system id, listen address) from --instance / --sysid / --mavlink (explicit wins)."""
+    inst = 0 if instance is None else instance
+    return (
+        sysid if sysid is not None else inst + 1,
+        mavlink if mavlink is not None else ("127.0.0.1", BASE_PORT + PORT_STRIDE * inst),
+    )
+
+
+def vehicle_config(args: argparse.Namespace) -> Any:
+    """The VehicleConfig of parsed server arguments; ValueError names a bad one.
+
+    --start is (east, north, altitude above home), the paper's Table 4 order; the vehicle
+    takes NED at home, so it becomes start_ned_m = (north, east, -altitude).
+    """
+    from .vehicle import VehicleConfig
+
+    east, north, alt = args.start
+    home: dict[str, float] = {}
+    if args.home is not None:
+        lat, lon, home_alt = args.home
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ValueError(f"--home: latitude/longitude out of range: {lat}, {lon}")
+        home = {"home_lat_deg": lat, "home_lon_deg": lon, "home_alt_m": home_alt}
+    return VehicleConfig(
+        **home,  # type: ignore[arg-type]
+        start_ned_m=(north, east, -alt),
+        heading_deg=args.heading_deg,
+        airspeed_mps=args.airspeed_mps,
+        wind_ned_mps=args.wind_ned_mps,
+        turbulence=args.turbulence,
+        seed=args.seed,
+    )
+
+
 def run_server(argv: Sequence[str]) -> int:
     parser = serve_parser()
     args = parser.parse_args(argv)
@@ -224,14 +262,12 @@ def run_server(argv: Sequence[str]) -> int:
         stream=sys.stderr,
         format="%(asctime)s sim-autopilot %(levelname)s %(message)s",
     )
-    instance = args.instance if args.instance is not None else 0
-    sysid = args.sysid if args.sysid is not None else instance + 1
-    bind = args.mavlink or ("127.0.0.1", BASE_PORT + PORT_STRIDE * instance)
+    sysid, bind = resolve_endpoint(args.instance, args.sysid, args.mavlink)
 
     # heavy imports after argument checks, so `--help` and bad arguments answer at once
     from .mavlink_vehicle import MavlinkServer, MavlinkVehicle
     from .params import ParamError, ParamStore
-    from .vehicle import SimVehicle, VehicleConfig
+    from .vehicle import SimVehicle
 
     params = ParamStore()
     if args.params is not None:
@@ -239,26 +275,10 @@ def run_server(argv: Sequence[str]) -> int:
             params.load_file(args.params)
         except ParamError as e:
             parser.error(f"--params: {e}")
-    east, north, alt = args.start
-    home = {}
-    if args.home is not None:
-        lat, lon, home_alt = args.home
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            parser.error(f"--home: latitude/longitude out of range: {lat}, {lon}")
-        home = {"home_lat_deg": lat, "home_lon_deg": lon, "home_alt_m": home_alt}
     try:
-        config = VehicleConfig(
-            **home,
-            start_ned_m=(north, east, -alt),
-            heading_deg=args.heading_deg,
-            airspeed_mps=args.airspeed_mps,
-            wind_ned_mps=args.wind_ned_mps,
-            turbulence=args.turbulence,
-            seed=args.seed,
-        )
-        vehicle = SimVehicle(config, params)
+        vehicle = SimVehicle(vehicle_config(args), params)
     except ValueError as e:
-        parser.error(f"cannot build the vehicle: {e}")
+        parser.error(str(e))
     core = MavlinkVehicle(vehicle, sysid, boot_unix_us=round(time.time() * 1e6))
     try:
         server = MavlinkServer(core, bind, args.out, speedup=args.speedup)
@@ -287,8 +307,28 @@ def run_server(argv: Sequence[str]) -> int:
     return 0
 
 
+LIST_OPTIONS = frozenset({"--home", "--start", "--wind-ned-mps"})
+_NUMBER_LIST = re.compile(r"^-[0-9.][0-9.eE+-]*(,[-+0-9.eE]*)*$")
+
+
+def join_negative_lists(argv: Sequence[str]) -> list[str]:
+    """`--home -35.3,149.1,0` -> `--home=-35.3,149.1,0`: argparse would read the value,
+    which starts with '-', as an option (southern latitudes, western longitudes, descents)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in LIST_OPTIONS and i + 1 < len(argv) and _NUMBER_LIST.match(argv[i + 1]):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = list(sys.argv[1:] if argv is None else argv)
+    args = join_negative_lists(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "trim":
         return run_trim(args[1:])
     if args and args[0] == "bench":

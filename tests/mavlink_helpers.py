@@ -74,8 +74,14 @@ class Gcs:
     """A pymavlink ground station (sysid 255) talking to one sim-autopilot over udpout."""
 
     def __init__(
-        self, port: int, sysid: int = GCS_SYSID, compid: int = GCS_COMPID, target: int = 1
+        self,
+        port: int,
+        sysid: int = GCS_SYSID,
+        compid: int = GCS_COMPID,
+        target: int = 1,
+        proc: subprocess.Popen[bytes] | None = None,
     ) -> None:
+        self.proc = proc  # if given, waits fail at once when this process has exited
         self.conn: Any = mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{port}",
             source_system=sysid,
@@ -115,6 +121,8 @@ class Gcs:
             now = time.monotonic()
             if now >= deadline:
                 raise AssertionError(f"no {types} within {timeout_s} s")
+            if self.proc is not None and self.proc.poll() is not None:
+                raise AssertionError(f"sim-autopilot exited with {self.proc.returncode}")
             if now >= self._next_heartbeat:
                 self.heartbeat()
             m = self.conn.recv_match(blocking=True, timeout=min(0.2, deadline - now))

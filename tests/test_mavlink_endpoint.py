@@ -1,0 +1,439 @@
+"""The sim-autopilot MAVLink endpoint, seen from pymavlink ground stations over real UDP.
+
+One `sim-autopilot` process (system id 7, speed-up 10) serves the module; tests that change
+its state (params, mission, mode) put back what they need. The CLI's argument handling and
+the SIGTERM exit run their own processes.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mavlink_helpers import Gcs, free_udp_port, sim_autopilot, sim_autopilot_cmd, stop_process
+from numpy.testing import assert_allclose
+
+from sim_autopilot.cli import (
+    join_negative_lists,
+    resolve_endpoint,
+    serve_parser,
+    vehicle_config,
+)
+from sim_autopilot.mav import mavlink, mavutil
+from sim_autopilot.mission import MissionItem
+from sim_autopilot.mission_protocol import item_from_message
+from sim_autopilot.modes import FlightMode
+from sim_autopilot.params import PARAM_SPECS, ParamStore
+
+pytestmark = pytest.mark.sitl
+
+SYSID = 7
+SPEEDUP = 10.0
+HOME = (-35.0, 149.0, 600.0)
+START_ENU = (100.0, -200.0, 500.0)  # east, north, altitude above home (paper Table 4 order)
+
+
+class Sitl:
+    def __init__(self, port: int, out_sock: socket.socket, proc: subprocess.Popen[bytes]):
+        self.port = port
+        self.out_sock = out_sock
+        self.proc = proc
+
+
+@pytest.fixture(scope="module")
+def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
+    port = free_udp_port()
+    out_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        out_sock.bind(("127.0.0.1", 0))
+        out_port = out_sock.getsockname()[1]
+        log = tmp_path_factory.mktemp("sitl") / "sim-autopilot.log"
+        args = [
+            "--sysid", str(SYSID),
+            "--out", f"udp:127.0.0.1:{out_port}",
+            "--home", ",".join(map(str, HOME)),
+            "--start", ",".join(map(str, START_ENU)),
+            "--heading-deg", "90",
+            "--airspeed-mps", "20",
+        ]  # fmt: skip
+        with sim_autopilot(port, args, log, speedup=SPEEDUP) as proc:
+            with Gcs(port, target=SYSID, proc=proc) as probe:
+                probe.connect()  # fail fast, with the log, if the process did not start
+            yield Sitl(port, out_sock, proc)
+            assert proc.poll() is None, log.read_text()
+    finally:
+        out_sock.close()
+
+
+@pytest.fixture
+def gcs(sitl: Sitl) -> Iterator[Gcs]:
+    with Gcs(sitl.port, target=SYSID, proc=sitl.proc) as g:
+        g.connect()
+        yield g
+
+
+def test_heartbeat_is_fixed_wing_ardupilot_with_named_modes(gcs: Gcs) -> None:
+    hb = gcs.wait("HEARTBEAT", pred=lambda m: m.get_srcSystem() == SYSID)
+    assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_FIXED_WING, 3)
+    assert hb.get_srcComponent() == 1
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert mavutil.mode_string_v10(hb) == FlightMode(hb.custom_mode).name
+    names = mavutil.mode_mapping_bynumber(mavlink.MAV_TYPE_FIXED_WING)
+    for mode in FlightMode:
+        assert names[int(mode)] == mode.name
+
+
+def test_start_position_maps_east_north_alt_to_ned(gcs: Gcs) -> None:
+    lp = gcs.wait("LOCAL_POSITION_NED")
+    t_s = lp.time_boot_ms / 1000.0
+    east, north, alt = START_ENU
+    # the trimmed aircraft flies east at 20 m/s; allow the small transient of a 6-DOF start
+    assert_allclose([lp.x, lp.y - 20.0 * t_s, lp.z], [north, east, -alt], atol=0.5 + 0.3 * t_s)
+    gp = gcs.wait("GLOBAL_POSITION_INT")
+    assert gp.relative_alt == pytest.approx(alt * 1000.0, abs=3000)
+    assert gp.alt == pytest.approx((HOME[2] + alt) * 1000.0, abs=3000)
+    assert gp.lat * 1e-7 == pytest.approx(HOME[0] + north / 111_000.0, abs=2e-4)
+
+
+def test_arm_mode_and_refusals(gcs: Gcs) -> None:
+    c = mavlink
+    assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == c.MAV_RESULT_ACCEPTED
+    guided = gcs.command(c.MAV_CMD_DO_SET_MODE, 1, FlightMode.GUIDED)
+    assert guided.result == c.MAV_RESULT_FAILED  # GUIDED while disarmed
+    assert gcs.command(c.MAV_CMD_DO_SET_MODE, 1, 99).result == c.MAV_RESULT_DENIED
+    assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == c.MAV_RESULT_ACCEPTED
+    hb = gcs.wait("HEARTBEAT", pred=lambda m: m.base_mode & c.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb.system_status == c.MAV_STATE_ACTIVE
+    # legacy SET_MODE: ArduPilot answers with COMMAND_ACK(command=11)
+    gcs.mav.set_mode_send(SYSID, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FlightMode.LOITER)
+    ack = gcs.wait("COMMAND_ACK", pred=lambda m: m.command == c.MAVLINK_MSG_ID_SET_MODE)
+    assert ack.result == c.MAV_RESULT_ACCEPTED
+    hb = gcs.wait("HEARTBEAT", pred=lambda m: m.custom_mode == FlightMode.LOITER)
+    assert hb.base_mode & c.MAV_MODE_FLAG_GUIDED_ENABLED
+    ack = gcs.command(c.MAV_CMD_DO_CHANGE_SPEED, 0, 22.0, -1)
+    assert ack.result == c.MAV_RESULT_ACCEPTED
+    assert gcs.command(c.MAV_CMD_DO_CHANGE_SPEED, 0, 99.0, -1).result == c.MAV_RESULT_DENIED
+    assert gcs.command(c.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == c.MAV_RESULT_ACCEPTED
+    gcs.wait("HEARTBEAT", pred=lambda m: m.custom_mode == FlightMode.RTL)
+    assert gcs.command(c.MAV_CMD_DO_SET_MODE, 1, FlightMode.CRUISE).result == 0
+    assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == c.MAV_RESULT_ACCEPTED
+
+
+def _items(alt_m: float) -> list[MissionItem]:
+    lat, lon = round(HOME[0] * 1e7), round(HOME[1] * 1e7)
+    return [
+        MissionItem(seq=0, frame=0, command=16, current=0, x=lat, y=lon, z=HOME[2]),
+        MissionItem(seq=1, frame=6, command=16, x=lat, y=lon + 40_000, z=alt_m),
+        MissionItem(seq=2, frame=6, command=178, param1=0, param2=22.0, param3=-1),
+        MissionItem(seq=3, frame=6, command=18, param1=2, param3=120.0, x=lat, y=lon, z=alt_m),
+        MissionItem(seq=4, frame=6, command=17, param3=-150.0, x=lat + 10_000, y=lon, z=alt_m),
+    ]
+
+
+def _upload(gcs: Gcs, items: list[MissionItem]) -> Any:
+    """Upload over MISSION_ITEM_INT answering the vehicle's requests; returns MISSION_ACK."""
+    gcs.mav.mission_count_send(SYSID, 1, len(items), 0)
+    while True:
+        m = gcs.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"])
+        if m.get_type() == "MISSION_ACK":
+            return m
+        it = items[m.seq]
+        gcs.mav.mission_item_int_send(
+            SYSID, 1, it.seq, it.frame, it.command, it.current, it.autocontinue,
+            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, 0,
+        )  # fmt: skip
+
+
+def _download(gcs: Gcs) -> list[MissionItem]:
+    gcs.mav.mission_request_list_send(SYSID, 1, 0)
+    n = gcs.wait("MISSION_COUNT").count
+    out = []
+    for k in range(n):
+        gcs.mav.mission_request_int_send(SYSID, 1, k, 0)
+        m = gcs.wait("MISSION_ITEM_INT", pred=lambda m, k=k: m.seq == k)
+        out.append(item_from_message(m)[0])
+    gcs.mav.mission_ack_send(SYSID, 1, 0, 0)
+    return out
+
+
+def test_mission_round_trip_clear_and_set_current(gcs: Gcs) -> None:
+    items = _items(450.0)
+    ack = _upload(gcs, items)
+    assert (ack.type, ack.target_system, ack.target_component) == (0, 255, 190)
+    assert _download(gcs) == items
+    gcs.mav.mission_set_current_send(SYSID, 1, 3)
+    assert gcs.wait("MISSION_CURRENT", pred=lambda m: m.seq == 3).total == 4
+    gcs.mav.mission_clear_all_send(SYSID, 1, 0)
+    assert gcs.wait("MISSION_ACK").type == 0
+    assert _download(gcs) == []
+
+
+def test_bad_item_gets_ack_code_and_old_mission_stays(gcs: Gcs) -> None:
+    good = _items(300.0)
+    assert _upload(gcs, good).type == 0
+    bad = _items(310.0)
+    bad[3] = MissionItem(**{**vars(bad[3]), "param1": 0.0})  # LOITER_TURNS with 0 turns
+    ack = _upload(gcs, bad)
+    assert ack.type == mavlink.MAV_MISSION_INVALID_PARAM1
+    text = gcs.wait("STATUSTEXT", pred=lambda m: "mission rejected" in m.text)
+    assert "turns" in text.text
+    bad[3] = MissionItem(**{**vars(good[3]), "command": 31010})
+    assert _upload(gcs, bad).type == mavlink.MAV_MISSION_UNSUPPORTED
+    assert _download(gcs) == good
+    gcs.mav.mission_count_send(SYSID, 1, 2, 1)  # a fence upload
+    ack = gcs.wait("MISSION_ACK")
+    assert (ack.type, ack.mission_type) == (mavlink.MAV_MISSION_UNSUPPORTED, 1)
+    gcs.mav.mission_request_list_send(SYSID, 1, 2)  # rally points
+    cnt = gcs.wait("MISSION_COUNT")
+    assert (cnt.count, cnt.mission_type) == (0, 2)
+
+
+def _param_values(gcs: Gcs, n_expected: int) -> dict[str, Any]:
+    got: dict[str, Any] = {}
+    while len(got) < n_expected:
+        m = gcs.wait("PARAM_VALUE", timeout_s=10.0)
+        got[m.param_id] = m
+    return got
+
+
+def test_param_list_read_set_and_range_check(gcs: Gcs) -> None:
+    store = ParamStore()
+    gcs.mav.param_request_list_send(SYSID, 1)
+    got = _param_values(gcs, len(store))
+    assert sorted(got) == sorted(s.name for s in PARAM_SPECS)
+    assert {m.param_count for m in got.values()} == {len(store)}
+    assert sorted(m.param_index for m in got.values()) == list(range(len(store)))
+    assert got["GUIDED_TIMEOUT_S"].param_value == pytest.approx(1.0)
+
+    gcs.mav.param_request_read_send(SYSID, 1, b"NAV_ROLL_DEG", -1)
+    m = gcs.wait("PARAM_VALUE", pred=lambda m: m.param_id == "NAV_ROLL_DEG")
+    assert m.param_value == pytest.approx(30.0)
+    gcs.mav.param_request_read_send(SYSID, 1, b"", store.index("WP_RADIUS_M"))
+    m = gcs.wait("PARAM_VALUE", pred=lambda m: m.param_index == store.index("WP_RADIUS_M"))
+    assert m.param_id == "WP_RADIUS_M"
+
+    gcs.mav.param_set_send(SYSID, 1, b"WP_RADIUS_M", 80.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    m = gcs.wait("PARAM_VALUE", pred=lambda m: m.param_id == "WP_RADIUS_M")
+    assert m.param_value == pytest.approx(80.0)
+    before = gcs.sys_status().errors_count3
+    gcs.mav.param_set_send(SYSID, 1, b"WP_RADIUS_M", 5000.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    m = gcs.wait("PARAM_VALUE", pred=lambda m: m.param_id == "WP_RADIUS_M")
+    assert m.param_value == pytest.approx(80.0)  # unchanged
+    why = gcs.wait("STATUSTEXT", pred=lambda m: "WP_RADIUS_M" in m.text)
+    assert "outside" in why.text and why.severity == mavlink.MAV_SEVERITY_WARNING
+    gcs.mav.param_set_send(SYSID, 1, b"WP_RADIUS_M", math.nan, mavlink.MAV_PARAM_TYPE_REAL32)
+    m = gcs.wait("PARAM_VALUE", pred=lambda m: m.param_id == "WP_RADIUS_M")
+    assert m.param_value == pytest.approx(80.0)
+    gcs.wait("SYS_STATUS", pred=lambda m: m.errors_count3 == before + 2)
+    gcs.mav.param_set_send(SYSID, 1, b"WP_RADIUS_M", 50.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", pred=lambda m: m.param_id == "WP_RADIUS_M" and m.param_value == 50)
+
+
+def _rate_hz(msgs: list[Any]) -> float:
+    t = np.array([m.time_boot_ms for m in msgs], dtype=float) / 1000.0
+    return (len(t) - 1) / (t[-1] - t[0])
+
+
+def test_set_message_interval_rates_in_simulated_time(gcs: Gcs) -> None:
+    c = mavlink
+    ack = gcs.command(c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAVLINK_MSG_ID_SCALED_IMU, 20_000)
+    assert ack.result == c.MAV_RESULT_ACCEPTED
+    ack = gcs.command(c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10_000)
+    assert ack.result == c.MAV_RESULT_ACCEPTED
+    gcs.wait("SCALED_IMU")
+    imu = gcs.collect("SCALED_IMU", 4.0)
+    assert len(imu) == pytest.approx(200, rel=0.1)
+    assert _rate_hz(imu) == pytest.approx(50.0, rel=0.1)
+    lp = gcs.collect("LOCAL_POSITION_NED", 2.0)
+    assert _rate_hz(lp) == pytest.approx(100.0, rel=0.1)
+    mi = gcs.command(c.MAV_CMD_GET_MESSAGE_INTERVAL, c.MAVLINK_MSG_ID_SCALED_IMU)
+    assert mi.result == 0
+    assert gcs.wait("MESSAGE_INTERVAL").interval_us == 20_000
+    # -1 turns a message off, 0 restores its default (SR_POSITION_HZ = 50)
+    assert gcs.command(c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAVLINK_MSG_ID_SCALED_IMU, -1).result == 0
+    gcs.sim_time_ms()
+    assert gcs.collect("SCALED_IMU", 1.0) == []
+    ack = gcs.command(c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0)
+    assert ack.result == 0
+    gcs.sim_time_ms()
+    assert _rate_hz(gcs.collect("LOCAL_POSITION_NED", 2.0)) == pytest.approx(50.0, rel=0.1)
+    ack = gcs.command(c.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 20_000)
+    assert ack.result == c.MAV_RESULT_DENIED
+
+
+def test_request_message_and_unsupported_commands(gcs: Gcs) -> None:
+    c = mavlink
+    ack = gcs.command(c.MAV_CMD_REQUEST_MESSAGE, c.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == c.MAV_RESULT_ACCEPTED
+    av = gcs.wait("AUTOPILOT_VERSION")
+    for cap in (
+        c.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+        c.MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+        c.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+        c.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
+    ):
+        assert av.capabilities & cap
+    assert gcs.command(c.MAV_CMD_REQUEST_MESSAGE, c.MAVLINK_MSG_ID_HOME_POSITION).result == 0
+    home = gcs.wait("HOME_POSITION")
+    assert (home.latitude, home.longitude, home.altitude) == (-350000000, 1490000000, 600000)
+    assert gcs.command(c.MAV_CMD_NAV_TAKEOFF).result == c.MAV_RESULT_UNSUPPORTED
+    assert gcs.command(c.MAV_CMD_DO_SET_SERVO, 1, 1500).result == c.MAV_RESULT_UNSUPPORTED
+    gcs.mav.command_int_send(SYSID, 1, 0, c.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = gcs.wait("COMMAND_ACK", pred=lambda m: m.command == c.MAV_CMD_DO_REPOSITION)
+    assert ack.result == c.MAV_RESULT_UNSUPPORTED
+    gcs.mav.command_int_send(
+        SYSID, 1, 0, c.MAV_CMD_REQUEST_MESSAGE, 0, 0, c.MAVLINK_MSG_ID_SYSTEM_TIME, 0, 0, 0, 0, 0, 0
+    )
+    ack = gcs.wait("COMMAND_ACK", pred=lambda m: m.command == c.MAV_CMD_REQUEST_MESSAGE)
+    assert ack.result == c.MAV_RESULT_ACCEPTED
+
+
+def test_timesync_and_system_time_are_simulated_time(gcs: Gcs) -> None:
+    gcs.mav.timesync_send(0, 123456789)
+    ts = gcs.wait("TIMESYNC", pred=lambda m: m.ts1 == 123456789)
+    boot_ms = gcs.sim_time_ms()
+    assert ts.tc1 / 1e6 == pytest.approx(boot_ms, abs=1000.0)  # within 1 s of simulated time
+    st = gcs.wait("SYSTEM_TIME")
+    assert st.time_boot_ms == pytest.approx(gcs.last_boot_ms, abs=1100)
+    assert st.time_unix_usec > 1.6e15  # a unix epoch in microseconds (after 2020)
+
+
+def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs) -> None:
+    with Gcs(sitl.port, sysid=254, compid=191, target=SYSID) as second:
+        second.connect()
+        a = gcs.wait("ATTITUDE").time_boot_ms
+        b = second.wait("ATTITUDE").time_boot_ms
+        assert abs(a - b) < 5000
+        # each one's request is answered to both
+        second.mav.param_request_read_send(SYSID, 1, b"ARSPD_CRUISE", -1)
+        assert second.wait("PARAM_VALUE").param_id == "ARSPD_CRUISE"
+        assert gcs.wait("PARAM_VALUE").param_id == "ARSPD_CRUISE"
+    parser = mavlink.MAVLink(None, 0, 0)
+    sitl.out_sock.settimeout(5.0)
+    kinds = set()
+    deadline = time.monotonic() + 10.0
+    while not {"HEARTBEAT", "ATTITUDE"} <= kinds and time.monotonic() < deadline:
+        data = sitl.out_sock.recv(65535)
+        for m in parser.parse_buffer(data) or []:
+            assert m.get_srcSystem() == SYSID
+            kinds.add(m.get_type())
+    assert {"HEARTBEAT", "ATTITUDE"} <= kinds
+
+
+def test_guided_attitude_target_reaches_bank(gcs: Gcs) -> None:
+    """SET_ATTITUDE_TARGET is handed to the vehicle with the type_mask honoured."""
+    c = mavlink
+    assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+    bank = math.radians(20.0)
+    q = [math.cos(bank / 2), math.sin(bank / 2), 0.0, 0.0]
+    for _ in range(3):  # a first setpoint, then GUIDED (as a companion would)
+        gcs.mav.set_attitude_target_send(0, SYSID, 1, 0b00000111, q, 0, 0, 0, 0.7)
+    assert gcs.command(c.MAV_CMD_DO_SET_MODE, 1, FlightMode.GUIDED).result == 0
+    t0 = gcs.sim_time_ms()
+    roll = 0.0
+    while gcs.last_boot_ms < t0 + 4000:
+        gcs.mav.set_attitude_target_send(0, SYSID, 1, 0b00000111, q, 0, 0, 0, 0.7)
+        roll = gcs.wait("ATTITUDE").roll
+    assert math.degrees(roll) == pytest.approx(20.0, abs=2.0)
+    # stream stops: the vehicle falls back to LOITER
+    hb = gcs.wait("HEARTBEAT", pred=lambda m: m.custom_mode == FlightMode.LOITER)
+    assert hb.custom_mode == FlightMode.LOITER
+    assert gcs.command(c.MAV_CMD_DO_SET_MODE, 1, FlightMode.CRUISE).result == 0
+    assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == 0
+
+
+def test_resolve_endpoint_instance_shortcut() -> None:
+    assert resolve_endpoint(None, None, None) == (1, ("127.0.0.1", 14560))
+    assert resolve_endpoint(3, None, None) == (4, ("127.0.0.1", 14590))
+    assert resolve_endpoint(3, 9, None) == (9, ("127.0.0.1", 14590))
+    assert resolve_endpoint(3, None, ("0.0.0.0", 15000)) == (4, ("0.0.0.0", 15000))
+
+
+def test_start_argument_is_east_north_alt() -> None:
+    argv = join_negative_lists(["--start", "100,-200,500", "--home", "-35,149,600"])
+    assert argv == ["--start", "100,-200,500", "--home=-35,149,600"]
+    args = serve_parser().parse_args(argv)
+    cfg = vehicle_config(args)
+    assert cfg.start_ned_m == (-200.0, 100.0, -500.0)
+    assert (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m) == (-35.0, 149.0, 600.0)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--start", "1,2"], "--start"),
+        (["--home", "91,0,0"], "--home"),
+        (["--mavlink", "tcp:127.0.0.1:5760"], "--mavlink"),
+        (["--mavlink", "udpin:127.0.0.1:70000"], "--mavlink"),
+        (["--speedup", "0"], "--speedup"),
+        (["--sysid", "300"], "--sysid"),
+        (["--turbulence", "gale"], "--turbulence"),
+        (["--wind-ned-mps", "1,nan,0"], "--wind-ned-mps"),
+        (["--params", "/nonexistent/params.toml"], "--params"),
+        (["trim", "--airspeed-mps", "-3"], "--airspeed-mps"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_message(args: list[str], needle: str) -> None:
+    res = subprocess.run(
+        [sys.executable, "-m", "sim_autopilot.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2, res.stderr
+    errors = [ln for ln in res.stderr.splitlines() if "error:" in ln]
+    assert len(errors) == 1 and needle in errors[0], res.stderr
+
+
+def test_params_file_is_loaded(tmp_path: Path) -> None:
+    good = tmp_path / "p.toml"
+    good.write_text("[params]\nWP_RADIUS_M = 75.0\n")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("WP_RADIUS_M = 99999\n")
+    res = subprocess.run(
+        [sys.executable, "-m", "sim_autopilot.cli", "--params", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2 and "WP_RADIUS_M" in res.stderr
+    port = free_udp_port()
+    with (
+        sim_autopilot(port, ["--params", str(good)], tmp_path / "log.txt") as proc,
+        Gcs(port) as g,
+    ):
+        g.connect()
+        g.mav.param_request_read_send(1, 1, b"WP_RADIUS_M", -1)
+        assert g.wait("PARAM_VALUE").param_value == pytest.approx(75.0)
+        assert proc.poll() is None
+
+
+def test_sigterm_exits_zero_and_releases_the_port(tmp_path: Path) -> None:
+    port = free_udp_port()
+    log = tmp_path / "log.txt"
+    with open(log, "wb") as f:
+        proc = subprocess.Popen(
+            [*sim_autopilot_cmd(), "--mavlink", f"udpin:127.0.0.1:{port}", "--speedup", "5"],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            with Gcs(port) as g:
+                g.connect()
+            t0 = time.monotonic()
+            rc = stop_process(proc, timeout_s=10.0)
+            assert rc == 0, log.read_text()
+            assert time.monotonic() - t0 < 5.0
+        finally:
+            stop_process(proc)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", port))  # the server closed its socket
+    assert "stopped at" in log.read_text()
