@@ -1,0 +1,305 @@
+"""The companion's decision core: from own and neighbour states to a role, a setpoint and mode wishes.
+
+Pure: no sockets, no Zenoh, no clock reads. The daemon feeds it the own autopilot's state, the
+neighbours' states with their receive times (both on the own autopilot's time base, seconds),
+presence events and swarm commands, and asks `step(t_s)` what to do. The same object runs in
+the daemon, in tests with a fake clock, and in the batch engine.
+
+Engagement (when a follower's autopilot should be in GUIDED, and the leader's in AUTO):
+- a START command (from the ground station, or `autostart`) engages the swarm; HOLD and RTL
+  disengage it (the daemon asks the autopilot for LOITER / RTL);
+- a companion that starts while the swarm is already flying (the acting leader's state says
+  armed and AUTO) engages by itself: that is how a restarted companion rejoins its slot;
+- when the autopilot leaves the mode the companion put it in (an operator took over), the core
+  disengages and stays out until the next START.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .control import AttitudeSetpoint, ControlState, SetpointController
+from .formation import Formation
+from .frames import GeoOrigin
+from .guidance import GuidanceConfig, GuidanceState, KinematicState, guidance_step
+from .hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
+from .state import Role, VehicleState
+
+# ArduPlane custom-mode numbers as they travel in VehicleState.mode
+MODE_AUTO = 10
+MODE_GUIDED = 15
+
+
+class SwarmCommand(enum.Enum):
+    """Commands on swarm/<swarm>/cmd (ASCII payloads 'start', 'hold', 'rtl')."""
+
+    START = "start"
+    HOLD = "hold"
+    RTL = "rtl"
+
+    @classmethod
+    def parse(cls, data: bytes) -> SwarmCommand | None:
+        """The command in a payload, or None for anything else (dropped and counted)."""
+        try:
+            return cls(data.decode("ascii").strip().lower())
+        except (UnicodeDecodeError, ValueError):
+            return None
+
+
+class ModeWish(enum.Enum):
+    """What the core wants its autopilot to be doing."""
+
+    NONE = "none"  # leave it alone
+    GUIDED = "guided"  # follower, engaged
+    AUTO = "auto"  # leader, engaged (fly the mission)
+    CRUISE = "cruise"  # acting leader without a mission: hold course and altitude
+    LOITER = "loiter"  # HOLD
+    RTL = "rtl"
+
+
+@dataclass(frozen=True)
+class OwnSample:
+    """The own autopilot's state at `time_s` (own time base)."""
+
+    time_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_mps: tuple[float, float, float]
+    q_body_to_ned: tuple[float, float, float, float]
+    omega_body_radps: tuple[float, float, float]
+    airspeed_mps: float
+    armed: bool
+    mode: int
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The outcome of one `CompanionCore.step`."""
+
+    time_s: float
+    role: Role
+    frontal_id: int | None
+    engaged: bool
+    mode_wish: ModeWish
+    setpoint: AttitudeSetpoint | None
+    slot_error_m: float | None
+    slot_ned_m: np.ndarray | None = None
+    reason: str = ""
+
+
+@dataclass
+class CoreCounters:
+    decisions: int = 0
+    setpoints: int = 0
+    no_frontal_state: int = 0
+    stale_frontal: int = 0
+    commands: dict[str, int] = field(default_factory=dict)
+
+
+class CompanionCore:
+    """One UAV's hierarchy + guidance + control, stepped on the own autopilot's clock."""
+
+    def __init__(
+        self,
+        uav_id: int,
+        formation: Formation,
+        guidance: GuidanceConfig | None = None,
+        controller: SetpointController | None = None,
+        state_timeout_s: float = DEFAULT_STATE_TIMEOUT_S,
+        autostart: bool = False,
+    ) -> None:
+        self.uav_id = uav_id
+        self.monitor = HierarchyMonitor(formation, uav_id, state_timeout_s)
+        self.guidance = guidance if guidance is not None else GuidanceConfig()
+        self.controller = controller if controller is not None else SetpointController()
+        self.state_timeout_s = state_timeout_s
+        self.counters = CoreCounters()
+        self._own: OwnSample | None = None
+        self._peers: dict[int, tuple[VehicleState, float]] = {}
+        self._origin: GeoOrigin | None = None
+        self._gstate: GuidanceState | None = None
+        self._cstate: ControlState | None = None
+        self._last_step_s: float | None = None
+        self._engaged = False
+        self._start_pending = autostart
+        self._was_in_wished_mode = False
+        self._wished_number: int | None = None
+        self._hold_wish = ModeWish.NONE
+        self._last_role: Role | None = None
+
+    # --- inputs ---------------------------------------------------------------------------
+    def set_formation(self, formation: Formation) -> None:
+        self.monitor.set_formation(formation)
+
+    def on_own(self, s: OwnSample) -> None:
+        self._own = s
+        if self._origin is None:
+            self._origin = GeoOrigin(s.lat_deg, s.lon_deg, 0.0)
+
+    def on_peer_state(self, s: VehicleState, rx_time_s: float) -> None:
+        """A neighbour's state, received at `rx_time_s` on the own time base."""
+        if s.uav_id == self.uav_id:
+            return
+        self._peers[s.uav_id] = (s, rx_time_s)
+        self.monitor.on_state(s.uav_id, rx_time_s)
+
+    def on_presence(self, uav_id: int, alive: bool, t_s: float) -> None:
+        if uav_id != self.uav_id:
+            self.monitor.on_liveliness(uav_id, alive, t_s)
+
+    def on_command(self, cmd: SwarmCommand) -> None:
+        self.counters.commands[cmd.value] = self.counters.commands.get(cmd.value, 0) + 1
+        if cmd is SwarmCommand.START:
+            self._start_pending = True
+            self._hold_wish = ModeWish.NONE
+        else:
+            self._engaged = False
+            self._start_pending = False
+            self._hold_wish = ModeWish.LOITER if cmd is SwarmCommand.HOLD else ModeWish.RTL
+
+    # --- decisions ------------------------------------------------------------------------
+    @property
+    def engaged(self) -> bool:
+        return self._engaged
+
+    def frontal_state(self) -> tuple[VehicleState, float] | None:
+        own = self.monitor.own()
+        if own is None or own.frontal_id is None:
+            return None
+        return self._peers.get(own.frontal_id)
+
+    def step(self, t_s: float) -> Decision:
+        """Decide at own-autopilot time `t_s`: role, mode wish and (for an engaged follower) a setpoint."""
+        self.counters.decisions += 1
+        self.monitor.tick(t_s)
+        own_a = self.monitor.own()
+        role = own_a.role if own_a is not None else Role.UNKNOWN
+        frontal_id = own_a.frontal_id if own_a is not None else None
+        dt = 0.02 if self._last_step_s is None else min(0.1, max(1e-3, t_s - self._last_step_s))
+        self._last_step_s = t_s
+        own = self._own
+        if own is None:
+            return Decision(
+                t_s, role, frontal_id, False, ModeWish.NONE, None, None, reason="no own state"
+            )
+        self._update_engagement(own, role)
+        wish = self._mode_wish(role)
+        if role != self._last_role:
+            self._gstate = None  # a new frontal UAV or role: restart the filters
+            self._last_role = role
+        if not self._engaged or role is not Role.FOLLOWER:
+            return Decision(t_s, role, frontal_id, self._engaged, wish, None, None)
+        fs = self.frontal_state()
+        if fs is None:
+            self.counters.no_frontal_state += 1
+            return Decision(
+                t_s, role, frontal_id, True, wish, None, None, reason="no frontal state"
+            )
+        frontal, rx_s = fs
+        if t_s - rx_s > self.state_timeout_s:
+            self.counters.stale_frontal += 1
+            return Decision(
+                t_s, role, frontal_id, True, wish, None, None, reason="frontal state stale"
+            )
+        own_k, frontal_k = self._kinematics(own, frontal, rx_s, t_s)
+        offset = np.asarray(own_a.offset_frd_m if own_a is not None else (0.0, 0.0, 0.0))
+        if self._gstate is None or self._cstate is None:
+            self._gstate = GuidanceState.zeros()
+            self._cstate = ControlState.initial(own_k)
+        out, self._gstate = guidance_step(own_k, frontal_k, offset, self.guidance, self._gstate, dt)
+        gamma_ref = math.atan2(-frontal_k.vel_ned_mps[2], math.hypot(*frontal_k.vel_ned_mps[:2]))
+        sp, self._cstate = self.controller.step(
+            out.accel_ned_mps2,
+            own_k,
+            out.airspeed_cmd_mps,
+            dt,
+            self._cstate,
+            turn_rate_ff_radps=out.turn_rate_ff_radps,
+            gamma_ref_rad=gamma_ref,
+        )
+        self.counters.setpoints += 1
+        return Decision(
+            t_s,
+            role,
+            frontal_id,
+            True,
+            wish,
+            sp,
+            float(out.slot_error_m),
+            slot_ned_m=out.slot_ned_m,
+        )
+
+    # --- internals ------------------------------------------------------------------------
+    def _update_engagement(self, own: OwnSample, role: Role) -> None:
+        wished = self._mode_number(self._mode_wish(role))
+        if wished != self._wished_number:
+            self._wished_number = wished  # the wish changed (new role): wait for the new mode
+            self._was_in_wished_mode = False
+        if self._engaged:
+            in_mode = wished is not None and own.mode == wished
+            if self._was_in_wished_mode and not in_mode and wished is not None:
+                # the autopilot left the mode we put it in: an operator (or a failsafe) took over
+                self._engaged = False
+                self._was_in_wished_mode = False
+                return
+            self._was_in_wished_mode = self._was_in_wished_mode or in_mode
+            return
+        if self._start_pending or self._swarm_is_flying():
+            self._engaged = True
+            self._start_pending = False
+            self._was_in_wished_mode = False
+
+    def _swarm_is_flying(self) -> bool:
+        """Is the acting leader (not this UAV) armed and in AUTO? Then a restarted companion rejoins."""
+        leader = self.monitor.assignment.leader_id
+        if leader is None or leader == self.uav_id or self._hold_wish is not ModeWish.NONE:
+            return False
+        entry = self._peers.get(leader)
+        return entry is not None and entry[0].armed and entry[0].mode == MODE_AUTO
+
+    def _mode_wish(self, role: Role) -> ModeWish:
+        if self._hold_wish is not ModeWish.NONE:
+            return self._hold_wish
+        if not self._engaged:
+            return ModeWish.NONE
+        if role is Role.FOLLOWER:
+            return ModeWish.GUIDED
+        if role is Role.LEADER:
+            return ModeWish.AUTO
+        return ModeWish.NONE
+
+    @staticmethod
+    def _mode_number(w: ModeWish) -> int | None:
+        return {ModeWish.GUIDED: MODE_GUIDED, ModeWish.AUTO: MODE_AUTO}.get(w)
+
+    def _kinematics(
+        self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float
+    ) -> tuple[KinematicState, KinematicState]:
+        assert self._origin is not None
+        o = self._origin
+        p_own = o.to_ned(own.lat_deg, own.lon_deg, own.alt_m)
+        p_fr = o.to_ned(frontal.lat_deg, frontal.lon_deg, frontal.alt_m)
+        v_fr = np.asarray(frontal.vel_ned_mps, dtype=float)
+        # the frontal state is as old as its receive time says (own time base): extrapolate
+        age_s = min(max(t_s - rx_s, 0.0), self.state_timeout_s)
+        p_own = p_own + np.asarray(own.vel_ned_mps, dtype=float) * max(0.0, t_s - own.time_s)
+        own_k = KinematicState(
+            pos_ned_m=p_own,
+            vel_ned_mps=np.asarray(own.vel_ned_mps, dtype=float),
+            q_body_to_ned=np.asarray(own.q_body_to_ned, dtype=float),
+            airspeed_mps=np.asarray(own.airspeed_mps, dtype=float),
+            omega_body_radps=np.asarray(own.omega_body_radps, dtype=float),
+        )
+        frontal_k = KinematicState(
+            pos_ned_m=p_fr + v_fr * age_s,
+            vel_ned_mps=v_fr,
+            q_body_to_ned=np.asarray(frontal.q_body_to_ned, dtype=float),
+            airspeed_mps=np.asarray(frontal.airspeed_mps, dtype=float),
+            omega_body_radps=np.asarray(frontal.omega_body_radps, dtype=float),
+        )
+        return own_k, frontal_k
