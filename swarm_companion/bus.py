@@ -198,7 +198,7 @@ def _resolve_config(config: ConfigSource) -> zenoh.Config:
 
 @dataclass(frozen=True)
 class BusCounters:
-    """A snapshot of the bus's traffic counters (counts since the bus opened)."""
+    """A snapshot of the bus's traffic counters (counts since the bus was created)."""
 
     states_accepted: int = 0
     payload_errors: Mapping[PayloadReason, int] = field(default_factory=dict)
@@ -413,7 +413,10 @@ class SwarmBus:
         thread, self._serve_thread = self._serve_thread, None
         if thread is not None:
             thread.join(timeout=5.0)
-        session.close()
+        try:
+            session.close()
+        except zenoh.ZError:
+            pass
 
     def _require_session(self) -> zenoh.Session:
         if self._session is None:
@@ -455,7 +458,7 @@ class SwarmBus:
             with self._lock:
                 self._count("tx_rejected")
             return False
-        pub.put(data)
+        self._put(pub, data)
         with self._lock:
             self._count("states_tx")
         return True
@@ -474,7 +477,7 @@ class SwarmBus:
             with self._lock:
                 self._count("tx_rejected")
             return False
-        pub.put(data)
+        self._put(pub, data)
         with self._lock:
             self._count("status_tx")
         return True
@@ -486,9 +489,16 @@ class SwarmBus:
         self._require_session()
         pub = self._cmd_pub
         assert pub is not None
-        pub.put(bytes(data))
+        self._put(pub, bytes(data))
         with self._lock:
             self._count("cmds_tx")
+
+    @staticmethod
+    def _put(pub: zenoh.Publisher, data: bytes) -> None:
+        try:
+            pub.put(data)
+        except zenoh.ZError as exc:
+            raise BusError(f"put on {pub.key_expr} failed (bus closing?): {exc}") from exc
 
     # -- receiving states ------------------------------------------------------------------
 

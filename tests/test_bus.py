@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st_
 from numpy.testing import assert_allclose
 
 from swarm_companion.bus import (
@@ -267,6 +269,51 @@ def test_malformed_payloads_are_counted_by_reason_and_never_crash(
     snap = b.latest()
     assert snap[7][0].seq == 1001
     assert set(snap) == {7, 200}
+
+
+class _FakeSample:
+    """Stands in for zenoh.Sample when feeding the receive callback directly (no network)."""
+
+    kind = zenoh.SampleKind.PUT
+
+    def __init__(self, key: str, data: bytes) -> None:
+        self.key_expr = key
+        self._data = data
+        self.payload = self
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+_VALID = encode_state(st(5, 1))
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st_.lists(
+        st_.tuples(
+            st_.sampled_from(["5", "6", "2", "05", "x", "70000"]),
+            st_.one_of(
+                st_.binary(max_size=120),
+                st_.builds(
+                    lambda i, b: _VALID[:i] + b + _VALID[i + len(b) :],
+                    st_.integers(0, 87),
+                    st_.binary(min_size=1, max_size=4),
+                ),
+            ),
+        ),
+        max_size=40,
+    )
+)
+def test_every_fed_payload_is_accepted_or_counted_exactly_once(
+    feed: list[tuple[str, bytes]],
+) -> None:
+    bus = SwarmBus("t", 2, clock=lambda: 0.0)  # never opened: the callback alone
+    for chunk, data in feed:
+        bus._on_state_sample(_FakeSample(f"swarm/t/uav/{chunk}/state", data))  # type: ignore[arg-type]
+    c = bus.counters()
+    assert c.drops[DropReason.CALLBACK_ERROR] == 0
+    assert c.states_accepted + c.states_dropped + c.own_id_seen == len(feed)
 
 
 def test_restarted_peer_is_resynchronised_after_a_run_of_old_seqs(endpoint_b: str) -> None:
