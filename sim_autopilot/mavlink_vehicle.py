@@ -19,7 +19,8 @@ the group rate; interval 0 goes back to the default, -1 turns the message off).
 Rejected input is dropped and counted (see `EndpointCounters`); the counts are reported in
 SYS_STATUS and, at most every `REPORT_PERIOD_S` of simulated time, in a STATUSTEXT:
   - errors_comm: datagrams that held bytes that are not a valid MAVLink frame (bad prefix,
-    bad CRC, truncated); drop_rate_comm: the same as a share of all datagrams, in c%;
+    bad CRC, unknown message id, truncated); drop_rate_comm: their share of all datagrams,
+    in c%;
   - errors_count1: frames addressed to another system or component;
   - errors_count2: SET_ATTITUDE_TARGET setpoints the vehicle rejected (NaN, out of range);
   - errors_count3: PARAM_SET requests rejected (unknown name, NaN, out of range);
@@ -145,8 +146,7 @@ class EndpointCounters:
     rx_datagrams: int = 0
     rx_frames: int = 0  # valid frames decoded
     rx_bad_datagrams: int = 0  # datagrams with at least one bad or truncated frame
-    rx_bad_frames: int = 0  # bad-prefix runs, bad-CRC frames, truncated tails
-    rx_unknown_msgs: int = 0  # valid frames of message ids the dialect does not know
+    rx_bad_frames: int = 0  # bad-prefix runs, bad-CRC or unknown-id frames, truncated tails
     rx_other_target: int = 0  # valid frames addressed to another system / component
     rx_ignored: int = 0  # valid frames for us that the endpoint does not act on
     rejected_params: int = 0
@@ -177,7 +177,8 @@ def parse_datagram(parser: Any, data: bytes) -> tuple[list[Any], int]:
 
     Each datagram is parsed on its own (the parser's buffer is emptied before and after), so
     a truncated frame cannot swallow the start of the next datagram. Returns the valid
-    messages and the number of bad pieces (bad prefix runs, bad CRC frames, a truncated tail).
+    messages and the number of bad pieces (bad prefix runs, bad CRC frames, frames of unknown
+    message ids, a truncated tail).
     """
     _reset_parser(parser)
     good: list[Any] = []
@@ -196,7 +197,9 @@ def parse_datagram(parser: Any, data: bytes) -> tuple[list[Any], int]:
             chunk = b""
         if m is None:
             break
-        if m.get_type() == "BAD_DATA":
+        if m.get_type() == "BAD_DATA" or m.get_type().startswith("UNKNOWN"):
+            # a message id outside the dialect cannot have its CRC checked (no CRC_EXTRA):
+            # as in the C library, such a frame counts as a bad one
             bad += 1
         else:
             good.append(m)
@@ -354,9 +357,6 @@ class MavlinkVehicle:
     def handle(self, msg: Any) -> list[MAVLinkMessage]:
         """Handle one decoded message (already known to be a valid frame)."""
         kind: str = msg.get_type()
-        if kind.startswith("UNKNOWN"):
-            self.counters.rx_unknown_msgs += 1
-            return []
         if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
             self.counters.rx_ignored += 1  # our own frames looped back
             return []

@@ -155,11 +155,13 @@ def _upload(gcs: Gcs, items: list[MissionItem]) -> Any:
 def _download(gcs: Gcs) -> list[MissionItem]:
     gcs.mav.mission_request_list_send(SYSID, 1, 0)
     n = gcs.wait("MISSION_COUNT").count
-    out = []
+    out: list[MissionItem] = []
     for k in range(n):
         gcs.mav.mission_request_int_send(SYSID, 1, k, 0)
-        m = gcs.wait("MISSION_ITEM_INT", pred=lambda m, k=k: m.seq == k)
-        out.append(item_from_message(m)[0])
+        m = gcs.wait("MISSION_ITEM_INT", pred=lambda m: m.seq == len(out))
+        item = item_from_message(m)[0]
+        assert item is not None
+        out.append(item)
     gcs.mav.mission_ack_send(SYSID, 1, 0, 0)
     return out
 
@@ -318,7 +320,7 @@ def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs)
         assert gcs.wait("PARAM_VALUE").param_id == "ARSPD_CRUISE"
     parser = mavlink.MAVLink(None, 0, 0)
     sitl.out_sock.settimeout(5.0)
-    kinds = set()
+    kinds: set[str] = set()
     deadline = time.monotonic() + 10.0
     while not {"HEARTBEAT", "ATTITUDE"} <= kinds and time.monotonic() < deadline:
         data = sitl.out_sock.recv(65535)
