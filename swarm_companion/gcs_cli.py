@@ -1,0 +1,376 @@
+"""The `swarm-gcs` console script: the ground station's mission upload, download and clear.
+
+    swarm-gcs upload FILE --mavlink CONN [--sysid N] [--timeout-s T] [--attempts K]
+    swarm-gcs download [--out FILE] --mavlink CONN [--sysid N] [--timeout-s T]
+    swarm-gcs clear --mavlink CONN [--sysid N] [--timeout-s T]
+
+CONN is any pymavlink connection string: udpout:HOST:PORT (we send first, e.g. to a
+`sim-autopilot --mavlink udpin:HOST:PORT`), udpin:HOST:PORT (we listen), tcp:HOST:PORT, or a
+serial device such as /dev/ttyUSB0 with --baud. The ground station speaks as system 255,
+component 190. Each subcommand is one `Command` in `COMMANDS`; the swarm commands
+(formation, start, hold, rtl, status) are placeholders that exit 2 until they are written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .mission_client import (
+    FailureKind,
+    LinkIds,
+    MissionClient,
+    TransferOutcome,
+    TransferTimeouts,
+    open_connection,
+)
+from .mission_file import (
+    MavCmd,
+    Mission,
+    MissionFileError,
+    MissionItem,
+    is_wpl_path,
+    items_summary,
+    load_mission,
+    mission_differences,
+    save_mission,
+)
+
+PROG = "swarm-gcs"
+EXIT_OK = 0
+EXIT_FAILED = 1  # the vehicle refused, a transfer timed out, or the vehicle's mission differs
+EXIT_USAGE = 2  # bad arguments, an invalid mission file, an unwritable output file: nothing sent
+EXIT_NO_LINK = 3  # the connection could not be opened, or nothing heard from the vehicle
+EXIT_INTERRUPTED = 130
+
+EXIT_CODES_HELP = """exit status:
+  0  success
+  1  the vehicle refused the transfer, it timed out, or (upload) the mission read back differs
+  2  bad arguments, an invalid mission file or output path (nothing was sent)
+  3  no link: the connection could not be opened or nothing heard from --sysid in --timeout-s
+  130 interrupted (Ctrl-C)
+"""
+
+# Retrying cannot help when the vehicle refused an item's content; it can when the transfer
+# timed out, was cancelled (the vehicle's own item timeout) or denied (another GCS uploading).
+_RETRYABLE_CODES = frozenset({14, 15})  # MAV_MISSION_DENIED, MAV_MISSION_OPERATION_CANCELLED
+
+
+class CliError(Exception):
+    """An error to report as `swarm-gcs: error: ...` with an exit status."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: its one-line help, how to add its arguments, and what it runs."""
+
+    help: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+    placeholder: bool = False  # takes any arguments and exits 2: not implemented yet
+
+
+def _error(message: str) -> None:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+
+
+# --- argument types ------------------------------------------------------------------------
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return v
+
+
+def _int_range(lo: int, hi: int, what: str) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = lo - 1
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be {lo}..{hi}, got {text!r}")
+        return v
+
+    return parse
+
+
+def _add_link_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--mavlink",
+        required=True,
+        metavar="CONN",
+        help="pymavlink connection: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT or a "
+        "serial device",
+    )
+    p.add_argument("--baud", type=_int_range(50, 10_000_000, "baud"), default=57600)
+    p.add_argument(
+        "--sysid", type=_int_range(1, 255, "system id"), default=1, help="vehicle system id"
+    )
+    p.add_argument(
+        "--compid",
+        type=_int_range(0, 255, "component id"),
+        default=1,
+        help="vehicle component id (1 = autopilot, 0 = any)",
+    )
+    p.add_argument(
+        "--timeout-s",
+        type=_positive_float,
+        default=20.0,
+        metavar="T",
+        help="wall seconds to wait to hear the vehicle, and for each transfer (default 20)",
+    )
+
+
+# --- the link ------------------------------------------------------------------------------
+
+
+class _Link:
+    """An open connection with a MissionClient on it; closed on exit, on every path."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        try:
+            self.conn: Any = open_connection(args.mavlink, baud=args.baud)
+        except (OSError, ValueError) as e:
+            raise CliError(f"cannot open {args.mavlink!r}: {e}", EXIT_NO_LINK) from None
+        ids = LinkIds(target_system=args.sysid, target_component=args.compid)
+        self.client = MissionClient(self.conn, ids, TransferTimeouts())
+        self.timeout_s: float = args.timeout_s
+        self.sysid: int = args.sysid
+        self.mavlink: str = args.mavlink
+
+    def __enter__(self) -> _Link:
+        try:
+            if not self.client.wait_vehicle(self.timeout_s):
+                raise CliError(
+                    f"nothing heard from system {self.sysid} on {self.mavlink} in {self.timeout_s:g} s",
+                    EXIT_NO_LINK,
+                )
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        conn, self.conn = self.conn, None
+        if conn is not None:
+            conn.close()
+
+
+def _check(outcome: TransferOutcome, what: str) -> None:
+    if not outcome.ok:
+        raise CliError(f"{what} failed: {outcome.reason}", EXIT_FAILED)
+
+
+def _retryable(outcome: TransferOutcome) -> bool:
+    if outcome.failure in (FailureKind.TIMEOUT, FailureKind.PROTOCOL):
+        return True
+    return outcome.failure is FailureKind.REJECTED and outcome.result_code in _RETRYABLE_CODES
+
+
+# --- upload / download / clear ---------------------------------------------------------------
+
+
+def _configure_upload(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", metavar="FILE", help="mission: QGroundControl .plan or .waypoints")
+    _add_link_args(p)
+    p.add_argument(
+        "--attempts",
+        type=_int_range(1, 20, "attempts"),
+        default=3,
+        help="upload attempts when a transfer times out or is cancelled (default 3)",
+    )
+
+
+def run_upload(args: argparse.Namespace) -> int:
+    try:
+        mission = load_mission(args.file)
+    except MissionFileError as e:
+        raise CliError(str(e), EXIT_USAGE) from None
+    t0 = time.monotonic()
+    with _Link(args) as link:
+        outcome = link.client.upload(mission, link.timeout_s)
+        attempt = 1
+        while not outcome.ok and _retryable(outcome) and attempt < args.attempts:
+            attempt += 1
+            outcome = link.client.upload(mission, link.timeout_s)
+        _check(outcome, f"upload of {args.file} (attempt {attempt} of {args.attempts})")
+        readback = link.client.download(link.timeout_s)
+        _check(readback, "download to verify the upload")
+        assert readback.items is not None
+        # ArduPilot replaces item 0 with the vehicle's own home, so home is not compared.
+        diffs = mission_differences(mission, readback.items, include_home=False)
+        if diffs:
+            lines = "\n  ".join(diffs)
+            raise CliError(
+                f"the mission read back from system {link.sysid} differs from {args.file}:\n"
+                f"  {lines}",
+                EXIT_FAILED,
+            )
+        retries = outcome.retries + readback.retries
+    print(
+        f"uploaded {args.file} to system {args.sysid}: {items_summary(mission.items)}; "
+        f"verified by download in {time.monotonic() - t0:.2f} s "
+        f"({attempt} attempt{'s' if attempt > 1 else ''}, {retries} resends)"
+    )
+    return EXIT_OK
+
+
+def _configure_download(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write the mission here (.plan, or QGC WPL for .waypoints/.txt), atomically; "
+        "without it, print a table",
+    )
+    _add_link_args(p)
+
+
+def _table(items: Sequence[MissionItem]) -> str:
+    rows = [
+        f"{'seq':>3} {'command':<20} {'frame':>5} {'param1':>9} {'param2':>9} {'param3':>9} "
+        f"{'param4':>9} {'lat_deg':>12} {'lon_deg':>13} {'alt_m':>8}"
+    ]
+    for it in items:
+        try:
+            name = "home" if it.seq == 0 else MavCmd(it.command).name
+        except ValueError:
+            name = str(it.command)
+        rows.append(
+            f"{it.seq:>3} {name:<20} {it.frame:>5} {it.param1:>9.6g} {it.param2:>9.6g} "
+            f"{it.param3:>9.6g} {it.param4:>9.6g} {it.lat_deg:>12.7f} {it.lon_deg:>13.7f} "
+            f"{it.alt_m:>8.6g}"
+        )
+    return "\n".join(rows)
+
+
+def run_download(args: argparse.Namespace) -> int:
+    out: Path | None = Path(args.out) if args.out else None
+    if out is not None:
+        try:
+            is_wpl_path(out)
+        except ValueError as e:
+            raise CliError(f"--out: {e}", EXIT_USAGE) from None
+        if not out.parent.is_dir():
+            raise CliError(f"--out: directory {out.parent} does not exist", EXIT_USAGE)
+    with _Link(args) as link:
+        outcome = link.client.download(link.timeout_s)
+    _check(outcome, f"download from system {args.sysid}")
+    assert outcome.items is not None
+    items = outcome.items
+    if out is None:
+        if not items:
+            print(f"system {args.sysid} holds no mission (0 items)")
+        else:
+            print(_table(items))
+        return EXIT_OK
+    if not items:
+        raise CliError(f"system {args.sysid} holds no mission; {out} not written", EXIT_FAILED)
+    try:
+        save_mission(Mission(items, source=f"system {args.sysid}"), out)
+    except OSError as e:
+        raise CliError(f"cannot write {out}: {e.strerror or e}", EXIT_USAGE) from None
+    print(f"downloaded {items_summary(items)} from system {args.sysid} to {out}")
+    return EXIT_OK
+
+
+def _configure_clear(p: argparse.ArgumentParser) -> None:
+    _add_link_args(p)
+
+
+def run_clear(args: argparse.Namespace) -> int:
+    with _Link(args) as link:
+        outcome = link.client.clear(link.timeout_s)
+    _check(outcome, f"clear on system {args.sysid}")
+    print(f"cleared the mission on system {args.sysid}")
+    return EXIT_OK
+
+
+# --- placeholders for the swarm commands --------------------------------------------------------
+
+
+def _configure_placeholder(p: argparse.ArgumentParser) -> None:
+    pass
+
+
+def _placeholder(name: str) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        raise CliError(f"'{name}' is not implemented yet", EXIT_USAGE)
+
+    return run
+
+
+COMMANDS: dict[str, Command] = {
+    "upload": Command(
+        "upload a mission file, then read it back and compare", _configure_upload, run_upload
+    ),
+    "download": Command("read the vehicle's mission", _configure_download, run_download),
+    "clear": Command("delete the vehicle's mission", _configure_clear, run_clear),
+}
+for _name, _help in (
+    ("formation", "publish a formation plan to the swarm (not implemented yet)"),
+    ("start", "start the swarm's flight (not implemented yet)"),
+    ("hold", "make the whole swarm hold (not implemented yet)"),
+    ("rtl", "send the whole swarm home (not implemented yet)"),
+    ("status", "live table of the swarm (not implemented yet)"),
+):
+    COMMANDS[_name] = Command(_help, _configure_placeholder, _placeholder(_name), placeholder=True)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Ground station of the swarm: mission upload/download/clear over MAVLink.",
+        epilog=EXIT_CODES_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, cmd in COMMANDS.items():
+        p = sub.add_parser(
+            name,
+            help=cmd.help,
+            description=cmd.help,
+            epilog=EXIT_CODES_HELP,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        cmd.configure(p)
+        p.set_defaults(run=cmd.run, placeholder=cmd.placeholder)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and not args.placeholder:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    try:
+        status: int = args.run(args)
+        return status
+    except CliError as e:
+        _error(str(e))
+        return e.status
+    except KeyboardInterrupt:
+        _error("interrupted")
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
