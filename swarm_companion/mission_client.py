@@ -378,8 +378,8 @@ class UploadTransfer(_Transfer):
         if self.highest_sent < 0:
             return f"no MISSION_REQUEST answering MISSION_COUNT after {r} retries"
         nxt = self.highest_sent + 1
-        wanted = "MISSION_ACK" if nxt == len(self.items) else f"a request for item {nxt}"
-        return f"no {wanted} after item {self.highest_sent} ({r} retries)"
+        wanted = "MISSION_ACK" if nxt == len(self.items) else f"request for item {nxt}"
+        return f"no {wanted} after sending item {self.highest_sent} ({r} retries)"
 
 
 class DownloadTransfer(_Transfer):
