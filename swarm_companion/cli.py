@@ -1,0 +1,241 @@
+"""`swarm-companion`: the per-vehicle daemon, plus `echo` (live swarm states) and `bench` (latency)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from .bus import make_config
+
+log = logging.getLogger("swarm_companion")
+
+
+class _JsonFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return json.dumps(
+            {
+                "t": round(record.created, 3),
+                "level": record.levelname,
+                "logger": record.name,
+                "msg": record.getMessage(),
+            }
+        )
+
+
+def setup_logging(level: str, fmt: str) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    if fmt == "json":
+        handler.setFormatter(_JsonFormatter())
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--zenoh-config", type=Path, help="Zenoh JSON5 config file (mode, endpoints, TLS)"
+    )
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=[],
+        metavar="LOCATOR",
+        help="e.g. tcp/127.0.0.1:7447",
+    )
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="LOCATOR")
+    p.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
+
+
+def _zenoh_source(a: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
+    if a.zenoh_config is not None:
+        if a.zenoh_listen or a.zenoh_connect:
+            parser.error("--zenoh-config and --zenoh-listen/--zenoh-connect are exclusive")
+        if not a.zenoh_config.is_file():
+            parser.error(f"--zenoh-config {a.zenoh_config}: no such file")
+        return str(a.zenoh_config)
+    if a.zenoh_listen or a.zenoh_connect:
+        try:
+            return make_config(a.zenoh_mode, a.zenoh_listen, a.zenoh_connect, scouting=False)
+        except ValueError as e:
+            parser.error(str(e))
+    return None  # Zenoh defaults: peer, multicast scouting
+
+
+_CONFIG_KEYS = {
+    "uav_id": int,
+    "swarm": str,
+    "mavlink": str,
+    "baud": int,
+    "sysid": int,
+    "zenoh_config": str,
+    "zenoh_listen": list,
+    "zenoh_connect": list,
+    "formation": str,
+    "rate_hz": float,
+    "state_timeout_s": float,
+    "autostart": bool,
+    "log_level": str,
+    "log_format": str,
+}
+
+
+def _apply_config_file(a: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """Fill options from `--config FILE` (TOML, keys as the long options with _), CLI wins."""
+    path: Path = a.config
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        parser.error(f"--config {path}: {e.strerror}")
+    except tomllib.TOMLDecodeError as e:
+        parser.error(f"--config {path}: {e}")
+    table = data.get("companion", data)
+    for key, value in table.items():
+        typ = _CONFIG_KEYS.get(key)
+        if typ is None:
+            parser.error(
+                f"--config {path}: unknown key {key!r} (known: {', '.join(sorted(_CONFIG_KEYS))})"
+            )
+        if typ is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
+            parser.error(f"--config {path}: {key} must be {typ.__name__}, got {value!r}")
+        attr = {"sysid": "sysid"}.get(key, key)
+        cur = getattr(a, attr, None)
+        if cur in (None, [], False):
+            if key in ("zenoh_config", "formation"):
+                value = Path(str(value))
+            setattr(a, attr, value)
+
+
+def run_daemon(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-companion",
+        description="Per-vehicle formation companion: neighbours over Zenoh, setpoints over MAVLink. "
+        "Subcommands: 'swarm-companion echo ...', 'swarm-companion bench ...'.",
+    )
+    p.add_argument("--config", type=Path, help="TOML file with any of the options below")
+    p.add_argument("--uav-id", type=int, dest="uav_id")
+    p.add_argument("--swarm")
+    p.add_argument(
+        "--mavlink", help="pymavlink connection: udpout:HOST:PORT, udpin:..., tcp:..., /dev/ttyACM0"
+    )
+    p.add_argument("--baud", type=int, default=None, help="serial baud rate (default 115200)")
+    p.add_argument(
+        "--sysid", type=int, default=None, help="autopilot system id (default: the UAV id)"
+    )
+    _zenoh_args(p)
+    p.add_argument("--formation", type=Path, help="formation TOML (default: take it from Zenoh)")
+    p.add_argument("--rate-hz", type=float, dest="rate_hz", default=None)
+    p.add_argument("--state-timeout-s", type=float, dest="state_timeout_s", default=None)
+    p.add_argument(
+        "--autostart", action="store_true", help="engage without waiting for 'swarm-gcs start'"
+    )
+    p.add_argument("--log-level", default=None, choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--log-format", default=None, choices=("text", "json"))
+    a = p.parse_args(argv)
+    if a.config is not None:
+        _apply_config_file(a, p)
+    for name in ("uav_id", "swarm", "mavlink"):
+        if getattr(a, name) is None:
+            p.error(f"--{name.replace('_', '-')} is required (or give it in --config)")
+    if not 1 <= a.uav_id <= 65535:
+        p.error(f"--uav-id must be 1..65535, got {a.uav_id}")
+    if a.formation is not None and not a.formation.is_file():
+        p.error(f"--formation {a.formation}: no such file")
+    rate = 50.0 if a.rate_hz is None else a.rate_hz
+    if not 1.0 <= rate <= 400.0:
+        p.error(f"--rate-hz must be within 1..400, got {rate}")
+    setup_logging(a.log_level or "INFO", a.log_format or "text")
+    zenoh_cfg = _zenoh_source(a, p)
+
+    from .daemon import CompanionDaemon, DaemonConfig
+    from .formation import FormationError
+
+    daemon = CompanionDaemon(
+        DaemonConfig(
+            uav_id=a.uav_id,
+            swarm=a.swarm,
+            mavlink=a.mavlink,
+            baud=a.baud or 115200,
+            system_id=a.sysid,
+            zenoh=zenoh_cfg,
+            formation_file=a.formation,
+            rate_hz=rate,
+            state_timeout_s=a.state_timeout_s or 0.5,
+            autostart=a.autostart,
+        )
+    )
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        log.info("signal %d: stopping", signum)
+        daemon.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        return daemon.run()
+    except FormationError as e:
+        print(f"swarm-companion: error: {e}", file=sys.stderr)
+        return 2
+    except (TimeoutError, OSError) as e:
+        print(f"swarm-companion: error: {e}", file=sys.stderr)
+        return 1
+
+
+def run_echo_cmd(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-companion echo", description="Print the live swarm states."
+    )
+    p.add_argument("--swarm", required=True)
+    _zenoh_args(p)
+    p.add_argument("--count", type=int, default=None, help="stop after N lines")
+    p.add_argument("--timeout-s", type=float, default=None, help="stop after S seconds")
+    a = p.parse_args(argv)
+    from .echo import run_echo
+
+    try:
+        run_echo(a.swarm, _zenoh_source(a, p), count=a.count, timeout_s=a.timeout_s)
+    except ValueError as e:
+        p.error(str(e))
+    return 0
+
+
+def run_bench_cmd(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-companion bench", description="Latency and CPU benchmark."
+    )
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--samples", type=int, default=1500)
+    a = p.parse_args(argv)
+    from .bench import run_bench
+
+    result = run_bench(samples=a.samples)
+    if a.json:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "echo":
+        return run_echo_cmd(args[1:])
+    if args and args[0] == "bench":
+        return run_bench_cmd(args[1:])
+    return run_daemon(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,387 @@
+"""The companion daemon: one loop joining the autopilot link, the swarm bus and the decision core.
+
+Per vehicle: the own autopilot's state is read over MAVLink (`link.AutopilotLink`) and published
+to the swarm at the autopilot's stream rate; neighbours' states arrive over Zenoh
+(`bus.SwarmBus`); `companion.CompanionCore` decides; setpoints go back as SET_ATTITUDE_TARGET.
+
+Timing. The loop runs on the autopilot's clock (so it keeps its rate at any simulator
+speed-up): it wakes when a neighbour's state arrives and at least every `poll_s` wall seconds
+to pick up the own state. A follower computes a setpoint as soon as its frontal UAV's state
+arrives (that is what bounds the latency from a neighbour's put to the setpoint it causes) and,
+when the frontal UAV's states stop, on a deadline every 1/rate autopilot seconds, so the
+stream never lapses into the autopilot's GUIDED timeout. A setpoint "deadline miss" is a gap
+of more than 1.5 periods between two setpoints while engaged; they are counted.
+
+Mode changes (arm, GUIDED, AUTO, LOITER, RTL) block on COMMAND_ACK, so a small worker thread
+applies the core's wish; the loop never waits on it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .bus import ConfigSource, SwarmBus
+from .companion import CompanionCore, Decision, ModeWish, OwnSample, SwarmCommand
+from .formation import Formation, FormationError, from_bytes, load
+from .link import ARDUPLANE_MODES, AutopilotLink, FlightMode, LinkConfig, OwnState
+from .state import HealthFlags, Role, StatusMessage, VehicleState
+
+log = logging.getLogger("swarm_companion.daemon")
+
+STATUS_PERIOD_S = 0.5  # autopilot seconds between status messages (2 Hz)
+MODE_RETRY_S = 1.0  # wall seconds between attempts to reach a wished mode
+
+_WISH_TO_MODE = {
+    ModeWish.GUIDED: FlightMode.GUIDED,
+    ModeWish.AUTO: FlightMode.AUTO,
+    ModeWish.CRUISE: FlightMode.CRUISE,
+    ModeWish.LOITER: FlightMode.LOITER,
+    ModeWish.RTL: FlightMode.RTL,
+}
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    uav_id: int
+    swarm: str
+    mavlink: str
+    baud: int = 115200
+    system_id: int | None = None  # default: the UAV id
+    zenoh: ConfigSource = None
+    formation_file: Path | None = None
+    rate_hz: float = 50.0
+    state_timeout_s: float = 0.5
+    autostart: bool = False
+    poll_s: float = 0.004  # wall s: how often the loop looks for a new own state at the latest
+    formation_wait_s: float = 30.0  # wall s to wait for a formation over Zenoh
+
+
+@dataclass
+class DaemonCounters:
+    loops: int = 0
+    states_published: int = 0
+    setpoints_sent: int = 0
+    setpoints_not_sent: int = 0
+    deadline_misses: int = 0
+    bad_commands: int = 0
+    bad_formations: int = 0
+    mode_requests: dict[str, int] = field(default_factory=dict)
+
+
+class _ModeWorker(threading.Thread):
+    """Applies the latest mode wish to the autopilot (arm first when needed), off the loop."""
+
+    def __init__(self, link: AutopilotLink, counters: DaemonCounters) -> None:
+        super().__init__(name="mode-worker", daemon=True)
+        self._link = link
+        self._counters = counters
+        self._cond = threading.Condition()
+        self._wish = ModeWish.NONE
+        self._stop = False
+        self.auto_refused = False
+
+    def set_wish(self, wish: ModeWish) -> None:
+        with self._cond:
+            if wish is not self._wish:
+                self._wish = wish
+                self._cond.notify()
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+
+    def run(self) -> None:
+        last_try = -math.inf
+        while True:
+            with self._cond:
+                self._cond.wait(timeout=0.2)
+                if self._stop:
+                    return
+                wish = self._wish
+            target = _WISH_TO_MODE.get(wish)
+            if target is None or self._link.mode() is target:
+                continue
+            if time.monotonic() - last_try < MODE_RETRY_S:
+                continue
+            last_try = time.monotonic()
+            try:
+                self._apply(wish, target)
+            except Exception:  # a refused or failed command must not kill the daemon
+                log.exception("mode change to %s failed", target.name)
+
+    def _apply(self, wish: ModeWish, target: FlightMode) -> None:
+        own = self._link.own_state()
+        if target in (FlightMode.GUIDED, FlightMode.AUTO) and own is not None and not own.armed:
+            r = self._link.arm(True)
+            log.info("arm -> %s", r.name)
+        key = target.name
+        self._counters.mode_requests[key] = self._counters.mode_requests.get(key, 0) + 1
+        if target is FlightMode.GUIDED:
+            r = self._link.request_guided()
+        else:
+            r = self._link.set_mode(target)
+        log.info("mode %s -> %s", target.name, r.name)
+        if target is FlightMode.AUTO and r.name in ("DENIED", "FAILED", "UNSUPPORTED"):
+            self.auto_refused = True  # no mission on this autopilot: hold course instead
+
+
+def own_sample(s: OwnState, t_s: float) -> OwnSample:
+    """The core's view of the link's `OwnState` at autopilot time `t_s`."""
+    return OwnSample(
+        time_s=s.global_time_boot_s if math.isfinite(s.global_time_boot_s) else t_s,
+        lat_deg=s.lat_deg,
+        lon_deg=s.lon_deg,
+        alt_m=s.alt_amsl_m,
+        vel_ned_mps=s.vel_ned_mps,
+        q_body_to_ned=s.q_body_to_ned,
+        omega_body_radps=s.omega_body_radps,
+        airspeed_mps=s.airspeed_mps if math.isfinite(s.airspeed_mps) else s.groundspeed_mps,
+        armed=s.armed,
+        mode=ARDUPLANE_MODES.get(s.mode, s.custom_mode),
+    )
+
+
+class CompanionDaemon:
+    """Run one companion until `stop()` (or a signal handler that calls it)."""
+
+    def __init__(self, config: DaemonConfig, clock: Callable[[], float] = time.monotonic) -> None:
+        if not config.rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {config.rate_hz}")
+        self.config = config
+        self._clock = clock
+        self._stop = threading.Event()
+        self.counters = DaemonCounters()
+        self.core: CompanionCore | None = None
+        self.last_decision: Decision | None = None
+        self._seq = 0
+        self._status_seq = 0
+        self._seen: dict[int, int] = {}
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # --- set-up -------------------------------------------------------------------------------
+    def _formation(self, bus: SwarmBus) -> Formation:
+        cfg = self.config
+        if cfg.formation_file is not None:
+            f = load(cfg.formation_file)
+            log.info("formation %s from %s", f.swarm, cfg.formation_file)
+            return f
+        deadline = self._clock() + cfg.formation_wait_s
+        while not self._stop.is_set() and self._clock() < deadline:
+            data = bus.get_formation(timeout_s=1.0)
+            if data is not None:
+                try:
+                    f = from_bytes(data, source=f"zenoh:swarm/{cfg.swarm}/formation")
+                    log.info("formation %s from Zenoh", f.swarm)
+                    return f
+                except FormationError as e:
+                    self.counters.bad_formations += 1
+                    log.warning("dropped a bad formation: %s", e)
+        raise TimeoutError(
+            f"no formation: give --formation FILE or publish one with "
+            f"'swarm-gcs formation FILE --swarm {cfg.swarm}' within {cfg.formation_wait_s:.0f} s"
+        )
+
+    # --- the loop -----------------------------------------------------------------------------
+    def run(self) -> int:
+        cfg = self.config
+        sysid = cfg.system_id if cfg.system_id is not None else cfg.uav_id
+        link_cfg = LinkConfig(connection=cfg.mavlink, baud=cfg.baud, system_id=sysid)
+        with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock) as bus:
+            formation = self._formation(bus)
+            pending_formation: list[bytes] = []
+            bus.on_formation(pending_formation.append)
+            with AutopilotLink(link_cfg, clock=self._clock) as link:
+                self.core = CompanionCore(
+                    cfg.uav_id,
+                    formation,
+                    state_timeout_s=cfg.state_timeout_s,
+                    autostart=cfg.autostart,
+                )
+                worker = _ModeWorker(link, self.counters)
+                worker.start()
+                try:
+                    self._loop(link, bus, worker, pending_formation)
+                finally:
+                    worker.stop()
+                    worker.join(timeout=5.0)
+        log.info("stopped: %s", json.dumps(asdict(self.counters)))
+        return 0
+
+    def _loop(
+        self,
+        link: AutopilotLink,
+        bus: SwarmBus,
+        worker: _ModeWorker,
+        pending_formation: list[bytes],
+    ) -> None:
+        cfg = self.config
+        core = self.core
+        assert core is not None
+        period = 1.0 / cfg.rate_hz
+        last_own_rx = math.nan
+        next_status = -math.inf
+        last_setpoint_t: float | None = None
+        next_deadline = -math.inf
+        while not self._stop.is_set():
+            rate = max(link.clock_rate(), 1e-3)
+            now_ap = link.autopilot_time_s()
+            wait_wall = cfg.poll_s
+            if math.isfinite(next_deadline) and math.isfinite(now_ap):
+                wait_wall = min(wait_wall, max(0.0, (next_deadline - now_ap) / rate))
+            bus.wait_for_update(wait_wall)
+            self.counters.loops += 1
+            now_mono = self._clock()
+            now_ap = link.autopilot_time_at(now_mono)
+            if not math.isfinite(now_ap):
+                continue
+            own = link.own_state()
+            if own is not None and own.global_rx_s != last_own_rx:
+                # one published state per new position report (the autopilot's stream rate)
+                last_own_rx = own.global_rx_s
+                core.on_own(own_sample(own, now_ap))
+                self._publish_state(bus, own, core)
+            for uid, alive in bus.drain_presence():
+                core.on_presence(uid, alive, now_ap)
+            frontal_updated = self._feed_peers(bus, link, core)
+            for data in bus.drain_cmds():
+                cmd = SwarmCommand.parse(data)
+                if cmd is None:
+                    self.counters.bad_commands += 1
+                else:
+                    log.info("swarm command %s", cmd.value)
+                    core.on_command(cmd)
+            while pending_formation:
+                self._take_formation(pending_formation.pop(0), core)
+            for ev in link.drain_events():
+                log.info("autopilot mode %s (%s)", ev.mode.name, ev.kind.value)
+            due = now_ap >= next_deadline
+            if not (frontal_updated or due):
+                continue
+            d = core.step(now_ap)
+            self.last_decision = d
+            wish = d.mode_wish
+            if wish is ModeWish.AUTO and worker.auto_refused:
+                wish = ModeWish.CRUISE
+            worker.set_wish(wish)
+            if d.setpoint is not None:
+                sp = d.setpoint
+                thrust = float(sp.thrust) if sp.thrust is not None else 0.5
+                if link.send_attitude_target(sp.q_body_to_ned, thrust, sp.body_rates_radps):
+                    self.counters.setpoints_sent += 1
+                    if last_setpoint_t is not None and now_ap - last_setpoint_t > 1.5 * period:
+                        self.counters.deadline_misses += 1
+                    last_setpoint_t = now_ap
+                else:
+                    self.counters.setpoints_not_sent += 1
+            else:
+                last_setpoint_t = None
+            next_deadline = now_ap + (1.5 if frontal_updated else 1.0) * period
+            if now_ap >= next_status:
+                next_status = now_ap + STATUS_PERIOD_S
+                self._publish_status(bus, link, d, now_ap)
+
+    def _feed_peers(self, bus: SwarmBus, link: AutopilotLink, core: CompanionCore) -> bool:
+        frontal = core.monitor.own()
+        frontal_id = frontal.frontal_id if frontal is not None else None
+        updated = False
+        for uid, (s, rx_mono) in bus.latest().items():
+            if self._seen.get(uid) == s.seq:
+                continue
+            self._seen[uid] = s.seq
+            core.on_peer_state(s, link.autopilot_time_at(rx_mono))
+            updated = updated or uid == frontal_id
+        return updated
+
+    def _take_formation(self, data: bytes, core: CompanionCore) -> None:
+        try:
+            f = from_bytes(data, source=f"zenoh:swarm/{self.config.swarm}/formation")
+        except FormationError as e:
+            self.counters.bad_formations += 1
+            log.warning("dropped a bad formation: %s", e)
+            return
+        if f.swarm != self.config.swarm:
+            self.counters.bad_formations += 1
+            log.warning("dropped a formation for swarm %r", f.swarm)
+            return
+        core.set_formation(f)
+        log.info("formation updated from Zenoh")
+
+    def _publish_state(self, bus: SwarmBus, own: OwnState, core: CompanionCore) -> None:
+        role = core.monitor.own()
+        self._seq = (self._seq + 1) % (1 << 32)
+        try:
+            s = VehicleState(
+                uav_id=self.config.uav_id,
+                seq=self._seq,
+                time_s=own.global_time_boot_s,
+                lat_deg=own.lat_deg,
+                lon_deg=own.lon_deg,
+                alt_m=own.alt_amsl_m,
+                vel_ned_mps=own.vel_ned_mps,
+                q_body_to_ned=own.q_body_to_ned,
+                omega_body_radps=own.omega_body_radps,
+                airspeed_mps=own.airspeed_mps if math.isfinite(own.airspeed_mps) else 0.0,
+                armed=own.armed,
+                mode=ARDUPLANE_MODES.get(own.mode, own.custom_mode),
+                role=role.role if role is not None else Role.UNKNOWN,
+            )
+        except (ValueError, TypeError) as e:  # an incomplete own state (NaN field): skip it
+            log.debug("own state not published: %s", e)
+            return
+        if bus.publish_state(s):
+            self.counters.states_published += 1
+
+    def _publish_status(self, bus: SwarmBus, link: AutopilotLink, d: Decision, t_s: float) -> None:
+        self._status_seq = (self._status_seq + 1) % (1 << 32)
+        bc = bus.counters()
+        health = HealthFlags.NONE
+        own = link.own_state()
+        if own is not None:
+            health |= HealthFlags.MAVLINK_OK
+            if own.age_s(self._clock()) < 0.5:
+                health |= HealthFlags.OWN_STATE_FRESH
+        if d.role is Role.FOLLOWER and d.setpoint is not None:
+            health |= HealthFlags.FRONTAL_OK | HealthFlags.SETPOINTS_ACTIVE
+        if link.taken_over:
+            health |= HealthFlags.OPERATOR_OVERRIDE
+        if d.slot_error_m is not None and d.slot_error_m < 5.0:
+            health |= HealthFlags.IN_SLOT
+        try:
+            m = StatusMessage(
+                uav_id=self.config.uav_id,
+                seq=self._status_seq,
+                time_s=t_s,
+                role=d.role,
+                frontal_id=d.frontal_id,
+                slot_error_m=d.slot_error_m,
+                mode=ARDUPLANE_MODES.get(link.mode(), 0),
+                health=health,
+                states_rx=bc.states_accepted,
+                states_dropped=bc.states_dropped,
+                setpoints_tx=self.counters.setpoints_sent,
+                peers_alive=len(bus.alive_peers()),
+            )
+            bus.publish_status(m)
+        except (ValueError, TypeError) as e:
+            log.debug("status not published: %s", e)
+
+
+def status_dict(d: Decision | None, counters: DaemonCounters) -> dict[str, Any]:
+    """A JSON-ready summary for logs."""
+    out: dict[str, Any] = {"counters": asdict(counters)}
+    if d is not None:
+        out.update(
+            role=d.role.name, frontal=d.frontal_id, engaged=d.engaged, slot_error_m=d.slot_error_m
+        )
+    return out
