@@ -89,6 +89,7 @@ class Gcs:
             dialect="ardupilotmega",
         )
         self.mav: Any = self.conn.mav
+        _grow_receive_buffer(self.conn.port)
         self.target = target
         self._next_heartbeat = 0.0
         self.last_boot_ms = 0
@@ -161,6 +162,17 @@ class Gcs:
 
     def sys_status(self, timeout_s: float = 10.0) -> Any:
         return self.wait("SYS_STATUS", timeout_s)
+
+
+def _grow_receive_buffer(sock: socket.socket, size: int = 8 << 20) -> None:
+    """Room for seconds of telemetry while a test is busy elsewhere (root may exceed rmem_max)."""
+    force = getattr(socket, "SO_RCVBUFFORCE", None)
+    try:
+        if force is None:
+            raise PermissionError
+        sock.setsockopt(socket.SOL_SOCKET, force, size)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
 
 
 def wire(msg: Any, src: tuple[int, int] = (GCS_SYSID, GCS_COMPID)) -> Any:
