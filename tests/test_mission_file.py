@@ -420,3 +420,84 @@ def test_differences_at_float32_precision() -> None:
     new_home = [MissionItem(**{**vars(m.items[0]), "alt_m": 584.0}), *m.items[1:]]
     assert mission_differences(m, new_home, include_home=False) == []
     assert len(mission_differences(m, new_home)) == 1
+
+
+# --- the missions flown by the simulated autopilot ---------------------------------------------
+
+
+def fly(name: str, duration_s: float, climb_rate_mps: float | None = None) -> np.ndarray:
+    """Fly paper_mission(name) in AUTO from the leader's Table 4 start; rows of
+    (t_s, north_m, east_m, alt_rel_m) every 10 s."""
+    from sim_autopilot.mission import MissionItem as SimItem
+    from sim_autopilot.modes import FlightMode
+    from sim_autopilot.params import ParamStore
+    from sim_autopilot.vehicle import SimVehicle, VehicleConfig
+
+    params = ParamStore()
+    if climb_rate_mps is not None:
+        params.set("CLIMB_RATE_MPS", climb_rate_mps)
+    v = SimVehicle(VehicleConfig(start_ned_m=(0.0, 0.0, -1025.0), heading_deg=90.0), params)
+    v.set_mission(
+        [
+            SimItem(
+                seq=i.seq,
+                frame=i.frame,
+                command=i.command,
+                param1=i.param1,
+                param2=i.param2,
+                param3=i.param3,
+                param4=i.param4,
+                x=i.lat_dege7,
+                y=i.lon_dege7,
+                z=i.alt_m,
+            )
+            for i in paper_mission(name).items
+        ]
+    )
+    v.arm(True)
+    assert v.set_mode(FlightMode.AUTO)
+    rows = []
+    for _ in range(round(duration_s / 10.0)):
+        v.step(round(10.0 / v.dt_s))
+        s = v.snapshot()
+        rows.append((s.time_s, s.pos_ned_m[0], s.pos_ned_m[1], s.alt_rel_m))
+    return np.array(rows)
+
+
+def test_level_turn_flies_a_4_km_circle() -> None:
+    track = fly("level_turn", 600.0)
+    radius = np.hypot(track[:, 1] + 4000.0, track[:, 2])
+    assert_allclose(radius, 4000.0, atol=5.0)
+    assert_allclose(track[:, 3], 1025.0, atol=1.0)
+    angle = np.unwrap(np.arctan2(track[:, 2], track[:, 1] + 4000.0))
+    assert np.all(np.diff(angle) > 0)  # clockwise seen from above: angle from North grows
+    assert_allclose(angle[-1] - angle[0], 20.0 * 590.0 / 4000.0, rtol=0.02)  # 20 m/s
+
+
+def test_helical_climbs_at_the_set_rate() -> None:
+    track = fly("helical", 1300.0, climb_rate_mps=0.5)
+    assert_allclose(np.hypot(track[:, 1] + 4000.0, track[:, 2]), 4000.0, atol=5.0)
+    mid = (track[:, 0] > 100.0) & (track[:, 0] < 1200.0)
+    rate = np.polyfit(track[mid, 0], track[mid, 3], 1)[0]
+    assert_allclose(rate, 0.5, atol=0.01)
+    assert_allclose(track[-1, 3], 1650.0, atol=1.0)
+
+
+@pytest.mark.parametrize(
+    ("name", "heading_ne", "alt_end_m"),
+    [
+        ("straight_east", (0, 1), 1025.0),
+        ("climb_east", (0, 1), 1075.0),
+        ("straight_north", (1, 0), 1025.0),
+    ],
+)
+def test_straight_missions_fly_their_line(
+    name: str, heading_ne: tuple[int, int], alt_end_m: float
+) -> None:
+    track = fly(name, 400.0)
+    late = track[track[:, 0] >= 200.0]
+    across = late[:, 1] * heading_ne[1] - late[:, 2] * heading_ne[0]  # distance off the line
+    assert np.max(np.abs(across)) < 2.0
+    along = late[:, 1] * heading_ne[0] + late[:, 2] * heading_ne[1]
+    assert_allclose(np.diff(along) / 10.0, 20.0, atol=0.5)
+    assert_allclose(late[:, 3], alt_end_m, atol=1.0)
