@@ -330,24 +330,37 @@ def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs)
     assert {"HEARTBEAT", "ATTITUDE"} <= kinds
 
 
-def test_guided_attitude_target_reaches_bank(gcs: Gcs) -> None:
-    """SET_ATTITUDE_TARGET is handed to the vehicle with the type_mask honoured."""
+def test_guided_attitude_stream_then_timeout_to_loiter(gcs: Gcs) -> None:
+    """The issue's check through the endpoint: 50 Hz SET_ATTITUDE_TARGET for 20 deg bank and
+    thrust 0.7 gives ATTITUDE roll within 2 deg of 20 within 3 s of simulated time; when the
+    stream stops the mode is LOITER within GUIDED_TIMEOUT_S (1 s) + 0.2 s."""
     c = mavlink
     assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
     bank = math.radians(20.0)
     q = [math.cos(bank / 2), math.sin(bank / 2), 0.0, 0.0]
-    for _ in range(3):  # a first setpoint, then GUIDED (as a companion would)
-        gcs.mav.set_attitude_target_send(0, SYSID, 1, 0b00000111, q, 0, 0, 0, 0.7)
+    mask = 0b00000111  # body rates ignored: attitude + thrust
+
+    def setpoint() -> None:
+        gcs.mav.set_attitude_target_send(gcs.last_boot_ms, SYSID, 1, mask, q, 0, 0, 0, 0.7)
+
+    setpoint()  # a first setpoint, then GUIDED (as a companion would)
     assert gcs.command(c.MAV_CMD_DO_SET_MODE, 1, FlightMode.GUIDED).result == 0
     t0 = gcs.sim_time_ms()
-    roll = 0.0
-    while gcs.last_boot_ms < t0 + 4000:
-        gcs.mav.set_attitude_target_send(0, SYSID, 1, 0b00000111, q, 0, 0, 0, 0.7)
-        roll = gcs.wait("ATTITUDE").roll
-    assert math.degrees(roll) == pytest.approx(20.0, abs=2.0)
-    # stream stops: the vehicle falls back to LOITER
-    hb = gcs.wait("HEARTBEAT", pred=lambda m: m.custom_mode == FlightMode.LOITER)
+    t_within: int | None = None
+    rolls = []
+    while gcs.last_boot_ms < t0 + 5000:  # one setpoint per ATTITUDE: 50 Hz simulated
+        setpoint()
+        att = gcs.wait("ATTITUDE")
+        rolls.append(math.degrees(att.roll))
+        if t_within is None and abs(rolls[-1] - 20.0) < 2.0:
+            t_within = att.time_boot_ms
+    assert t_within is not None and t_within - t0 <= 3000
+    assert rolls[-1] == pytest.approx(20.0, abs=2.0)
+    t_stop = gcs.last_boot_ms  # the last setpoint went out at about this simulated time
+    hb = gcs.wait("HEARTBEAT", pred=lambda m: m.custom_mode != FlightMode.GUIDED)
     assert hb.custom_mode == FlightMode.LOITER
+    t_loiter = gcs.sim_time_ms()  # the ATTITUDE right after the mode-change heartbeat
+    assert 800 <= t_loiter - t_stop <= 1200 + 100  # 100 ms: one UDP hop at speed-up 10
     assert gcs.command(c.MAV_CMD_DO_SET_MODE, 1, FlightMode.CRUISE).result == 0
     assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == 0
 
