@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .mav import mavlink
 from .mission_client import (
     FailureKind,
     LinkIds,
@@ -59,7 +60,7 @@ EXIT_CODES_HELP = """exit status:
 
 # Retrying cannot help when the vehicle refused an item's content; it can when the transfer
 # timed out, was cancelled (the vehicle's own item timeout) or denied (another GCS uploading).
-_RETRYABLE_CODES = frozenset({14, 15})  # MAV_MISSION_DENIED, MAV_MISSION_OPERATION_CANCELLED
+_RETRYABLE_CODES = frozenset({mavlink.MAV_MISSION_DENIED, mavlink.MAV_MISSION_OPERATION_CANCELLED})
 
 
 class CliError(Exception):
