@@ -152,6 +152,7 @@ class EndpointCounters:
     rejected_params: int = 0
     rejected_values: int = 0  # commands/messages with invalid values
     unsupported_commands: int = 0
+    handler_errors: int = 0  # exceptions raised while handling a valid frame (a bug)
     tx_messages: int = 0
 
     def bad_input_total(self, rejected_setpoints: int) -> int:
@@ -161,6 +162,7 @@ class EndpointCounters:
             + rejected_setpoints
             + self.rejected_params
             + self.rejected_values
+            + self.handler_errors
         )
 
 
@@ -351,7 +353,11 @@ class MavlinkVehicle:
         out: list[MAVLinkMessage] = []
         for m in msgs:
             c.rx_frames += 1
-            out += self.handle(m)
+            try:
+                out += self.handle(m)
+            except Exception:  # a bug reached by a peer's message must not end the daemon
+                c.handler_errors += 1
+                log.exception("error handling %s from %d", m.get_type(), m.get_srcSystem())
         return out
 
     def handle(self, msg: Any) -> list[MAVLinkMessage]:

@@ -1,8 +1,9 @@
-"""The sim-autopilot MAVLink endpoint, seen from pymavlink ground stations over real UDP.
+"""The sim-autopilot MAVLink endpoint, seen from pymavlink ground stations over real UDP,
+plus in-process checks of the protocol core (rates, chunking, type_mask).
 
-One `sim-autopilot` process (system id 7, speed-up 10) serves the module; tests that change
-its state (params, mission, mode) put back what they need. The CLI's argument handling and
-the SIGTERM exit run their own processes.
+One `sim-autopilot` process (system id 7, speed-up 10) serves the `sitl` tests; tests that
+change its state (params, mission, mode) put back what they need. The CLI's argument handling
+and the SIGTERM exit run their own processes.
 """
 
 from __future__ import annotations
@@ -18,7 +19,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from mavlink_helpers import Gcs, free_udp_port, sim_autopilot, sim_autopilot_cmd, stop_process
+from mavlink_helpers import (
+    Gcs,
+    encode,
+    free_udp_port,
+    sim_autopilot,
+    sim_autopilot_cmd,
+    stop_process,
+)
 from numpy.testing import assert_allclose
 
 from sim_autopilot.cli import (
@@ -28,12 +36,12 @@ from sim_autopilot.cli import (
     vehicle_config,
 )
 from sim_autopilot.mav import mavlink, mavutil
+from sim_autopilot.mavlink_vehicle import MavlinkVehicle
 from sim_autopilot.mission import MissionItem
 from sim_autopilot.mission_protocol import item_from_message
 from sim_autopilot.modes import FlightMode
 from sim_autopilot.params import PARAM_SPECS, ParamStore
-
-pytestmark = pytest.mark.sitl
+from sim_autopilot.vehicle import SimVehicle, VehicleConfig
 
 SYSID = 7
 SPEEDUP = 10.0
@@ -80,6 +88,7 @@ def gcs(sitl: Sitl) -> Iterator[Gcs]:
         yield g
 
 
+@pytest.mark.sitl
 def test_heartbeat_is_fixed_wing_ardupilot_with_named_modes(gcs: Gcs) -> None:
     hb = gcs.wait("HEARTBEAT", pred=lambda m: m.get_srcSystem() == SYSID)
     assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_FIXED_WING, 3)
@@ -91,6 +100,7 @@ def test_heartbeat_is_fixed_wing_ardupilot_with_named_modes(gcs: Gcs) -> None:
         assert names[int(mode)] == mode.name
 
 
+@pytest.mark.sitl
 def test_start_position_maps_east_north_alt_to_ned(gcs: Gcs) -> None:
     lp = gcs.wait("LOCAL_POSITION_NED")
     t_s = lp.time_boot_ms / 1000.0
@@ -103,6 +113,7 @@ def test_start_position_maps_east_north_alt_to_ned(gcs: Gcs) -> None:
     assert gp.lat * 1e-7 == pytest.approx(HOME[0] + north / 111_000.0, abs=2e-4)
 
 
+@pytest.mark.sitl
 def test_arm_mode_and_refusals(gcs: Gcs) -> None:
     c = mavlink
     assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == c.MAV_RESULT_ACCEPTED
@@ -166,6 +177,7 @@ def _download(gcs: Gcs) -> list[MissionItem]:
     return out
 
 
+@pytest.mark.sitl
 def test_mission_round_trip_clear_and_set_current(gcs: Gcs) -> None:
     items = _items(450.0)
     ack = _upload(gcs, items)
@@ -178,6 +190,7 @@ def test_mission_round_trip_clear_and_set_current(gcs: Gcs) -> None:
     assert _download(gcs) == []
 
 
+@pytest.mark.sitl
 def test_bad_item_gets_ack_code_and_old_mission_stays(gcs: Gcs) -> None:
     good = _items(300.0)
     assert _upload(gcs, good).type == 0
@@ -206,6 +219,7 @@ def _param_values(gcs: Gcs, n_expected: int) -> dict[str, Any]:
     return got
 
 
+@pytest.mark.sitl
 def test_param_list_read_set_and_range_check(gcs: Gcs) -> None:
     store = ParamStore()
     gcs.mav.param_request_list_send(SYSID, 1)
@@ -244,6 +258,7 @@ def _rate_hz(msgs: list[Any]) -> float:
     return (len(t) - 1) / (t[-1] - t[0])
 
 
+@pytest.mark.sitl
 def test_set_message_interval_rates_in_simulated_time(gcs: Gcs) -> None:
     c = mavlink
     ack = gcs.command(c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAVLINK_MSG_ID_SCALED_IMU, 20_000)
@@ -271,6 +286,7 @@ def test_set_message_interval_rates_in_simulated_time(gcs: Gcs) -> None:
     assert ack.result == c.MAV_RESULT_DENIED
 
 
+@pytest.mark.sitl
 def test_request_message_and_unsupported_commands(gcs: Gcs) -> None:
     c = mavlink
     ack = gcs.command(c.MAV_CMD_REQUEST_MESSAGE, c.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
@@ -298,6 +314,7 @@ def test_request_message_and_unsupported_commands(gcs: Gcs) -> None:
     assert ack.result == c.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.sitl
 def test_timesync_and_system_time_are_simulated_time(gcs: Gcs) -> None:
     gcs.mav.timesync_send(0, 123456789)
     ts = gcs.wait("TIMESYNC", pred=lambda m: m.ts1 == 123456789)
@@ -308,6 +325,7 @@ def test_timesync_and_system_time_are_simulated_time(gcs: Gcs) -> None:
     assert st.time_unix_usec > 1.6e15  # a unix epoch in microseconds (after 2020)
 
 
+@pytest.mark.sitl
 def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs) -> None:
     with Gcs(sitl.port, sysid=254, compid=191, target=SYSID) as second:
         second.connect()
@@ -330,6 +348,7 @@ def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs)
     assert {"HEARTBEAT", "ATTITUDE"} <= kinds
 
 
+@pytest.mark.sitl
 def test_guided_attitude_stream_then_timeout_to_loiter(gcs: Gcs) -> None:
     """The issue's check through the endpoint: 50 Hz SET_ATTITUDE_TARGET for 20 deg bank and
     thrust 0.7 gives ATTITUDE roll within 2 deg of 20 within 3 s of simulated time; when the
@@ -408,6 +427,7 @@ def test_bad_arguments_exit_2_with_one_message(args: list[str], needle: str) -> 
     assert len(errors) == 1 and needle in errors[0], res.stderr
 
 
+@pytest.mark.sitl
 def test_params_file_is_loaded(tmp_path: Path) -> None:
     good = tmp_path / "p.toml"
     good.write_text("[params]\nWP_RADIUS_M = 75.0\n")
@@ -431,6 +451,7 @@ def test_params_file_is_loaded(tmp_path: Path) -> None:
         assert proc.poll() is None
 
 
+@pytest.mark.sitl
 def test_sigterm_exits_zero_and_releases_the_port(tmp_path: Path) -> None:
     port = free_udp_port()
     log = tmp_path / "log.txt"
@@ -452,3 +473,140 @@ def test_sigterm_exits_zero_and_releases_the_port(tmp_path: Path) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", port))  # the server closed its socket
     assert "stopped at" in log.read_text()
+
+
+# --- the protocol core in-process (no sockets) ---------------------------------------------
+
+
+@pytest.fixture
+def core() -> MavlinkVehicle:
+    return MavlinkVehicle(SimVehicle(VehicleConfig()), SYSID)
+
+
+def _run(core: MavlinkVehicle, sim_s: float) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for _ in range(round(sim_s / core.vehicle.dt_s)):
+        for m in core.step():
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    return counts
+
+
+def _send(core: MavlinkVehicle, msg: Any) -> list[Any]:
+    return core.receive(encode(msg))
+
+
+def test_default_rates_follow_sr_params_and_layers(core: MavlinkVehicle) -> None:
+    n = _run(core, 10.0)  # t = 0.01 .. 10.00 s holds both ends: 1 Hz gives 11 messages
+    assert (n["HEARTBEAT"], n["ATTITUDE"], n["GLOBAL_POSITION_INT"], n["VFR_HUD"]) == (
+        11,
+        501,
+        501,
+        101,
+    )
+    assert "SCALED_IMU" not in n and "HOME_POSITION" not in n
+    _send(core, mavlink.MAVLink_param_set_message(SYSID, 1, b"SR_POSITION_HZ", 20.0, 9))
+    # legacy REQUEST_DATA_STREAM sets group rates ...
+    _send(core, mavlink.MAVLink_request_data_stream_message(SYSID, 1, 10, 4, 1))  # EXTRA1
+    # ... and SET_MESSAGE_INTERVAL for one message wins over its group
+    _send(
+        core,
+        mavlink.MAVLink_command_long_message(
+            SYSID, 1, 511, 0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 40_000, 0, 0, 0, 0, 0
+        ),
+    )
+    n = _run(core, 10.0)
+    assert n["GLOBAL_POSITION_INT"] == pytest.approx(200, abs=1)
+    assert n["ATTITUDE"] == pytest.approx(40, abs=1)
+    assert n["ATTITUDE_QUATERNION"] == pytest.approx(250, abs=1)
+    _send(core, mavlink.MAVLink_request_data_stream_message(SYSID, 1, 0, 0, 0))  # ALL off
+    n = _run(core, 5.0)
+    assert "ATTITUDE" not in n and "SYS_STATUS" not in n
+    assert n["ATTITUDE_QUATERNION"] == pytest.approx(125, abs=1)
+    assert n["HEARTBEAT"] == 5  # never part of a data stream
+
+
+def test_long_statustext_is_chunked(core: MavlinkVehicle) -> None:
+    text = "x" * 45 + " " + "y" * 60 + " end"
+    chunks = core.statustext(text)
+    assert [m.chunk_seq for m in chunks] == [0, 1, 2]
+    assert len({m.id for m in chunks}) == 1 and chunks[0].id != 0
+    assert "".join(_text(m) for m in chunks) == text
+    (short,) = core.statustext("hello")
+    assert (short.id, _text(short)) == (0, "hello")
+
+
+def _text(m: Any) -> str:
+    t = m.text
+    return t.decode() if isinstance(t, bytes) else str(t)
+
+
+@pytest.mark.parametrize(
+    ("mask", "expect"),
+    [
+        (0, ("q", [0.1, 0.2, 0.3], 0.6)),
+        (0b00000111, ("q", None, 0.6)),
+        (0b00000001, ("q", [0.0, 0.2, 0.3], 0.6)),
+        (0b01000111, ("q", None, None)),
+        (0b10000000, (None, [0.1, 0.2, 0.3], 0.6)),
+    ],
+)
+def test_set_attitude_target_type_mask_split(
+    core: MavlinkVehicle, monkeypatch: pytest.MonkeyPatch, mask: int, expect: tuple[Any, ...]
+) -> None:
+    calls: list[tuple[Any, ...]] = []
+
+    def record(q: Any, r: Any, t: Any) -> bool:
+        calls.append((q, r, t))
+        return True
+
+    monkeypatch.setattr(core.vehicle, "set_attitude_target", record)
+    q = [0.9659258, 0.258819, 0.0, 0.0]
+    msg = mavlink.MAVLink_set_attitude_target_message(0, SYSID, 1, mask, q, 0.1, 0.2, 0.3, 0.6)
+    assert _send(core, msg) == []
+    ((q_got, rates_got, thrust_got),) = calls
+    assert (q_got is None) == (expect[0] is None)
+    if q_got is not None:
+        assert_allclose(q_got, q, rtol=1e-6)
+    if expect[1] is None:
+        assert rates_got is None
+    else:
+        assert_allclose(rates_got, expect[1], rtol=1e-6)
+    assert thrust_got == (None if expect[2] is None else pytest.approx(expect[2]))
+
+
+def test_heartbeat_flags_follow_mode_and_arming(core: MavlinkVehicle) -> None:
+    def hb() -> Any:
+        _run(core, 0.01)
+        ack, m = _send(core, _req(mavlink.MAVLINK_MSG_ID_HEARTBEAT))
+        assert (ack.get_type(), ack.result, m.get_type()) == ("COMMAND_ACK", 0, "HEARTBEAT")
+        return m
+
+    m = hb()
+    assert (m.custom_mode, m.system_status) == (FlightMode.CRUISE, mavlink.MAV_STATE_STANDBY)
+    assert m.base_mode == (
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    )
+    core.vehicle.arm(True)
+    core.vehicle.set_mode(FlightMode.LOITER)
+    m = hb()
+    assert m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert m.base_mode & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    assert (m.custom_mode, m.system_status) == (FlightMode.LOITER, mavlink.MAV_STATE_ACTIVE)
+
+
+def _req(msg_id: int) -> Any:
+    return mavlink.MAVLink_command_long_message(SYSID, 1, 512, 0, msg_id, 0, 0, 0, 0, 0, 0)
+
+
+def test_a_handler_bug_is_counted_not_raised(
+    core: MavlinkVehicle, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def broken(armed: bool) -> bool:
+        raise RuntimeError("simulated bug")
+
+    monkeypatch.setattr(core.vehicle, "arm", broken)
+    arm = mavlink.MAVLink_command_long_message(SYSID, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert _send(core, arm) == []
+    assert core.counters.handler_errors == 1
+    (pv,) = _send(core, mavlink.MAVLink_param_request_read_message(SYSID, 1, b"THR_MIN", -1))
+    assert pv.param_value == 0.0
