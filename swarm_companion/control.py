@@ -11,19 +11,23 @@ explicit `ControlState`.
 
 Units and frames: NED accelerations in m/s², angles in radians (3-2-1 Euler, see
 `swarm_companion.frames`), ``q_body_to_ned`` scalar first, thrust 0..1. One vehicle or a batch
-(leading axes); pure functions, no I/O, no clock.
+(leading axes); pure functions, no I/O, no clock. One unbatched vehicle takes a scalar path
+in `SetpointController.step` (the same equations with the `math` module, equal to round-off;
+see ``tests/test_hotpath.py``), because numpy's overhead on single values dominated the
+daemon's per-setpoint time.
 """
 
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from swarm_companion.frames import FloatArray, euler_to_quat
+from swarm_companion.frames import FloatArray, euler_to_quat, euler_to_unit_quat
 from swarm_companion.guidance import KinematicState
 
 __all__ = [
@@ -307,9 +311,36 @@ class SetpointController:
             raise ValueError(f"SetpointController.step: dt_s must be finite and >= 0, got {dt_s}")
         accel = np.asarray(accel_ned_mps2, dtype=np.float64)
         v_cmd = np.asarray(airspeed_cmd_mps, dtype=np.float64)
-        if not (np.all(np.isfinite(accel)) and np.all(np.isfinite(v_cmd))):
+        if accel.shape == (3,) and v_cmd.ndim == 0:
+            a0, a1, a2 = accel.tolist()
+            finite = all(map(math.isfinite, (a0, a1, a2, float(v_cmd))))
+        else:
+            finite = bool(np.all(np.isfinite(accel)) and np.all(np.isfinite(v_cmd)))
+        if not finite:
             raise ValueError(
                 "SetpointController.step: accel_ned_mps2 and airspeed_cmd_mps must be finite"
+            )
+        if (
+            accel.shape == (3,)
+            and v_cmd.ndim == 0
+            and own.pos_ned_m.ndim == 1
+            and np.ndim(state.bank_rad) == 0
+            and np.ndim(state.pitch_rad) == 0
+            and np.ndim(state.thrust) == 0
+            and np.ndim(state.airspeed_integral_m) == 0
+            and (turn_rate_ff_radps is None or np.ndim(turn_rate_ff_radps) == 0)
+            and (gamma_ref_rad is None or np.ndim(gamma_ref_rad) == 0)
+            and (euler_rate_cmd_radps is None or np.shape(euler_rate_cmd_radps) == (3,))
+        ):
+            return self._step_single(
+                accel,
+                own,
+                float(v_cmd),
+                dt_s,
+                state,
+                turn_rate_ff_radps,
+                gamma_ref_rad,
+                euler_rate_cmd_radps,
             )
         lim, gains = self.limits, self.gains
         vel = own.vel_ned_mps
@@ -329,7 +360,7 @@ class SetpointController:
 
         gamma_own = flight_path_angle_rad(vel)
         gamma_ref = gamma_own if gamma_ref_rad is None else np.asarray(gamma_ref_rad)
-        alpha = np.clip(pitch - gamma_own, math.radians(-5.0), math.radians(15.0))
+        alpha = np.clip(pitch - gamma_own, _ALPHA_MIN_RAD, _ALPHA_MAX_RAD)
         pitch_target = np.clip(
             pitch_from_vertical_accel(accel, vel, gamma_ref, alpha, gains.flight_path_tau_s),
             lim.pitch_min_rad,
@@ -387,3 +418,125 @@ class SetpointController:
             airspeed_integral_m=np.asarray(integral, dtype=np.float64),
         )
         return setpoint, new_state
+
+    def _step_single(
+        self,
+        accel: FloatArray,
+        own: KinematicState,
+        v_cmd: float,
+        dt_s: float,
+        state: ControlState,
+        turn_rate_ff_radps: ArrayLike | None,
+        gamma_ref_rad: ArrayLike | None,
+        euler_rate_cmd_radps: ArrayLike | None,
+    ) -> tuple[AttitudeSetpoint, ControlState]:
+        """`step` for one vehicle with floats: the array code's equations in the same order."""
+        lim, gains = self.limits, self.gains
+        a_n, a_e, a_d = accel.tolist()
+        v_n, v_e, v_d = own.vel_ned_mps.tolist()
+        _, pitch, yaw = own.euler_single_rad
+
+        # bank: coordinated turn on the horizontal lateral component plus turn feed-forward
+        ff = 0.0 if turn_rate_ff_radps is None else _as_float(turn_rate_ff_radps)
+        v_h = math.hypot(v_n, v_e)
+        if v_h > _EPS_SPEED_MPS:
+            a_lat = a_n * (-v_e / v_h) + a_e * (v_n / v_h)
+        else:
+            a_lat = a_e  # right = east when not moving
+        a_lat += v_h * ff
+        b_max = lim.bank_max_rad
+        bank_target = min(max(math.atan2(a_lat, gains.g_mps2), -b_max), b_max)
+        bank = _rate_limit_single(float(state.bank_rad), bank_target, lim.bank_rate_max_radps, dt_s)
+        bank = min(max(bank, -b_max), b_max)
+
+        # pitch: reference flight path + angle of attack + the vertical acceleration's share
+        gamma_own = math.atan2(-v_d, v_h)
+        gamma_ref = gamma_own if gamma_ref_rad is None else _as_float(gamma_ref_rad)
+        alpha = min(max(pitch - gamma_own, _ALPHA_MIN_RAD), _ALPHA_MAX_RAD)
+        speed = math.sqrt(v_n * v_n + v_e * v_e + v_d * v_d)
+        dgamma = -a_d * gains.flight_path_tau_s / speed if speed > _EPS_SPEED_MPS else 0.0
+        p_min, p_max = lim.pitch_min_rad, lim.pitch_max_rad
+        pitch_target = min(max(gamma_ref + alpha + dgamma, p_min), p_max)
+        pitch_cmd = _rate_limit_single(
+            float(state.pitch_rad), pitch_target, lim.pitch_rate_max_radps, dt_s
+        )
+        pitch_cmd = min(max(pitch_cmd, p_min), p_max)
+
+        # thrust: PI on airspeed around the trim throttle, anti-windup, rate limit
+        integral = float(state.airspeed_integral_m)
+        thrust = float(state.thrust)
+        thrust_out: FloatArray | None = None
+        if self.thrust_mode is ThrustMode.THROTTLE:
+            err = v_cmd - float(own.airspeed_mps)
+            base = _trim_throttle_single(v_cmd) + gains.kp_per_mps * err
+            raw = base + gains.ki_per_m * integral
+            pushing_out = (raw >= lim.thrust_max and err > 0.0) or (
+                raw <= lim.thrust_min and err < 0.0
+            )
+            if not pushing_out:
+                integral = integral + err * dt_s
+            if gains.ki_per_m > 0.0:
+                bound = gains.integral_authority / gains.ki_per_m
+                integral = min(max(integral, -bound), bound)
+            t_min, t_max = lim.thrust_min, lim.thrust_max
+            thrust_target = min(max(base + gains.ki_per_m * integral, t_min), t_max)
+            thrust = _rate_limit_single(thrust, thrust_target, lim.thrust_rate_max_per_s, dt_s)
+            thrust = min(max(thrust, t_min), t_max)
+            thrust_out = np.array(thrust)
+
+        rates_out: FloatArray | None = None
+        if euler_rate_cmd_radps is not None:
+            d_phi, d_theta, d_psi = np.asarray(euler_rate_cmd_radps, dtype=np.float64).tolist()
+            sf, cf = math.sin(bank), math.cos(bank)
+            st, ct = math.sin(pitch_cmd), math.cos(pitch_cmd)
+            rates_out = np.array(
+                [
+                    d_phi - d_psi * st,
+                    d_theta * cf + d_psi * sf * ct,
+                    -d_theta * sf + d_psi * cf * ct,
+                ]
+            )
+
+        setpoint = AttitudeSetpoint(
+            q_body_to_ned=np.array(euler_to_unit_quat(bank, pitch_cmd, yaw)),
+            roll_rad=np.array(bank),
+            pitch_rad=np.array(pitch_cmd),
+            yaw_rad=np.array(yaw),
+            thrust=thrust_out,
+            body_rates_radps=rates_out,
+            airspeed_cmd_mps=np.array(v_cmd),
+        )
+        new_state = ControlState(
+            bank_rad=np.array(bank),
+            pitch_rad=np.array(pitch_cmd),
+            thrust=np.array(thrust),
+            airspeed_integral_m=np.array(integral),
+        )
+        return setpoint, new_state
+
+
+def _as_float(x: ArrayLike) -> float:
+    return float(np.asarray(x, dtype=np.float64))
+
+
+_ALPHA_MIN_RAD = math.radians(-5.0)
+_ALPHA_MAX_RAD = math.radians(15.0)
+
+
+def _rate_limit_single(previous: float, target: float, rate_max_per_s: float, dt_s: float) -> float:
+    """Scalar `rate_limit`."""
+    step = rate_max_per_s * dt_s
+    return previous + min(max(target - previous, -step), step)
+
+
+def _trim_throttle_single(airspeed_mps: float) -> float:
+    """Scalar `trim_throttle`: linear in the table, constant outside it."""
+    table = TRIM_THROTTLE_TABLE
+    if airspeed_mps <= table[0][0]:
+        return table[0][1]
+    for (v0, t0), (v1, t1) in itertools.pairwise(table):
+        if airspeed_mps <= v1:
+            if airspeed_mps == v1:
+                return t1
+            return t0 + (t1 - t0) / (v1 - v0) * (airspeed_mps - v0)
+    return table[-1][1]

@@ -13,10 +13,17 @@ Conventions used everywhere in the package:
 
 Every function works on a single vehicle or on a batch: leading dimensions broadcast, the last
 axis is the vector (3), quaternion (4) or matrix (3, 3) axis. Pure functions, no I/O.
+
+Single-vehicle inputs (one quaternion, one matrix, scalar angles, one geodetic point) take a
+scalar path written with the `math` module: the same formulas as the array path, without
+numpy's per-call overhead on 3- and 4-element arrays (the daemon converts one vehicle at a
+time, 50 times a second). Both paths agree to round-off; ``tests/test_hotpath.py`` checks it.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +50,13 @@ __all__ = [
 ]
 
 
+# WGS-84 defining parameters (NIMA TR8350.2, 3rd ed., Table 3.1): semi-major axis and
+# inverse flattening; the semi-minor axis follows.
+WGS84_A_M = 6378137.0
+WGS84_INV_F = 298.257223563
+WGS84_B_M = WGS84_A_M * (1.0 - 1.0 / WGS84_INV_F)
+
+
 def _as_vectors(x: ArrayLike, size: int, name: str) -> FloatArray:
     arr = np.asarray(x, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != size:
@@ -64,10 +78,78 @@ def quat_normalize(q: ArrayLike) -> FloatArray:
     attitude carries no information and must be rejected where it enters, not guessed.
     """
     qa = _as_vectors(q, 4, "quaternion")
+    if qa.shape == (4,):
+        return np.array(unit_quat(*qa.tolist()))
     norm = np.sqrt(np.einsum("...i,...i->...", qa, qa))[..., None]
     if not (np.isfinite(norm).all() and (norm >= 1e-9).all()):
         raise ValueError("quaternion: every entry must be finite with a norm above 1e-9")
     return np.asarray(np.where(qa[..., :1] < 0.0, -qa, qa) / norm, dtype=np.float64)
+
+
+def unit_quat(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """Scalar `quat_normalize`: the unit quaternion ``(w, x, y, z)`` with ``w >= 0``.
+
+    Raises the same ValueError as `quat_normalize` for a non-finite or (near) zero quaternion.
+    """
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(norm) and norm >= 1e-9):
+        raise ValueError("quaternion: every entry must be finite with a norm above 1e-9")
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    return (w / norm, x / norm, y / norm, z / norm)
+
+
+def unit_quat_to_dcm_rows(
+    w: float, x: float, y: float, z: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
+    """Rows of ``dcm_body_to_ned`` for a unit quaternion given as four floats (no checks)."""
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def euler_from_dcm_entries(
+    m00: float, m01: float, m10: float, m11: float, m20: float, m21: float, m22: float
+) -> tuple[float, float, float]:
+    """Scalar `dcm_to_euler` from the seven matrix entries it needs: ``(roll, pitch, yaw)`` rad."""
+    pitch = -math.asin(min(max(m20, -1.0), 1.0))
+    if abs(m20) > 1.0 - 1e-12:
+        return 0.0, pitch, math.atan2(-m01, m11)
+    return math.atan2(m21, m22), pitch, math.atan2(m10, m00)
+
+
+def euler_from_unit_quat(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """3-2-1 Euler angles ``(roll, pitch, yaw)`` rad of a unit quaternion given as floats.
+
+    The same numbers as ``dcm_to_euler(quat_to_dcm(q))`` (it evaluates the same matrix
+    entries), without building the matrix.
+    """
+    return euler_from_dcm_entries(
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+    )
+
+
+def euler_to_unit_quat(
+    roll_rad: float, pitch_rad: float, yaw_rad: float
+) -> tuple[float, float, float, float]:
+    """Scalar `euler_to_quat`: ``(w, x, y, z)`` with ``w >= 0`` from 3-2-1 Euler angles."""
+    cf, sf = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    ct, st = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cp, sp = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return unit_quat(
+        cf * ct * cp + sf * st * sp,
+        sf * ct * cp - cf * st * sp,
+        cf * st * cp + sf * ct * sp,
+        cf * ct * sp - sf * st * cp,
+    )
 
 
 def quat_conjugate(q: ArrayLike) -> FloatArray:
@@ -101,7 +183,10 @@ def quat_to_dcm(q_body_to_ned: ArrayLike) -> FloatArray:
 
     The input is normalised first, so a slightly denormalised wire value is fine.
     """
-    q = quat_normalize(q_body_to_ned)
+    qa = _as_vectors(q_body_to_ned, 4, "quaternion")
+    if qa.shape == (4,):
+        return np.array(unit_quat_to_dcm_rows(*unit_quat(*qa.tolist())))
+    q = quat_normalize(qa)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     m = np.empty((*q.shape[:-1], 3, 3))
     m[..., 0, 0] = 1 - 2 * (y * y + z * z)
@@ -175,6 +260,10 @@ def dcm_to_euler(dcm_body_to_ned: ArrayLike) -> tuple[FloatArray, FloatArray, Fl
     is reported as 0 and the whole rotation about the vertical goes to yaw.
     """
     m = _as_dcm(dcm_body_to_ned, "dcm_body_to_ned")
+    if m.shape == (3, 3):
+        (m00, m01, _), (m10, m11, _), (m20, m21, m22) = m.tolist()
+        r, p, y = euler_from_dcm_entries(m00, m01, m10, m11, m20, m21, m22)
+        return np.array(r), np.array(p), np.array(y)
     pitch = -np.arcsin(np.clip(m[..., 2, 0], -1.0, 1.0))
     locked = np.abs(m[..., 2, 0]) > 1.0 - 1e-12
     roll = np.where(locked, 0.0, np.arctan2(m[..., 2, 1], m[..., 2, 2]))
@@ -190,6 +279,11 @@ def dcm_to_euler(dcm_body_to_ned: ArrayLike) -> tuple[FloatArray, FloatArray, Fl
 
 def euler_to_quat(roll_rad: ArrayLike, pitch_rad: ArrayLike, yaw_rad: ArrayLike) -> FloatArray:
     """``q_body_to_ned`` ``[w, x, y, z]`` (w >= 0) from 3-2-1 Euler angles in radians."""
+    r = np.asarray(roll_rad, dtype=np.float64)
+    p = np.asarray(pitch_rad, dtype=np.float64)
+    y = np.asarray(yaw_rad, dtype=np.float64)
+    if r.ndim == 0 and p.ndim == 0 and y.ndim == 0:
+        return np.array(euler_to_unit_quat(float(r), float(p), float(y)))
     phi, theta, psi = np.broadcast_arrays(
         np.asarray(roll_rad, dtype=np.float64) * 0.5,
         np.asarray(pitch_rad, dtype=np.float64) * 0.5,
@@ -237,6 +331,9 @@ def heading_dcm(yaw_rad: ArrayLike) -> FloatArray:
     Rotates a vector given in the level heading frame into NED; roll and pitch are ignored.
     """
     psi = np.asarray(yaw_rad, dtype=np.float64)
+    if psi.ndim == 0:
+        cy, sy = math.cos(float(psi)), math.sin(float(psi))
+        return np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
     c, s = np.cos(psi), np.sin(psi)
     zero, one = np.zeros_like(psi), np.ones_like(psi)
     return np.stack(
@@ -253,7 +350,10 @@ class GeoOrigin:
     kind as the heights passed to `to_ned` (ellipsoidal for exactness; MAVLink AMSL heights
     work too as long as every vehicle uses the same kind, since the geoid undulation is nearly
     constant over a formation). Conversions use pymap3d's exact ellipsoidal transforms
-    (no flat-earth approximation), vectorised over arrays.
+    (no flat-earth approximation), vectorised over arrays. A single point (scalar latitude,
+    longitude and altitude) takes `to_ned`'s scalar path: the same exact transform, WGS-84
+    geodetic -> ECEF -> NED rotation at the origin, written with `math` and with the origin's
+    ECEF position and rotation cached; it agrees with pymap3d to round-off (~1e-9 m at 10 km).
     """
 
     lat_deg: float
@@ -269,17 +369,46 @@ class GeoOrigin:
         if not -180.0 <= self.lon_deg <= 360.0:
             raise ValueError(f"GeoOrigin.lon_deg must be in [-180, 360], got {self.lon_deg}")
 
+    @functools.cached_property
+    def _ned_basis(self) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+        """The origin's ECEF position (m) and the ECEF -> NED rotation rows (flattened)."""
+        lat, lon = math.radians(self.lat_deg), math.radians(self.lon_deg)
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        rot = (-sl * co, -sl * so, cl, -so, co, 0.0, -cl * co, -cl * so, -sl)
+        return _geodetic_to_ecef(lat, lon, self.alt_m), rot
+
     def to_ned(self, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike) -> FloatArray:
         """Geodetic position(s) -> ``pos_ned_m`` (..., 3) relative to this origin."""
+        if isinstance(lat_deg, float | int) and isinstance(lon_deg, float | int):
+            if isinstance(alt_m, float | int):
+                return self._point_to_ned(float(lat_deg), float(lon_deg), float(alt_m))
         lat = np.asarray(lat_deg, dtype=np.float64)
         lon = np.asarray(lon_deg, dtype=np.float64)
         alt = np.asarray(alt_m, dtype=np.float64)
+        if lat.ndim == 0 and lon.ndim == 0 and alt.ndim == 0:
+            return self._point_to_ned(float(lat), float(lon), float(alt))
         if not (np.all(np.isfinite(lat)) and np.all(np.isfinite(lon)) and np.all(np.isfinite(alt))):
             raise ValueError("GeoOrigin.to_ned: lat_deg, lon_deg and alt_m must be finite")
         if np.any(np.abs(lat) > 90.0):
             raise ValueError("GeoOrigin.to_ned: lat_deg must be in [-90, 90]")
         n, e, d = pymap3d.geodetic2ned(lat, lon, alt, self.lat_deg, self.lon_deg, self.alt_m)
         return np.stack(np.broadcast_arrays(n, e, d), axis=-1).astype(np.float64)
+
+    def _point_to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> FloatArray:
+        if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and math.isfinite(alt_m)):
+            raise ValueError("GeoOrigin.to_ned: lat_deg, lon_deg and alt_m must be finite")
+        if abs(lat_deg) > 90.0:
+            raise ValueError("GeoOrigin.to_ned: lat_deg must be in [-90, 90]")
+        (x0, y0, z0), r = self._ned_basis
+        x, y, z = _geodetic_to_ecef(math.radians(lat_deg), math.radians(lon_deg), alt_m)
+        dx, dy, dz = x - x0, y - y0, z - z0
+        return np.array(
+            [
+                r[0] * dx + r[1] * dy + r[2] * dz,
+                r[3] * dx + r[4] * dy + r[5] * dz,
+                r[6] * dx + r[7] * dy + r[8] * dz,
+            ]
+        )
 
     def to_geodetic(self, pos_ned_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``pos_ned_m`` (..., 3) relative to this origin -> ``(lat_deg, lon_deg, alt_m)``."""
@@ -294,3 +423,19 @@ class GeoOrigin:
             np.asarray(lon, dtype=np.float64),
             np.asarray(alt, dtype=np.float64),
         )
+
+
+def _geodetic_to_ecef(lat_rad: float, lon_rad: float, alt_m: float) -> tuple[float, float, float]:
+    """WGS-84 geodetic (rad, rad, m above the ellipsoid) -> ECEF (m), the closed form.
+
+    ``N = a² / sqrt(a² cos²φ + b² sin²φ)`` is the prime-vertical radius of curvature;
+    ``x = (N + h) cos φ cos λ``, ``y = (N + h) cos φ sin λ``, ``z = (N b²/a² + h) sin φ``.
+    """
+    a, b = WGS84_A_M, WGS84_B_M
+    sl, cl = math.sin(lat_rad), math.cos(lat_rad)
+    n = a * a / math.hypot(a * cl, b * sl)
+    return (
+        (n + alt_m) * cl * math.cos(lon_rad),
+        (n + alt_m) * cl * math.sin(lon_rad),
+        (n * (b / a) ** 2 + alt_m) * sl,
+    )

@@ -13,6 +13,13 @@ takes one vehicle (vectors of shape (3,)) or a batch (shape (n, 3)); leading axe
 
 No I/O, no clock reads, no random numbers: time steps ``dt_s`` and all memory are passed in
 and returned explicitly, so the daemon, a batch engine and the tests share the same code.
+
+Speed: `guidance_step` for one follower (every input unbatched) runs a scalar path written
+with the `math` module, the same equations as the array path in the same order, so the two
+agree to round-off (``tests/test_hotpath.py`` compares them on random inputs). numpy's
+per-call overhead on 3-vectors made the array path cost about 0.3 ms per step; the daemon
+steps one vehicle 50 times a second, and that time is latency between a neighbour's state
+and the setpoint it causes.
 """
 
 from __future__ import annotations
@@ -29,9 +36,12 @@ from numpy.typing import ArrayLike
 from swarm_companion.frames import (
     FloatArray,
     dcm_to_euler,
+    euler_from_unit_quat,
     heading_dcm,
     quat_normalize,
     quat_to_dcm,
+    unit_quat,
+    unit_quat_to_dcm_rows,
 )
 
 __all__ = [
@@ -70,8 +80,16 @@ _EPS_SIN = 1e-9
 _MIN_COURSE_SPEED_MPS = 1.0
 
 
+Vec3 = tuple[float, float, float]
+
+
 def _vec3(x: ArrayLike, name: str) -> FloatArray:
     arr = np.asarray(x, dtype=np.float64)
+    if arr.shape == (3,):  # one vector: three math.isfinite calls beat np.isfinite().all()
+        a, b, c = arr.tolist()
+        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+            return arr
+        raise ValueError(f"{name}: every entry must be finite")
     if arr.ndim == 0 or arr.shape[-1] != 3:
         raise ValueError(f"{name}: last axis must have length 3, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -114,7 +132,12 @@ class KinematicState:
             raise ValueError(f"KinematicState.q_body_to_ned: {exc}") from None
         set_(self, "q_body_to_ned", q)
         airspeed = np.asarray(self.airspeed_mps, dtype=np.float64)
-        if not np.all(np.isfinite(airspeed)) or np.any(airspeed < 0.0):
+        if airspeed.ndim == 0:
+            v = float(airspeed)
+            bad_airspeed = not (math.isfinite(v) and v >= 0.0)
+        else:
+            bad_airspeed = not np.all(np.isfinite(airspeed)) or bool(np.any(airspeed < 0.0))
+        if bad_airspeed:
             raise ValueError("KinematicState.airspeed_mps must be finite and >= 0")
         set_(self, "airspeed_mps", airspeed)
         if self.omega_body_radps is not None:
@@ -147,7 +170,16 @@ class KinematicState:
     @functools.cached_property
     def euler_rad(self) -> FloatArray:
         """3-2-1 Euler angles ``[roll, pitch, yaw]`` (..., 3) in rad; computed once per state."""
+        if self.pos_ned_m.ndim == 1:
+            return np.array(self.euler_single_rad)
         return np.stack(dcm_to_euler(self.dcm_body_to_ned), axis=-1)
+
+    @functools.cached_property
+    def euler_single_rad(self) -> Vec3:
+        """`euler_rad` of a single vehicle as three floats ``(roll, pitch, yaw)``, rad."""
+        if self.pos_ned_m.ndim != 1:
+            raise ValueError(f"euler_single_rad: a batch of shape {self.batch_shape}")
+        return euler_from_unit_quat(*unit_quat(*self.q_body_to_ned.tolist()))
 
 
 # --------------------------------------------------------------------------- virtual leader
@@ -811,8 +843,20 @@ def guidance_step(
 
     Works for one follower or a batch (``own``, ``frontal`` and ``slot_offset_m`` with the
     same leading axes); feed the output to `swarm_companion.control.SetpointController`.
+    One follower with unbatched states takes the scalar path (same numbers, see the module
+    docstring).
     """
     _check_dt(dt_s)
+    offset_arr = np.asarray(slot_offset_m, dtype=np.float64)
+    if (
+        own.pos_ned_m.ndim == 1
+        and frontal.pos_ned_m.ndim == 1
+        and offset_arr.shape == (3,)
+        and np.shape(state.law.integral_m_s) == (3,)
+        and np.shape(state.speed.integral_m_s) == ()
+        and np.shape(state.coordination.frontal_euler_rate_radps) == (3,)
+    ):
+        return _guidance_step_single(own, frontal, offset_arr, config, state, dt_s)
     slot = virtual_leader_ned(frontal, slot_offset_m, config.slot_frame)
     slot_vel = slot_velocity_ned(frontal, slot_offset_m, config.slot_frame)
     aim = aim_point_ned(slot, slot_vel, config.lead_time_s)
@@ -837,3 +881,175 @@ def guidance_step(
         euler_rate_cmd_radps=rate_cmd,
     )
     return out, GuidanceState(law=law_state, speed=speed_state, coordination=coord_state)
+
+
+# --------------------------------------------------------------------------- one follower, scalar
+#
+# The functions below restate the array code above for one vehicle with floats and the math
+# module, step for step (same formulas, same thresholds, same order of the branches).
+
+
+def _euler_rates_single(roll_rad: float, pitch_rad: float, omega: Vec3) -> Vec3:
+    """Scalar `euler_rates_from_body_rates`."""
+    theta = min(max(pitch_rad, -1.5690509), 1.5690509)
+    p, q, r = omega
+    sf, cf = math.sin(roll_rad), math.cos(roll_rad)
+    tt, ct = math.tan(theta), math.cos(theta)
+    return (p + q * sf * tt + r * cf * tt, q * cf - r * sf, (q * sf + r * cf) / ct)
+
+
+def _wrap_pi_single(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _norm3(a: Vec3) -> float:
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+def _pure_pursuit_single(pos: Vec3, vel: Vec3, tgt: Vec3, gain_per_s: float) -> Vec3:
+    """Scalar `pure_pursuit_accel` (inputs already checked finite)."""
+    if not math.isfinite(gain_per_s) or gain_per_s < 0.0:
+        raise ValueError(f"pure pursuit gain_per_s must be finite and >= 0, got {gain_per_s}")
+    rel = (tgt[0] - pos[0], tgt[1] - pos[1], tgt[2] - pos[2])
+    rng = _norm3(rel)
+    speed = _norm3(vel)
+    if not (rng > _EPS_RANGE_M and speed > _EPS_SPEED_MPS):
+        return (0.0, 0.0, 0.0)
+    lx, ly, lz = rel[0] / rng, rel[1] / rng, rel[2] / rng
+    vx, vy, vz = vel[0] / speed, vel[1] / speed, vel[2] / speed
+    cos_l = lx * vx + ly * vy + lz * vz
+    px, py, pz = lx - cos_l * vx, ly - cos_l * vy, lz - cos_l * vz
+    sin_l = math.sqrt(px * px + py * py + pz * pz)
+    if sin_l > _EPS_SIN:
+        d = (px / sin_l, py / sin_l, pz / sin_l)
+    else:
+        # right = down x v_hat = (-v_e, v_n, 0); north when V is vertical
+        right_n = math.sqrt(vy * vy + vx * vx)
+        d = (-vy / right_n, vx / right_n, 0.0) if right_n > _EPS_SIN else (1.0, 0.0, 0.0)
+    mag = gain_per_s * speed * (1.0 if cos_l < 0.0 else sin_l)
+    return (mag * d[0], mag * d[1], mag * d[2])
+
+
+def _speed_command_single(
+    loop: SpeedLoop, err: float, rate: float, ff: float, dt_s: float, integral: float
+) -> tuple[float, float]:
+    """Scalar `SpeedLoop.command`: (commanded airspeed m/s, next integral m·s)."""
+    if not (math.isfinite(err) and math.isfinite(rate) and math.isfinite(ff)):
+        raise ValueError(
+            "SpeedLoop.command: along_error_m, along_rate_mps and the feed-forward must be finite"
+        )
+    lo, hi = loop.min_airspeed_mps, loop.max_airspeed_mps
+    base = ff + loop.kp_per_s * err + loop.kd * rate
+    raw = base + loop.ki_per_s2 * integral
+    pushing_out = (raw >= hi and err > 0.0) or (raw <= lo and err < 0.0)
+    if not (pushing_out or abs(err) > loop.integral_zone_m):
+        integral = integral + err * dt_s
+    if loop.ki_per_s2 > 0.0:
+        bound = (hi - lo) / loop.ki_per_s2
+        integral = min(max(integral, -bound), bound)
+    return min(max(base + loop.ki_per_s2 * integral, lo), hi), integral
+
+
+def _guidance_step_single(
+    own: KinematicState,
+    frontal: KinematicState,
+    offset_arr: FloatArray,
+    config: GuidanceConfig,
+    state: GuidanceState,
+    dt_s: float,
+) -> tuple[GuidanceOutput, GuidanceState]:
+    ox, oy, oz = _vec3(offset_arr, "slot_offset_m").tolist()
+    lead = config.lead_time_s
+    if not math.isfinite(lead) or lead < 0.0:
+        raise ValueError(f"lead_time_s must be finite and >= 0, got {lead}")
+    pl = frontal.pos_ned_m.tolist()
+    vl = frontal.vel_ned_mps.tolist()
+    roll_l, pitch_l, yaw_l = frontal.euler_single_rad
+    omega_l: Vec3 | None = None
+    if frontal.omega_body_radps is not None:
+        wp, wq, wr = frontal.omega_body_radps.tolist()
+        omega_l = (wp, wq, wr)
+
+    # virtual leader (Eq. 12-14) and its velocity
+    frame = config.slot_frame
+    if frame is SlotFrame.BODY:
+        r0, r1, r2 = unit_quat_to_dcm_rows(*unit_quat(*frontal.q_body_to_ned.tolist()))
+        off_n = r0[0] * ox + r0[1] * oy + r0[2] * oz
+        off_e = r1[0] * ox + r1[1] * oy + r1[2] * oz
+        off_d = r2[0] * ox + r2[1] * oy + r2[2] * oz
+    else:
+        yaw = yaw_l
+        if frame is SlotFrame.COURSE and math.hypot(vl[0], vl[1]) >= _MIN_COURSE_SPEED_MPS:
+            yaw = math.atan2(vl[1], vl[0])
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        off_n, off_e, off_d = c * ox - s_ * oy, s_ * ox + c * oy, oz
+    slot = (pl[0] + off_n, pl[1] + off_e, pl[2] + off_d)
+    yaw_rate = 0.0 if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)[2]
+    sv = (vl[0] - yaw_rate * off_e, vl[1] + yaw_rate * off_n, vl[2])
+    aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
+
+    # lateral law
+    po = own.pos_ned_m.tolist()
+    vo = own.vel_ned_mps.tolist()
+    law = config.law
+    law_state = state.law
+    if type(law) is PurePursuit:
+        accel = np.array(
+            _pure_pursuit_single((po[0], po[1], po[2]), (vo[0], vo[1], vo[2]), aim, law.gain_per_s)
+        )
+    else:
+        accel, law_state = law.accel_ned(own, np.array(aim), frontal, dt_s, state.law)
+
+    # along-track channel
+    sh = math.sqrt(sv[0] * sv[0] + sv[1] * sv[1])
+    if sh > _EPS_SPEED_MPS:
+        along = ((slot[0] - po[0]) * sv[0] + (slot[1] - po[1]) * sv[1]) / sh
+        along_rate = ((sv[0] - vo[0]) * sv[0] + (sv[1] - vo[1]) * sv[1]) / sh
+    else:
+        along = along_rate = 0.0
+    ff = float(frontal.airspeed_mps) + (_norm3(sv) - _norm3((vl[0], vl[1], vl[2])))
+    airspeed_cmd, speed_integral = _speed_command_single(
+        config.speed_loop, along, along_rate, ff, dt_s, float(state.speed.integral_m_s)
+    )
+
+    # attitude coordination (Eq. 17-22)
+    coord = config.coordination
+    if coord.enabled:
+        roll_f, pitch_f, yaw_f = own.euler_single_rad
+        rate_l = (
+            (0.0, 0.0, 0.0) if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)
+        )
+        alpha = 1.0 - math.exp(-dt_s / coord.rate_filter_tau_s)
+        f0, f1, f2 = state.coordination.frontal_euler_rate_radps.tolist()
+        filt = (
+            f0 + alpha * (rate_l[0] - f0),
+            f1 + alpha * (rate_l[1] - f1),
+            f2 + alpha * (rate_l[2] - f2),
+        )
+        rate_cmd = (
+            filt[0] + _wrap_pi_single(roll_l - roll_f) / coord.tau_roll_s,
+            filt[1] + (pitch_l - pitch_f) / coord.tau_pitch_s,
+            filt[2] + _wrap_pi_single(yaw_l - yaw_f) / coord.tau_yaw_s,
+        )
+        turn_rate_ff = filt[2]
+    else:
+        filt = rate_cmd = (0.0, 0.0, 0.0)
+        turn_rate_ff = yaw_rate
+
+    d = (slot[0] - po[0], slot[1] - po[1], slot[2] - po[2])
+    out = GuidanceOutput(
+        accel_ned_mps2=accel,
+        airspeed_cmd_mps=np.array(airspeed_cmd),
+        slot_ned_m=np.array(slot),
+        aim_ned_m=np.array(aim),
+        slot_error_m=np.array(_norm3(d)),
+        along_error_m=np.array(along),
+        turn_rate_ff_radps=np.array(turn_rate_ff),
+        euler_rate_cmd_radps=np.array(rate_cmd),
+    )
+    new_state = GuidanceState(
+        law=law_state,
+        speed=SpeedLoopState(integral_m_s=np.array(speed_integral)),
+        coordination=CoordinationState(frontal_euler_rate_radps=np.array(filt)),
+    )
+    return out, new_state
