@@ -255,7 +255,8 @@ class SwarmBus:
     ``max_peers`` bounds the per-peer tables; ``presence_queue_len`` and ``cmd_queue_len``
     bound the queues the daemon drains (overflow drops the newest event and is counted);
     ``seq_resync_after`` consecutive old/duplicate sequence numbers from one peer are taken as
-    a restart and accepted.
+    a restart and accepted. ``wake``: an Event to set on every accepted state instead of a
+    private one (`wait_for_update` waits on it), so a loop can wake on this bus and other sources.
     """
 
     def __init__(
@@ -269,6 +270,7 @@ class SwarmBus:
         presence_queue_len: int = 256,
         cmd_queue_len: int = 64,
         seq_resync_after: int = 25,
+        wake: threading.Event | None = None,
     ) -> None:
         self.swarm = check_swarm_name(swarm)
         self.uav_id = None if uav_id is None else check_uav_id(uav_id)
@@ -289,7 +291,9 @@ class SwarmBus:
 
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
-        self._update = threading.Event()
+        # set on every accepted neighbour state; a daemon may share one Event with other
+        # sources (its autopilot link) so that one wait wakes on either
+        self._update = wake if wake is not None else threading.Event()
         self._cmd_event = threading.Event()
         self._peers: dict[int, _Peer] = {}
         self._status: dict[int, tuple[StatusMessage, float]] = {}

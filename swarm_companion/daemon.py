@@ -32,12 +32,22 @@ from .bus import ConfigSource, SwarmBus
 from .companion import CompanionCore, Decision, ModeWish, OwnSample, SwarmCommand
 from .formation import Formation, FormationError, from_bytes, load
 from .link import ARDUPLANE_MODES, AutopilotLink, FlightMode, LinkConfig, OwnState
+from .mav import mavlink
 from .state import HealthFlags, Role, StatusMessage, VehicleState
 
 log = logging.getLogger("swarm_companion.daemon")
 
 STATUS_PERIOD_S = 0.5  # autopilot seconds between status messages (2 Hz)
 MODE_RETRY_S = 1.0  # wall seconds between attempts to reach a wished mode
+
+# What the loop needs from the autopilot: attitude and position at the control rate, air data
+# slower (airspeed changes slowly; it feeds the speed loop's feed-forward only).
+DAEMON_STREAMS_HZ = {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+}
 
 _WISH_TO_MODE = {
     ModeWish.GUIDED: FlightMode.GUIDED,
@@ -85,7 +95,7 @@ class _ModeWorker(threading.Thread):
         self._counters = counters
         self._cond = threading.Condition()
         self._wish = ModeWish.NONE
-        self._stop = False
+        self._halt = False
         self.auto_refused = False
 
     def set_wish(self, wish: ModeWish) -> None:
@@ -96,7 +106,7 @@ class _ModeWorker(threading.Thread):
 
     def stop(self) -> None:
         with self._cond:
-            self._stop = True
+            self._halt = True
             self._cond.notify()
 
     def run(self) -> None:
@@ -104,7 +114,7 @@ class _ModeWorker(threading.Thread):
         while True:
             with self._cond:
                 self._cond.wait(timeout=0.2)
-                if self._stop:
+                if self._halt:
                     return
                 wish = self._wish
             target = _WISH_TO_MODE.get(wish)
@@ -196,7 +206,12 @@ class CompanionDaemon:
     def run(self) -> int:
         cfg = self.config
         sysid = cfg.system_id if cfg.system_id is not None else cfg.uav_id
-        link_cfg = LinkConfig(connection=cfg.mavlink, baud=cfg.baud, system_id=sysid)
+        link_cfg = LinkConfig(
+            connection=cfg.mavlink,
+            baud=cfg.baud,
+            system_id=sysid,
+            streams_hz=dict(DAEMON_STREAMS_HZ),
+        )
         with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock) as bus:
             formation = self._formation(bus)
             pending_formation: list[bytes] = []

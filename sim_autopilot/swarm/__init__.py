@@ -1,0 +1,1 @@
+"""Swarm simulation: scenarios, the SITL launcher, shared metrics and plots (`swarm-sim`)."""

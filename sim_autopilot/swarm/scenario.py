@@ -1,0 +1,242 @@
+"""Scenario files: leader mission + formation + initial conditions + environment + duration.
+
+A scenario is a TOML file (paths inside it are relative to the file)::
+
+    name = "v5_helical"
+    description = "..."
+    mission = "../missions/helical.plan"      # QGC .plan or QGC WPL 110 (.waypoints)
+    formation = "../formations/v5.toml"       # a formation file, or a [formation] table:
+    # [formation]  swarm = "alpha", spacing_back_m = 30, spacing_side_m = 30, tracking = "priority"
+    #              (a V generated for however many [[uav]] entries there are)
+    duration_s = 400                          # simulated seconds of formation flight
+    speedup = 4                               # default for `swarm-sim sitl`
+    home = [-35.363262, 149.165237, 0.0]      # optional; WGS-84 deg, deg, m AMSL
+
+    [environment]                             # optional
+    wind_ned_mps = [0.0, 0.0, 0.0]
+    turbulence = "none"                       # none | light | moderate | severe
+    seed = 1
+
+    [params]                                  # optional autopilot parameters for every UAV
+    CLIMB_RATE_MPS = 0.5
+
+    [[uav]]                                   # one per aircraft, in priority order
+    id = 1
+    start_enu_m = [0.0, 0.0, 1025.0]          # East, North, altitude above home (paper Table 4)
+    heading_deg = 90.0                        # 90 = East (the paper's ψ = 0 along X = East)
+    airspeed_mps = 20.0
+
+Errors name the file, the key and the reason (`ScenarioError`).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from swarm_companion.formation import Formation, FormationError, TrackingMode, v_formation
+from swarm_companion.formation import load as load_formation
+from swarm_companion.mission_file import Mission, MissionFileError, load_mission
+
+from ..atmosphere import Turbulence
+from ..params import ParamError, ParamStore
+
+DEFAULT_HOME = (-35.363262, 149.165237, 0.0)
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names file, key and reason."""
+
+
+@dataclass(frozen=True)
+class UavStart:
+    uav_id: int
+    start_enu_m: tuple[float, float, float]
+    heading_deg: float
+    airspeed_mps: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: Path
+    mission: Mission
+    mission_path: Path
+    formation: Formation
+    uavs: tuple[UavStart, ...]
+    duration_s: float
+    speedup: float
+    home: tuple[float, float, float]
+    wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence: str = "none"
+    seed: int = 1
+    params: dict[str, float] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(u.uav_id for u in self.uavs)
+
+    def start_of(self, uav_id: int) -> UavStart:
+        return next(u for u in self.uavs if u.uav_id == uav_id)
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _vec(src: str, key: str, v: Any, n: int) -> tuple[float, ...]:
+    if not isinstance(v, list) or len(v) != n or not all(_num(x) for x in v):
+        raise ScenarioError(f"{src}: {key} must be a list of {n} finite numbers, got {v!r}")
+    return tuple(float(x) for x in v)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file (and the mission and formation it names)."""
+    p = Path(path)
+    src = str(p)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except OSError as e:
+        raise ScenarioError(f"{src}: cannot read: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{src}: not valid TOML: {e}") from None
+    known = {
+        "name",
+        "description",
+        "mission",
+        "formation",
+        "duration_s",
+        "speedup",
+        "home",
+        "environment",
+        "params",
+        "uav",
+    }
+    for k in doc:
+        if k not in known:
+            raise ScenarioError(f"{src}: unknown key {k!r} (known: {', '.join(sorted(known))})")
+    base = p.parent
+    name = doc.get("name", p.stem)
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"{src}: name must be a non-empty string")
+    # --- mission
+    mrel = doc.get("mission")
+    if not isinstance(mrel, str):
+        raise ScenarioError(f"{src}: mission must be a path (string) to a .plan or .waypoints file")
+    mpath = (base / mrel).resolve()
+    try:
+        mission = load_mission(mpath)
+    except MissionFileError as e:
+        raise ScenarioError(f"{src}: mission: {e}") from None
+    # --- uavs
+    raw_uavs = doc.get("uav")
+    if not isinstance(raw_uavs, list) or not raw_uavs:
+        raise ScenarioError(f"{src}: needs at least one [[uav]] table")
+    uavs: list[UavStart] = []
+    for i, u in enumerate(raw_uavs, start=1):
+        where = f"{src}: uav #{i}"
+        if not isinstance(u, dict):
+            raise ScenarioError(f"{where}: must be a table")
+        for k in u:
+            if k not in ("id", "start_enu_m", "heading_deg", "airspeed_mps"):
+                raise ScenarioError(f"{where}: unknown key {k!r}")
+        uid = u.get("id", i)
+        if isinstance(uid, bool) or not isinstance(uid, int) or not 1 <= uid <= 250:
+            raise ScenarioError(
+                f"{where}: id must be an integer 1..250 (a MAVLink system id), got {uid!r}"
+            )
+        start = _vec(where, "start_enu_m", u.get("start_enu_m"), 3)
+        hdg = u.get("heading_deg", 90.0)
+        va = u.get("airspeed_mps", 20.0)
+        if not _num(hdg):
+            raise ScenarioError(f"{where}: heading_deg must be a finite number")
+        if not _num(va) or not 12.0 <= va <= 36.0:
+            raise ScenarioError(f"{where}: airspeed_mps must be within 12..36, got {va!r}")
+        if start[2] < 50.0:
+            raise ScenarioError(f"{where}: start altitude {start[2]} m is below 50 m above home")
+        uavs.append(UavStart(uid, (start[0], start[1], start[2]), float(hdg), float(va)))
+    ids = [u.uav_id for u in uavs]
+    if len(set(ids)) != len(ids):
+        raise ScenarioError(f"{src}: duplicate uav ids in {ids}")
+    # --- formation
+    fdef = doc.get("formation")
+    try:
+        if isinstance(fdef, str):
+            formation = load_formation((base / fdef).resolve())
+        elif isinstance(fdef, dict):
+            for k in fdef:
+                if k not in ("swarm", "spacing_back_m", "spacing_side_m", "tracking"):
+                    raise ScenarioError(f"{src}: formation: unknown key {k!r}")
+            tracking = TrackingMode(fdef.get("tracking", "priority"))
+            formation = v_formation(
+                len(uavs),
+                float(fdef.get("spacing_back_m", 30.0)),
+                float(fdef.get("spacing_side_m", 30.0)),
+                str(fdef.get("swarm", "alpha")),
+                tracking,
+                ids=ids,
+            )
+        else:
+            raise ScenarioError(f"{src}: formation must be a file path or a [formation] table")
+    except FormationError as e:
+        raise ScenarioError(f"{src}: formation: {e}") from None
+    except ValueError as e:
+        if isinstance(e, ScenarioError):
+            raise
+        raise ScenarioError(f"{src}: formation: {e}") from None
+    if set(formation.priority) != set(ids):
+        raise ScenarioError(
+            f"{src}: formation UAVs {sorted(formation.priority)} differ from the [[uav]] ids {sorted(ids)}"
+        )
+    # --- numbers
+    duration = doc.get("duration_s", 300.0)
+    speedup = doc.get("speedup", 4.0)
+    if not _num(duration) or not duration > 0:
+        raise ScenarioError(f"{src}: duration_s must be a positive number")
+    if not _num(speedup) or not 0.1 <= speedup <= 50:
+        raise ScenarioError(f"{src}: speedup must be within 0.1..50")
+    home = _vec(src, "home", doc.get("home", list(DEFAULT_HOME)), 3)
+    env = doc.get("environment", {})
+    if not isinstance(env, dict):
+        raise ScenarioError(f"{src}: [environment] must be a table")
+    for k in env:
+        if k not in ("wind_ned_mps", "turbulence", "seed"):
+            raise ScenarioError(f"{src}: environment: unknown key {k!r}")
+    wind = _vec(src, "environment.wind_ned_mps", env.get("wind_ned_mps", [0.0, 0.0, 0.0]), 3)
+    turb = env.get("turbulence", "none")
+    try:
+        Turbulence(turb)
+    except ValueError:
+        raise ScenarioError(
+            f"{src}: environment.turbulence must be none/light/moderate/severe, got {turb!r}"
+        ) from None
+    seed = env.get("seed", 1)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ScenarioError(f"{src}: environment.seed must be an integer")
+    params = doc.get("params", {})
+    if not isinstance(params, dict):
+        raise ScenarioError(f"{src}: [params] must be a table")
+    try:
+        ParamStore().update({k: float(v) for k, v in params.items()})
+    except (ParamError, TypeError, ValueError) as e:
+        raise ScenarioError(f"{src}: params: {e}") from None
+    return Scenario(
+        name=name,
+        path=p,
+        mission=mission,
+        mission_path=mpath,
+        formation=formation,
+        uavs=tuple(uavs),
+        duration_s=float(duration),
+        speedup=float(speedup),
+        home=(home[0], home[1], home[2]),
+        wind_ned_mps=(wind[0], wind[1], wind[2]),
+        turbulence=str(turb),
+        seed=seed,
+        params={k: float(v) for k, v in params.items()},
+        description=str(doc.get("description", "")),
+    )

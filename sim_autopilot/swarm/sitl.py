@@ -1,0 +1,564 @@
+"""`swarm-sim sitl`: a formation flight with real processes, one sim-autopilot and one companion per UAV.
+
+What it does, in order:
+1. picks free loopback ports (a MAVLink UDP port per autopilot, a Zenoh TCP port per companion);
+2. starts every `sim-autopilot` (Table 4 initial conditions from the scenario, the scenario's
+   environment and parameters) and connects a recorder to each over MAVLink (the autopilots
+   serve several clients on one port), writing a tlog per vehicle when asked;
+3. uploads the leader's mission to every autopilot with the ground station's mission client
+   (so that a promoted leader can fly it too), downloads it back and compares;
+4. starts every `swarm-companion` (Zenoh peers, a full mesh of explicit endpoints, no
+   multicast) without a formation file, and publishes the formation to them over Zenoh as the
+   ground station does (a queryable, so late joiners get it too);
+5. waits until every companion reports, then sends the swarm START command and records every
+   vehicle's state until `duration_s` of simulated time have passed;
+6. stops every process it started (SIGTERM, then SIGKILL) on every path, Ctrl-C included,
+   aligns the tracks on a common time base, and writes the report, plots and tlogs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymap3d
+
+from swarm_companion.bus import SwarmBus, make_config
+from swarm_companion.mission_client import LinkIds, MissionClient
+from swarm_companion.mission_file import mission_differences
+
+from ..mav import mavlink, mavutil
+from ..params import ParamStore
+from .metrics import Tracks, build_report
+from .scenario import Scenario
+
+log = logging.getLogger("swarm_sim.sitl")
+
+RESAMPLE_HZ = 20.0
+RECORDED_STREAMS_HZ = {
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
+}
+# Default stream rates for SITL autopilots: only what the companions and the recorder ask for
+# is streamed (they raise their streams with SET_MESSAGE_INTERVAL), to spare the two cores.
+SITL_STREAM_PARAMS = {"SR_ATTITUDE_HZ": 0.0, "SR_POSITION_HZ": 0.0, "SR_EXTRA_HZ": 2.0}
+
+
+def free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class SitlOptions:
+    speedup: float | None = None  # default: the scenario's
+    duration_s: float | None = None  # default: the scenario's
+    report: Path | None = None
+    plot_dir: Path | None = None
+    tlog_dir: Path | None = None
+    log_dir: Path | None = None  # process logs; default a temp dir removed at the end
+    progress: bool = True
+    startup_timeout_s: float = 60.0
+
+
+@dataclass
+class _Sample:
+    wall: list[float] = field(default_factory=list)
+    boot: list[float] = field(default_factory=list)
+    lat: list[float] = field(default_factory=list)
+    lon: list[float] = field(default_factory=list)
+    alt: list[float] = field(default_factory=list)
+    vel: list[tuple[float, float, float]] = field(default_factory=list)
+    yaw: list[float] = field(default_factory=list)
+    airspeed: list[float] = field(default_factory=list)
+    mode: list[int] = field(default_factory=list)
+    surfaces: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+
+class _Recorder(threading.Thread):
+    """Reads one autopilot's telemetry: positions for the tracks, everything into the tlog."""
+
+    def __init__(self, uav_id: int, port: int, tlog: Path | None) -> None:
+        super().__init__(name=f"rec-{uav_id}", daemon=True)
+        self.uav_id = uav_id
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=254, source_component=mavlink.MAV_COMP_ID_LOG
+        )
+        if tlog is not None:
+            tlog.parent.mkdir(parents=True, exist_ok=True)
+            self.conn.setup_logfile(str(tlog))
+        self.data = _Sample()
+        self._halt = threading.Event()
+        self._yaw = 0.0
+        self._airspeed = 0.0
+        self._mode = 0
+        self._surfaces = (0.0, 0.0, 0.0, 0.0)
+        self.lock = threading.Lock()
+        self.last_boot_s = -math.inf
+        self.statustexts: list[tuple[float, str]] = []
+
+    def stop(self) -> None:
+        self._halt.set()
+
+    def request_streams(self) -> None:
+        """The streams the tracks need (rates are per vehicle: the companion asks the same)."""
+        for msg_id, hz in RECORDED_STREAMS_HZ.items():
+            self.conn.mav.command_long_send(
+                self.uav_id,
+                1,
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                msg_id,
+                1e6 / hz,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+
+    def run(self) -> None:
+        next_hb = 0.0
+        try:
+            self.conn.mav.heartbeat_send(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+            )
+            self.request_streams()
+            while not self._halt.is_set():
+                now = time.monotonic()
+                if now >= next_hb:  # a ground station heartbeats, so the autopilot keeps us
+                    self.conn.mav.heartbeat_send(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                    )
+                    next_hb = now + 1.0
+                m = self.conn.recv_match(blocking=True, timeout=0.2)
+                if m is None:
+                    continue
+                self._on(m, time.monotonic())
+        finally:
+            self.conn.close()
+
+    def _on(self, m: Any, wall: float) -> None:
+        t = m.get_type()
+        if t == "ATTITUDE_QUATERNION":
+            self._yaw = math.atan2(
+                2.0 * (m.q1 * m.q4 + m.q2 * m.q3), 1.0 - 2.0 * (m.q3 * m.q3 + m.q4 * m.q4)
+            )
+        elif t == "VFR_HUD":
+            self._airspeed = m.airspeed
+        elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
+            self._mode = int(m.custom_mode)
+        elif t == "SERVO_OUTPUT_RAW":
+            self._surfaces = (m.servo1_raw, m.servo2_raw, m.servo4_raw, m.servo3_raw)
+        elif t == "STATUSTEXT":
+            self.statustexts.append((self.last_boot_s, m.text))
+        elif t == "GLOBAL_POSITION_INT":
+            boot = m.time_boot_ms * 1e-3
+            d = self.data
+            with self.lock:
+                d.wall.append(wall)
+                d.boot.append(boot)
+                d.lat.append(m.lat * 1e-7)
+                d.lon.append(m.lon * 1e-7)
+                d.alt.append(m.relative_alt * 1e-3)
+                d.vel.append((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
+                d.yaw.append(self._yaw)
+                d.airspeed.append(self._airspeed)
+                d.mode.append(self._mode)
+                d.surfaces.append(self._surfaces)
+                self.last_boot_s = boot
+
+
+@dataclass
+class _Proc:
+    name: str
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+
+
+class SitlRun:
+    """One SITL formation flight of a scenario; `run()` returns the report dict."""
+
+    def __init__(self, scenario: Scenario, options: SitlOptions) -> None:
+        self.sc = scenario
+        self.opt = options
+        self.speedup = options.speedup or scenario.speedup
+        self.duration_s = options.duration_s or scenario.duration_s
+        self._procs: list[_Proc] = []
+        self._recorders: dict[int, _Recorder] = {}
+        self.mav_ports = {u.uav_id: free_port(socket.SOCK_DGRAM) for u in scenario.uavs}
+        self.zenoh_ports = {u.uav_id: free_port(socket.SOCK_STREAM) for u in scenario.uavs}
+
+    # --- processes ----------------------------------------------------------------------------
+    def _spawn(self, name: str, argv: list[str], log_dir: Path) -> _Proc:
+        path = log_dir / f"{name}.log"
+        f = path.open("wb")
+        try:
+            p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        finally:
+            f.close()
+        proc = _Proc(name, p, path)
+        self._procs.append(proc)
+        return proc
+
+    def _stop_all(self) -> None:
+        for r in self._recorders.values():
+            r.stop()
+        # companions first (their autopilots would fall back to LOITER), then autopilots
+        for proc in sorted(self._procs, key=lambda p: not p.name.startswith("companion")):
+            if proc.popen.poll() is None:
+                proc.popen.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10.0
+        for proc in self._procs:
+            try:
+                proc.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.popen.kill()
+                proc.popen.wait()
+        for r in self._recorders.values():
+            r.join(timeout=5.0)
+
+    def _check_alive(self) -> None:
+        for proc in self._procs:
+            rc = proc.popen.poll()
+            if rc is not None:
+                tail = proc.log_path.read_text(errors="replace").splitlines()[-5:]
+                raise RuntimeError(f"{proc.name} exited with code {rc}: " + " | ".join(tail))
+
+    def _sim_argv(self, uid: int, params_file: Path) -> list[str]:
+        u = self.sc.start_of(uid)
+        h = self.sc.home
+        argv = [
+            sys.executable, "-m", "sim_autopilot.cli",
+            "--sysid", str(uid),
+            "--mavlink", f"udpin:127.0.0.1:{self.mav_ports[uid]}",
+            f"--home={h[0]},{h[1]},{h[2]}",
+            f"--start={u.start_enu_m[0]},{u.start_enu_m[1]},{u.start_enu_m[2]}",
+            "--heading-deg", str(u.heading_deg),
+            "--airspeed-mps", str(u.airspeed_mps),
+            "--speedup", str(self.speedup),
+            "--seed", str(self.sc.seed * 1000 + uid),
+            f"--wind-ned-mps={','.join(str(w) for w in self.sc.wind_ned_mps)}",
+            "--turbulence", self.sc.turbulence,
+            "--log-level", "WARNING",
+            "--params", str(params_file),
+        ]  # fmt: skip
+        return argv
+
+    def _companion_argv(self, uid: int) -> list[str]:
+        ids = list(self.sc.ids)
+        earlier = ids[: ids.index(uid)]
+        argv = [
+            sys.executable, "-m", "swarm_companion.cli",
+            "--uav-id", str(uid),
+            "--swarm", self.sc.formation.swarm,
+            "--mavlink", f"udpout:127.0.0.1:{self.mav_ports[uid]}",
+            "--zenoh-listen", f"tcp/127.0.0.1:{self.zenoh_ports[uid]}",
+            "--log-level", "INFO",
+        ]  # fmt: skip
+        for e in earlier:
+            argv += ["--zenoh-connect", f"tcp/127.0.0.1:{self.zenoh_ports[e]}"]
+        return argv
+
+    # --- steps --------------------------------------------------------------------------------
+    def _upload_missions(self) -> None:
+        for uid in self.sc.ids:
+            conn = mavutil.mavlink_connection(
+                f"udpout:127.0.0.1:{self.mav_ports[uid]}", source_system=255, source_component=190
+            )
+            try:
+                client = MissionClient(conn, LinkIds(target_system=uid))
+                if not client.wait_vehicle(self.opt.startup_timeout_s):
+                    raise RuntimeError(
+                        f"autopilot {uid} did not answer on port {self.mav_ports[uid]}"
+                    )
+                out = client.upload(self.sc.mission, timeout_s=30.0)
+                if not out.ok:
+                    raise RuntimeError(f"mission upload to {uid} failed: {out.reason}")
+                back = client.download(timeout_s=30.0)
+                if not back.ok or back.items is None:
+                    raise RuntimeError(f"mission download from {uid} failed: {back.reason}")
+                diffs = mission_differences(self.sc.mission.items, back.items, include_home=False)
+                if diffs:
+                    raise RuntimeError(f"mission on {uid} differs: {diffs[:3]}")
+            finally:
+                conn.close()
+        log.info(
+            "mission %s uploaded to %d autopilots", self.sc.mission_path.name, len(self.sc.ids)
+        )
+
+    def _wait_companions(self, bus: SwarmBus) -> None:
+        want = set(self.sc.ids)
+        deadline = time.monotonic() + self.opt.startup_timeout_s
+        while time.monotonic() < deadline:
+            self._check_alive()
+            seen = set(bus.latest_status())
+            if want <= seen:
+                return
+            bus.wait_for_update(0.2)
+        raise RuntimeError(f"companions {sorted(want - set(bus.latest_status()))} did not report")
+
+    def run(self) -> dict[str, Any]:
+        with contextlib.ExitStack() as stack:
+            if self.opt.log_dir is not None:
+                log_dir = self.opt.log_dir
+                log_dir.mkdir(parents=True, exist_ok=True)
+            else:
+                log_dir = Path(
+                    stack.enter_context(tempfile.TemporaryDirectory(prefix="swarm-sitl-"))
+                )
+            stack.callback(self._stop_all)
+            params_file = log_dir / "params.toml"
+            params = {**SITL_STREAM_PARAMS, **self.sc.params}
+            params_file.write_text("".join(f"{k} = {v}\n" for k, v in params.items()))
+            wall0 = time.monotonic()
+            for uid in self.sc.ids:
+                self._spawn(f"autopilot-{uid}", self._sim_argv(uid, params_file), log_dir)
+            self._upload_missions()
+            for uid in self.sc.ids:
+                tlog = self.opt.tlog_dir / f"uav{uid}.tlog" if self.opt.tlog_dir else None
+                rec = _Recorder(uid, self.mav_ports[uid], tlog)
+                self._recorders[uid] = rec
+                rec.start()
+            for uid in self.sc.ids:
+                self._spawn(f"companion-{uid}", self._companion_argv(uid), log_dir)
+            zconf = make_config(connect=[f"tcp/127.0.0.1:{p}" for p in self.zenoh_ports.values()])
+            bus = stack.enter_context(SwarmBus(self.sc.formation.swarm, None, zconf))
+            bus.serve_formation(self.sc.formation.to_bytes())
+            self._wait_companions(bus)
+            statuses: dict[int, list[tuple[float, int, float | None]]] = {
+                u: [] for u in self.sc.ids
+            }
+            bus.publish_cmd(b"start")
+            t_start_wall = time.monotonic()
+            leader = self.sc.formation.leader_id
+            boot0 = self._recorders[leader].last_boot_s
+            self._fly(bus, boot0, statuses)
+            wall_time = time.monotonic() - t_start_wall
+            self._stop_all()
+            counters = self._daemon_counters()
+            report = self._report(t_start_wall, wall_time, statuses, counters)
+            report["setup_wall_s"] = round(t_start_wall - wall0, 2)
+        if self.opt.report is not None:
+            _atomic_write(self.opt.report, json.dumps(report, indent=2))
+        if self.opt.plot_dir is not None and self._tracks is not None:
+            from .plots import plot_run
+
+            plot_run(self._tracks, self.sc.formation, report, self.opt.plot_dir, self.sc.name)
+        return report
+
+    def _fly(
+        self,
+        bus: SwarmBus,
+        boot0: float,
+        statuses: dict[int, list[tuple[float, int, float | None]]],
+    ) -> None:
+        leader_rec = self._recorders[self.sc.formation.leader_id]
+        bar = _progress(self.duration_s, self.opt.progress)
+        seen_seq: dict[int, int] = {}
+        last_shown = 0.0
+        try:
+            while True:
+                self._check_alive()
+                elapsed = leader_rec.last_boot_s - boot0
+                if elapsed >= self.duration_s:
+                    break
+                bus.wait_for_update(0.1)
+                for uid, (m, _rx) in bus.latest_status().items():
+                    if seen_seq.get(uid) != m.seq and uid in statuses:
+                        seen_seq[uid] = m.seq
+                        statuses[uid].append((m.time_s, m.setpoints_tx, m.slot_error_m))
+                if bar is not None and elapsed - last_shown >= 1.0:
+                    errs = [s[-1][2] for s in statuses.values() if s and s[-1][2] is not None]
+                    bar.set_postfix_str(f"max slot err {max(errs):.1f} m" if errs else "gathering")
+                    bar.update(elapsed - last_shown)
+                    last_shown = elapsed
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def _daemon_counters(self) -> dict[int, dict[str, Any]]:
+        out: dict[int, dict[str, Any]] = {}
+        for proc in self._procs:
+            m = re.match(r"companion-(\d+)$", proc.name)
+            if not m:
+                continue
+            text = proc.log_path.read_text(errors="replace")
+            found = re.findall(r"stopped: (\{.*\})", text)
+            if found:
+                with contextlib.suppress(json.JSONDecodeError):
+                    out[int(m.group(1))] = json.loads(found[-1])
+        return out
+
+    _tracks: Tracks | None = None
+
+    def _report(
+        self,
+        t_start_wall: float,
+        wall_time: float,
+        statuses: dict[int, list[tuple[float, int, float | None]]],
+        counters: dict[int, dict[str, Any]],
+    ) -> dict[str, Any]:
+        tracks = align_tracks(self._recorders, self.sc, t_start_wall, self.speedup, self.duration_s)
+        self._tracks = tracks
+        if self.opt.log_dir is not None:
+            np.savez_compressed(
+                self.opt.log_dir / "tracks.npz",
+                ids=np.array(tracks.ids),
+                t_s=tracks.t_s,
+                pos_ned_m=tracks.pos_ned_m,
+                vel_ned_mps=tracks.vel_ned_mps,
+                yaw_rad=tracks.yaw_rad,
+                airspeed_mps=tracks.airspeed_mps,
+                mode=tracks.mode,
+            )
+        per: dict[int, dict[str, Any]] = {}
+        for uid in self.sc.ids:
+            st = [s for s in statuses[uid] if s[1] > 0]
+            entry: dict[str, Any] = {}
+            if len(st) >= 2 and st[-1][0] > st[0][0]:
+                entry["setpoint_rate_hz"] = round(
+                    (st[-1][1] - st[0][1]) / (st[-1][0] - st[0][0]), 2
+                )
+            else:
+                entry["setpoint_rate_hz"] = 0.0
+            c = counters.get(uid, {}).get("counters", counters.get(uid, {}))
+            if c:
+                sent = int(c.get("setpoints_sent", 0))
+                miss = int(c.get("deadline_misses", 0))
+                entry["setpoints_sent"] = sent
+                entry["setpoint_deadline_misses"] = miss
+                entry["setpoint_deadlines_met"] = round(1.0 - miss / sent, 5) if sent else None
+            per[uid] = entry
+        top = (
+            ParamStore()["ARSPD_MAX"]
+            if "ARSPD_MAX" not in self.sc.params
+            else self.sc.params["ARSPD_MAX"]
+        )
+        report = build_report(
+            tracks,
+            self.sc.formation,
+            scenario=self.sc.name,
+            mode="sitl",
+            seed=self.sc.seed,
+            wall_time_s=wall_time,
+            top_speed_mps=top,
+            per_vehicle=per,
+        )
+        report["speedup"] = self.speedup
+        return report
+
+
+def align_tracks(
+    recorders: dict[int, _Recorder],
+    sc: Scenario,
+    t_start_wall: float,
+    speedup: float,
+    duration_s: float,
+) -> Tracks:
+    """Put every vehicle's samples on one grid of common simulated time since START.
+
+    Each autopilot's clock started when its process did; a straight line fitted through
+    (receive wall time, time_boot) per vehicle maps its stamps onto the wall clock, and so onto
+    the common time `speedup · (wall − t_start_wall)`. Samples are then interpolated on the
+    grid by their own stamps (not by the jittery receive times).
+    """
+    grid = np.arange(0.0, duration_s, 1.0 / RESAMPLE_HZ)
+    ids = sc.ids
+    n, tn = len(ids), len(grid)
+    pos = np.zeros((n, tn, 3))
+    vel = np.zeros((n, tn, 3))
+    yaw = np.zeros((n, tn))
+    va = np.zeros((n, tn))
+    mode = np.zeros((n, tn), dtype=int)
+    surf = np.zeros((n, tn, 4))
+    h = sc.home
+    for i, uid in enumerate(ids):
+        d = recorders[uid].data
+        with recorders[uid].lock:
+            wall = np.array(d.wall)
+            boot = np.array(d.boot)
+            lat, lon, alt = np.array(d.lat), np.array(d.lon), np.array(d.alt)
+            v = np.array(d.vel)
+            yw = np.unwrap(np.array(d.yaw))
+            a = np.array(d.airspeed)
+            md = np.array(d.mode)
+            sf = np.array(d.surfaces, dtype=float)
+        if len(boot) < 10:
+            raise RuntimeError(f"autopilot {uid}: only {len(boot)} position reports recorded")
+        # boot = k·wall + b, robustly: the rate is the speed-up; the offset the lower envelope of
+        # the delays (a stamp is never later than its arrival)
+        k = float(np.polyfit(wall - wall[0], boot, 1)[0])
+        b = float(np.max(boot - k * (wall - wall[0])))
+        common = speedup * ((boot - b) / k + wall[0] - t_start_wall)
+        n_, e_, d_ = pymap3d.geodetic2ned(lat, lon, alt + h[2], h[0], h[1], h[2])
+        pos[i] = np.stack([np.interp(grid, common, c) for c in (n_, e_, d_)], axis=-1)
+        vel[i] = np.stack([np.interp(grid, common, v[:, j]) for j in range(3)], axis=-1)
+        yaw[i] = np.interp(grid, common, yw)
+        va[i] = np.interp(grid, common, a)
+        idx = np.clip(np.searchsorted(common, grid), 0, len(md) - 1)
+        mode[i] = md[idx]
+        surf[i] = sf[idx]
+    return Tracks(
+        ids=ids,
+        t_s=grid,
+        pos_ned_m=pos,
+        vel_ned_mps=vel,
+        yaw_rad=yaw,
+        airspeed_mps=va,
+        mode=mode,
+        extra={"servo_pwm": surf},
+    )
+
+
+def _progress(total_s: float, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(
+        total=total_s,
+        unit="sim s",
+        desc="formation flight",
+        file=sys.stderr,
+        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}{postfix}]",
+    )
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def _noop() -> Iterator[None]:
+    yield
