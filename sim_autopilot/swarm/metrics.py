@@ -9,8 +9,9 @@ Definitions:
   frontal UAV's heading (the companion's default heading-only slot frame);
 - `convergence_time_s` of a follower: the first time its slot error is within
   `converge_radius_m` (5 m) and stays there for `converge_hold_s` (10 s);
-- `convergence_bound_s` (ARCHITECTURE.md): the follower's initial distance to its slot divided by
-  (its top speed − the leader's speed); the formation's is the largest;
+- `convergence_bound_s` (ARCHITECTURE.md): the follower's initial distance to its slot in the
+  formation (referenced to the leader along the chain) divided by (its top speed − the leader's
+  speed); the formation's is the largest;
 - a collision is a pair closer than `collision_radius_m` (3 m, about one wingspan), counted once
   per episode; a near miss is a pair closer than `near_miss_m` (10 m) after convergence.
 """
@@ -133,7 +134,6 @@ def build_report(
     t = tracks.t_s
     sim_time = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     errs = slot_errors(tracks, formation)
-    slots = slot_positions(tracks, formation)
     leader = formation.leader_id
     li = tracks.index(leader) if leader in tracks.ids else 0
     v_leader = float(
@@ -143,7 +143,11 @@ def build_report(
     bounds: dict[int, float] = {}
     for fid, e in errs.items():
         conv[fid] = convergence_time(t, e, converge_radius_m, converge_hold_s)
-        d0 = float(np.linalg.norm(tracks.pos_ned_m[tracks.index(fid), 0] - slots[fid][0]))
+        # the slot in the formation, referenced to the leader along the chain, at the start
+        x, y, z = formation.offset_from_leader_frd_m(fid)
+        c, s = math.cos(tracks.yaw_rad[li, 0]), math.sin(tracks.yaw_rad[li, 0])
+        slot0 = tracks.pos_ned_m[li, 0] + np.array([c * x - s * y, s * x + c * y, z])
+        d0 = float(np.linalg.norm(tracks.pos_ned_m[tracks.index(fid), 0] - slot0))
         bounds[fid] = d0 / max(top_speed_mps - v_leader, 1e-3)
     converged = bool(errs) and all(c is not None for c in conv.values())
     t_conv = max((c for c in conv.values() if c is not None), default=None) if converged else None

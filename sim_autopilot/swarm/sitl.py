@@ -387,10 +387,15 @@ class SitlRun:
                     if seen_seq.get(uid) != m.seq and uid in statuses:
                         seen_seq[uid] = m.seq
                         statuses[uid].append((m.time_s, m.setpoints_tx, m.slot_error_m))
-                if bar is not None and elapsed - last_shown >= 1.0:
+                step = 1.0 if bar is not None else max(10.0, self.duration_s / 10.0)
+                if self.opt.progress and elapsed - last_shown >= step:
                     errs = [s[-1][2] for s in statuses.values() if s and s[-1][2] is not None]
-                    bar.set_postfix_str(f"max slot err {max(errs):.1f} m" if errs else "gathering")
-                    bar.update(elapsed - last_shown)
+                    note = f"max slot err {max(errs):.1f} m" if errs else "gathering"
+                    if bar is not None:
+                        bar.set_postfix_str(note)
+                        bar.update(elapsed - last_shown)
+                    else:
+                        log.info("t = %.0f / %.0f sim s, %s", elapsed, self.duration_s, note)
                     last_shown = elapsed
         finally:
             if bar is not None:
@@ -537,11 +542,14 @@ def _progress(total_s: float, enabled: bool) -> Any:
         from tqdm import tqdm
     except ImportError:
         return None
+    if not sys.stderr.isatty():  # a log file gets plain progress lines instead (see _fly)
+        return None
     return tqdm(
         total=total_s,
         unit="sim s",
         desc="formation flight",
         file=sys.stderr,
+        mininterval=0.5,
         bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}{postfix}]",
     )
 
