@@ -35,6 +35,7 @@ from sim_autopilot.cli import (
     serve_parser,
     vehicle_config,
 )
+from sim_autopilot.cli import main as cli_main
 from sim_autopilot.mav import mavlink, mavutil
 from sim_autopilot.mavlink_vehicle import MavlinkVehicle
 from sim_autopilot.mission import MissionItem
@@ -415,16 +416,26 @@ def test_start_argument_is_east_north_alt() -> None:
         (["trim", "--airspeed-mps", "-3"], "--airspeed-mps"),
     ],
 )
-def test_bad_arguments_exit_2_with_one_message(args: list[str], needle: str) -> None:
+def test_bad_arguments_exit_2_with_one_message(
+    args: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        cli_main(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if "error:" in ln]
+    assert len(errors) == 1 and needle in errors[0], err
+
+
+def test_bad_argument_exit_status_of_the_process() -> None:
     res = subprocess.run(
-        [sys.executable, "-m", "sim_autopilot.cli", *args],
+        [*sim_autopilot_cmd(), "--home", "-35,149"],
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert res.returncode == 2, res.stderr
-    errors = [ln for ln in res.stderr.splitlines() if "error:" in ln]
-    assert len(errors) == 1 and needle in errors[0], res.stderr
+    assert res.returncode == 2
+    assert "argument --home: expected LAT,LON,ALT_M, got '-35,149'" in res.stderr
 
 
 @pytest.mark.sitl
