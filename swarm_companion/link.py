@@ -29,9 +29,11 @@ Time base. The daemon's loop runs on the autopilot's clock, so it runs at any ``
 the simulator. `ClockEstimator` maps local monotonic time to autopilot time from the
 ``time_boot_ms`` stamps of the streamed messages: a least-squares line (autopilot seconds
 against local seconds) over the last `ClockEstimator.window_s` of samples gives the rate
-(simulated seconds per wall second, 1.0 on real hardware) and the line is then lifted onto the
-upper envelope of the samples, because a stamp can only be older than the moment its message
-arrives. TIMESYNC (which sim-autopilot, ArduPilot and PX4 answer) was the alternative; the
+(simulated seconds per wall second, 1.0 on real hardware), and the line is anchored on the
+upper envelope of the samples of the last `ClockEstimator.envelope_s` (0.1 s), because a stamp
+can only be older than the moment its message arrives. The anchor is kept that short so that a
+simulator that falls behind its nominal speed-up (a loaded machine) is followed within a tenth
+of a second instead of being extrapolated from its fastest moment. TIMESYNC (which sim-autopilot, ArduPilot and PX4 answer) was the alternative; the
 stamps were chosen because they cost no extra traffic, give ~150 samples per second instead
 of one round trip per request, also work on one-way radio links and through routers that do
 not forward TIMESYNC, and the one-way delay they leave as a bias is small (about 0.1 ms on
@@ -244,6 +246,7 @@ class ModeEvent:
     custom_mode: int  # the raw HEARTBEAT.custom_mode of the new mode
     armed: bool
     autopilot_time_s: float  # estimated autopilot time when the HEARTBEAT arrived, s
+    time_boot_s: float  # newest autopilot time stamp received before the HEARTBEAT, s
     received_s: float  # local monotonic time when the HEARTBEAT arrived, s
 
 
@@ -433,8 +436,9 @@ class ClockEstimator:
     Pure: the caller passes both times in. Samples are kept over the last `window_s` local
     seconds, at most one per `window_s / max_samples` (the freshest of each slot). The rate
     (autopilot seconds per local second) is the least-squares slope once the samples span
-    `min_span_s`, 1.0 before; the line is then lifted onto the samples' upper envelope,
-    because a time stamp can only be older than the moment its message arrived. A sample that
+    `min_span_s`, 1.0 before; the line is then lifted onto the upper envelope of the samples
+    of the last `envelope_s` local seconds, because a time stamp can only be older than the
+    moment its message arrived. A sample that
     is more than `reset_jump_s` autopilot seconds off the current estimate (an autopilot reboot,
     a paused simulator) starts the estimate again from that sample.
     """
@@ -445,10 +449,17 @@ class ClockEstimator:
         max_samples: int = 200,
         min_span_s: float = 0.2,
         reset_jump_s: float = 1.0,
+        envelope_s: float = 0.1,
     ) -> None:
-        if not (window_s > 0 and max_samples >= 2 and min_span_s > 0 and reset_jump_s > 0):
-            raise ValueError("ClockEstimator: window, span, jump must be > 0, max_samples >= 2")
+        if not (window_s > 0 and max_samples >= 2 and min_span_s > 0 and reset_jump_s > 0) or not (
+            0 < envelope_s <= window_s
+        ):
+            raise ValueError(
+                "ClockEstimator: window, span, jump must be > 0, max_samples >= 2,"
+                " 0 < envelope_s <= window_s"
+            )
         self.window_s = window_s
+        self.envelope_s = envelope_s
         self.min_span_s = min_span_s
         self.reset_jump_s = reset_jump_s
         self._slot_s = window_s / max_samples
@@ -516,7 +527,8 @@ class ClockEstimator:
                 slope = float(np.dot(dl_c, ap - ap.mean())) / var
                 if math.isfinite(slope) and slope > 0:
                     rate = slope
-        a_ref = float(np.max(ap - rate * dl))  # upper envelope at l_ref
+        recent = dl >= -self.envelope_s
+        a_ref = float(np.max((ap - rate * dl)[recent]))  # upper envelope of the recent samples
         self._fit = (l_ref, a_ref, rate)
         self._rate_hint = rate
         return self._fit
@@ -655,7 +667,8 @@ class AutopilotLink:
 
     # --- lifetime -----------------------------------------------------------------------------
     def __enter__(self) -> AutopilotLink:
-        return self.open()
+        """Open the link (unless `open()` was already called) and return it."""
+        return self if self.is_open else self.open()
 
     def __exit__(
         self,
@@ -959,6 +972,7 @@ class AutopilotLink:
                     custom,
                     armed,
                     self._clock.estimate(rx_s),
+                    self._f["time_boot_s"],
                     rx_s,
                 )
             )
