@@ -8,7 +8,7 @@ CONN is any pymavlink connection string: udpout:HOST:PORT (we send first, e.g. t
 `sim-autopilot --mavlink udpin:HOST:PORT`), udpin:HOST:PORT (we listen), tcp:HOST:PORT, or a
 serial device such as /dev/ttyUSB0 with --baud. The ground station speaks as system 255,
 component 190. Each subcommand is one `Command` in `COMMANDS`; the swarm commands
-(formation, start, hold, rtl, status) are placeholders that exit 2 until they are written.
+(formation, start, hold, rtl, status) talk to the companions over Zenoh (`gcs_swarm`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from . import gcs_swarm
 from .mav import mavlink
 from .mission_client import (
     FailureKind,
@@ -305,20 +306,6 @@ def run_clear(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-# --- placeholders for the swarm commands --------------------------------------------------------
-
-
-def _configure_placeholder(p: argparse.ArgumentParser) -> None:
-    pass
-
-
-def _placeholder(name: str) -> Callable[[argparse.Namespace], int]:
-    def run(args: argparse.Namespace) -> int:
-        raise CliError(f"'{name}' is not implemented yet", EXIT_USAGE)
-
-    return run
-
-
 COMMANDS: dict[str, Command] = {
     "upload": Command(
         "upload a mission file, then read it back and compare", _configure_upload, run_upload
@@ -326,20 +313,37 @@ COMMANDS: dict[str, Command] = {
     "download": Command("read the vehicle's mission", _configure_download, run_download),
     "clear": Command("delete the vehicle's mission", _configure_clear, run_clear),
 }
-for _name, _help in (
-    ("formation", "publish a formation plan to the swarm (not implemented yet)"),
-    ("start", "start the swarm's flight (not implemented yet)"),
-    ("hold", "make the whole swarm hold (not implemented yet)"),
-    ("rtl", "send the whole swarm home (not implemented yet)"),
-    ("status", "live table of the swarm (not implemented yet)"),
-):
-    COMMANDS[_name] = Command(_help, _configure_placeholder, _placeholder(_name), placeholder=True)
+COMMANDS.update(
+    {
+        "formation": Command(
+            "publish a formation plan to the swarm over Zenoh (late joiners too)",
+            gcs_swarm.configure_formation,
+            gcs_swarm.run_formation,
+        ),
+        "start": Command(
+            "start the swarm's flight (leader AUTO, followers GUIDED)",
+            gcs_swarm.configure_command,
+            gcs_swarm.run_start,
+        ),
+        "hold": Command(
+            "make the whole swarm hold (LOITER)", gcs_swarm.configure_command, gcs_swarm.run_hold
+        ),
+        "rtl": Command(
+            "send the whole swarm home (RTL)", gcs_swarm.configure_command, gcs_swarm.run_rtl
+        ),
+        "status": Command(
+            "live table of the swarm (--once --json for scripts)",
+            gcs_swarm.configure_status,
+            gcs_swarm.run_status,
+        ),
+    }
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="Ground station of the swarm: mission upload/download/clear over MAVLink.",
+        description="Ground station of the swarm: missions over MAVLink; formation, start/hold/rtl and status over Zenoh.",
         epilog=EXIT_CODES_HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -365,7 +369,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         status: int = args.run(args)
         return status
-    except CliError as e:
+    except (CliError, gcs_swarm.GcsError) as e:
         _error(str(e))
         return e.status
     except KeyboardInterrupt:

@@ -143,10 +143,33 @@ def test_no_vehicle_is_exit_3(silent_peer: socket.socket) -> None:
     assert drain(silent_peer) >= 1  # our HEARTBEAT went out; no mission message without a vehicle
 
 
-@pytest.mark.parametrize("name", ["formation", "start", "hold", "rtl", "status"])
-def test_swarm_commands_are_placeholders(name: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert gcs_cli.main([name, "--swarm", "alpha", "--once"]) == 2
-    assert capsys.readouterr().err == f"swarm-gcs: error: '{name}' is not implemented yet\n"
+def test_formation_invalid_file_is_exit_2_naming_file_and_entry(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        'swarm = "alpha"\npriority = [1, 2]\n[[slot]]\nuav = 2\nfrontal = 7\noffset_frd_m = [-30.0, 30.0, 0.0]\n'
+    )
+    assert (
+        gcs_cli.main(
+            ["formation", str(bad), "--swarm", "alpha", "--zenoh-connect", "tcp/127.0.0.1:9"]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert err.startswith(f"swarm-gcs: error: {bad}: slot #1")
+    assert err.count("\n") == 1
+
+
+def test_start_without_companions_is_exit_3(
+    free_tcp_port: Callable[[], int], capsys: pytest.CaptureFixture[str]
+) -> None:
+    port = free_tcp_port()
+    rc = gcs_cli.main(
+        ["start", "--swarm", "alpha", "--zenoh-listen", f"tcp/127.0.0.1:{port}", "--timeout-s", "1"]
+    )
+    assert rc == 3
+    assert "no companion of swarm 'alpha' reports" in capsys.readouterr().err
 
 
 def test_download_bad_out_path_before_connecting(
