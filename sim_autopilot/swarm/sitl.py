@@ -40,6 +40,8 @@ import numpy as np
 import pymap3d
 
 from swarm_companion.bus import SwarmBus, make_config
+from swarm_companion.companion import SwarmCommand
+from swarm_companion.gcs_swarm import publish_formation, send_command
 from swarm_companion.mission_client import LinkIds, MissionClient
 from swarm_companion.mission_file import mission_differences
 
@@ -343,15 +345,17 @@ class SitlRun:
                 self._spawn(f"companion-{uid}", self._companion_argv(uid), log_dir)
             zconf = make_config(connect=[f"tcp/127.0.0.1:{p}" for p in self.zenoh_ports.values()])
             bus = stack.enter_context(SwarmBus(self.sc.formation.swarm, None, zconf))
-            bus.serve_formation(self.sc.formation.to_bytes())
+            publish_formation(bus, self.sc.formation)  # the ground station's code path
             self._wait_companions(bus)
             statuses: dict[int, list[tuple[float, int, float | None]]] = {
                 u: [] for u in self.sc.ids
             }
-            bus.publish_cmd(b"start")
             t_start_wall = time.monotonic()
             leader = self.sc.formation.leader_id
             boot0 = self._recorders[leader].last_boot_s
+            pending = send_command(bus, SwarmCommand.START, 20.0, expect=frozenset(self.sc.ids))
+            if pending:
+                raise RuntimeError(f"START not confirmed: {pending}")
             self._fly(bus, boot0, statuses)
             wall_time = time.monotonic() - t_start_wall
             self._stop_all()
