@@ -145,8 +145,8 @@ def build_report(
         conv[fid] = convergence_time(t, e, converge_radius_m, converge_hold_s)
         # the slot in the formation, referenced to the leader along the chain, at the start
         x, y, z = formation.offset_from_leader_frd_m(fid)
-        c, s = math.cos(tracks.yaw_rad[li, 0]), math.sin(tracks.yaw_rad[li, 0])
-        slot0 = tracks.pos_ned_m[li, 0] + np.array([c * x - s * y, s * x + c * y, z])
+        cy, sy = math.cos(tracks.yaw_rad[li, 0]), math.sin(tracks.yaw_rad[li, 0])
+        slot0 = tracks.pos_ned_m[li, 0] + np.array([cy * x - sy * y, sy * x + cy * y, z])
         d0 = float(np.linalg.norm(tracks.pos_ned_m[tracks.index(fid), 0] - slot0))
         bounds[fid] = d0 / max(top_speed_mps - v_leader, 1e-3)
     converged = bool(errs) and all(c is not None for c in conv.values())
