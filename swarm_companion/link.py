@@ -1262,21 +1262,20 @@ class AutopilotLink:
 
         Asking for GUIDED arms the take-over watch: once a HEARTBEAT shows GUIDED (OFFBOARD on
         PX4), leaving it suppresses setpoints. PX4 only enters OFFBOARD while setpoints are
-        already streaming (above 2 Hz), so start `send_attitude_target` first there.
+        already streaming (above 2 Hz), so start `send_attitude_target` first there. Asking
+        for any other mode ends the engagement without a take-over (the companion chose to
+        leave; its setpoints are not suppressed, and the autopilot ignores them outside
+        GUIDED). A refused or unanswered command leaves the engagement as it was.
         Raises ValueError for a mode this autopilot does not have.
         """
         params = set_mode_params(self.autopilot_kind, mode)
-        before = _Engagement.IDLE
-        if mode is FlightMode.GUIDED:
-            with self._lock:
-                before = self._engagement
-                if self._f["mode"] is FlightMode.GUIDED and before is not _Engagement.ENGAGED:
-                    before = _Engagement.IDLE  # already there: a fresh heartbeat engages us
-                self._engagement = _Engagement.REQUESTED
+        target = _Engagement.REQUESTED if mode is FlightMode.GUIDED else _Engagement.IDLE
+        with self._lock:
+            before, self._engagement = self._engagement, target
         result = self.command_long(mavlink.MAV_CMD_DO_SET_MODE, params, timeout_s)
-        if mode is FlightMode.GUIDED and result is not CommandResult.ACCEPTED:
+        if result is not CommandResult.ACCEPTED:
             with self._lock:
-                if self._engagement is _Engagement.REQUESTED:
+                if self._engagement is target:
                     self._engagement = before
         return result
 

@@ -264,7 +264,9 @@ class FakePX4:
                 continue
             data, addr = self.sock.recvfrom(65535)
             self.peer = addr
+            rx_s = time.monotonic()
             for m in self._parser.parse_buffer(data) or []:
+                m.rx_s = rx_s
                 self.rx.put(m)
                 if m.get_type() == "COMMAND_LONG":
                     self._answer(m)
@@ -393,6 +395,11 @@ def test_fake_px4_heartbeat_modes_setpoints(fake_px4: FakePX4) -> None:
         assert c.command_results["MAV_CMD_DO_SET_MODE:ACCEPTED"] == 2
         assert c.command_results["MAV_CMD_SET_MESSAGE_INTERVAL:ACCEPTED"] == 4
         assert fake.drain("SET_ATTITUDE_TARGET") == []
+        # the companion's HEARTBEAT period: 1 s of wall time
+        first = fake.expect("HEARTBEAT", 2.0)
+        second = fake.expect("HEARTBEAT", 2.0)
+        assert_allclose(second.rx_s - first.rx_s, 1.0, atol=0.1)
+        assert (second.type, second.autopilot) == (18, mavlink.MAV_AUTOPILOT_INVALID)
 
 
 def test_fake_bad_input_is_counted_not_fatal(fake_px4: FakePX4) -> None:
@@ -585,6 +592,13 @@ def test_sim_guided_bank_20_deg(sim_link: AutopilotLink) -> None:
     assert abs(_roll_deg(link) - 20.0) <= 2.0
     assert link.mode() is FlightMode.GUIDED
     assert link.counters().setpoints_sent == 150
+    # the companion itself leaving GUIDED is a plain mode change, not a take-over
+    assert link.set_mode(FlightMode.LOITER) is CommandResult.ACCEPTED
+    assert link.wait_event(2.0)
+    (ev,) = link.drain_events()
+    assert (ev.kind, ev.mode) == (ModeEventKind.CHANGED, FlightMode.LOITER)
+    assert not link.taken_over and not link.engaged
+    assert link.send_attitude_target(q, 0.6) is True
 
 
 @pytest.mark.sitl
