@@ -39,6 +39,7 @@ from .dynamics import (
     W,
     forces_moments,
 )
+from .geo import LocalGeo
 from .mission import RELATIVE_FRAMES, MavCmd, MissionItem
 from .modes import FlightMode
 from .params import ParamStore
@@ -181,6 +182,7 @@ class SimVehicle:
         self._guided_since_s = 0.0
         self.airspeed_target_mps = float(config.airspeed_mps)
         self._prm = aero.pack()
+        self._geo = LocalGeo(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
         self._thr_table = _throttle_table(aero)
         self._gains = ap.gain_vector(self.params)
         self._params_version = self.params.version
@@ -397,15 +399,12 @@ class SimVehicle:
             self.time_s += self.dt_s
 
     def snapshot(self) -> VehicleSnapshot:
-        c = self.config
         x = self._x[0]
         aux = self._aux[0]
         roll, pitch, yaw = quat_to_euler(x[E0], x[E0 + 1], x[E0 + 2], x[E3])
         q = x[E0 : E3 + 1].copy()
         vel = _body_to_ned(q, x[U : W + 1])
-        lat, lon, alt = pymap3d.ned2geodetic(
-            x[PN], x[PE], x[PD], c.home_lat_deg, c.home_lon_deg, c.home_alt_m
-        )
+        lat, lon, alt = self._geo.ned_to_geodetic(float(x[PN]), float(x[PE]), float(x[PD]))
         gs = math.hypot(vel[0], vel[1])
         return VehicleSnapshot(
             time_s=self.time_s,
