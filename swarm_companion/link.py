@@ -571,7 +571,8 @@ class RateMeter:
 
 
 class _Engagement(enum.Enum):
-    IDLE = "idle"  # never asked for GUIDED: setpoints may flow (PX4 wants them before OFFBOARD)
+    IDLE = "idle"  # not asked for GUIDED (or asked to leave it): setpoints flow (PX4 wants
+    # them before it enters OFFBOARD; ArduPlane ignores them outside GUIDED)
     REQUESTED = "requested"  # asked; waiting for a HEARTBEAT in GUIDED
     ENGAGED = "engaged"  # the autopilot flies our setpoints
     RELEASED = "released"  # it left GUIDED after ENGAGED: setpoints suppressed
@@ -597,7 +598,8 @@ class AutopilotLink:
     ``with AutopilotLink(LinkConfig("udpout:127.0.0.1:14560")) as link:`` opens the
     connection, waits for the autopilot, requests the streams and waits for the first state;
     leaving the block (or `close()`) stops the reader thread and closes the connection on
-    every path. All public methods are thread-safe.
+    every path. All public methods are thread-safe. `clock` is the local monotonic clock in
+    seconds (receive times and the autopilot-clock estimate are on it).
     """
 
     def __init__(self, config: LinkConfig, clock: Callable[[], float] = time.monotonic) -> None:
@@ -908,9 +910,11 @@ class AutopilotLink:
         stamp_s = math.nan
         if isinstance(stamp_ms, int):
             stamp_s = self._unwrap_time_boot(stamp_ms)
-            if self._clock.add(rx_s, stamp_s):
+            jumped = self._clock.add(rx_s, stamp_s)
+            if jumped:
                 log.warning("autopilot time jumped to %.3f s: clock estimate restarted", stamp_s)
-            if stamp_s > self._f["time_boot_s"] or math.isnan(self._f["time_boot_s"]):
+            newest = self._f["time_boot_s"]
+            if jumped or math.isnan(newest) or stamp_s > newest:
                 self._f["time_boot_s"] = stamp_s
         handler = self._HANDLERS.get(mtype)
         if handler is not None and not handler(self, msg, rx_s, stamp_s):
@@ -1074,12 +1078,15 @@ class AutopilotLink:
     def own_state(self) -> OwnState | None:
         """The latest state; None until HEARTBEAT, attitude and position have all arrived."""
         with self._lock:
-            f = self._f
-            if math.isnan(f["heartbeat_rx_s"]) or math.isnan(f["attitude_rx_s"]):
-                return None
-            if math.isnan(f["global_rx_s"]):
-                return None
-            return OwnState(**f)
+            return self._own_state_locked()
+
+    def _own_state_locked(self) -> OwnState | None:
+        f = self._f
+        if math.isnan(f["heartbeat_rx_s"]) or math.isnan(f["attitude_rx_s"]):
+            return None
+        if math.isnan(f["global_rx_s"]):
+            return None
+        return OwnState(**f)
 
     def mode(self) -> FlightMode:
         """The autopilot's mode from its latest HEARTBEAT (OTHER before the first)."""
@@ -1144,6 +1151,28 @@ class AutopilotLink:
             return self._cond.wait_for(
                 lambda: bool(self._events) or self._stop.is_set(), timeout=timeout_s
             ) and bool(self._events)
+
+    def wait_state(
+        self, predicate: Callable[[OwnState], bool], timeout_s: float
+    ) -> OwnState | None:
+        """Block until the latest `OwnState` satisfies `predicate`; None after `timeout_s` wall s.
+
+        The predicate runs on the reader's updates with the link's lock held: keep it short.
+        """
+        found: list[OwnState] = []
+
+        def check() -> bool:
+            if self._stop.is_set():
+                return True
+            st = self._own_state_locked()
+            if st is not None and predicate(st):
+                found.append(st)
+                return True
+            return False
+
+        with self._cond:
+            self._cond.wait_for(check, timeout=timeout_s)
+        return found[0] if found else None
 
     def wait_mode(self, mode: FlightMode, timeout_s: float) -> bool:
         """Block until a HEARTBEAT reports `mode` (True) or `timeout_s` wall seconds pass."""

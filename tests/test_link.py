@@ -431,6 +431,22 @@ def test_fake_bad_input_is_counted_not_fatal(fake_px4: FakePX4) -> None:
         assert all(math.isfinite(v) for v in s1.q_body_to_ned)
 
 
+def test_fake_autopilot_time_jumps_restart_the_clock(fake_px4: FakePX4) -> None:
+    fake = fake_px4
+    with _open(LinkConfig(f"udpout:127.0.0.1:{fake.port}")) as link:
+        assert link.counters().clock_resets == 0
+        fake._t0 -= 100.0  # autopilot time leaps 100 s ahead (a paused, resumed simulator)
+        s = link.wait_state(lambda s: s.time_boot_s > 50.0, 2.0)
+        assert s is not None
+        assert link.counters().clock_resets == 1
+        assert_allclose(link.autopilot_time_s(), fake.time_boot_ms() * 1e-3, atol=0.05)
+        fake._t0 = time.monotonic()  # the autopilot rebooted: its time starts again from 0
+        s = link.wait_state(lambda s: s.time_boot_s < 1.0, 2.0)
+        assert s is not None
+        assert link.counters().clock_resets == 2
+        assert_allclose(link.autopilot_time_s(), fake.time_boot_ms() * 1e-3, atol=0.05)
+
+
 def test_fake_command_timeout_retries(fake_px4: FakePX4) -> None:
     fake = fake_px4
     cfg = LinkConfig(f"udpout:127.0.0.1:{fake.port}", ack_timeout_s=0.1, command_retries=3)
