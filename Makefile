@@ -4,12 +4,17 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint typecheck demo bench fmt clean
+.PHONY: install test lint typecheck demo demo-single bench fmt clean
+
+# MAVProxy is the independent ground station of the interoperability test; installed without
+# its GUI dependencies (OpenCV, VTK: hundreds of MB the headless test never loads).
+MAVPROXY := mavproxy==1.8.75 pynmeagps defusedxml
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,bench,plot]'
+	$(BIN)/python -m pip install --quiet --no-deps $(MAVPROXY)
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -28,7 +33,15 @@ fmt: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# The main job: five Aerosondes from the scattered starts of the paper's Table 4 gather into a V
+# and fly the helical turn; real processes (5 sim-autopilot + 5 swarm-companion), summary + plots.
+DEMO_SCENARIO ?= mission_files/scenarios/v5_helical.toml
+DEMO_SPEEDUP ?= 3
 demo: $(STAMP)
+	$(BIN)/swarm-sim sitl $(DEMO_SCENARIO) --speedup $(DEMO_SPEEDUP) --report out/demo_report.json --plot out --tlog out/tlogs
+
+# One aircraft, one ground station, a 4-waypoint AUTO mission.
+demo-single: $(STAMP)
 	$(BIN)/python -m sim_autopilot.demo
 
 bench: $(STAMP)
