@@ -325,6 +325,9 @@ class LinkConfig:
     sim-autopilot), ``udpin:HOST:PORT`` (listen, e.g. for mavlink-router), ``tcp:HOST:PORT``,
     or a serial device path (``/dev/ttyAMA0``; `baud` applies). `system_id` is the vehicle's
     MAVLink system id, used both as our source system and as the autopilot we talk to.
+    `streams_hz` maps message ids to the rate asked for with SET_MESSAGE_INTERVAL; a rate
+    <= 0 turns a message off (interval -1), e.g. ATTITUDE (30), which duplicates
+    ATTITUDE_QUATERNION, to save the companion's CPU (each message costs it ~50-90 us).
     """
 
     connection: str
@@ -332,7 +335,7 @@ class LinkConfig:
     system_id: int = 1
     component_id: int = ONBOARD_COMPONENT_ID
     autopilot_component_id: int = AUTOPILOT_COMPONENT_ID
-    streams_hz: Mapping[int, float] = field(default_factory=lambda: dict(DEFAULT_STREAMS_HZ))
+    streams_hz: Mapping[int, float] = field(default_factory=lambda: DEFAULT_STREAMS_HZ)
     strict_streams: bool = True  # open() fails if a stream request is not ACCEPTED
     heartbeat_period_s: float = 1.0  # wall s
     heartbeat_timeout_s: float = 10.0  # wall s to wait for the autopilot's first HEARTBEAT
