@@ -70,7 +70,7 @@ class DaemonConfig:
     rate_hz: float = 50.0
     state_timeout_s: float = 0.5
     autostart: bool = False
-    poll_s: float = 0.004  # wall s: how often the loop looks for a new own state at the latest
+    poll_s: float = 0.1  # wall s: the longest the loop sleeps when nothing arrives
     formation_wait_s: float = 30.0  # wall s to wait for a formation over Zenoh
 
 
@@ -212,11 +212,12 @@ class CompanionDaemon:
             system_id=sysid,
             streams_hz=dict(DAEMON_STREAMS_HZ),
         )
-        with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock) as bus:
+        wake = threading.Event()  # set by the bus (neighbour state) and the link (own position)
+        with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock, wake=wake) as bus:
             formation = self._formation(bus)
             pending_formation: list[bytes] = []
             bus.on_formation(pending_formation.append)
-            with AutopilotLink(link_cfg, clock=self._clock) as link:
+            with AutopilotLink(link_cfg, clock=self._clock, wake=wake) as link:
                 self.core = CompanionCore(
                     cfg.uav_id,
                     formation,
@@ -254,7 +255,7 @@ class CompanionDaemon:
             wait_wall = cfg.poll_s
             if math.isfinite(next_deadline) and math.isfinite(now_ap):
                 wait_wall = min(wait_wall, max(0.0, (next_deadline - now_ap) / rate))
-            bus.wait_for_update(wait_wall)
+            bus.wait_for_update(wait_wall)  # wakes on a neighbour's state or an own position
             self.counters.loops += 1
             now_mono = self._clock()
             now_ap = link.autopilot_time_at(now_mono)

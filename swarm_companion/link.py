@@ -602,12 +602,21 @@ class AutopilotLink:
     connection, waits for the autopilot, requests the streams and waits for the first state;
     leaving the block (or `close()`) stops the reader thread and closes the connection on
     every path. All public methods are thread-safe. `clock` is the local monotonic clock in
-    seconds (receive times and the autopilot-clock estimate are on it).
+    seconds (receive times and the autopilot-clock estimate are on it). `wake`, if given, is set
+    after every new GLOBAL_POSITION_INT (a loop can wait on it and on other sources at once).
     """
 
-    def __init__(self, config: LinkConfig, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        config: LinkConfig,
+        clock: Callable[[], float] = time.monotonic,
+        wake: threading.Event | None = None,
+    ) -> None:
         self.config = config
         self._now = clock
+        # set whenever a new position report has been folded in (the daemon's loop waits on it,
+        # together with its swarm bus, instead of polling)
+        self._wake = wake
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
@@ -849,6 +858,10 @@ class AutopilotLink:
                     for msg, rx_s in batch:
                         self._handle(msg, rx_s)
                     self._cond.notify_all()
+                if self._wake is not None and any(
+                    m.get_msgId() == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT for m, _ in batch
+                ):
+                    self._wake.set()
                 if len(batch) == 64:
                     continue  # more may be waiting: read on before sleeping
             wait_s = max(next_heartbeat - self._now(), 0.0)

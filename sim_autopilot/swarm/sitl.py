@@ -19,6 +19,7 @@ What it does, in order:
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import logging
 import math
@@ -80,6 +81,9 @@ class SitlOptions:
     log_dir: Path | None = None  # process logs; default a temp dir removed at the end
     progress: bool = True
     startup_timeout_s: float = 60.0
+    # scripted faults at simulated times after START: (t_s, action, uav id), action one of
+    # "kill_companion" (SIGKILL, as a crash), "start_companion", "kill_autopilot"
+    actions: tuple[tuple[float, str, int], ...] = ()
 
 
 @dataclass
@@ -207,12 +211,17 @@ class SitlRun:
         self.duration_s = options.duration_s or scenario.duration_s
         self._procs: list[_Proc] = []
         self._recorders: dict[int, _Recorder] = {}
+        self._expected_dead: set[str] = set()
+        self.action_log: list[dict[str, Any]] = []
+        self._log_dir = Path(".")
         self.mav_ports = {u.uav_id: free_port(socket.SOCK_DGRAM) for u in scenario.uavs}
         self.zenoh_ports = {u.uav_id: free_port(socket.SOCK_STREAM) for u in scenario.uavs}
 
     # --- processes ----------------------------------------------------------------------------
-    def _spawn(self, name: str, argv: list[str], log_dir: Path) -> _Proc:
-        path = log_dir / f"{name}.log"
+    def _spawn(
+        self, name: str, argv: list[str], log_dir: Path, log_name: str | None = None
+    ) -> _Proc:
+        path = log_dir / f"{log_name or name}.log"
         f = path.open("wb")
         try:
             p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
@@ -239,8 +248,38 @@ class SitlRun:
         for r in self._recorders.values():
             r.join(timeout=5.0)
 
+    def _companion(self, uid: int) -> _Proc | None:
+        return next((p for p in reversed(self._procs) if p.name == f"companion-{uid}"), None)
+
+    def _do(self, action: str, uid: int, t_s: float) -> None:
+        log.info("t = %.1f s: %s %d", t_s, action, uid)
+        self.action_log.append({"t_s": round(t_s, 2), "kind": action, "uav": uid, "detail": ""})
+        if action == "kill_companion":
+            proc = self._companion(uid)
+            if proc is not None and proc.popen.poll() is None:
+                proc.popen.kill()
+                proc.popen.wait()
+                self._expected_dead.add(proc.name)
+        elif action == "start_companion":
+            n = sum(1 for p in self._procs if p.name.startswith(f"companion-{uid}"))
+            self._spawn(
+                f"companion-{uid}",
+                self._companion_argv(uid),
+                self._log_dir,
+                log_name=f"companion-{uid}.{n}",
+            )
+        elif action == "kill_autopilot":
+            proc = next(p for p in self._procs if p.name == f"autopilot-{uid}")
+            proc.popen.kill()
+            proc.popen.wait()
+            self._expected_dead.add(proc.name)
+        else:
+            raise ValueError(f"unknown action {action!r}")
+
     def _check_alive(self) -> None:
         for proc in self._procs:
+            if proc.name in self._expected_dead:
+                continue
             rc = proc.popen.poll()
             if rc is not None:
                 tail = proc.log_path.read_text(errors="replace").splitlines()[-5:]
@@ -328,6 +367,7 @@ class SitlRun:
                 log_dir = Path(
                     stack.enter_context(tempfile.TemporaryDirectory(prefix="swarm-sitl-"))
                 )
+            self._log_dir = log_dir
             stack.callback(self._stop_all)
             params_file = log_dir / "params.toml"
             params = {**SITL_STREAM_PARAMS, **self.sc.params}
@@ -380,10 +420,14 @@ class SitlRun:
         bar = _progress(self.duration_s, self.opt.progress)
         seen_seq: dict[int, int] = {}
         last_shown = 0.0
+        actions = sorted(self.opt.actions)
         try:
             while True:
                 self._check_alive()
                 elapsed = leader_rec.last_boot_s - boot0
+                while actions and elapsed >= actions[0][0]:
+                    _, action, uid = actions.pop(0)
+                    self._do(action, uid, elapsed)
                 if elapsed >= self.duration_s:
                     break
                 bus.wait_for_update(0.1)
@@ -420,6 +464,11 @@ class SitlRun:
 
     _tracks: Tracks | None = None
 
+    @property
+    def tracks(self) -> Tracks | None:
+        """The aligned tracks of the last run (None before it ends)."""
+        return self._tracks
+
     def _report(
         self,
         t_start_wall: float,
@@ -442,14 +491,14 @@ class SitlRun:
             )
         per: dict[int, dict[str, Any]] = {}
         for uid in self.sc.ids:
-            st = [s for s in statuses[uid] if s[1] > 0]
-            entry: dict[str, Any] = {}
-            if len(st) >= 2 and st[-1][0] > st[0][0]:
-                entry["setpoint_rate_hz"] = round(
-                    (st[-1][1] - st[0][1]) / (st[-1][0] - st[0][0]), 2
-                )
-            else:
-                entry["setpoint_rate_hz"] = 0.0
+            # rate over the status intervals in which setpoints flowed (a restarted companion
+            # counts from zero again, so only increments are summed)
+            sent = span = 0.0
+            for (t0, n0, _), (t1, n1, _) in itertools.pairwise(statuses[uid]):
+                if n1 > n0 and t1 > t0:
+                    sent += n1 - n0
+                    span += t1 - t0
+            entry: dict[str, Any] = {"setpoint_rate_hz": round(sent / span, 2) if span > 0 else 0.0}
             c = counters.get(uid, {}).get("counters", counters.get(uid, {}))
             if c:
                 sent = int(c.get("setpoints_sent", 0))

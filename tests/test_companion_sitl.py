@@ -1,0 +1,81 @@
+"""The companion daemon against real sim-autopilot processes (issue 3's acceptance checks).
+
+Two autopilots and two companions on loopback: the follower starts 500 m behind and 200 m to the
+side of a leader flying a straight AUTO mission at 20 m/s, reaches its 30 m x 30 m slot and holds
+it; its companion is then killed (its autopilot must fall back to LOITER within
+GUIDED_TIMEOUT_S + 0.2 s of simulated time) and restarted (it must rejoin the slot).
+Everything is measured from the recorded autopilot telemetry, in simulated time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_autopilot.swarm.metrics import slot_errors
+from sim_autopilot.swarm.scenario import load_scenario
+from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
+
+SCENARIO = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios" / "v2_join.toml"
+KILL_AT_S = 110.0
+RESTART_AT_S = 125.0
+LOITER = 12
+GUIDED = 15
+
+pytestmark = pytest.mark.sitl
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> SitlRun:
+    sc = load_scenario(SCENARIO)
+    r = SitlRun(
+        sc,
+        SitlOptions(
+            speedup=3.0,
+            duration_s=200.0,
+            progress=False,
+            log_dir=tmp_path_factory.mktemp("v2logs"),
+            actions=((KILL_AT_S, "kill_companion", 2), (RESTART_AT_S, "start_companion", 2)),
+        ),
+    )
+    r.report = r.run()  # type: ignore[attr-defined]
+    return r
+
+
+def test_follower_reaches_slot_and_holds_it_within_1_5m_rms(run: SitlRun) -> None:
+    tracks = run.tracks
+    assert tracks is not None
+    err = slot_errors(tracks, run.sc.formation)[2]
+    t = tracks.t_s
+    first_in = t[np.argmax(err < 5.0)]
+    veh = {v["id"]: v for v in run.report["vehicles"]}  # type: ignore[attr-defined]
+    bound = veh[2]["convergence_bound_s"]
+    assert err[0] > 400.0  # it really started ~500 m away
+    assert first_in <= 1.5 * bound
+    hold = (t >= first_in + 10.0) & (t < KILL_AT_S)
+    assert hold.sum() > 20 * 40  # at least 40 s of holding
+    rms = float(np.sqrt(np.mean(err[hold] ** 2)))
+    assert rms <= 1.5, f"rms slot error {rms:.2f} m"
+
+
+def test_killed_companion_means_loiter_then_restart_rejoins(run: SitlRun) -> None:
+    tracks = run.tracks
+    assert tracks is not None
+    t = tracks.t_s
+    mode = tracks.mode[tracks.index(2)]
+    assert mode[(t > 60.0) & (t < KILL_AT_S)].tolist().count(GUIDED) == int(
+        ((t > 60.0) & (t < KILL_AT_S)).sum()
+    )
+    after_kill = (t >= KILL_AT_S) & (t < RESTART_AT_S)
+    loiter_t = t[after_kill & (mode == LOITER)]
+    assert loiter_t.size > 0
+    # the last setpoint left just before the kill; 20 Hz samples add up to 0.05 s
+    assert loiter_t[0] - KILL_AT_S <= 1.0 + 0.2 + 0.1
+    rejoined = (t > RESTART_AT_S) & (mode == GUIDED)
+    assert rejoined.any()
+    err = slot_errors(tracks, run.sc.formation)[2]
+    assert err[t > 190.0].max() < 5.0  # back in its slot before the end
+    events = {(e["kind"], e["uav"]) for e in run.report["events"]}  # type: ignore[attr-defined]
+    assert ("converged", 2) in events
