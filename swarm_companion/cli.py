@@ -84,6 +84,7 @@ _CONFIG_KEYS = {
     "rate_hz": float,
     "state_timeout_s": float,
     "autostart": bool,
+    "new_leader_mode": str,
     "log_level": str,
     "log_format": str,
 }
@@ -140,6 +141,12 @@ def run_daemon(argv: Sequence[str]) -> int:
     p.add_argument(
         "--autostart", action="store_true", help="engage without waiting for 'swarm-gcs start'"
     )
+    p.add_argument(
+        "--new-leader-mode",
+        choices=("cruise", "auto"),
+        default=None,
+        help="when a follower takes the lead: hold course and altitude (default) or fly the mission",
+    )
     p.add_argument("--log-level", default=None, choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--log-format", default=None, choices=("text", "json"))
     a = p.parse_args(argv)
@@ -173,6 +180,7 @@ def run_daemon(argv: Sequence[str]) -> int:
             rate_hz=rate,
             state_timeout_s=a.state_timeout_s or 0.5,
             autostart=a.autostart,
+            new_leader_auto=a.new_leader_mode == "auto",
         )
     )
 

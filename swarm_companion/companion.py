@@ -11,7 +11,10 @@ Engagement (when a follower's autopilot should be in GUIDED, and the leader's in
 - a companion that starts while the swarm is already flying (the acting leader's state says
   armed and AUTO) engages by itself: that is how a restarted companion rejoins its slot;
 - when the autopilot leaves the mode the companion put it in (an operator took over), the core
-  disengages and stays out until the next START.
+  disengages and stays out until the next START;
+- a follower promoted to leader (the leader is lost) holds course and altitude (CRUISE) unless
+  told to fly the leader's mission (`new_leader_wish=ModeWish.AUTO`): if the swarm splits, every
+  part gets a leader, and several leaders flying one mission would converge on one line.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from .hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
 from .state import Role, VehicleState
 
 # ArduPlane custom-mode numbers as they travel in VehicleState.mode
+MODE_CRUISE = 7
 MODE_AUTO = 10
 MODE_GUIDED = 15
 
@@ -112,12 +116,16 @@ class CompanionCore:
         controller: SetpointController | None = None,
         state_timeout_s: float = DEFAULT_STATE_TIMEOUT_S,
         autostart: bool = False,
+        new_leader_wish: ModeWish | None = None,
     ) -> None:
         self.uav_id = uav_id
         self.monitor = HierarchyMonitor(formation, uav_id, state_timeout_s)
         self.guidance = guidance if guidance is not None else GuidanceConfig()
         self.controller = controller if controller is not None else SetpointController()
         self.state_timeout_s = state_timeout_s
+        # a follower that takes the lead holds course and altitude by default: if the swarm is
+        # partitioned every piece gets a leader, and leaders flying one mission would converge
+        self.new_leader_wish = ModeWish.CRUISE if new_leader_wish is None else new_leader_wish
         self.counters = CoreCounters()
         self._own: OwnSample | None = None
         self._peers: dict[int, tuple[VehicleState, float]] = {}
@@ -255,12 +263,13 @@ class CompanionCore:
             self._was_in_wished_mode = False
 
     def _swarm_is_flying(self) -> bool:
-        """Is the acting leader (not this UAV) armed and in AUTO? Then a restarted companion rejoins."""
+        """Is the acting leader (not this UAV) armed and flying on (AUTO, or CRUISE as a promoted
+        leader)? Then a (re)started companion joins in without a new START."""
         leader = self.monitor.assignment.leader_id
         if leader is None or leader == self.uav_id or self._hold_wish is not ModeWish.NONE:
             return False
         entry = self._peers.get(leader)
-        return entry is not None and entry[0].armed and entry[0].mode == MODE_AUTO
+        return entry is not None and entry[0].armed and entry[0].mode in (MODE_AUTO, MODE_CRUISE)
 
     def _mode_wish(self, role: Role) -> ModeWish:
         if self._hold_wish is not ModeWish.NONE:
@@ -270,12 +279,16 @@ class CompanionCore:
         if role is Role.FOLLOWER:
             return ModeWish.GUIDED
         if role is Role.LEADER:
-            return ModeWish.AUTO
+            return self.new_leader_wish if self.monitor.assignment.new_leader else ModeWish.AUTO
         return ModeWish.NONE
 
     @staticmethod
     def _mode_number(w: ModeWish) -> int | None:
-        return {ModeWish.GUIDED: MODE_GUIDED, ModeWish.AUTO: MODE_AUTO}.get(w)
+        return {
+            ModeWish.GUIDED: MODE_GUIDED,
+            ModeWish.AUTO: MODE_AUTO,
+            ModeWish.CRUISE: MODE_CRUISE,
+        }.get(w)
 
     def _kinematics(
         self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float

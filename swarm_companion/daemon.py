@@ -70,6 +70,7 @@ class DaemonConfig:
     rate_hz: float = 50.0
     state_timeout_s: float = 0.5
     autostart: bool = False
+    new_leader_auto: bool = False  # a promoted leader flies the mission instead of holding course
     poll_s: float = 0.1  # wall s: the longest the loop sleeps when nothing arrives
     formation_wait_s: float = 30.0  # wall s to wait for a formation over Zenoh
 
@@ -223,6 +224,7 @@ class CompanionDaemon:
                     formation,
                     state_timeout_s=cfg.state_timeout_s,
                     autostart=cfg.autostart,
+                    new_leader_wish=ModeWish.AUTO if cfg.new_leader_auto else ModeWish.CRUISE,
                 )
                 worker = _ModeWorker(link, self.counters)
                 worker.start()

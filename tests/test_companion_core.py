@@ -1,0 +1,171 @@
+"""The companion's decision core with a fake clock: engagement, take-over, loss, promotion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from swarm_companion.companion import CompanionCore, ModeWish, OwnSample, SwarmCommand
+from swarm_companion.formation import TrackingMode, v_formation
+from swarm_companion.frames import GeoOrigin
+from swarm_companion.state import Role, VehicleState
+
+ORIGIN = GeoOrigin(-35.363262, 149.165237, 0.0)
+V5 = v_formation(5, 30.0, 30.0, "alpha", TrackingMode.PRIORITY)
+Q_EAST = (math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))  # heading 90°
+V_EAST = (0.0, 20.0, 0.0)
+
+
+def _geo(n: float, e: float, alt: float) -> tuple[float, float, float]:
+    lat, lon, h = ORIGIN.to_geodetic(np.array([n, e, -alt]))
+    return float(lat), float(lon), float(h)
+
+
+def own(t: float, n: float, e: float, mode: int = 7, armed: bool = False) -> OwnSample:
+    lat, lon, h = _geo(n, e, 1000.0)
+    return OwnSample(t, lat, lon, h, V_EAST, Q_EAST, (0.0, 0.0, 0.0), 20.0, armed, mode)
+
+
+def peer(
+    uid: int, seq: int, t: float, n: float, e: float, mode: int = 7, armed: bool = False
+) -> VehicleState:
+    lat, lon, h = _geo(n, e, 1000.0)
+    return VehicleState(
+        uid, seq, t, lat, lon, h, V_EAST, Q_EAST, (0.0, 0.0, 0.0), 20.0, armed, mode
+    )
+
+
+def test_command_payloads_parse_and_garbage_is_none() -> None:
+    assert SwarmCommand.parse(b"start") is SwarmCommand.START
+    assert SwarmCommand.parse(b" HOLD\n") is SwarmCommand.HOLD
+    assert SwarmCommand.parse(b"\xff\xfe") is None
+    assert SwarmCommand.parse(b"launch") is None
+
+
+def test_follower_waits_for_start_then_guided_with_a_setpoint() -> None:
+    core = CompanionCore(2, V5)  # uav 2 follows the leader at (-30, -30, 0)
+    core.on_own(own(0.0, 0.0, -100.0))
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+    d = core.step(0.02)
+    assert (d.role, d.frontal_id, d.engaged, d.mode_wish, d.setpoint) == (
+        Role.FOLLOWER,
+        1,
+        False,
+        ModeWish.NONE,
+        None,
+    )
+    core.on_command(SwarmCommand.START)
+    d = core.step(0.04)
+    assert d.engaged and d.mode_wish is ModeWish.GUIDED
+    assert d.setpoint is not None
+    assert (
+        np.isfinite(d.setpoint.q_body_to_ned).all()
+        and abs(np.linalg.norm(d.setpoint.q_body_to_ned) - 1) < 1e-9
+    )
+    # the slot is 30 m behind and 30 m left (north, flying east) of the leader: (30, -30);
+    # the core's local frame is centred where its own UAV first reported, (0, -100)
+    assert d.slot_ned_m is not None
+    # ... and the leader's 0.04 s old state is carried forward 20 m/s x 0.04 s = 0.8 m
+    np.testing.assert_allclose(d.slot_ned_m[:2], [30.0, -30.0 + 100.0 + 0.8], atol=0.01)
+    assert d.slot_error_m == pytest.approx(math.hypot(30.0, 70.8), abs=0.05)
+
+
+def test_leader_wants_auto_after_start() -> None:
+    core = CompanionCore(1, V5, autostart=True)
+    core.on_own(own(0.0, 0.0, 0.0))
+    d = core.step(0.02)
+    assert (d.role, d.engaged, d.mode_wish, d.setpoint) == (Role.LEADER, True, ModeWish.AUTO, None)
+
+
+def test_operator_takeover_disengages_until_next_start() -> None:
+    core = CompanionCore(2, V5, autostart=True)
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+    core.on_own(own(0.0, 0.0, -100.0, mode=7, armed=True))
+    assert core.step(0.02).mode_wish is ModeWish.GUIDED
+    core.on_own(own(0.04, 0.0, -99.0, mode=15, armed=True))  # the autopilot went GUIDED
+    core.on_peer_state(peer(1, 2, 0.04, 0.0, 0.8), 0.04)
+    assert core.step(0.04).setpoint is not None
+    core.on_own(own(0.06, 0.0, -98.0, mode=12, armed=True))  # someone switched it to LOITER
+    d = core.step(0.06)
+    assert (d.engaged, d.mode_wish, d.setpoint) == (False, ModeWish.NONE, None)
+    core.on_peer_state(peer(1, 3, 0.08, 0.0, 1.6), 0.08)
+    assert core.step(0.08).engaged is False  # stays out (the leader is not flying AUTO)
+    core.on_command(SwarmCommand.START)
+    assert core.step(0.1).mode_wish is ModeWish.GUIDED
+
+
+def test_restarted_companion_joins_a_flying_swarm_by_itself() -> None:
+    core = CompanionCore(3, V5)  # no START ever seen by this process
+    core.on_own(own(10.0, 0.0, -100.0, mode=12, armed=True))  # its autopilot fell back to LOITER
+    core.on_peer_state(peer(1, 50, 10.0, 0.0, 0.0, mode=10, armed=True), 10.0)
+    d = core.step(10.02)
+    assert d.engaged and d.mode_wish is ModeWish.GUIDED and d.setpoint is not None
+
+
+def test_lost_frontal_uav_reattaches_up_the_chain_keeping_the_slot() -> None:
+    core = CompanionCore(
+        4, V5, autostart=True
+    )  # uav 4 follows uav 2 at (-30, -30) -> leader at (-60, -60)
+    core.on_own(own(0.0, 0.0, -200.0))
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+    core.on_peer_state(peer(2, 1, 0.0, 30.0, -30.0), 0.0)
+    d = core.step(0.02)
+    assert d.frontal_id == 2
+    # the core's frame is centred at its own first position (0, -200)
+    np.testing.assert_allclose(d.slot_ned_m[:2], [60.0, -60.0 + 200.0], atol=0.5)  # type: ignore[index]
+    # uav 2 falls silent; the leader keeps talking
+    for k in range(1, 40):
+        t = 0.02 * k
+        core.on_peer_state(peer(1, 1 + k, t, 0.0, 0.0), t)
+        d = core.step(t)
+    assert d.frontal_id == 1  # 0.78 s > 0.5 s timeout
+    np.testing.assert_allclose(d.slot_ned_m[:2], [60.0, -60.0 + 200.0], atol=0.5)  # type: ignore[index]
+    core.on_presence(2, False, 0.8)
+    assert core.step(0.8).frontal_id == 1
+
+
+@pytest.mark.parametrize(
+    ("wish", "expected"), [(None, ModeWish.CRUISE), (ModeWish.AUTO, ModeWish.AUTO)]
+)
+def test_leader_loss_promotes_the_highest_priority_follower(
+    wish: ModeWish | None, expected: ModeWish
+) -> None:
+    core = CompanionCore(2, V5, autostart=True, new_leader_wish=wish)
+    core.on_own(own(0.0, 0.0, -100.0, armed=True))
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0, mode=10, armed=True), 0.0)
+    assert core.step(0.02).role is Role.FOLLOWER
+    core.on_presence(1, False, 0.1)  # the leader's liveliness token went
+    d = core.step(0.12)
+    assert (d.role, d.frontal_id, d.mode_wish, d.setpoint) == (Role.LEADER, None, expected, None)
+    core.on_presence(1, True, 0.3)  # it comes back: uav 2 rejoins at its rank
+    core.on_peer_state(peer(1, 2, 0.3, 0.0, 6.0, mode=10, armed=True), 0.3)
+    d = core.step(0.32)
+    assert (d.role, d.frontal_id, d.mode_wish) == (Role.FOLLOWER, 1, ModeWish.GUIDED)
+
+
+def test_hold_and_rtl_override_and_stop_setpoints() -> None:
+    core = CompanionCore(2, V5, autostart=True)
+    core.on_own(own(0.0, 0.0, -100.0))
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+    assert core.step(0.02).setpoint is not None
+    core.on_command(SwarmCommand.HOLD)
+    d = core.step(0.04)
+    assert (d.mode_wish, d.setpoint, d.engaged) == (ModeWish.LOITER, None, False)
+    core.on_command(SwarmCommand.RTL)
+    assert core.step(0.06).mode_wish is ModeWish.RTL
+    core.on_command(SwarmCommand.START)
+    assert core.step(0.08).mode_wish is ModeWish.GUIDED
+    assert core.counters.commands == {"hold": 1, "rtl": 1, "start": 1}
+
+
+def test_stale_frontal_state_gives_no_setpoint() -> None:
+    core = CompanionCore(2, V5, autostart=True, state_timeout_s=0.5)
+    core.on_own(own(0.0, 0.0, -100.0))
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+    core.on_presence(1, True, 0.0)
+    assert core.step(0.4).setpoint is not None
+    # 0.6 s later without a state: the leader is lost; uav 2 becomes the acting leader
+    d = core.step(0.6)
+    assert d.setpoint is None and d.role is Role.LEADER
