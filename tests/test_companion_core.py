@@ -69,7 +69,7 @@ def test_follower_waits_for_start_then_guided_with_a_setpoint() -> None:
     assert d.slot_ned_m is not None
     # ... and the leader's 0.04 s old state is carried forward 20 m/s x 0.04 s = 0.8 m
     np.testing.assert_allclose(d.slot_ned_m[:2], [30.0, -30.0 + 100.0 + 0.8], atol=0.01)
-    assert d.slot_error_m == pytest.approx(math.hypot(30.0, 70.8), abs=0.05)
+    assert d.slot_error_m == pytest.approx(math.hypot(30.0, 70.0), abs=0.05)  # own also moved 0.8 m
 
 
 def test_leader_wants_auto_after_start() -> None:
