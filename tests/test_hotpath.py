@@ -43,7 +43,11 @@ from swarm_companion.guidance import (
     guidance_step,
 )
 
-TOL = {"rtol": 1e-11, "atol": 1e-11}
+RTOL = ATOL = 1e-11  # round-off only: the two paths evaluate the same formulas
+
+
+def _close(actual: Any, desired: Any, name: str = "") -> None:
+    assert_allclose(actual, desired, rtol=RTOL, atol=ATOL, err_msg=name)
 
 
 def _random_state(rng: np.random.Generator, with_omega: bool) -> KinematicState:
@@ -81,7 +85,7 @@ def _compare_outputs(single: GuidanceOutput, batch: GuidanceOutput) -> None:
         a = np.asarray(getattr(single, name))
         b = np.asarray(getattr(batch, name))[0]
         assert a.shape == b.shape, name
-        assert_allclose(a, b, err_msg=name, **TOL)
+        _close(a, b, name)
 
 
 def _count_calls(monkeypatch: pytest.MonkeyPatch, module: Any, name: str) -> list[int]:
@@ -131,12 +135,11 @@ def test_guidance_single_equals_batch_of_one(
                 _as_batch(own), _as_batch(frontal), offset[None], config, g_batch, dt
             )
             _compare_outputs(out_s, out_b)
-            assert_allclose(g_single.law.integral_m_s, g_batch.law.integral_m_s[0], **TOL)
-            assert_allclose(g_single.speed.integral_m_s, g_batch.speed.integral_m_s[0], **TOL)
-            assert_allclose(
+            _close(g_single.law.integral_m_s, g_batch.law.integral_m_s[0])
+            _close(g_single.speed.integral_m_s, g_batch.speed.integral_m_s[0])
+            _close(
                 g_single.coordination.frontal_euler_rate_radps,
                 g_batch.coordination.frontal_euler_rate_radps[0],
-                **TOL,
             )
             n_steps += 1
     # every unbatched call took the scalar path, no batched one did
@@ -246,15 +249,15 @@ def test_control_single_equals_batch_of_one(
             for name in ("q_body_to_ned", "roll_rad", "pitch_rad", "yaw_rad", "airspeed_cmd_mps"):
                 a, b = np.asarray(getattr(sp_s, name)), np.asarray(getattr(sp_b, name))[0]
                 assert a.shape == b.shape, name
-                assert_allclose(a, b, err_msg=name, **TOL)
+                _close(a, b, name)
             for name in ("thrust", "body_rates_radps"):
                 a_opt, b_opt = getattr(sp_s, name), getattr(sp_b, name)
                 assert (a_opt is None) == (b_opt is None), name
                 if a_opt is not None:
-                    assert_allclose(a_opt, b_opt[0], err_msg=name, **TOL)
+                    _close(a_opt, b_opt[0], name)
             for name in ControlState.__dataclass_fields__:
                 a, b = np.asarray(getattr(c_single, name)), np.asarray(getattr(c_batch, name))[0]
-                assert_allclose(a, b, err_msg=name, **TOL)
+                _close(a, b, name)
     assert calls[0] == n_steps == 240
 
 
@@ -276,18 +279,16 @@ def test_frames_single_equals_batch_of_one() -> None:
     rng = np.random.default_rng(2)
     for _ in range(300):
         q = rng.normal(0.0, 1.0, 4)
-        assert_allclose(quat_normalize(q), quat_normalize(q[None])[0], **TOL)
-        assert_allclose(quat_to_dcm(q), quat_to_dcm(q[None])[0], **TOL)
+        _close(quat_normalize(q), quat_normalize(q[None])[0])
+        _close(quat_to_dcm(q), quat_to_dcm(q[None])[0])
         roll, pitch, yaw = rng.uniform(-3.1, 3.1), rng.uniform(-1.5, 1.5), rng.uniform(-3.1, 3.1)
-        assert_allclose(
-            euler_to_quat(roll, pitch, yaw), euler_to_quat([roll], [pitch], [yaw])[0], **TOL
-        )
-        assert_allclose(heading_dcm(yaw), heading_dcm(np.array([yaw]))[0], **TOL)
+        _close(euler_to_quat(roll, pitch, yaw), euler_to_quat([roll], [pitch], [yaw])[0])
+        _close(heading_dcm(yaw), heading_dcm(np.array([yaw]))[0])
         dcm = quat_to_dcm(q)
         single, batch = dcm_to_euler(dcm), dcm_to_euler(dcm[None])
         for a, b in zip(single, batch, strict=True):
             assert np.shape(a) == ()
-            assert_allclose(a, b[0], **TOL)
+            _close(a, b[0])
     # gimbal lock: both paths report roll 0 and the whole vertical rotation as yaw
     locked = euler_to_dcm(0.4, math.pi / 2, 1.0)
     single, batch = dcm_to_euler(locked), dcm_to_euler(locked[None])

@@ -1,0 +1,176 @@
+"""`swarm-companion bench` plumbing with tiny sample counts: structure, counts, clean-up.
+
+No timing thresholds here: the figures depend on the machine. The checks are the result's
+shape, the percentile order, the arithmetic between its parts and the exact counts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from numpy.testing import assert_allclose
+
+from swarm_companion.bench import (
+    FOLLOWER_ID,
+    HOME,
+    BenchGeometry,
+    FakeAutopilot,
+    daemon_cpu_seconds,
+    percentiles_ms,
+    run_bench,
+)
+from swarm_companion.link import AutopilotLink, CommandResult, FlightMode, LinkConfig
+
+TOP_KEYS = {
+    "latency_ms",
+    "zenoh_hop_ms",
+    "daemon_added_ms",
+    "cpu_percent_at_50hz",
+    "setpoint_rate_hz",
+    "rate_hz",
+    "samples",
+    "bounds",
+    "within_bounds",
+    "daemon_counters",
+    "load_average",
+    "cpu_count",
+}
+
+
+def _bench_threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name.startswith("fake-ap-")]
+
+
+def _check_result(r: dict[str, object], puts: int) -> None:
+    assert set(r) == TOP_KEYS
+    lat, hop, added = r["latency_ms"], r["zenoh_hop_ms"], r["daemon_added_ms"]
+    assert isinstance(lat, dict) and isinstance(hop, dict) and isinstance(added, dict)
+    for d in (lat, hop):
+        assert set(d) == {"p50", "p99"}
+        assert 0.0 < d["p50"] <= d["p99"]
+    for k in ("p50", "p99"):
+        assert_allclose(added[k], lat[k] - hop[k], atol=2e-4)
+    samples = r["samples"]
+    assert isinstance(samples, dict)
+    assert samples["puts"] == puts
+    assert samples["latency"] + samples["lost"] == puts
+    assert samples["latency"] >= puts - 2
+    # each put causes exactly one setpoint, give or take a deadline fallback
+    assert abs(samples["setpoints"] - puts) <= 3
+    assert samples["window_s"] > 0.0
+    cpu = r["cpu_percent_at_50hz"]
+    assert isinstance(cpu, float) and 0.0 <= cpu <= 100.0 * (os.cpu_count() or 1)
+    rate = r["setpoint_rate_hz"]
+    assert isinstance(rate, float) and 25.0 <= rate <= 75.0
+    assert r["rate_hz"] == 50.0
+    counters = r["daemon_counters"]
+    assert isinstance(counters, dict)
+    assert counters["setpoints_sent"] >= puts
+    assert counters["setpoints_not_sent"] == 0
+    load = r["load_average"]
+    assert isinstance(load, list) and len(load) == 3
+    assert r["within_bounds"] in (True, False)
+
+
+def test_run_bench_small_run_structure_counts_and_clean_up(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    r = run_bench(samples=30, warmup=10)
+    _check_result(r, puts=30)
+    assert list(tmp_path.iterdir()) == []  # the formation file and the daemon log are gone
+    assert _bench_threads() == []
+
+
+def test_bench_cli_prints_one_json_object() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "swarm_companion.cli", "bench", "--json", "--samples", "20"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    _check_result(json.loads(lines[0]), puts=20)
+
+
+def test_bench_failing_daemon_raises_with_its_exit_code_and_cleans_up(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with pytest.raises(RuntimeError, match="exited with code 1 before its first setpoint"):
+        run_bench(samples=5, warmup=0, python="/bin/false", startup_timeout_s=20.0)
+    assert list(tmp_path.iterdir()) == []
+    assert _bench_threads() == []
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"samples": 1}, "samples must be an integer >= 2"),
+        ({"samples": 10, "warmup": -1}, "warmup must be an integer >= 0"),
+        ({"samples": 10, "rate_hz": 0.0}, "rate_hz must be within 1..400"),
+        ({"samples": 10, "startup_timeout_s": math.nan}, "startup_timeout_s must be > 0"),
+    ],
+)
+def test_bench_rejects_bad_arguments(kwargs: dict[str, float], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        run_bench(**kwargs)  # type: ignore[arg-type]
+
+
+def test_fake_autopilot_serves_the_companion_link() -> None:
+    geometry = BenchGeometry()
+    with (
+        FakeAutopilot(FOLLOWER_ID, geometry) as ap,
+        AutopilotLink(LinkConfig(f"udpout:127.0.0.1:{ap.port}", system_id=FOLLOWER_ID)) as link,
+    ):
+        own = link.own_state()
+        assert own is not None
+        # position: the geometry's follower track at the autopilot's time stamp
+        t_s = own.global_time_boot_s
+        lat, lon, _ = HOME.to_geodetic(geometry.follower_ned_m(t_s))
+        assert_allclose([own.lat_deg, own.lon_deg], [float(lat), float(lon)], atol=2e-7)
+        assert_allclose(own.vel_ned_mps, geometry.vel_ned_mps, atol=1e-6)
+        assert_allclose(own.q_body_to_ned, geometry.q_body_to_ned, atol=1e-6)
+        assert_allclose(own.airspeed_mps, 20.0)
+        assert all(r is CommandResult.ACCEPTED for r in link.stream_results().values())
+        assert len(link.stream_results()) == 4
+        # arming and GUIDED are acknowledged and show in the next HEARTBEAT
+        assert link.arm(True) is CommandResult.ACCEPTED
+        assert link.request_guided() is CommandResult.ACCEPTED
+        assert link.mode() is FlightMode.GUIDED
+        assert ap.custom_mode == 15 and ap.armed
+        # three setpoints: three arrival stamps, each after its send
+        before = ap.setpoints_rx
+        for _ in range(3):
+            t0 = time.perf_counter()
+            assert link.send_attitude_target(geometry.q_body_to_ned, 0.5)
+            t1 = ap.next_setpoint_after(t0, timeout_s=5.0)
+            assert t1 is not None and t1 >= t0
+        assert ap.setpoints_rx - before == 3
+        assert ap.drain_setpoints() == 0
+        assert ap.bad_datagrams == 0
+    assert _bench_threads() == []
+
+
+def test_percentiles_and_cpu_helpers() -> None:
+    values_s = [i * 1e-3 for i in range(1, 101)]  # 1..100 ms
+    p = percentiles_ms(values_s)
+    assert_allclose(p["p50"], 50.5)
+    assert_allclose(p["p99"], 99.01)
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        percentiles_ms([0.001])
+    own = daemon_cpu_seconds(os.getpid())
+    assert own is not None and own > 0.0
+    assert daemon_cpu_seconds(2**22 + 12345) is None  # above Linux's PID_MAX_LIMIT: no such pid
