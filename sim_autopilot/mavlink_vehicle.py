@@ -76,6 +76,7 @@ STREAM_DEFAULTS: dict[int, str | float] = {
     MSG.MAVLINK_MSG_ID_SCALED_IMU: 0.0,
     MSG.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     MSG.MAVLINK_MSG_ID_HOME_POSITION: 0.0,
+    MSG.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SR_EXTRA_HZ",
 }
 
 # REQUEST_DATA_STREAM groups (ArduPilot's assignment of messages to MAV_DATA_STREAM ids).
@@ -622,6 +623,26 @@ class MavlinkVehicle:
             round(self.vehicle.time_s * 1e6),
         )  # fmt: skip
 
+    def _servo_output_raw(self) -> Any:
+        """Control surfaces as ArduPlane's default outputs: 1 aileron, 2 elevator, 3 throttle,
+        4 rudder; 1500 µs ± 500 µs at full deflection, throttle 1000-2000 µs."""
+        v = self.vehicle
+        a = v.aero
+        s = self.snapshot()
+
+        def pwm(x: float, lim: float) -> int:
+            return round(1500.0 + 500.0 * max(-1.0, min(1.0, x / lim)))
+
+        return mavlink.MAVLink_servo_output_raw_message(
+            round(v.time_s * 1e6) % (1 << 32),
+            0,
+            pwm(s.aileron_rad, a.aileron_max_rad),
+            pwm(s.elevator_rad, a.elevator_max_rad),
+            round(1000.0 + 1000.0 * max(0.0, min(1.0, s.throttle))),
+            pwm(s.rudder_rad, a.rudder_max_rad),
+            0, 0, 0, 0,
+        )  # fmt: skip
+
     def _autopilot_version(self) -> Any:
         major, minor, patch = (int(p) for p in [*__version__.split("."), "0", "0"][:3])
         sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
@@ -644,6 +665,7 @@ class MavlinkVehicle:
         MSG.MAVLINK_MSG_ID_SCALED_IMU: _scaled_imu,
         MSG.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
         MSG.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+        MSG.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: _servo_output_raw,
         MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
     }
 

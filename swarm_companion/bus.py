@@ -294,6 +294,8 @@ class SwarmBus:
         # set on every accepted neighbour state; a daemon may share one Event with other
         # sources (its autopilot link) so that one wait wakes on either
         self._update = wake if wake is not None else threading.Event()
+        # bumped on every accepted neighbour state: a loop compares it to skip `latest()`
+        self.state_version = 0
         self._cmd_event = threading.Event()
         self._peers: dict[int, _Peer] = {}
         self._status: dict[int, tuple[StatusMessage, float]] = {}
@@ -547,6 +549,7 @@ class SwarmBus:
                 self._drops[DropReason.TOO_MANY_PEERS] += 1
                 return False
             self._peers[s.uav_id] = _Peer(s, now_s, s.seq)
+            self.state_version += 1
             return True
         if peer.last_seq is not None and not seq_newer(s.seq, peer.last_seq):
             reason = DropReason.DUPLICATE_SEQ if s.seq == peer.last_seq else DropReason.OLD_SEQ
@@ -556,6 +559,7 @@ class SwarmBus:
                 return False
             self._count("seq_resyncs")
         peer.state, peer.rx_time_s, peer.last_seq, peer.stale_run = s, now_s, s.seq, 0
+        self.state_version += 1
         return True
 
     def latest(self) -> dict[int, tuple[VehicleState, float]]:

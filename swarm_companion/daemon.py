@@ -40,12 +40,12 @@ log = logging.getLogger("swarm_companion.daemon")
 STATUS_PERIOD_S = 0.5  # autopilot seconds between status messages (2 Hz)
 MODE_RETRY_S = 1.0  # wall seconds between attempts to reach a wished mode
 
-# What the loop needs from the autopilot: attitude and position at the control rate, air data
-# slower (airspeed changes slowly; it feeds the speed loop's feed-forward only).
+# What the loop needs from the autopilot: attitude and position (with its velocity, 1 cm/s
+# resolution) at the control rate, air data slower (airspeed changes slowly; it feeds the speed
+# loop). LOCAL_POSITION_NED is not asked for: parsing it would cost a quarter of the link's CPU.
 DAEMON_STREAMS_HZ = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
 }
 
@@ -176,6 +176,7 @@ class CompanionDaemon:
         self._seq = 0
         self._status_seq = 0
         self._seen: dict[int, int] = {}
+        self._bus_version = -1
 
     def stop(self) -> None:
         self._stop.set()
@@ -247,7 +248,7 @@ class CompanionDaemon:
         core = self.core
         assert core is not None
         period = 1.0 / cfg.rate_hz
-        last_own_rx = math.nan
+        last_own_rx = -1
         next_status = -math.inf
         last_setpoint_t: float | None = None
         next_deadline = -math.inf
@@ -263,15 +264,19 @@ class CompanionDaemon:
             now_ap = link.autopilot_time_at(now_mono)
             if not math.isfinite(now_ap):
                 continue
-            own = link.own_state()
-            if own is not None and own.global_rx_s != last_own_rx:
+            if link.position_count != last_own_rx:
                 # one published state per new position report (the autopilot's stream rate)
-                last_own_rx = own.global_rx_s
-                core.on_own(own_sample(own, now_ap))
-                self._publish_state(bus, own, core)
+                own = link.own_state()
+                if own is not None:
+                    last_own_rx = link.position_count
+                    core.on_own(own_sample(own, now_ap))
+                    self._publish_state(bus, own, core)
             for uid, alive in bus.drain_presence():
                 core.on_presence(uid, alive, now_ap)
-            frontal_updated = self._feed_peers(bus, link, core)
+            frontal_updated = False
+            if bus.state_version != self._bus_version:
+                self._bus_version = bus.state_version
+                frontal_updated = self._feed_peers(bus, link, core)
             for data in bus.drain_cmds():
                 cmd = SwarmCommand.parse(data)
                 if cmd is None:

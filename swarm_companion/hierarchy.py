@@ -372,7 +372,9 @@ class HierarchyMonitor:
         """The own UAV's place, or None when it is not in the formation."""
         return self._assignment.get(self._own_id)
 
-    def _update(self, transitions: list[PeerTransition]) -> HierarchyUpdate:
+    def _update(self, transitions: list[PeerTransition], replan: bool = False) -> HierarchyUpdate:
+        if not transitions and not replan:  # nobody came or went: the assignment stands
+            return HierarchyUpdate((), self._assignment, ())
         new = assignment(self._formation, self._tracker.alive_ids() | {self._own_id})
         changed = new.changed_ids(self._assignment)
         if new != self._assignment:
@@ -394,4 +396,4 @@ class HierarchyMonitor:
     def set_formation(self, formation: Formation) -> HierarchyUpdate:
         """Switch to a new plan (e.g. one pushed by the ground station); peer states carry over."""
         self._formation = formation
-        return self._update([])
+        return self._update([], replan=True)

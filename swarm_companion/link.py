@@ -617,6 +617,7 @@ class AutopilotLink:
         # set whenever a new position report has been folded in (the daemon's loop waits on it,
         # together with its swarm bus, instead of polling)
         self._wake = wake
+        self.position_count = 0  # GLOBAL_POSITION_INT reports folded in (read without the lock)
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
@@ -1028,6 +1029,7 @@ class AutopilotLink:
         )
         if math.isnan(self._f["local_rx_s"]):  # no LOCAL_POSITION_NED: use the cm/s velocity
             self._f["vel_ned_mps"] = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
+        self.position_count += 1
         return True
 
     def _on_local_position_ned(self, msg: Any, rx_s: float, stamp_s: float) -> bool:

@@ -48,6 +48,20 @@ class Tracks:
     def index(self, uav_id: int) -> int:
         return self.ids.index(uav_id)
 
+    def since(self, t0_s: float) -> Tracks:
+        """The part of the tracks at t >= t0_s."""
+        k = int(np.searchsorted(self.t_s, t0_s - 1e-9))
+        return Tracks(
+            ids=self.ids,
+            t_s=self.t_s[k:],
+            pos_ned_m=self.pos_ned_m[:, k:],
+            vel_ned_mps=self.vel_ned_mps[:, k:],
+            yaw_rad=self.yaw_rad[:, k:],
+            airspeed_mps=self.airspeed_mps[:, k:],
+            mode=self.mode[:, k:],
+            extra={name: a[:, k:] for name, a in self.extra.items()},
+        )
+
 
 def slot_positions(tracks: Tracks, formation: Formation) -> dict[int, np.ndarray]:
     """Each follower's slot (T, 3) in NED from its frontal UAV's track and heading."""

@@ -40,14 +40,20 @@ def plot_run(
         ax3.plot(east[i], north[i], alt[i], lw=1.0, label=label)
         ax2.plot(east[i], north[i], lw=1.0, label=label)
         ax2.plot(east[i, 0], north[i, 0], "o", ms=4, color=ax2.lines[-1].get_color())
+        k0 = int(np.searchsorted(tracks.t_s, 0.0))
+        if 0 < k0 < len(tracks.t_s):
+            ax2.plot(east[i, k0], north[i, k0], "x", ms=5, color=ax2.lines[-1].get_color())
     ax3.set_xlabel("East (m)")
     ax3.set_ylabel("North (m)")
     ax3.set_zlabel("Altitude (m)")
-    ax3.set_title("tracks")
+    span_e = float(np.ptp(east)) or 1.0
+    span_n = float(np.ptp(north)) or 1.0
+    ax3.set_box_aspect((span_e, span_n, 0.35 * max(span_e, span_n)))  # altitude exaggerated
+    ax3.set_title("tracks (altitude exaggerated)")
     ax2.set_xlabel("East (m)")
     ax2.set_ylabel("North (m)")
     ax2.set_aspect("equal", adjustable="datalim")
-    ax2.set_title("top view (o = start)")
+    ax2.set_title("top view (o = launch, x = START, ^ = end)")
     # the V at the end, as an inset marker set
     ax2.plot(east[:, -1], north[:, -1], "k^", ms=5, label="final V")
     ax2.legend(fontsize=7, loc="best")
@@ -58,6 +64,7 @@ def plot_run(
     plt.close(fig)
     paths.append(p)
 
+    tracks = tracks.since(0.0)
     errs = slot_errors(tracks, formation)
     _pairs, dist = pair_distances(tracks)
     servo = tracks.extra.get("servo_pwm")

@@ -404,10 +404,10 @@ class SitlRun:
             report["setup_wall_s"] = round(t_start_wall - wall0, 2)
         if self.opt.report is not None:
             _atomic_write(self.opt.report, json.dumps(report, indent=2))
-        if self.opt.plot_dir is not None and self._tracks is not None:
+        if self.opt.plot_dir is not None and self._full_tracks is not None:
             from .plots import plot_run
 
-            plot_run(self._tracks, self.sc.formation, report, self.opt.plot_dir, self.sc.name)
+            plot_run(self._full_tracks, self.sc.formation, report, self.opt.plot_dir, self.sc.name)
         return report
 
     def _fly(
@@ -463,6 +463,7 @@ class SitlRun:
         return out
 
     _tracks: Tracks | None = None
+    _full_tracks: Tracks | None = None
 
     @property
     def tracks(self) -> Tracks | None:
@@ -476,7 +477,9 @@ class SitlRun:
         statuses: dict[int, list[tuple[float, int, float | None]]],
         counters: dict[int, dict[str, Any]],
     ) -> dict[str, Any]:
-        tracks = align_tracks(self._recorders, self.sc, t_start_wall, self.speedup, self.duration_s)
+        full = align_tracks(self._recorders, self.sc, t_start_wall, self.speedup, self.duration_s)
+        self._full_tracks = full
+        tracks = full.since(0.0)  # the metrics start at START
         self._tracks = tracks
         if self.opt.log_dir is not None:
             np.savez_compressed(
@@ -540,7 +543,15 @@ def align_tracks(
     the common time `speedup · (wall − t_start_wall)`. Samples are then interpolated on the
     grid by their own stamps (not by the jittery receive times).
     """
-    grid = np.arange(0.0, duration_s, 1.0 / RESAMPLE_HZ)
+    # the grid starts with the recording (before START, while the V had not begun to gather)
+    first = []
+    for uid in sc.ids:
+        d = recorders[uid].data
+        with recorders[uid].lock:
+            if d.wall:
+                first.append(speedup * (d.wall[0] - t_start_wall))
+    t0 = min(0.0, max(first)) if first else 0.0
+    grid = np.arange(math.ceil(t0 * RESAMPLE_HZ) / RESAMPLE_HZ, duration_s, 1.0 / RESAMPLE_HZ)
     ids = sc.ids
     n, tn = len(ids), len(grid)
     pos = np.zeros((n, tn, 3))
