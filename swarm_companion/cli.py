@@ -227,7 +227,13 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
     a = p.parse_args(argv)
     from .bench import run_bench
 
-    result = run_bench(samples=a.samples)
+    if a.samples < 10:
+        p.error(f"--samples must be at least 10, got {a.samples}")
+    try:
+        result = run_bench(samples=a.samples)
+    except (ValueError, RuntimeError, TimeoutError, OSError) as e:
+        print(f"swarm-companion bench: error: {e}", file=sys.stderr)
+        return 1
     if a.json:
         print(json.dumps(result))
     else:

@@ -139,6 +139,7 @@ class CompanionCore:
         self._wished_number: int | None = None
         self._hold_wish = ModeWish.NONE
         self._last_role: Role | None = None
+        self._leader_seen = False  # a follower takes the lead only from a leader it has seen
 
     # --- inputs ---------------------------------------------------------------------------
     def set_formation(self, formation: Formation) -> None:
@@ -153,6 +154,8 @@ class CompanionCore:
         """A neighbour's state, received at `rx_time_s` on the own time base."""
         if s.uav_id == self.uav_id:
             return
+        if s.uav_id == self.monitor.formation.leader_id:
+            self._leader_seen = True
         self._peers[s.uav_id] = (s, rx_time_s)
         self.monitor.on_state(s.uav_id, rx_time_s)
 
@@ -279,7 +282,11 @@ class CompanionCore:
         if role is Role.FOLLOWER:
             return ModeWish.GUIDED
         if role is Role.LEADER:
-            return self.new_leader_wish if self.monitor.assignment.new_leader else ModeWish.AUTO
+            if not self.monitor.assignment.new_leader:
+                return ModeWish.AUTO
+            # at start-up the planned leader may simply not be heard yet: promotion is for a
+            # leader that was there and went
+            return self.new_leader_wish if self._leader_seen else ModeWish.NONE
         return ModeWish.NONE
 
     @staticmethod

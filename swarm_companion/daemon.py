@@ -264,13 +264,14 @@ class CompanionDaemon:
             now_ap = link.autopilot_time_at(now_mono)
             if not math.isfinite(now_ap):
                 continue
+            own = None
             if link.position_count != last_own_rx:
-                # one published state per new position report (the autopilot's stream rate)
+                # one published state per new position report (the autopilot's stream rate);
+                # published after this pass's setpoint, which a frontal state may be waiting for
                 own = link.own_state()
                 if own is not None:
                     last_own_rx = link.position_count
                     core.on_own(own_sample(own, now_ap))
-                    self._publish_state(bus, own, core)
             for uid, alive in bus.drain_presence():
                 core.on_presence(uid, alive, now_ap)
             frontal_updated = False
@@ -290,6 +291,8 @@ class CompanionDaemon:
                 log.info("autopilot mode %s (%s)", ev.mode.name, ev.kind.value)
             due = now_ap >= next_deadline
             if not (frontal_updated or due):
+                if own is not None:
+                    self._publish_state(bus, own, core)
                 continue
             d = core.step(now_ap)
             self.last_decision = d
@@ -310,6 +313,8 @@ class CompanionDaemon:
             else:
                 last_setpoint_t = None
             next_deadline = now_ap + (1.5 if frontal_updated else 1.0) * period
+            if own is not None:
+                self._publish_state(bus, own, core)
             if now_ap >= next_status:
                 next_status = now_ap + STATUS_PERIOD_S
                 self._publish_status(bus, link, d, now_ap)

@@ -446,6 +446,8 @@ class ClockEstimator:
     a paused simulator) starts the estimate again from that sample.
     """
 
+    REFIT_S = 0.05  # local seconds between least-squares refits
+
     def __init__(
         self,
         window_s: float = 2.0,
@@ -506,13 +508,17 @@ class ClockEstimator:
             last_l, last_a = s[-1]
             if autopilot_s - last_a > self._rate_hint * (local_s - last_l):
                 s[-1] = (local_s, autopilot_s)  # fresher than the slot's sample: keep this one
-                self._fit = None
+                if self._fit is None or local_s - self._fit[0] >= self.REFIT_S:
+                    self._fit = None
             return reset
         s.append((local_s, autopilot_s))
         self._last_slot = slot
         while len(s) > 2 and local_s - s[0][0] > self.window_s:
             s.popleft()
-        self._fit = None
+        # refit at most every REFIT_S of local time (the line moves slowly; between refits it
+        # extrapolates), or at once when the clock restarted
+        if reset or self._fit is None or local_s - self._fit[0] >= self.REFIT_S:
+            self._fit = None
         return reset
 
     def _solve(self) -> tuple[float, float, float]:

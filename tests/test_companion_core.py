@@ -169,3 +169,12 @@ def test_stale_frontal_state_gives_no_setpoint() -> None:
     # 0.6 s later without a state: the leader is lost; uav 2 becomes the acting leader
     d = core.step(0.6)
     assert d.setpoint is None and d.role is Role.LEADER
+
+
+def test_a_follower_does_not_take_the_lead_from_a_leader_it_never_heard() -> None:
+    core = CompanionCore(2, V5, autostart=True)
+    core.on_own(own(0.0, 0.0, -100.0, armed=True))
+    d = core.step(1.0)  # nobody heard yet: acting leader on paper, but no mode change
+    assert (d.role, d.mode_wish) == (Role.LEADER, ModeWish.NONE)
+    core.on_peer_state(peer(1, 1, 1.0, 0.0, 0.0, mode=10, armed=True), 1.0)
+    assert core.step(1.02).mode_wish is ModeWish.GUIDED
