@@ -3,9 +3,10 @@
 One run sets up, on loopback:
 
 - a fake autopilot in this process (`FakeAutopilot`): a UDP socket that answers like a
-  minimal ArduPlane (HEARTBEAT, COMMAND_ACK for stream intervals, arming and mode changes) and
-  streams ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, LOCAL_POSITION_NED and VFR_HUD at 50 Hz,
-  and time-stamps every SET_ATTITUDE_TARGET the moment its datagram is read;
+  minimal ArduPlane (HEARTBEAT, COMMAND_ACK for stream intervals, arming and mode changes),
+  streams ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, LOCAL_POSITION_NED and VFR_HUD at the rates
+  the daemon asks for with SET_MESSAGE_INTERVAL (50 Hz until asked), and time-stamps every
+  SET_ATTITUDE_TARGET the moment its datagram is read;
 - a real ``swarm-companion`` process, the follower (UAV 2), with a two-UAV formation file in a
   temporary directory, talking MAVLink to the fake autopilot and Zenoh to this process;
 - this process as the frontal UAV (UAV 1): a `SwarmBus` that puts a `VehicleState` 50 times a
@@ -18,10 +19,14 @@ is the one the put caused; the result reports the number of puts and of setpoint
 be checked. The put period is stretched by one autopilot period over the run, so every phase
 between the neighbour's puts and the autopilot's own 50 Hz stream is sampled alike.
 
-In the same run, with the daemon still running, `swarm_companion.bus.measure_bare_hop` times a
-bare Zenoh put -> subscriber wake between two sessions of one process; ``daemon_added_ms`` is
-latency minus hop, percentile by percentile (the figure issue 3 bounds: <= 0.5 ms at p50 and
-<= 2 ms at p99). The daemon's CPU is its utime + stime from ``/proc/<pid>/stat`` over the
+In the same run, with the daemon still running, `measure_cross_process_hop` times the bare
+Zenoh hop the daemon's path is built on: a put here, a bare Python subscriber in a child
+process that answers each sample with one UDP datagram, as the daemon answers with its
+SET_ATTITUDE_TARGET (``zenoh_hop_ms``). ``daemon_added_ms`` is latency minus that hop,
+percentile by percentile: what the daemon itself adds (issue 3 bounds it: <= 0.5 ms at p50 and
+<= 2 ms at p99). `swarm_companion.bus.measure_bare_hop`, two sessions in one process woken by
+an Event, is reported too (``zenoh_hop_in_process_ms``): it leaves out the process switch a
+real neighbour costs. The daemon's CPU is its utime + stime from ``/proc/<pid>/stat`` over the
 measured window, in % of one core (bound: <= 5 %).
 
 Every socket, session, child process and the temporary directory is closed on every path.
@@ -48,6 +53,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
+
+import zenoh
 
 from .bus import BusError, SwarmBus, make_config, measure_bare_hop
 from .frames import GeoOrigin
@@ -171,6 +178,8 @@ class FakeAutopilot:
         self.geometry = geometry
         self.rate_hz = rate_hz
         self.heartbeat_period_s = heartbeat_period_s
+        self.stream_hz: dict[int, float] = {}  # SET_MESSAGE_INTERVAL requests, Hz (0 = off)
+        self._tick = 0
         self._clock = clock
         self._boot_s = clock()
         self._sock: socket.socket | None = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -304,7 +313,11 @@ class FakeAutopilot:
         elif kind == "COMMAND_LONG":
             with self._lock:
                 self.commands_rx += 1
-            if m.command == mavlink.MAV_CMD_DO_SET_MODE:
+            if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                # honoured as ArduPilot and PX4 do: the daemon gets the streams it asks for
+                with self._lock:
+                    self.stream_hz[int(m.param1)] = 1e6 / m.param2 if m.param2 > 0 else 0.0
+            elif m.command == mavlink.MAV_CMD_DO_SET_MODE:
                 self.custom_mode = int(m.param2)
                 self._mode_changed.set()
             elif m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -341,7 +354,8 @@ class FakeAutopilot:
         lat, lon, alt = HOME.to_geodetic((n, e, d))
         vn, ve, vd = g.vel_ned_mps
         w, x, y, z = g.q_body_to_ned
-        return [
+        self._tick += 1
+        msgs = [
             mavlink.MAVLink_attitude_quaternion_message(ms, w, x, y, z, 0.0, 0.0, 0.0),
             mavlink.MAVLink_global_position_int_message(
                 ms,
@@ -357,6 +371,14 @@ class FakeAutopilot:
             mavlink.MAVLink_local_position_ned_message(ms, n, e, d, vn, ve, vd),
             mavlink.MAVLink_vfr_hud_message(g.speed_mps, g.speed_mps, 90, 55, -d, -vd),
         ]
+        with self._lock:
+            rates = {m.get_msgId(): self.stream_hz.get(m.get_msgId(), self.rate_hz) for m in msgs}
+        out = []
+        for m in msgs:
+            hz = rates[m.get_msgId()]
+            if hz > 0 and self._tick % max(1, round(self.rate_hz / hz)) == 0:
+                out.append(m)
+        return out
 
     def _tx_loop(self) -> None:
         period = 1.0 / self.rate_hz
@@ -424,6 +446,74 @@ def _open_listening_bus(swarm: str, attempts: int = 5) -> tuple[SwarmBus, int]:
         except BusError as e:  # the port was taken between probing and listening
             last = e
     raise BusError(f"bench: could not listen on a free loopback port: {last}")
+
+
+_ECHO_CHILD = """
+import socket, sys, zenoh
+sys.path[:0] = [p for p in sys.argv[3:]]
+from swarm_companion.bus import make_config
+zport, uport = int(sys.argv[1]), int(sys.argv[2])
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+with zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{zport}"])) as s:
+    sub = s.declare_subscriber("bench/xhop", lambda smp: sock.sendto(b"x", ("127.0.0.1", uport)))
+    print("ready", flush=True)
+    sys.stdin.read()
+sock.close()
+"""
+
+
+def measure_cross_process_hop(n: int, python: str = sys.executable) -> dict[str, float]:
+    """A bare Zenoh hop between two processes, as the daemon's: put here, a bare Python
+    subscriber in a child process answers each sample with one UDP datagram (as the daemon
+    answers a state with SET_ATTITUDE_TARGET); put -> datagram back, p50/p99 ms."""
+    zport = _free_tcp_port()
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind(("127.0.0.1", 0))
+    udp.settimeout(1.0)
+    uport = udp.getsockname()[1]
+    child = subprocess.Popen(
+        [python, "-c", _ECHO_CHILD, str(zport), str(uport), *sys.path],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        env=_daemon_env(),
+    )
+    try:
+        with zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{zport}"])) as session:
+            pub = session.declare_publisher("bench/xhop", express=True)
+            assert child.stdout is not None
+            if child.stdout.readline().strip() != b"ready":
+                raise RuntimeError("bench: the echo subscriber did not start")
+            payload = bytes(88)
+            deadline = time.monotonic() + 10.0
+            while True:  # until the route exists
+                pub.put(payload)
+                try:
+                    udp.recv(16)
+                    break
+                except TimeoutError:
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(
+                            "bench: no echo from the subscriber within 10 s"
+                        ) from None
+            samples = []
+            for _ in range(n):
+                time.sleep(0.02)  # 50 Hz, as the daemon's states arrive
+                t0 = time.perf_counter()
+                pub.put(payload)
+                udp.recv(16)
+                samples.append(time.perf_counter() - t0)
+            pub.undeclare()
+        return percentiles_ms(samples)
+    finally:
+        udp.close()
+        if child.stdin is not None:
+            child.stdin.close()
+        try:
+            child.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
 
 
 def _bare_hop(n: int, attempts: int = 3) -> dict[str, float]:
@@ -551,10 +641,13 @@ def run_bench(
                         bus, ap, proc, log_path, geometry, period, startup_timeout_s
                     )
                     m = _measure(bus, ap, proc, log_path, geometry, period, warmup, samples, seq)
-                    hop = _bare_hop(max(samples, 2))
+                    hop_in = _bare_hop(max(samples, 2))
+                    hop = measure_cross_process_hop(max(samples, 2), python)
                     _check_alive(proc, log_path, "during the hop measurement")
                 counters = _daemon_counters(log_path)
-    return _result(m, hop, counters, rate_hz, warmup)
+    result = _result(m, hop, counters, rate_hz, warmup)
+    result["zenoh_hop_in_process_ms"] = hop_in
+    return result
 
 
 def _await_first_setpoint(

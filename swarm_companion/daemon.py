@@ -21,8 +21,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+import statistics
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -177,6 +179,8 @@ class CompanionDaemon:
         self._status_seq = 0
         self._seen: dict[int, int] = {}
         self._bus_version = -1
+        self._bus: SwarmBus | None = None
+        self._processing_s: deque[float] = deque(maxlen=20000)
 
     def stop(self) -> None:
         self._stop.set()
@@ -214,12 +218,13 @@ class CompanionDaemon:
             system_id=sysid,
             streams_hz=dict(DAEMON_STREAMS_HZ),
         )
-        wake = threading.Event()  # set by the bus (neighbour state) and the link (own position)
+        wake = threading.Event()  # set by the bus on every neighbour state
         with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock, wake=wake) as bus:
             formation = self._formation(bus)
             pending_formation: list[bytes] = []
             bus.on_formation(pending_formation.append)
-            with AutopilotLink(link_cfg, clock=self._clock, wake=wake) as link:
+            self._bus = bus
+            with AutopilotLink(link_cfg, clock=self._clock, on_position=self._on_position) as link:
                 self.core = CompanionCore(
                     cfg.uav_id,
                     formation,
@@ -234,7 +239,11 @@ class CompanionDaemon:
                 finally:
                     worker.stop()
                     worker.join(timeout=5.0)
-        log.info("stopped: %s", json.dumps(asdict(self.counters)))
+        out = asdict(self.counters)
+        if len(self._processing_s) >= 2:
+            q = statistics.quantiles(self._processing_s, n=100, method="inclusive")
+            out["processing_ms"] = {"p50": round(q[49] * 1e3, 4), "p99": round(q[98] * 1e3, 4)}
+        log.info("stopped: %s", json.dumps(out))
         return 0
 
     def _loop(
@@ -258,16 +267,14 @@ class CompanionDaemon:
             wait_wall = cfg.poll_s
             if math.isfinite(next_deadline) and math.isfinite(now_ap):
                 wait_wall = min(wait_wall, max(0.0, (next_deadline - now_ap) / rate))
-            bus.wait_for_update(wait_wall)  # wakes on a neighbour's state or an own position
+            bus.wait_for_update(wait_wall)  # wakes on a neighbour's state or a deadline
+            t_wake = time.perf_counter()
             self.counters.loops += 1
             now_mono = self._clock()
             now_ap = link.autopilot_time_at(now_mono)
             if not math.isfinite(now_ap):
                 continue
-            own = None
-            if link.position_count != last_own_rx:
-                # one published state per new position report (the autopilot's stream rate);
-                # published after this pass's setpoint, which a frontal state may be waiting for
+            if link.position_count != last_own_rx:  # (the reader thread publishes it)
                 own = link.own_state()
                 if own is not None:
                     last_own_rx = link.position_count
@@ -291,8 +298,6 @@ class CompanionDaemon:
                 log.info("autopilot mode %s (%s)", ev.mode.name, ev.kind.value)
             due = now_ap >= next_deadline
             if not (frontal_updated or due):
-                if own is not None:
-                    self._publish_state(bus, own, core)
                 continue
             d = core.step(now_ap)
             self.last_decision = d
@@ -305,6 +310,8 @@ class CompanionDaemon:
                 thrust = float(sp.thrust) if sp.thrust is not None else 0.5
                 if link.send_attitude_target(sp.q_body_to_ned, thrust, sp.body_rates_radps):
                     self.counters.setpoints_sent += 1
+                    if frontal_updated:  # wake -> setpoint out, for the latency figures
+                        self._processing_s.append(time.perf_counter() - t_wake)
                     if last_setpoint_t is not None and now_ap - last_setpoint_t > 1.5 * period:
                         self.counters.deadline_misses += 1
                     last_setpoint_t = now_ap
@@ -313,8 +320,6 @@ class CompanionDaemon:
             else:
                 last_setpoint_t = None
             next_deadline = now_ap + (1.5 if frontal_updated else 1.0) * period
-            if own is not None:
-                self._publish_state(bus, own, core)
             if now_ap >= next_status:
                 next_status = now_ap + STATUS_PERIOD_S
                 self._publish_status(bus, link, d, now_ap)
@@ -344,6 +349,12 @@ class CompanionDaemon:
             return
         core.set_formation(f)
         log.info("formation updated from Zenoh")
+
+    def _on_position(self, own: OwnState) -> None:
+        """On the link's reader thread: publish the new own state at once (non-blocking put)."""
+        bus, core = self._bus, self.core
+        if bus is not None and core is not None:
+            self._publish_state(bus, own, core)
 
     def _publish_state(self, bus: SwarmBus, own: OwnState, core: CompanionCore) -> None:
         role = core.monitor.own()

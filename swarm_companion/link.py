@@ -402,15 +402,19 @@ def check_setpoint(
     `q_body_to_ned` [w, x, y, z] must be finite with a norm in 0.5..1.5 (it is normalised);
     `thrust` is 0..1; body rates (rad/s, body frame) finite and at most 10 rad/s each.
     """
-    q = np.asarray(q_body_to_ned, dtype=float)
-    if q.shape != (4,):
-        raise SetpointError(f"q_body_to_ned must have 4 components [w, x, y, z], got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise SetpointError(f"q_body_to_ned is not finite: {q.tolist()}")
-    norm = float(np.linalg.norm(q))
+    try:  # plain floats: this runs for every setpoint, and numpy costs more than the checks
+        w, x, y, z = (float(c) for c in q_body_to_ned)
+    except (TypeError, ValueError):
+        shape = np.shape(q_body_to_ned)
+        raise SetpointError(
+            f"q_body_to_ned must have 4 components [w, x, y, z], got {shape}"
+        ) from None
+    if not all(math.isfinite(c) for c in (w, x, y, z)):
+        raise SetpointError(f"q_body_to_ned is not finite: {[w, x, y, z]}")
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if not 0.5 <= norm <= 1.5:
         raise SetpointError(f"q_body_to_ned norm {norm:.3g} is not near 1")
-    qn = q / norm
+    qn = (w / norm, x / norm, y / norm, z / norm)
     if not isinstance(thrust, int | float | np.floating) or not math.isfinite(thrust):
         raise SetpointError(f"thrust is not a finite number: {thrust!r}")
     if not 0.0 <= float(thrust) <= 1.0:
@@ -425,7 +429,7 @@ def check_setpoint(
         if float(np.max(np.abs(r))) > _MAX_BODY_RATE_RADPS:
             raise SetpointError(f"body_rates {r.tolist()} exceed {_MAX_BODY_RATE_RADPS} rad/s")
         rates = (float(r[0]), float(r[1]), float(r[2]))
-    return (float(qn[0]), float(qn[1]), float(qn[2]), float(qn[3])), float(thrust), rates
+    return qn, float(thrust), rates
 
 
 def attitude_type_mask(has_body_rates: bool) -> int:
@@ -617,12 +621,16 @@ class AutopilotLink:
         config: LinkConfig,
         clock: Callable[[], float] = time.monotonic,
         wake: threading.Event | None = None,
+        on_position: Callable[[OwnState], None] | None = None,
     ) -> None:
         self.config = config
         self._now = clock
         # set whenever a new position report has been folded in (the daemon's loop waits on it,
         # together with its swarm bus, instead of polling)
         self._wake = wake
+        # called on the reader thread with the new OwnState after every GLOBAL_POSITION_INT
+        # (the daemon publishes its state from there without waking its loop); must not block
+        self._on_position = on_position
         self.position_count = 0  # GLOBAL_POSITION_INT reports folded in (read without the lock)
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
@@ -865,10 +873,18 @@ class AutopilotLink:
                     for msg, rx_s in batch:
                         self._handle(msg, rx_s)
                     self._cond.notify_all()
-                if self._wake is not None and any(
+                if (self._wake is not None or self._on_position is not None) and any(
                     m.get_msgId() == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT for m, _ in batch
                 ):
-                    self._wake.set()
+                    if self._on_position is not None:
+                        state = self.own_state()
+                        if state is not None:
+                            try:
+                                self._on_position(state)
+                            except Exception:  # a failing hook must not stop the reader
+                                log.exception("on_position hook failed")
+                    if self._wake is not None:
+                        self._wake.set()
                 if len(batch) == 64:
                     continue  # more may be waiting: read on before sleeping
             wait_s = max(next_heartbeat - self._now(), 0.0)
