@@ -33,6 +33,7 @@ from swarm_companion.link import AutopilotLink, CommandResult, FlightMode, LinkC
 TOP_KEYS = {
     "latency_ms",
     "zenoh_hop_ms",
+    "zenoh_hop_in_process_ms",
     "daemon_added_ms",
     "cpu_percent_at_50hz",
     "setpoint_rate_hz",
