@@ -541,7 +541,9 @@ def fleet_step_parallel(
 ) -> None:
     """`fleet_step` with the vehicle loop spread over the cores (for large N; same arithmetic)."""
     for k in nb.prange(xs.shape[0]):
-        control_one(xs[k], aux[k], cmd[k], path[k], ap[k], gains, thr_table, prm, rho[k], dt, act_cmd[k])
+        control_one(
+            xs[k], aux[k], cmd[k], path[k], ap[k], gains, thr_table, prm, rho[k], dt, act_cmd[k]
+        )
         actuate(act[k], act_cmd[k], prm, dt)
         rk4_one(xs[k], act[k], wind_ned[k], gust_body[k], rho[k], prm, dt, work[k], aux[k])
 

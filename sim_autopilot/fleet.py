@@ -64,7 +64,16 @@ class Fleet:
         self.aux = np.zeros((n, N_AUX))
         fm = np.zeros(6)
         for k in range(n):
-            forces_moments(self.x[k], self.act[k], self.wind_ned[k], self.gust_body[k], self.rho[k], self.prm, fm, self.aux[k])
+            forces_moments(
+                self.x[k],
+                self.act[k],
+                self.wind_ned[k],
+                self.gust_body[k],
+                self.rho[k],
+                self.prm,
+                fm,
+                self.aux[k],
+            )
         self.time_s = 0.0
 
     def step(self, n_steps: int = 1) -> None:
@@ -90,12 +99,22 @@ class Fleet:
             self.time_s += self.dt_s
 
     @classmethod
-    def spread(cls, n: int, airspeed_mps: float = 20.0, spacing_m: float = 50.0, headings_rad: Sequence[float] | None = None) -> Fleet:
+    def spread(
+        cls,
+        n: int,
+        airspeed_mps: float = 20.0,
+        spacing_m: float = 50.0,
+        headings_rad: Sequence[float] | None = None,
+    ) -> Fleet:
         """N aircraft in a line abreast at 1000 m, heading east (for benchmarks and tests)."""
         start = np.zeros((n, 3))
         start[:, 0] = np.arange(n) * spacing_m
         start[:, 2] = -1000.0
-        hdg = np.full(n, math.pi / 2) if headings_rad is None else np.asarray(headings_rad, dtype=float)
+        hdg = (
+            np.full(n, math.pi / 2)
+            if headings_rad is None
+            else np.asarray(headings_rad, dtype=float)
+        )
         return cls(start, hdg, airspeed_mps)
 
 

@@ -92,13 +92,23 @@ def test_batch_of_n_equals_each_stepped_alone() -> None:
     prm = DEFAULT.pack()
     xb, ab = xs.copy(), act.copy()
     for _ in range(50):
-        step_batch(xb, ab, cmd, wind, gust, rho, prm, 0.01, np.zeros((n, 6, 13)), np.zeros((n, N_AUX)))
+        step_batch(
+            xb, ab, cmd, wind, gust, rho, prm, 0.01, np.zeros((n, 6, 13)), np.zeros((n, N_AUX))
+        )
     for k in range(n):
         x1, a1 = xs[k : k + 1].copy(), act[k : k + 1].copy()
         for _ in range(50):
             step_batch(
-                x1, a1, cmd[k : k + 1], wind[k : k + 1], gust[k : k + 1], rho[k : k + 1], prm, 0.01,
-                np.zeros((1, 6, 13)), np.zeros((1, N_AUX)),
+                x1,
+                a1,
+                cmd[k : k + 1],
+                wind[k : k + 1],
+                gust[k : k + 1],
+                rho[k : k + 1],
+                prm,
+                0.01,
+                np.zeros((1, 6, 13)),
+                np.zeros((1, N_AUX)),
             )
         assert_allclose(xb[k], x1[0], rtol=0, atol=1e-12)
         assert_allclose(ab[k], a1[0], rtol=0, atol=1e-12)
