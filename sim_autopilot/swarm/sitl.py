@@ -161,7 +161,10 @@ class _Recorder(threading.Thread):
                     continue
                 self._on(m, time.monotonic())
         finally:
+            logfile = getattr(self.conn, "logfile", None)
             self.conn.close()
+            if logfile is not None:  # pymavlink's close() leaves the tlog open and unflushed
+                logfile.close()
 
     def _on(self, m: Any, wall: float) -> None:
         t = m.get_type()
