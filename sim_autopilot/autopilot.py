@@ -492,6 +492,33 @@ THR_TABLE_VA_NB = THR_TABLE_VA
 
 
 @nb.njit(cache=True)
+def _advance_one(
+    k: int,
+    xs: np.ndarray,
+    act: np.ndarray,
+    ap: np.ndarray,
+    cmd: np.ndarray,
+    path: np.ndarray,
+    gains: np.ndarray,
+    thr_table: np.ndarray,
+    prm: np.ndarray,
+    wind_ned: np.ndarray,
+    gust_body: np.ndarray,
+    rho: np.ndarray,
+    dt: float,
+    work: np.ndarray,
+    aux: np.ndarray,
+    act_cmd: np.ndarray,
+) -> None:
+    """Aircraft k of the fleet, one step: autopilot -> actuators -> RK4 (in place)."""
+    control_one(
+        xs[k], aux[k], cmd[k], path[k], ap[k], gains, thr_table, prm, rho[k], dt, act_cmd[k]
+    )
+    actuate(act[k], act_cmd[k], prm, dt)
+    rk4_one(xs[k], act[k], wind_ned[k], gust_body[k], rho[k], prm, dt, work[k], aux[k])
+
+
+@nb.njit(cache=True)
 def fleet_step(
     xs: np.ndarray,
     act: np.ndarray,
@@ -511,14 +538,24 @@ def fleet_step(
 ) -> None:
     """Advance N aircraft one step: autopilot -> actuators -> RK4. All arrays (N, ...), in place."""
     for k in range(xs.shape[0]):
-        control_one(
-            xs[k], aux[k], cmd[k], path[k], ap[k], gains, thr_table, prm, rho[k], dt, act_cmd[k]
+        _advance_one(
+            k,
+            xs,
+            act,
+            ap,
+            cmd,
+            path,
+            gains,
+            thr_table,
+            prm,
+            wind_ned,
+            gust_body,
+            rho,
+            dt,
+            work,
+            aux,
+            act_cmd,
         )
-        actuate(act[k], act_cmd[k], prm, dt)
-        rk4_one(xs[k], act[k], wind_ned[k], gust_body[k], rho[k], prm, dt, work[k], aux[k])
-
-
-_ = (N_STATE, V, W)  # re-exported layout constants used by callers
 
 
 @nb.njit(cache=True, parallel=True)
@@ -541,11 +578,27 @@ def fleet_step_parallel(
 ) -> None:
     """`fleet_step` with the vehicle loop spread over the cores (for large N; same arithmetic)."""
     for k in nb.prange(xs.shape[0]):
-        control_one(
-            xs[k], aux[k], cmd[k], path[k], ap[k], gains, thr_table, prm, rho[k], dt, act_cmd[k]
+        _advance_one(
+            k,
+            xs,
+            act,
+            ap,
+            cmd,
+            path,
+            gains,
+            thr_table,
+            prm,
+            wind_ned,
+            gust_body,
+            rho,
+            dt,
+            work,
+            aux,
+            act_cmd,
         )
-        actuate(act[k], act_cmd[k], prm, dt)
-        rk4_one(xs[k], act[k], wind_ned[k], gust_body[k], rho[k], prm, dt, work[k], aux[k])
+
+
+_ = (N_STATE, V, W)  # re-exported layout constants used by callers
 
 
 PARALLEL_MIN_N = 64  # below this, thread start-up costs more than it saves

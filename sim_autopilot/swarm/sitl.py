@@ -27,6 +27,7 @@ import os
 import re
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -35,7 +36,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import pymap3d
@@ -109,9 +110,12 @@ class _Recorder(threading.Thread):
         self.conn = mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{port}", source_system=254, source_component=mavlink.MAV_COMP_ID_LOG
         )
+        # tlog: each message as pymavlink's tools read it (8-byte big-endian Unix µs + frame);
+        # written here since pymavlink's UDP reader does not feed its own logfile
+        self._tlog: BinaryIO | None = None
         if tlog is not None:
             tlog.parent.mkdir(parents=True, exist_ok=True)
-            self.conn.setup_logfile(str(tlog))
+            self._tlog = tlog.open("wb")
         self.data = _Sample()
         self._halt = threading.Event()
         self._yaw = 0.0
@@ -157,14 +161,16 @@ class _Recorder(threading.Thread):
                     )
                     next_hb = now + 1.0
                 m = self.conn.recv_match(blocking=True, timeout=0.2)
-                if m is None:
+                if m is None or m.get_type() == "BAD_DATA":
                     continue
+                if self._tlog is not None:
+                    usec = int(time.time() * 1e6)
+                    self._tlog.write(struct.pack(">Q", usec) + m.get_msgbuf())
                 self._on(m, time.monotonic())
         finally:
-            logfile = getattr(self.conn, "logfile", None)
             self.conn.close()
-            if logfile is not None:  # pymavlink's close() leaves the tlog open and unflushed
-                logfile.close()
+            if self._tlog is not None:
+                self._tlog.close()
 
     def _on(self, m: Any, wall: float) -> None:
         t = m.get_type()
