@@ -88,9 +88,10 @@ def plot_run(
     axes[1].set_ylabel("min separation (m)")
     axes[1].legend(fontsize=7)
     if rows == 3 and servo is not None:
+        # recorded as (aileron, elevator, rudder, throttle) from SERVO_OUTPUT_RAW (paper Fig. 12)
         for i, uid in enumerate(tracks.ids):
-            axes[2].plot(t, servo[i, :, 1], lw=0.8, label=f"aileron PWM {uid}")
-        axes[2].set_ylabel("servo PWM (µs)")
+            axes[2].plot(t, servo[i, :, 1], lw=0.8, label=f"elevator {uid}")
+        axes[2].set_ylabel("elevator PWM (µs)")
         axes[2].legend(fontsize=7, ncol=3)
     axes[-1].set_xlabel("time since START (simulated s)")
     fig.tight_layout()

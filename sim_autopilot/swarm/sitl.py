@@ -183,6 +183,7 @@ class _Recorder(threading.Thread):
         elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
             self._mode = int(m.custom_mode)
         elif t == "SERVO_OUTPUT_RAW":
+            # ArduPlane outputs: 1 aileron, 2 elevator, 3 throttle, 4 rudder
             self._surfaces = (m.servo1_raw, m.servo2_raw, m.servo4_raw, m.servo3_raw)
         elif t == "STATUSTEXT":
             self.statustexts.append((self.last_boot_s, m.text))
