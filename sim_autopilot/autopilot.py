@@ -32,7 +32,6 @@ from .dynamics import (
     E1,
     E2,
     E3,
-    N_STATE,
     PD,
     PE,
     PN,
@@ -476,7 +475,7 @@ def control_one(
         dt_c = thrust_c
         ap[S_INT_SPEED] = 0.0
     else:
-        ff = np.interp(airspeed_c, THR_TABLE_VA_NB, thr_table)
+        ff = np.interp(airspeed_c, THR_TABLE_VA, thr_table)
         verr = airspeed_c - va
         dt_u = ff + gains[G_THR_KP] * verr + gains[G_THR_KI] * ap[S_INT_SPEED]
         dt_c = min(gains[G_THR_MAX], max(gains[G_THR_MIN], dt_u))
@@ -486,9 +485,6 @@ def control_one(
     out[1] = da
     out[2] = dr
     out[3] = dt_c
-
-
-THR_TABLE_VA_NB = THR_TABLE_VA
 
 
 @nb.njit(cache=True)
@@ -596,9 +592,6 @@ def fleet_step_parallel(
             aux,
             act_cmd,
         )
-
-
-_ = (N_STATE, V, W)  # re-exported layout constants used by callers
 
 
 PARALLEL_MIN_N = 64  # below this, thread start-up costs more than it saves

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import autopilot as ap
 from .aerosonde import DEFAULT, AerosondeParams
-from .dynamics import E0, E3, N_AUX, N_STATE, PD, PE, PN, forces_moments
+from .dynamics import E0, E3, N_AUX, N_STATE, PD, PN, forces_moments
 from .params import ParamStore
 from .rotation import euler_to_quat
 from .trim import compute_trim
@@ -116,6 +116,3 @@ class Fleet:
             else np.asarray(headings_rad, dtype=float)
         )
         return cls(start, hdg, airspeed_mps)
-
-
-_ = PE

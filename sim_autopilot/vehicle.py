@@ -127,8 +127,6 @@ class AttitudeTarget:
 @dataclass
 class _Counters:
     rejected_setpoints: int = 0
-    rejected_commands: int = 0
-    extra: dict[str, int] = field(default_factory=dict)
 
 
 @functools.lru_cache(maxsize=4)
@@ -225,7 +223,6 @@ class SimVehicle:
         self._refresh_aux()
         self._hold_course_rad = math.radians(config.heading_deg)
         self._hold_alt_m = -x[PD]
-        self._orbit_centre_ne = (x[PN], x[PE])
         self._enter_mode(FlightMode.CRUISE)
 
     # --- commands -------------------------------------------------------------------------
@@ -439,11 +436,12 @@ class SimVehicle:
         return float(self._ap[0, ap.S_COURSE_CMD])
 
     # --- mode logic -----------------------------------------------------------------------
-    def _set_mode_internal(self, mode: FlightMode, why: str) -> None:
+    def _set_mode_internal(self, mode: FlightMode, why: str, severity: int = 6) -> None:
         self.mode = mode
         self._enter_mode(mode)
         self._emit(EventKind.MODE_CHANGED, mode.name)
-        self._emit(EventKind.STATUSTEXT, f"Mode {mode.name}" + (f": {why}" if why else ""))
+        text = f"Mode {mode.name}" + (f": {why}" if why else "")
+        self._emit(EventKind.STATUSTEXT, text, severity=severity)
 
     def _enter_mode(self, mode: FlightMode) -> None:
         x = self._x[0]
@@ -493,15 +491,9 @@ class SimVehicle:
         t = self._target
         last = max(self._guided_since_s, t.time_s if t is not None else -math.inf)
         if self.time_s - last > self.params["GUIDED_TIMEOUT_S"]:
-            self._set_mode_internal(FlightMode.LOITER, "GUIDED setpoint timeout")
-            self._events[-1] = VehicleEvent(
-                EventKind.STATUSTEXT, self.time_s, "GUIDED setpoints lost: LOITER", severity=4
-            )
+            self._set_mode_internal(FlightMode.LOITER, "GUIDED setpoints lost", severity=4)
             return
-        if t is None or (
-            t.time_s < self._guided_since_s - 1e-9
-            and self.time_s - t.time_s > self.params["GUIDED_TIMEOUT_S"]
-        ):
+        if t is None or self.time_s - t.time_s > self.params["GUIDED_TIMEOUT_S"]:
             return  # no fresh setpoint yet: hold course and altitude (set on entry)
         cmd[ap.C_KIND] = ap.KIND_ATTITUDE
         cmd[ap.C_BANK_LIMIT] = math.radians(self.params["LIM_ROLL_DEG"])

@@ -5,8 +5,9 @@ to the swarm at the autopilot's stream rate; neighbours' states arrive over Zeno
 (`bus.SwarmBus`); `companion.CompanionCore` decides; setpoints go back as SET_ATTITUDE_TARGET.
 
 Timing. The loop runs on the autopilot's clock (so it keeps its rate at any simulator
-speed-up): it wakes when a neighbour's state arrives and at least every `poll_s` wall seconds
-to pick up the own state. A follower computes a setpoint as soon as its frontal UAV's state
+speed-up): it wakes when a neighbour's state arrives, at its setpoint deadline, and at least
+every `poll_s` wall seconds. The own state is published from the link's reader thread as each
+position report arrives, so it needs no wake-up of the loop. A follower computes a setpoint as soon as its frontal UAV's state
 arrives (that is what bounds the latency from a neighbour's put to the setpoint it causes) and,
 when the frontal UAV's states stop, on a deadline every 1/rate autopilot seconds, so the
 stream never lapses into the autopilot's GUIDED timeout. A setpoint "deadline miss" is a gap
@@ -28,7 +29,6 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 from .bus import ConfigSource, SwarmBus
 from .companion import CompanionCore, Decision, ModeWish, OwnSample, SwarmCommand
@@ -414,13 +414,3 @@ class CompanionDaemon:
             bus.publish_status(m)
         except (ValueError, TypeError) as e:
             log.debug("status not published: %s", e)
-
-
-def status_dict(d: Decision | None, counters: DaemonCounters) -> dict[str, Any]:
-    """A JSON-ready summary for logs."""
-    out: dict[str, Any] = {"counters": asdict(counters)}
-    if d is not None:
-        out.update(
-            role=d.role.name, frontal=d.frontal_id, engaged=d.engaged, slot_error_m=d.slot_error_m
-        )
-    return out
