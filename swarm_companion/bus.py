@@ -452,40 +452,30 @@ class SwarmBus:
         Returns False, and counts ``tx_rejected``, when the state fails the codec's checks (a
         NaN from the autopilot, say); raises ValueError if ``s.uav_id`` is not this bus's id.
         """
-        pub = self._state_pub
-        if pub is None:
-            self._require_session()
-            raise BusError("an observer bus (uav_id=None) cannot publish state")
-        if s.uav_id != self.uav_id:
-            raise ValueError(f"state of uav {s.uav_id} published on the bus of uav {self.uav_id}")
-        try:
-            data = encode_state(s)
-        except PayloadError:
-            with self._lock:
-                self._count("tx_rejected")
-            return False
-        self._put(pub, data)
-        with self._lock:
-            self._count("states_tx")
-        return True
+        return self._publish_own(self._state_pub, "state", s.uav_id, lambda: encode_state(s))
 
     def publish_status(self, m: StatusMessage) -> bool:
         """Put the own status on ``swarm/<swarm>/uav/<id>/status``; False if it is invalid."""
-        pub = self._status_pub
+        return self._publish_own(self._status_pub, "status", m.uav_id, lambda: encode_status(m))
+
+    def _publish_own(
+        self, pub: zenoh.Publisher | None, what: str, uav_id: int, encode: Callable[[], bytes]
+    ) -> bool:
+        """Encode and put one of this vehicle's own payloads; False (counted) if it is invalid."""
         if pub is None:
             self._require_session()
-            raise BusError("an observer bus (uav_id=None) cannot publish status")
-        if m.uav_id != self.uav_id:
-            raise ValueError(f"status of uav {m.uav_id} published on the bus of uav {self.uav_id}")
+            raise BusError(f"an observer bus (uav_id=None) cannot publish {what}")
+        if uav_id != self.uav_id:
+            raise ValueError(f"{what} of uav {uav_id} published on the bus of uav {self.uav_id}")
         try:
-            data = encode_status(m)
+            data = encode()
         except PayloadError:
             with self._lock:
                 self._count("tx_rejected")
             return False
         self._put(pub, data)
         with self._lock:
-            self._count("status_tx")
+            self._count("states_tx" if what == "state" else "status_tx")
         return True
 
     def publish_cmd(self, data: bytes) -> None:
