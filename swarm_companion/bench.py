@@ -455,7 +455,12 @@ from swarm_companion.bus import make_config
 zport, uport = int(sys.argv[1]), int(sys.argv[2])
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 with zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{zport}"])) as s:
-    sub = s.declare_subscriber("bench/xhop", lambda smp: sock.sendto(b"x", ("127.0.0.1", uport)))
+    sub = s.declare_subscriber(
+        "bench/xhop",
+        zenoh.handlers.Callback(
+            lambda smp: sock.sendto(b"x", ("127.0.0.1", uport)), indirect=False
+        ),
+    )
     print("ready", flush=True)
     sys.stdin.read()
 sock.close()

@@ -359,14 +359,21 @@ class SwarmBus:
     def _declare_all(self, session: zenoh.Session) -> None:
         s = self.swarm
         remote = zenoh.Locality.REMOTE
+        # States and status run their (short, non-blocking) callbacks on Zenoh's receive
+        # thread itself (indirect=False): the default hands each sample to a Python thread
+        # first, one more wake-up per sample, 50 times a second per neighbour.
         self._entities.append(
             session.declare_subscriber(
-                f"swarm/{s}/uav/*/state", self._on_state_sample, allowed_origin=remote
+                f"swarm/{s}/uav/*/state",
+                zenoh.handlers.Callback(self._on_state_sample, indirect=False),
+                allowed_origin=remote,
             )
         )
         self._entities.append(
             session.declare_subscriber(
-                f"swarm/{s}/uav/*/status", self._on_status_sample, allowed_origin=remote
+                f"swarm/{s}/uav/*/status",
+                zenoh.handlers.Callback(self._on_status_sample, indirect=False),
+                allowed_origin=remote,
             )
         )
         self._entities.append(
@@ -795,7 +802,11 @@ def measure_bare_hop(port: int, n: int = 2000) -> HopLatency:
         zenoh.open(make_config(listen=[endpoint])) as a,
         zenoh.open(make_config(connect=[endpoint])) as b,
     ):
-        sub = b.declare_subscriber("bench/hop", lambda _s: ev.set())
+        # delivered on Zenoh's receive thread, as the daemon's states are (indirect=False)
+        def on_sample(_s: zenoh.Sample) -> None:
+            ev.set()
+
+        sub = b.declare_subscriber("bench/hop", zenoh.handlers.Callback(on_sample, indirect=False))
         pub = a.declare_publisher("bench/hop", express=True)
         samples: list[float] = []
         payload = bytes(88)

@@ -25,10 +25,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import AttitudeSetpoint, ControlState, SetpointController
+from .control import (
+    AttitudeSetpoint,
+    ControlState,
+    ScalarControlState,
+    ScalarSetpoint,
+    SetpointController,
+)
 from .formation import Formation
 from .frames import GeoOrigin
-from .guidance import GuidanceConfig, GuidanceState, KinematicState, guidance_step
+from .guidance import (
+    GuidanceConfig,
+    GuidanceState,
+    KinematicState,
+    PurePursuit,
+    ScalarKinematics,
+    follower_guidance_floats,
+    guidance_step,
+    scalar_kinematics,
+)
 from .hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
 from .state import Role, VehicleState
 
@@ -83,17 +98,31 @@ class OwnSample:
 
 @dataclass(frozen=True)
 class Decision:
-    """The outcome of one `CompanionCore.step`."""
+    """The outcome of one `CompanionCore.step`.
+
+    ``command`` is the setpoint as plain floats (what the daemon sends); `setpoint` and
+    `slot_ned_m` give the same numbers as arrays, built on demand.
+    """
 
     time_s: float
     role: Role
     frontal_id: int | None
     engaged: bool
     mode_wish: ModeWish
-    setpoint: AttitudeSetpoint | None
+    command: ScalarSetpoint | None
     slot_error_m: float | None
-    slot_ned_m: np.ndarray | None = None
+    slot_ned: tuple[float, float, float] | None = None
     reason: str = ""
+
+    @property
+    def setpoint(self) -> AttitudeSetpoint | None:
+        """`command` with array fields (None when there is no setpoint)."""
+        return None if self.command is None else self.command.to_setpoint()
+
+    @property
+    def slot_ned_m(self) -> np.ndarray | None:
+        """The slot (virtual leader) position in local NED, m, as an array."""
+        return None if self.slot_ned is None else np.array(self.slot_ned)
 
 
 @dataclass
@@ -132,6 +161,9 @@ class CompanionCore:
         self._origin: GeoOrigin | None = None
         self._gstate: GuidanceState | None = None
         self._cstate: ControlState | None = None
+        # the float path's memory (memoryless PurePursuit law): speed-loop integral, filtered
+        # frontal Euler rates, control state
+        self._fstate: tuple[float, tuple[float, float, float], ScalarControlState] | None = None
         self._last_step_s: float | None = None
         self._engaged = False
         self._start_pending = autostart
@@ -202,6 +234,7 @@ class CompanionCore:
         wish = self._mode_wish(role)
         if role != self._last_role:
             self._gstate = None  # a new frontal UAV or role: restart the filters
+            self._fstate = None
             self._last_role = role
         if not self._engaged or role is not Role.FOLLOWER:
             return Decision(t_s, role, frontal_id, self._engaged, wish, None, None)
@@ -217,12 +250,62 @@ class CompanionCore:
             return Decision(
                 t_s, role, frontal_id, True, wish, None, None, reason="frontal state stale"
             )
+        offset = own_a.offset_frd_m if own_a is not None else (0.0, 0.0, 0.0)
+        if type(self.guidance.law) is PurePursuit and type(self.controller) is SetpointController:
+            cmd, slot_error, slot = self._follow_floats(own, frontal, rx_s, t_s, offset, dt)
+        else:
+            cmd, slot_error, slot = self._follow_arrays(own, frontal, rx_s, t_s, offset, dt)
+        self.counters.setpoints += 1
+        return Decision(t_s, role, frontal_id, True, wish, cmd, slot_error, slot_ned=slot)
+
+    def _follow_floats(
+        self,
+        own: OwnSample,
+        frontal: VehicleState,
+        rx_s: float,
+        t_s: float,
+        offset: tuple[float, float, float],
+        dt: float,
+    ) -> tuple[ScalarSetpoint, float, tuple[float, float, float]]:
+        """One follower step in floats (the daemon's path: no numpy per cycle)."""
+        own_k, frontal_k = self._scalar_kinematics(own, frontal, rx_s, t_s)
+        if self._fstate is None:
+            self._fstate = (0.0, (0.0, 0.0, 0.0), ScalarControlState.initial(own_k))
+        speed_integral, filt, cstate = self._fstate
+        g = follower_guidance_floats(
+            own_k, frontal_k, offset, self.guidance, speed_integral, filt, dt
+        )
+        vl = frontal_k.vel
+        gamma_ref = math.atan2(-vl[2], math.hypot(vl[0], vl[1]))
+        sp, cstate = self.controller.step_floats(
+            g.accel,
+            own_k,
+            g.airspeed_cmd,
+            dt,
+            cstate,
+            turn_rate_ff=g.turn_rate_ff,
+            gamma_ref=gamma_ref,
+        )
+        self._fstate = (g.speed_integral, g.frontal_euler_rate, cstate)
+        return sp, g.slot_error, g.slot
+
+    def _follow_arrays(
+        self,
+        own: OwnSample,
+        frontal: VehicleState,
+        rx_s: float,
+        t_s: float,
+        offset: tuple[float, float, float],
+        dt: float,
+    ) -> tuple[ScalarSetpoint, float, tuple[float, float, float]]:
+        """One follower step through the array API (any law or controller)."""
         own_k, frontal_k = self._kinematics(own, frontal, rx_s, t_s)
-        offset = np.asarray(own_a.offset_frd_m if own_a is not None else (0.0, 0.0, 0.0))
         if self._gstate is None or self._cstate is None:
             self._gstate = GuidanceState.zeros()
             self._cstate = ControlState.initial(own_k)
-        out, self._gstate = guidance_step(own_k, frontal_k, offset, self.guidance, self._gstate, dt)
+        out, self._gstate = guidance_step(
+            own_k, frontal_k, np.asarray(offset), self.guidance, self._gstate, dt
+        )
         gamma_ref = math.atan2(-frontal_k.vel_ned_mps[2], math.hypot(*frontal_k.vel_ned_mps[:2]))
         sp, self._cstate = self.controller.step(
             out.accel_ned_mps2,
@@ -233,17 +316,22 @@ class CompanionCore:
             turn_rate_ff_radps=out.turn_rate_ff_radps,
             gamma_ref_rad=gamma_ref,
         )
-        self.counters.setpoints += 1
-        return Decision(
-            t_s,
-            role,
-            frontal_id,
-            True,
-            wish,
-            sp,
-            float(out.slot_error_m),
-            slot_ned_m=out.slot_ned_m,
+        w, x, y, z = np.asarray(sp.q_body_to_ned, dtype=float).tolist()
+        rates = None
+        if sp.body_rates_radps is not None:
+            r0, r1, r2 = np.asarray(sp.body_rates_radps, dtype=float).tolist()
+            rates = (r0, r1, r2)
+        cmd = ScalarSetpoint(
+            (w, x, y, z),
+            float(sp.roll_rad),
+            float(sp.pitch_rad),
+            float(sp.yaw_rad),
+            None if sp.thrust is None else float(sp.thrust),
+            rates,
+            float(sp.airspeed_cmd_mps),
         )
+        s0, s1, s2 = np.asarray(out.slot_ned_m, dtype=float).tolist()
+        return cmd, float(out.slot_error_m), (s0, s1, s2)
 
     # --- internals ------------------------------------------------------------------------
     def _update_engagement(self, own: OwnSample, role: Role) -> None:
@@ -296,6 +384,34 @@ class CompanionCore:
             ModeWish.AUTO: MODE_AUTO,
             ModeWish.CRUISE: MODE_CRUISE,
         }.get(w)
+
+    def _scalar_kinematics(
+        self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float
+    ) -> tuple[ScalarKinematics, ScalarKinematics]:
+        """`_kinematics` in floats: the same positions, extrapolations and checks."""
+        assert self._origin is not None
+        o = self._origin
+        pn, pe, pd = o.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
+        fn, fe, fd = o.point_to_ned(frontal.lat_deg, frontal.lon_deg, frontal.alt_m)
+        vo = own.vel_ned_mps
+        vl = frontal.vel_ned_mps
+        age_s = min(max(t_s - rx_s, 0.0), self.state_timeout_s)
+        own_dt = max(0.0, t_s - own.time_s)
+        own_k = scalar_kinematics(
+            (pn + vo[0] * own_dt, pe + vo[1] * own_dt, pd + vo[2] * own_dt),
+            vo,
+            own.q_body_to_ned,
+            own.airspeed_mps,
+            own.omega_body_radps,
+        )
+        frontal_k = scalar_kinematics(
+            (fn + vl[0] * age_s, fe + vl[1] * age_s, fd + vl[2] * age_s),
+            vl,
+            frontal.q_body_to_ned,
+            frontal.airspeed_mps,
+            frontal.omega_body_radps,
+        )
+        return own_k, frontal_k
 
     def _kinematics(
         self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float

@@ -23,18 +23,21 @@ import enum
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from swarm_companion.frames import FloatArray, euler_to_quat, euler_to_unit_quat
-from swarm_companion.guidance import KinematicState
+from swarm_companion.guidance import KinematicState, ScalarKinematics, Vec3
 
 __all__ = [
     "TRIM_THROTTLE_TABLE",
     "AttitudeSetpoint",
     "ControlLimits",
     "ControlState",
+    "ScalarControlState",
+    "ScalarSetpoint",
     "SetpointController",
     "ThrottleGains",
     "ThrustMode",
@@ -430,14 +433,66 @@ class SetpointController:
         gamma_ref_rad: ArrayLike | None,
         euler_rate_cmd_radps: ArrayLike | None,
     ) -> tuple[AttitudeSetpoint, ControlState]:
-        """`step` for one vehicle with floats: the array code's equations in the same order."""
-        lim, gains = self.limits, self.gains
+        """`step` for one vehicle: `step_floats` wrapped in arrays."""
         a_n, a_e, a_d = accel.tolist()
-        v_n, v_e, v_d = own.vel_ned_mps.tolist()
-        _, pitch, yaw = own.euler_single_rad
+        rates: Vec3 | None = None
+        if euler_rate_cmd_radps is not None:
+            r0, r1, r2 = np.asarray(euler_rate_cmd_radps, dtype=np.float64).tolist()
+            rates = (r0, r1, r2)
+        sp, nxt = self.step_floats(
+            (a_n, a_e, a_d),
+            own.scalar(),
+            v_cmd,
+            dt_s,
+            ScalarControlState(
+                float(state.bank_rad),
+                float(state.pitch_rad),
+                float(state.thrust),
+                float(state.airspeed_integral_m),
+            ),
+            turn_rate_ff=None if turn_rate_ff_radps is None else _as_float(turn_rate_ff_radps),
+            gamma_ref=None if gamma_ref_rad is None else _as_float(gamma_ref_rad),
+            euler_rate_cmd=rates,
+        )
+        new_state = ControlState(
+            bank_rad=np.array(nxt.bank),
+            pitch_rad=np.array(nxt.pitch),
+            thrust=np.array(nxt.thrust),
+            airspeed_integral_m=np.array(nxt.airspeed_integral),
+        )
+        return sp.to_setpoint(), new_state
+
+    def step_floats(
+        self,
+        accel: Vec3,
+        own: ScalarKinematics,
+        v_cmd: float,
+        dt_s: float,
+        state: ScalarControlState,
+        *,
+        turn_rate_ff: float | None = None,
+        gamma_ref: float | None = None,
+        euler_rate_cmd: Vec3 | None = None,
+    ) -> tuple[ScalarSetpoint, ScalarControlState]:
+        """`step` for one vehicle with floats: the array code's equations in the same order."""
+        if not math.isfinite(dt_s) or dt_s < 0.0:
+            raise ValueError(f"SetpointController.step: dt_s must be finite and >= 0, got {dt_s}")
+        a_n, a_e, a_d = accel
+        if not (
+            math.isfinite(a_n)
+            and math.isfinite(a_e)
+            and math.isfinite(a_d)
+            and math.isfinite(v_cmd)
+        ):
+            raise ValueError(
+                "SetpointController.step: accel_ned_mps2 and airspeed_cmd_mps must be finite"
+            )
+        lim, gains = self.limits, self.gains
+        v_n, v_e, v_d = own.vel
+        _, pitch, yaw = own.euler
 
         # bank: coordinated turn on the horizontal lateral component plus turn feed-forward
-        ff = 0.0 if turn_rate_ff_radps is None else _as_float(turn_rate_ff_radps)
+        ff = 0.0 if turn_rate_ff is None else turn_rate_ff
         v_h = math.hypot(v_n, v_e)
         if v_h > _EPS_SPEED_MPS:
             a_lat = a_n * (-v_e / v_h) + a_e * (v_n / v_h)
@@ -446,28 +501,26 @@ class SetpointController:
         a_lat += v_h * ff
         b_max = lim.bank_max_rad
         bank_target = min(max(math.atan2(a_lat, gains.g_mps2), -b_max), b_max)
-        bank = _rate_limit_single(float(state.bank_rad), bank_target, lim.bank_rate_max_radps, dt_s)
+        bank = _rate_limit_single(state.bank, bank_target, lim.bank_rate_max_radps, dt_s)
         bank = min(max(bank, -b_max), b_max)
 
         # pitch: reference flight path + angle of attack + the vertical acceleration's share
         gamma_own = math.atan2(-v_d, v_h)
-        gamma_ref = gamma_own if gamma_ref_rad is None else _as_float(gamma_ref_rad)
+        gamma_r = gamma_own if gamma_ref is None else gamma_ref
         alpha = min(max(pitch - gamma_own, _ALPHA_MIN_RAD), _ALPHA_MAX_RAD)
         speed = math.sqrt(v_n * v_n + v_e * v_e + v_d * v_d)
         dgamma = -a_d * gains.flight_path_tau_s / speed if speed > _EPS_SPEED_MPS else 0.0
         p_min, p_max = lim.pitch_min_rad, lim.pitch_max_rad
-        pitch_target = min(max(gamma_ref + alpha + dgamma, p_min), p_max)
-        pitch_cmd = _rate_limit_single(
-            float(state.pitch_rad), pitch_target, lim.pitch_rate_max_radps, dt_s
-        )
+        pitch_target = min(max(gamma_r + alpha + dgamma, p_min), p_max)
+        pitch_cmd = _rate_limit_single(state.pitch, pitch_target, lim.pitch_rate_max_radps, dt_s)
         pitch_cmd = min(max(pitch_cmd, p_min), p_max)
 
         # thrust: PI on airspeed around the trim throttle, anti-windup, rate limit
-        integral = float(state.airspeed_integral_m)
-        thrust = float(state.thrust)
-        thrust_out: FloatArray | None = None
+        integral = state.airspeed_integral
+        thrust = state.thrust
+        thrust_out: float | None = None
         if self.thrust_mode is ThrustMode.THROTTLE:
-            err = v_cmd - float(own.airspeed_mps)
+            err = v_cmd - own.airspeed
             base = _trim_throttle_single(v_cmd) + gains.kp_per_mps * err
             raw = base + gains.ki_per_m * integral
             pushing_out = (raw >= lim.thrust_max and err > 0.0) or (
@@ -482,37 +535,69 @@ class SetpointController:
             thrust_target = min(max(base + gains.ki_per_m * integral, t_min), t_max)
             thrust = _rate_limit_single(thrust, thrust_target, lim.thrust_rate_max_per_s, dt_s)
             thrust = min(max(thrust, t_min), t_max)
-            thrust_out = np.array(thrust)
+            thrust_out = thrust
 
-        rates_out: FloatArray | None = None
-        if euler_rate_cmd_radps is not None:
-            d_phi, d_theta, d_psi = np.asarray(euler_rate_cmd_radps, dtype=np.float64).tolist()
+        rates_out: Vec3 | None = None
+        if euler_rate_cmd is not None:
+            d_phi, d_theta, d_psi = euler_rate_cmd
             sf, cf = math.sin(bank), math.cos(bank)
             st, ct = math.sin(pitch_cmd), math.cos(pitch_cmd)
-            rates_out = np.array(
-                [
-                    d_phi - d_psi * st,
-                    d_theta * cf + d_psi * sf * ct,
-                    -d_theta * sf + d_psi * cf * ct,
-                ]
+            rates_out = (
+                d_phi - d_psi * st,
+                d_theta * cf + d_psi * sf * ct,
+                -d_theta * sf + d_psi * cf * ct,
             )
+        setpoint = ScalarSetpoint(
+            euler_to_unit_quat(bank, pitch_cmd, yaw),
+            bank,
+            pitch_cmd,
+            yaw,
+            thrust_out,
+            rates_out,
+            v_cmd,
+        )
+        return setpoint, ScalarControlState(bank, pitch_cmd, thrust, integral)
 
-        setpoint = AttitudeSetpoint(
-            q_body_to_ned=np.array(euler_to_unit_quat(bank, pitch_cmd, yaw)),
-            roll_rad=np.array(bank),
-            pitch_rad=np.array(pitch_cmd),
-            yaw_rad=np.array(yaw),
-            thrust=thrust_out,
-            body_rates_radps=rates_out,
-            airspeed_cmd_mps=np.array(v_cmd),
+
+class ScalarControlState(NamedTuple):
+    """`ControlState` of one vehicle as floats."""
+
+    bank: float
+    pitch: float
+    thrust: float
+    airspeed_integral: float
+
+    @staticmethod
+    def initial(own: ScalarKinematics, thrust: float | None = None) -> ScalarControlState:
+        """`ControlState.initial` for one vehicle: present bank and pitch, trim throttle."""
+        thr = _trim_throttle_single(own.airspeed) if thrust is None else float(thrust)
+        return ScalarControlState(own.euler[0], own.euler[1], thr, 0.0)
+
+
+class ScalarSetpoint(NamedTuple):
+    """`AttitudeSetpoint` of one vehicle as floats (what SET_ATTITUDE_TARGET carries)."""
+
+    q_body_to_ned: tuple[float, float, float, float]
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    thrust: float | None
+    body_rates_radps: Vec3 | None
+    airspeed_cmd_mps: float
+
+    def to_setpoint(self) -> AttitudeSetpoint:
+        """The same setpoint with array fields."""
+        return AttitudeSetpoint(
+            q_body_to_ned=np.array(self.q_body_to_ned),
+            roll_rad=np.array(self.roll_rad),
+            pitch_rad=np.array(self.pitch_rad),
+            yaw_rad=np.array(self.yaw_rad),
+            thrust=None if self.thrust is None else np.array(self.thrust),
+            body_rates_radps=None
+            if self.body_rates_radps is None
+            else np.array(self.body_rates_radps),
+            airspeed_cmd_mps=np.array(self.airspeed_cmd_mps),
         )
-        new_state = ControlState(
-            bank_rad=np.array(bank),
-            pitch_rad=np.array(pitch_cmd),
-            thrust=np.array(thrust),
-            airspeed_integral_m=np.array(integral),
-        )
-        return setpoint, new_state
 
 
 def _as_float(x: ArrayLike) -> float:

@@ -305,9 +305,9 @@ class CompanionDaemon:
             if wish is ModeWish.AUTO and worker.auto_refused:
                 wish = ModeWish.CRUISE
             worker.set_wish(wish)
-            if d.setpoint is not None:
-                sp = d.setpoint
-                thrust = float(sp.thrust) if sp.thrust is not None else 0.5
+            if d.command is not None:
+                sp = d.command
+                thrust = sp.thrust if sp.thrust is not None else 0.5
                 if link.send_attitude_target(sp.q_body_to_ned, thrust, sp.body_rates_radps):
                     self.counters.setpoints_sent += 1
                     if frontal_updated:  # wake -> setpoint out, for the latency figures
@@ -390,7 +390,7 @@ class CompanionDaemon:
             health |= HealthFlags.MAVLINK_OK
             if own.age_s(self._clock()) < 0.5:
                 health |= HealthFlags.OWN_STATE_FRESH
-        if d.role is Role.FOLLOWER and d.setpoint is not None:
+        if d.role is Role.FOLLOWER and d.command is not None:
             health |= HealthFlags.FRONTAL_OK | HealthFlags.SETPOINTS_ACTIVE
         if link.taken_over:
             health |= HealthFlags.OPERATOR_OVERRIDE

@@ -395,6 +395,12 @@ class GeoOrigin:
         return np.stack(np.broadcast_arrays(n, e, d), axis=-1).astype(np.float64)
 
     def _point_to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> FloatArray:
+        return np.array(self.point_to_ned(lat_deg, lon_deg, alt_m))
+
+    def point_to_ned(
+        self, lat_deg: float, lon_deg: float, alt_m: float
+    ) -> tuple[float, float, float]:
+        """`to_ned` of one point as three floats (north, east, down), m."""
         if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and math.isfinite(alt_m)):
             raise ValueError("GeoOrigin.to_ned: lat_deg, lon_deg and alt_m must be finite")
         if abs(lat_deg) > 90.0:
@@ -402,12 +408,10 @@ class GeoOrigin:
         (x0, y0, z0), r = self._ned_basis
         x, y, z = _geodetic_to_ecef(math.radians(lat_deg), math.radians(lon_deg), alt_m)
         dx, dy, dz = x - x0, y - y0, z - z0
-        return np.array(
-            [
-                r[0] * dx + r[1] * dy + r[2] * dz,
-                r[3] * dx + r[4] * dy + r[5] * dz,
-                r[6] * dx + r[7] * dy + r[8] * dz,
-            ]
+        return (
+            r[0] * dx + r[1] * dy + r[2] * dz,
+            r[3] * dx + r[4] * dy + r[5] * dz,
+            r[6] * dx + r[7] * dy + r[8] * dz,
         )
 
     def to_geodetic(self, pos_ned_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -27,8 +27,9 @@ from __future__ import annotations
 import enum
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -56,6 +57,8 @@ __all__ = [
     "NonlinearGuidance",
     "ProportionalNavigation",
     "PurePursuit",
+    "ScalarGuidance",
+    "ScalarKinematics",
     "SlotFrame",
     "SlotPid",
     "SpeedLoop",
@@ -64,8 +67,10 @@ __all__ = [
     "along_track_error_m",
     "along_track_rate_mps",
     "euler_rates_from_body_rates",
+    "follower_guidance_floats",
     "guidance_step",
     "pure_pursuit_accel",
+    "scalar_kinematics",
     "slot_frame_dcm",
     "slot_velocity_ned",
     "virtual_leader_ned",
@@ -173,6 +178,12 @@ class KinematicState:
         if self.pos_ned_m.ndim == 1:
             return np.array(self.euler_single_rad)
         return np.stack(dcm_to_euler(self.dcm_body_to_ned), axis=-1)
+
+    def scalar(self) -> ScalarKinematics:
+        """This (unbatched) state as `ScalarKinematics` floats."""
+        if self.pos_ned_m.ndim != 1:
+            raise ValueError(f"scalar: a batch of shape {self.batch_shape}")
+        return _scalar_of(self)
 
     @functools.cached_property
     def euler_single_rad(self) -> Vec3:
@@ -950,30 +961,117 @@ def _speed_command_single(
     return min(max(base + loop.ki_per_s2 * integral, lo), hi), integral
 
 
-def _guidance_step_single(
-    own: KinematicState,
-    frontal: KinematicState,
-    offset_arr: FloatArray,
+class ScalarKinematics(NamedTuple):
+    """One vehicle's `KinematicState` as plain floats: the daemon's per-cycle representation.
+
+    ``q`` is a unit quaternion with ``w >= 0``; ``euler`` its 3-2-1 angles (roll, pitch, yaw)
+    in rad; ``omega`` the body rates or None. Build it with `scalar_kinematics` (checked).
+    """
+
+    pos: Vec3
+    vel: Vec3
+    q: tuple[float, float, float, float]
+    airspeed: float
+    omega: Vec3 | None
+    euler: Vec3
+
+
+def scalar_kinematics(
+    pos: Vec3,
+    vel: Vec3,
+    q: tuple[float, float, float, float],
+    airspeed: float,
+    omega: Vec3 | None,
+) -> ScalarKinematics:
+    """Checked `ScalarKinematics` (the checks of `KinematicState`, same ValueErrors)."""
+    if not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
+        raise ValueError("KinematicState.pos_ned_m: every entry must be finite")
+    if not (math.isfinite(vel[0]) and math.isfinite(vel[1]) and math.isfinite(vel[2])):
+        raise ValueError("KinematicState.vel_ned_mps: every entry must be finite")
+    try:
+        qu = unit_quat(q[0], q[1], q[2], q[3])
+    except ValueError as exc:
+        raise ValueError(f"KinematicState.q_body_to_ned: {exc}") from None
+    if not (math.isfinite(airspeed) and airspeed >= 0.0):
+        raise ValueError("KinematicState.airspeed_mps must be finite and >= 0")
+    if omega is not None and not (
+        math.isfinite(omega[0]) and math.isfinite(omega[1]) and math.isfinite(omega[2])
+    ):
+        raise ValueError("KinematicState.omega_body_radps: every entry must be finite")
+    return ScalarKinematics(
+        (float(pos[0]), float(pos[1]), float(pos[2])),
+        (float(vel[0]), float(vel[1]), float(vel[2])),
+        qu,
+        float(airspeed),
+        None if omega is None else (float(omega[0]), float(omega[1]), float(omega[2])),
+        euler_from_unit_quat(*qu),
+    )
+
+
+def _scalar_of(k: KinematicState) -> ScalarKinematics:
+    """An (already checked) unbatched `KinematicState` as `ScalarKinematics`."""
+    p0, p1, p2 = k.pos_ned_m.tolist()
+    v0, v1, v2 = k.vel_ned_mps.tolist()
+    w, x, y, z = k.q_body_to_ned.tolist()
+    omega: Vec3 | None = None
+    if k.omega_body_radps is not None:
+        o0, o1, o2 = k.omega_body_radps.tolist()
+        omega = (o0, o1, o2)
+    return ScalarKinematics(
+        (p0, p1, p2), (v0, v1, v2), (w, x, y, z), float(k.airspeed_mps), omega, k.euler_single_rad
+    )
+
+
+class ScalarGuidance(NamedTuple):
+    """`GuidanceOutput` and the next `GuidanceState` of one follower, as floats.
+
+    The law's memory is not here: the float path serves memoryless laws (`PurePursuit`), or a
+    caller-supplied law function that keeps its own.
+    """
+
+    accel: Vec3
+    airspeed_cmd: float
+    slot: Vec3
+    aim: Vec3
+    slot_error: float
+    along_error: float
+    turn_rate_ff: float
+    euler_rate_cmd: Vec3
+    speed_integral: float
+    frontal_euler_rate: Vec3
+
+
+def follower_guidance_floats(
+    own: ScalarKinematics,
+    frontal: ScalarKinematics,
+    offset: Vec3,
     config: GuidanceConfig,
-    state: GuidanceState,
+    speed_integral: float,
+    frontal_euler_rate: Vec3,
     dt_s: float,
-) -> tuple[GuidanceOutput, GuidanceState]:
-    ox, oy, oz = _vec3(offset_arr, "slot_offset_m").tolist()
+    law_accel: Callable[[Vec3], Vec3] | None = None,
+) -> ScalarGuidance:
+    """`guidance_step` for one follower with floats (the same equations, in the same order).
+
+    ``law_accel`` maps the aim point to the law's acceleration; None means
+    ``config.law`` is a `PurePursuit` and is evaluated here.
+    """
+    _check_dt(dt_s)
+    ox, oy, oz = offset
+    if not (math.isfinite(ox) and math.isfinite(oy) and math.isfinite(oz)):
+        raise ValueError("slot_offset_m: every entry must be finite")
     lead = config.lead_time_s
     if not math.isfinite(lead) or lead < 0.0:
         raise ValueError(f"lead_time_s must be finite and >= 0, got {lead}")
-    pl = frontal.pos_ned_m.tolist()
-    vl = frontal.vel_ned_mps.tolist()
-    roll_l, pitch_l, yaw_l = frontal.euler_single_rad
-    omega_l: Vec3 | None = None
-    if frontal.omega_body_radps is not None:
-        wp, wq, wr = frontal.omega_body_radps.tolist()
-        omega_l = (wp, wq, wr)
+    pl = frontal.pos
+    vl = frontal.vel
+    roll_l, pitch_l, yaw_l = frontal.euler
+    omega_l = frontal.omega
 
     # virtual leader (Eq. 12-14) and its velocity
     frame = config.slot_frame
     if frame is SlotFrame.BODY:
-        r0, r1, r2 = unit_quat_to_dcm_rows(*unit_quat(*frontal.q_body_to_ned.tolist()))
+        r0, r1, r2 = unit_quat_to_dcm_rows(*frontal.q)
         off_n = r0[0] * ox + r0[1] * oy + r0[2] * oz
         off_e = r1[0] * ox + r1[1] * oy + r1[2] * oz
         off_d = r2[0] * ox + r2[1] * oy + r2[2] * oz
@@ -989,16 +1087,15 @@ def _guidance_step_single(
     aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
 
     # lateral law
-    po = own.pos_ned_m.tolist()
-    vo = own.vel_ned_mps.tolist()
-    law = config.law
-    law_state = state.law
-    if type(law) is PurePursuit:
-        accel = np.array(
-            _pure_pursuit_single((po[0], po[1], po[2]), (vo[0], vo[1], vo[2]), aim, law.gain_per_s)
-        )
+    po = own.pos
+    vo = own.vel
+    if law_accel is None:
+        law = config.law
+        if type(law) is not PurePursuit:
+            raise TypeError(f"follower_guidance_floats: {type(law).__name__} needs law_accel")
+        accel = _pure_pursuit_single(po, vo, aim, law.gain_per_s)
     else:
-        accel, law_state = law.accel_ned(own, np.array(aim), frontal, dt_s, state.law)
+        accel = law_accel(aim)
 
     # along-track channel
     sh = math.sqrt(sv[0] * sv[0] + sv[1] * sv[1])
@@ -1007,20 +1104,20 @@ def _guidance_step_single(
         along_rate = ((sv[0] - vo[0]) * sv[0] + (sv[1] - vo[1]) * sv[1]) / sh
     else:
         along = along_rate = 0.0
-    ff = float(frontal.airspeed_mps) + (_norm3(sv) - _norm3((vl[0], vl[1], vl[2])))
+    ff = frontal.airspeed + (_norm3(sv) - _norm3(vl))
     airspeed_cmd, speed_integral = _speed_command_single(
-        config.speed_loop, along, along_rate, ff, dt_s, float(state.speed.integral_m_s)
+        config.speed_loop, along, along_rate, ff, dt_s, speed_integral
     )
 
     # attitude coordination (Eq. 17-22)
     coord = config.coordination
     if coord.enabled:
-        roll_f, pitch_f, yaw_f = own.euler_single_rad
+        roll_f, pitch_f, yaw_f = own.euler
         rate_l = (
             (0.0, 0.0, 0.0) if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)
         )
         alpha = 1.0 - math.exp(-dt_s / coord.rate_filter_tau_s)
-        f0, f1, f2 = state.coordination.frontal_euler_rate_radps.tolist()
+        f0, f1, f2 = frontal_euler_rate
         filt = (
             f0 + alpha * (rate_l[0] - f0),
             f1 + alpha * (rate_l[1] - f1),
@@ -1037,19 +1134,64 @@ def _guidance_step_single(
         turn_rate_ff = yaw_rate
 
     d = (slot[0] - po[0], slot[1] - po[1], slot[2] - po[2])
+    return ScalarGuidance(
+        accel,
+        airspeed_cmd,
+        slot,
+        aim,
+        _norm3(d),
+        along,
+        turn_rate_ff,
+        rate_cmd,
+        speed_integral,
+        filt,
+    )
+
+
+def _guidance_step_single(
+    own: KinematicState,
+    frontal: KinematicState,
+    offset_arr: FloatArray,
+    config: GuidanceConfig,
+    state: GuidanceState,
+    dt_s: float,
+) -> tuple[GuidanceOutput, GuidanceState]:
+    ox, oy, oz = _vec3(offset_arr, "slot_offset_m").tolist()
+    law = config.law
+    law_state = state.law
+    law_accel: Callable[[Vec3], Vec3] | None = None
+    if type(law) is not PurePursuit:
+
+        def law_accel(aim: Vec3) -> Vec3:
+            nonlocal law_state
+            accel, law_state = law.accel_ned(own, np.array(aim), frontal, dt_s, state.law)
+            a0, a1, a2 = np.asarray(accel, dtype=np.float64).tolist()
+            return (a0, a1, a2)
+
+    f0, f1, f2 = state.coordination.frontal_euler_rate_radps.tolist()
+    g = follower_guidance_floats(
+        _scalar_of(own),
+        _scalar_of(frontal),
+        (ox, oy, oz),
+        config,
+        float(state.speed.integral_m_s),
+        (f0, f1, f2),
+        dt_s,
+        law_accel,
+    )
     out = GuidanceOutput(
-        accel_ned_mps2=accel,
-        airspeed_cmd_mps=np.array(airspeed_cmd),
-        slot_ned_m=np.array(slot),
-        aim_ned_m=np.array(aim),
-        slot_error_m=np.array(_norm3(d)),
-        along_error_m=np.array(along),
-        turn_rate_ff_radps=np.array(turn_rate_ff),
-        euler_rate_cmd_radps=np.array(rate_cmd),
+        accel_ned_mps2=np.array(g.accel),
+        airspeed_cmd_mps=np.array(g.airspeed_cmd),
+        slot_ned_m=np.array(g.slot),
+        aim_ned_m=np.array(g.aim),
+        slot_error_m=np.array(g.slot_error),
+        along_error_m=np.array(g.along_error),
+        turn_rate_ff_radps=np.array(g.turn_rate_ff),
+        euler_rate_cmd_radps=np.array(g.euler_rate_cmd),
     )
     new_state = GuidanceState(
         law=law_state,
-        speed=SpeedLoopState(integral_m_s=np.array(speed_integral)),
-        coordination=CoordinationState(frontal_euler_rate_radps=np.array(filt)),
+        speed=SpeedLoopState(integral_m_s=np.array(g.speed_integral)),
+        coordination=CoordinationState(frontal_euler_rate_radps=np.array(g.frontal_euler_rate)),
     )
     return out, new_state

@@ -67,6 +67,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from swarm_companion.mav import mavlink, mavutil
+from swarm_companion.mavfast import FastDecoder, control_rate_decoder
 
 log = logging.getLogger("swarm_companion.link")
 
@@ -450,7 +451,8 @@ class ClockEstimator:
     a paused simulator) starts the estimate again from that sample.
     """
 
-    REFIT_S = 0.05  # local seconds between least-squares refits
+    REFIT_S = 0.05  # local seconds between refits of the line's offset (the envelope)
+    RATE_REFIT_S = 0.5  # local seconds between least-squares refits of its slope
 
     def __init__(
         self,
@@ -476,6 +478,8 @@ class ClockEstimator:
         self._fit: tuple[float, float, float] | None = None  # (local_ref, autopilot_ref, rate)
         self._rate_hint = 1.0  # the last fitted rate: cheap prediction between fits
         self._last_slot = -1  # index of the newest sample's slot of local time
+        self._rate_fit_s: float | None = None  # local time of the last slope fit
+        self._rate_measured = False  # that fit had the samples span min_span_s
         self.resets = 0
 
     def __len__(self) -> int:
@@ -505,6 +509,8 @@ class ClockEstimator:
             if abs(autopilot_s - predicted) > self.reset_jump_s:
                 s.clear()
                 self._rate_hint = 1.0
+                self._rate_fit_s = None
+                self._rate_measured = False
                 self.resets += 1
                 reset = True
         slot = math.floor(local_s / self._slot_s)
@@ -528,20 +534,40 @@ class ClockEstimator:
     def _solve(self) -> tuple[float, float, float]:
         if self._fit is not None:
             return self._fit
-        arr = np.array(self._samples, dtype=float)
-        loc, ap = arr[:, 0], arr[:, 1]
-        l_ref = float(loc[-1])
-        dl = loc - l_ref
-        rate = 1.0
-        if self.span_s >= self.min_span_s:
-            dl_c = dl - dl.mean()
-            var = float(np.dot(dl_c, dl_c))
-            if var > 0:
-                slope = float(np.dot(dl_c, ap - ap.mean())) / var
-                if math.isfinite(slope) and slope > 0:
-                    rate = slope
-        recent = dl >= -self.envelope_s
-        a_ref = float(np.max((ap - rate * dl)[recent]))  # upper envelope of the recent samples
+        s = self._samples
+        l_ref = s[-1][0]
+        rate = self._rate_hint
+        if (
+            self._rate_fit_s is None
+            or not self._rate_measured
+            or l_ref - self._rate_fit_s >= self.RATE_REFIT_S
+        ):
+            # least-squares slope over the window, in plain floats (a few hundred samples,
+            # a few times a second: cheaper than building arrays on every refit)
+            rate = 1.0
+            n = len(s)
+            self._rate_measured = n >= 2 and l_ref - s[0][0] >= self.min_span_s
+            if self._rate_measured:
+                a0 = s[0][1]
+                mean_l = sum(p[0] for p in s) / n
+                mean_a = sum(p[1] - a0 for p in s) / n
+                var = cov = 0.0
+                for loc, ap in s:
+                    dx = loc - mean_l
+                    var += dx * dx
+                    cov += dx * (ap - a0 - mean_a)
+                if var > 0.0:
+                    slope = cov / var
+                    if math.isfinite(slope) and slope > 0.0:
+                        rate = slope
+            self._rate_fit_s = l_ref
+        # the line through the upper envelope of the recent samples
+        cut = l_ref - self.envelope_s
+        a_ref = -math.inf
+        for loc, ap in reversed(s):
+            if loc < cut:
+                break
+            a_ref = max(a_ref, ap - rate * (loc - l_ref))
         self._fit = (l_ref, a_ref, rate)
         self._rate_hint = rate
         return self._fit
@@ -848,6 +874,8 @@ class AutopilotLink:
     def _reader(self) -> None:
         conn = self._conn
         next_heartbeat = self._now()
+        # one MAVLink frame per datagram: the 50 Hz streams skip pymavlink's parser
+        fast = control_rate_decoder() if isinstance(conn, mavutil.mavudp) else None
         while not self._stop.is_set():
             now = self._now()
             if now >= next_heartbeat:
@@ -855,11 +883,14 @@ class AutopilotLink:
                 next_heartbeat = max(next_heartbeat + self.config.heartbeat_period_s, now)
             batch: list[tuple[Any, float]] = []
             try:
-                for _ in range(64):
-                    msg = conn.recv_msg()
-                    if msg is None:
-                        break
-                    batch.append((msg, self._now()))
+                if fast is not None and conn.mav.signing.secret_key is None:
+                    self._read_datagrams(conn, fast, batch)
+                else:
+                    for _ in range(64):
+                        msg = conn.recv_msg()
+                        if msg is None:
+                            break
+                        batch.append((msg, self._now()))
             except Exception as e:  # the transport or decoder failed: count, back off, go on
                 with self._lock:
                     self._rx_errors += 1
@@ -902,6 +933,26 @@ class AutopilotLink:
                     os.read(self._wake_r, 64)
                 except OSError:
                     pass
+
+    def _read_datagrams(self, conn: Any, fast: FastDecoder, batch: list[tuple[Any, float]]) -> None:
+        """Read up to 64 waiting datagrams into ``batch``: the control-rate messages through
+        ``fast``, everything else through pymavlink exactly as ``recv_msg`` would."""
+        mav = conn.mav
+        for _ in range(64):
+            data = conn.recv()
+            if not data:
+                return
+            now = self._now()
+            msg = fast.decode(data) if mav.buf_len() == 0 else None
+            if msg is not None:
+                batch.append((msg, now))
+                continue
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+                mav = conn.mav
+            for m in mav.parse_buffer(data) or ():
+                conn.post_message(m)
+                batch.append((m, now))
 
     def _send_heartbeat(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(

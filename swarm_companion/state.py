@@ -168,6 +168,8 @@ class PayloadError(ValueError):
 
 
 def _vec(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
+    if type(value) is tuple and len(value) == n and all(type(v) is float for v in value):
+        return value  # already what the codec wants (the per-cycle case): no copy
     try:
         out = tuple(float(v) for v in value)
     except (TypeError, ValueError) as exc:

@@ -178,3 +178,38 @@ def test_a_follower_does_not_take_the_lead_from_a_leader_it_never_heard() -> Non
     assert (d.role, d.mode_wish) == (Role.LEADER, ModeWish.NONE)
     core.on_peer_state(peer(1, 1, 1.0, 0.0, 0.0, mode=10, armed=True), 1.0)
     assert core.step(1.02).mode_wish is ModeWish.GUIDED
+
+
+def test_float_path_equals_array_path_through_a_turn_and_climb() -> None:
+    """The daemon's per-cycle path (floats, PurePursuit) gives the array API's numbers."""
+    from swarm_companion.control import SetpointController
+
+    class ArrayController(SetpointController):  # any subclass takes the array path
+        pass
+
+    fast = CompanionCore(2, V5, autostart=True)
+    ref = CompanionCore(2, V5, controller=ArrayController(), autostart=True)
+    n_checked = 0
+    for i in range(300):
+        t = i * 0.02
+        yaw = math.pi / 2 + 0.05 * t  # the frontal UAV turns right and climbs
+        v = (-20.0 * math.sin(yaw - math.pi / 2), 20.0 * math.cos(yaw - math.pi / 2), -1.0)
+        q = (math.cos(yaw / 2), 0.02, -0.01, math.sin(yaw / 2))
+        lat, lon, h = _geo(10.0 * math.sin(0.1 * t), 20.0 * t, 1000.0 + t)
+        front = VehicleState(1, i, t, lat, lon, h, v, q, (0.01, 0.0, 0.05), 21.0, True, 10)
+        mine = own(t, 8.0, 20.0 * t - 60.0, mode=15, armed=True)
+        for core in (fast, ref):
+            core.on_own(mine)
+            core.on_peer_state(front, t)
+        a, b = fast.step(t + 0.005), ref.step(t + 0.005)
+        assert (a.role, a.frontal_id, a.mode_wish) == (b.role, b.frontal_id, b.mode_wish)
+        assert (a.command is None) == (b.command is None)
+        if a.command is None or b.command is None:
+            continue
+        n_checked += 1
+        np.testing.assert_allclose(a.command.q_body_to_ned, b.command.q_body_to_ned, atol=1e-12)
+        assert a.command.thrust == pytest.approx(b.command.thrust, abs=1e-12)
+        assert a.command.airspeed_cmd_mps == pytest.approx(b.command.airspeed_cmd_mps, abs=1e-9)
+        assert a.slot_error_m == pytest.approx(b.slot_error_m, abs=1e-9)
+        np.testing.assert_allclose(a.slot_ned_m, b.slot_ned_m, atol=1e-9)  # type: ignore[arg-type]
+    assert n_checked == 300

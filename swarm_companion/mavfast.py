@@ -1,0 +1,132 @@
+"""Fast decoding of the few MAVLink messages the companion reads at the control rate.
+
+pymavlink's parser is pure Python and general: a byte-wise state machine, the signing checks,
+the array reordering and `mavutil`'s per-message bookkeeping cost about 12 us per message on a
+warm cache here and several times that when the daemon wakes with a cold one, and the daemon
+reads ATTITUDE_QUATERNION and GLOBAL_POSITION_INT 50 times a second each. `FastDecoder` decodes
+just those frames when they come one per UDP datagram, unsigned, in MAVLink 2: it checks the
+frame length and the CRC (with pymavlink's ``crc_extra`` for the message and the C ``fastcrc``
+routine pymavlink itself uses) and unpacks the payload with pymavlink's own generated struct
+layout, zero-filling a payload MAVLink 2 truncated. Anything else (MAVLink 1, a signed frame, a
+bad CRC, several frames in one datagram, any other message) returns None and goes to pymavlink
+unchanged, so errors are counted and signing is enforced in one place.
+
+The result, `FastMessage`, carries the fields as attributes and the few methods of a pymavlink
+message the link reads (``get_type``, ``get_msgId``, ``get_srcSystem``, ``get_srcComponent``).
+``tests/test_mavfast.py`` checks it field by field against pymavlink's decoder.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from .mav import mavlink
+
+_crc16: Callable[[bytes], int] | None
+try:  # pymavlink's own choice: the C routine when installed (the fast path needs it)
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - fastcrc is installed alongside pymavlink
+    _crc16 = None
+
+
+__all__ = ["FastDecoder", "FastMessage"]
+
+_MAGIC_V2 = 0xFD
+_HEADER_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
+
+
+class FastMessage:
+    """One decoded message: its fields as attributes, plus pymavlink's accessors the link uses."""
+
+    __slots__ = ("__dict__", "_comp", "_id", "_src", "_type")
+
+    def __init__(self, mtype: str, msg_id: int, src: int, comp: int) -> None:
+        self._type = mtype
+        self._id = msg_id
+        self._src = src
+        self._comp = comp
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_msgId(self) -> int:
+        return self._id
+
+    def get_srcSystem(self) -> int:
+        return self._src
+
+    def get_srcComponent(self) -> int:
+        return self._comp
+
+
+class _Layout:
+    __slots__ = ("arrays", "crc_extra", "name", "scalars", "size", "unpack")
+
+    def __init__(self, cls: Any) -> None:
+        self.name: str = cls.msgname
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.unpack = cls.unpacker.unpack
+        self.size: int = cls.unpacker.size
+        scalars: list[str] = []
+        arrays: list[tuple[str, int, int]] = []
+        index = 0
+        for name, n in zip(cls.ordered_fieldnames, cls.lengths, strict=True):
+            if n == 1 and not arrays:
+                scalars.append(name)
+            else:
+                arrays.append((name, index, n))
+            index += n
+        self.scalars = tuple(scalars)  # the leading single-value fields, in wire order
+        self.arrays = tuple(arrays)  # then (name, first value, count); arrays come back as lists
+
+
+class FastDecoder:
+    """Decode single, unsigned MAVLink 2 frames of the given pymavlink message classes."""
+
+    def __init__(self, classes: Iterable[Any]) -> None:
+        self._layouts = {int(cls.id): _Layout(cls) for cls in classes}
+        self.enabled = _crc16 is not None
+
+    def decode(self, data: bytes) -> FastMessage | None:
+        """The message in ``data``, or None when pymavlink must look at it."""
+        if not self.enabled or len(data) < _HEADER_LEN + 2 or data[0] != _MAGIC_V2 or data[2]:
+            return None  # not MAVLink 2, too short, or incompat flags set (signed)
+        n = data[1]
+        if len(data) != _HEADER_LEN + n + 2:
+            return None  # not exactly one frame
+        msg_id = data[7] | data[8] << 8 | data[9] << 16
+        layout = self._layouts.get(msg_id)
+        if layout is None:
+            return None
+        end = _HEADER_LEN + n
+        assert _crc16 is not None
+        if _crc16(data[1:end] + layout.crc_extra) != data[end] | data[end + 1] << 8:
+            return None  # pymavlink reports the bad CRC
+        payload = data[_HEADER_LEN:end]
+        size = layout.size
+        if n < size:
+            payload += bytes(size - n)
+        elif n > size:
+            payload = payload[:size]
+        try:
+            values = layout.unpack(payload)
+        except struct.error:  # pragma: no cover - the size was fixed just above
+            return None
+        m = FastMessage(layout.name, msg_id, data[5], data[6])
+        d = m.__dict__
+        d.update(zip(layout.scalars, values, strict=False))  # the arrays follow
+        for name, first, count in layout.arrays:
+            d[name] = values[first] if count == 1 else list(values[first : first + count])
+        return m
+
+
+def control_rate_decoder() -> FastDecoder:
+    """The decoder for the companion's 50 Hz streams: attitude and position."""
+    return FastDecoder(
+        (
+            mavlink.MAVLink_attitude_quaternion_message,
+            mavlink.MAVLink_global_position_int_message,
+        )
+    )

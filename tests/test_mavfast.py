@@ -1,0 +1,109 @@
+"""The control-rate fast decoder agrees with pymavlink, and hands everything else back to it."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm_companion.mav import mavlink
+from swarm_companion.mavfast import control_rate_decoder
+
+_F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+
+
+def _mav(src: int = 7, comp: int = 1) -> mavlink.MAVLink:
+    return mavlink.MAVLink(None, srcSystem=src, srcComponent=comp)
+
+
+def _pymavlink_decode(frame: bytes) -> object:
+    return _mav().decode(bytearray(frame))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.lists(_F32, min_size=7, max_size=7),
+    st.lists(_F32, min_size=4, max_size=4),
+    st.integers(1, 255),
+    st.integers(0, 255),
+)
+def test_attitude_quaternion_matches_pymavlink(
+    t: int, floats: list[float], offset_q: list[float], src: int, comp: int
+) -> None:
+    msg = mavlink.MAVLink_attitude_quaternion_message(t, *floats, offset_q)
+    frame = bytes(msg.pack(_mav(src, comp)))
+    fast = control_rate_decoder().decode(frame)
+    ref = _pymavlink_decode(frame)
+    assert fast is not None
+    assert (fast.get_type(), fast.get_msgId(), fast.get_srcSystem(), fast.get_srcComponent()) == (
+        "ATTITUDE_QUATERNION",
+        31,
+        src,
+        comp,
+    )
+    for name in ref.fieldnames:  # type: ignore[attr-defined]
+        assert getattr(fast, name) == getattr(ref, name), name
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.lists(st.integers(-(2**31), 2**31 - 1), min_size=4, max_size=4),
+    st.lists(st.integers(-(2**15), 2**15 - 1), min_size=3, max_size=3),
+    st.integers(0, 2**16 - 1),
+)
+def test_global_position_int_matches_pymavlink(
+    t: int, ints: list[int], vel: list[int], hdg: int
+) -> None:
+    msg = mavlink.MAVLink_global_position_int_message(t, *ints, *vel, hdg)
+    frame = bytes(msg.pack(_mav()))
+    fast = control_rate_decoder().decode(frame)
+    ref = _pymavlink_decode(frame)
+    assert fast is not None
+    for name in ref.fieldnames:  # type: ignore[attr-defined]
+        assert getattr(fast, name) == getattr(ref, name), name
+
+
+def test_truncated_payload_is_zero_filled() -> None:
+    # MAVLink 2 drops trailing zero bytes: hdg = 0 and vz = 0 shorten the payload
+    msg = mavlink.MAVLink_global_position_int_message(1000, 1, 2, 3, 4, 5, 0, 0, 0)
+    frame = bytes(msg.pack(_mav()))
+    assert frame[1] < 28  # the payload really was truncated
+    fast = control_rate_decoder().decode(frame)
+    assert fast is not None
+    assert (fast.vx, fast.vy, fast.vz, fast.hdg) == (5, 0, 0, 0)
+
+
+def _attitude_frame() -> bytes:
+    msg = mavlink.MAVLink_attitude_quaternion_message(5, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3)
+    return bytes(msg.pack(_mav()))
+
+
+def test_everything_else_goes_to_pymavlink() -> None:
+    dec = control_rate_decoder()
+    good = _attitude_frame()
+    assert dec.decode(good) is not None
+    bad_crc = good[:-1] + bytes(((good[-1] + 1) % 256,))
+    signed_flag = good[:2] + b"\x01" + good[3:]
+    heartbeat = bytes(mavlink.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3).pack(_mav()))
+    v1 = b"\xfe" + good[1:]
+    for frame in (
+        bad_crc,
+        signed_flag,
+        heartbeat,
+        v1,
+        good + good,  # two frames in one datagram
+        good[:-1],  # cut short
+        b"",
+        b"\xfd",
+    ):
+        assert dec.decode(frame) is None, frame.hex()
+
+
+def test_decoded_floats_are_float32_values() -> None:
+    msg = mavlink.MAVLink_attitude_quaternion_message(5, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+    fast = control_rate_decoder().decode(bytes(msg.pack(_mav())))
+    assert fast is not None
+    assert math.isclose(fast.q1, 0.1, rel_tol=1e-7) and fast.q1 != 0.1  # float32 round trip
