@@ -56,6 +56,8 @@ from typing import Any
 
 import zenoh
 
+from sim_autopilot.geo import LocalGeo
+
 from .bus import BusError, SwarmBus, make_config, measure_bare_hop
 from .frames import GeoOrigin
 from .mav import mavlink
@@ -82,6 +84,9 @@ BOUND_CPU_PERCENT = 5.0
 FOLLOWER_ID = 2
 FRONTAL_ID = 1
 HOME = GeoOrigin(-35.363262, 149.165237, 0.0)  # ArduPilot's SITL home (CMAC), as sim-autopilot
+# the harness converts with the simulator's plain-float WGS-84 code, not pymap3d's arrays: its
+# own work shares the two cores and the caches with the daemon it measures, so keep it small
+_HOME_GEO = LocalGeo(HOME.lat_deg, HOME.lon_deg, HOME.alt_m)
 MODE_GUIDED = 15  # ArduPlane custom modes (mode.h)
 MODE_AUTO = 10
 _STOPPED_PREFIX = "stopped: "
@@ -131,7 +136,7 @@ class BenchGeometry:
 
     def frontal_state(self, seq: int, t_s: float) -> VehicleState:
         """The frontal UAV's state at ``t_s`` as it travels on Zenoh."""
-        lat, lon, alt = HOME.to_geodetic(self.frontal_ned_m(t_s))
+        lat, lon, alt = _HOME_GEO.ned_to_geodetic(*self.frontal_ned_m(t_s))
         return VehicleState(
             uav_id=FRONTAL_ID,
             seq=seq % (1 << 32),
@@ -351,7 +356,7 @@ class FakeAutopilot:
         g = self.geometry
         ms = int(t_boot_s * 1000.0) & 0xFFFFFFFF
         n, e, d = g.follower_ned_m(t_boot_s)
-        lat, lon, alt = HOME.to_geodetic((n, e, d))
+        lat, lon, alt = _HOME_GEO.ned_to_geodetic(n, e, d)
         vn, ve, vd = g.vel_ned_mps
         w, x, y, z = g.q_body_to_ned
         self._tick += 1

@@ -44,11 +44,14 @@ MODE_RETRY_S = 1.0  # wall seconds between attempts to reach a wished mode
 
 # What the loop needs from the autopilot: attitude and position (with its velocity, 1 cm/s
 # resolution) at the control rate, air data slower (airspeed changes slowly; it feeds the speed
-# loop). LOCAL_POSITION_NED is not asked for: parsing it would cost a quarter of the link's CPU.
+# loop). LOCAL_POSITION_NED is turned off (rate 0 = interval -1): ArduPilot's position stream
+# group and sim-autopilot send it beside GLOBAL_POSITION_INT, and parsing it would cost a
+# quarter of the link's CPU for nothing the loop uses.
 DAEMON_STREAMS_HZ = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.0,
 }
 
 _WISH_TO_MODE = {

@@ -67,7 +67,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from swarm_companion.mav import mavlink, mavutil
-from swarm_companion.mavfast import FastDecoder, control_rate_decoder
+from swarm_companion.mavfast import FastDecoder, control_rate_decoder, encode_set_attitude_target
 
 log = logging.getLogger("swarm_companion.link")
 
@@ -979,6 +979,27 @@ class AutopilotLink:
                 return False
         return True
 
+    def _send_frame(self, build: Callable[[Any], bytes | None]) -> bool:
+        """Write the frame ``build(mav)`` makes, as ``mav.send`` would (sequence number and
+        counters); False when it returns None, the write fails or the link is closed."""
+        conn = self._conn
+        if conn is None or self._closed:
+            return False
+        with self._send_lock:
+            mav = conn.mav
+            frame = build(mav)
+            if frame is None:
+                return False
+            try:
+                conn.write(frame)
+            except Exception as e:  # a full buffer or a dead port must not kill the caller
+                log.debug("send of a %d-byte frame failed: %s", len(frame), e)
+                return False
+            mav.seq = (mav.seq + 1) % 256
+            mav.total_packets_sent += 1
+            mav.total_bytes_sent += len(frame)
+        return True
+
     # --- message handling (called with _lock held) -----------------------------------------------
     def _handle(self, msg: Any, rx_s: float) -> None:
         mtype: str = msg.get_type()
@@ -1450,19 +1471,17 @@ class AutopilotLink:
         cfg = self.config
         time_boot_ms = 0 if math.isnan(t_ap) else round(t_ap * 1000.0) % _TIME_BOOT_WRAP_MS
         r = rates if rates is not None else (0.0, 0.0, 0.0)
-        msg = mavlink.MAVLink_set_attitude_target_message(
-            time_boot_ms,
-            cfg.system_id,
-            cfg.autopilot_component_id,
-            attitude_type_mask(rates is not None),
-            q,
-            r[0],
-            r[1],
-            r[2],
-            thr,
-        )
-        if not self._send(msg):
-            return False
+        mask = attitude_type_mask(rates is not None)
+        if not self._send_frame(
+            lambda mav: encode_set_attitude_target(
+                mav, time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, r, thr
+            )
+        ):
+            msg = mavlink.MAVLink_set_attitude_target_message(
+                time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, *r, thr
+            )
+            if not self._send(msg):
+                return False
         with self._lock:
             self._setpoints_sent += 1
         return True

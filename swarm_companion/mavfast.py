@@ -31,7 +31,7 @@ except ImportError:  # pragma: no cover - fastcrc is installed alongside pymavli
     _crc16 = None
 
 
-__all__ = ["FastDecoder", "FastMessage"]
+__all__ = ["FastDecoder", "FastMessage", "control_rate_decoder", "encode_set_attitude_target"]
 
 _MAGIC_V2 = 0xFD
 _HEADER_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
@@ -130,3 +130,50 @@ def control_rate_decoder() -> FastDecoder:
             mavlink.MAVLink_global_position_int_message,
         )
     )
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
+
+
+def encode_set_attitude_target(
+    mav: Any,
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    type_mask: int,
+    q: tuple[float, float, float, float],
+    body_rates: tuple[float, float, float],
+    thrust: float,
+) -> bytes | None:
+    """The SET_ATTITUDE_TARGET frame pymavlink's ``mav.send`` would write, built directly.
+
+    Uses (and does not advance) ``mav.seq`` and the sender ids. None when pymavlink must build
+    it: signing on, or MAVLink 1. ``tests/test_mavfast.py`` compares the bytes with pymavlink's.
+    """
+    if _crc16 is None or mav.signing.sign_outgoing or float(mavlink.WIRE_PROTOCOL_VERSION) != 2.0:
+        return None
+    cls = _SET_ATTITUDE_TARGET
+    payload = cls.unpacker.pack(
+        time_boot_ms, *q, *body_rates, thrust, target_system, target_component, type_mask
+    )
+    n = len(payload)
+    while n > 1 and payload[n - 1] == 0:  # MAVLink 2 drops trailing zero bytes, as pymavlink
+        n -= 1
+    msg_id = cls.id
+    frame = (
+        _HEADER_V2.pack(
+            _MAGIC_V2,
+            n,
+            0,
+            0,
+            mav.seq,
+            mav.srcSystem,
+            mav.srcComponent,
+            msg_id & 0xFFFF,
+            msg_id >> 16,
+        )
+        + payload[:n]
+    )
+    return frame + _CRC.pack(_crc16(frame[1:] + bytes((cls.crc_extra,))))

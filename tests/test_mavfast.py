@@ -107,3 +107,37 @@ def test_decoded_floats_are_float32_values() -> None:
     fast = control_rate_decoder().decode(bytes(msg.pack(_mav())))
     assert fast is not None
     assert math.isclose(fast.q1, 0.1, rel_tol=1e-7) and fast.q1 != 0.1  # float32 round trip
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.lists(_F32, min_size=8, max_size=8),
+    st.integers(0, 255),
+    st.sampled_from([0, 7, 64, 71]),
+)
+def test_set_attitude_target_bytes_equal_pymavlink(
+    t: int, floats: list[float], seq: int, mask: int
+) -> None:
+    from swarm_companion.mavfast import encode_set_attitude_target
+
+    q, rates, thrust = tuple(floats[:4]), tuple(floats[4:7]), floats[7]
+    mav = _mav(3, 191)
+    mav.seq = seq
+    ref = bytes(
+        mavlink.MAVLink_set_attitude_target_message(t, 3, 1, mask, list(q), *rates, thrust).pack(
+            mav
+        )
+    )
+    fast = encode_set_attitude_target(mav, t, 3, 1, mask, q, rates, thrust)  # type: ignore[arg-type]
+    assert fast == ref
+    assert mav.seq == seq  # the caller advances it after writing
+
+
+def test_set_attitude_target_leaves_signed_links_to_pymavlink() -> None:
+    from swarm_companion.mavfast import encode_set_attitude_target
+
+    mav = _mav()
+    mav.signing.sign_outgoing = True
+    q = (1.0, 0.0, 0.0, 0.0)
+    assert encode_set_attitude_target(mav, 0, 1, 1, 7, q, (0.0, 0.0, 0.0), 0.5) is None
