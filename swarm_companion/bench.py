@@ -22,7 +22,11 @@ between the neighbour's puts and the autopilot's own 50 Hz stream is sampled ali
 In the same run, with the daemon still running, `measure_cross_process_hop` times the bare
 Zenoh hop the daemon's path is built on: a put here, a bare Python subscriber in a child
 process that answers each sample with one UDP datagram, as the daemon answers with its
-SET_ATTITUDE_TARGET (``zenoh_hop_ms``). ``daemon_added_ms`` is latency minus that hop,
+SET_ATTITUDE_TARGET (``zenoh_hop_ms``). The bare subscriber takes its samples on Zenoh's
+receive thread (``indirect=False``), as the daemon does, so the difference is the daemon's own
+work and not a delivery mode; its CPU over those puts is reported too
+(``bare_subscriber_cpu_percent``: the floor for any Python process answering 50 Zenoh samples
+a second on this machine, measured side by side with the daemon). ``daemon_added_ms`` is latency minus that hop,
 percentile by percentile: what the daemon itself adds (issue 3 bounds it: <= 0.5 ms at p50 and
 <= 2 ms at p99). `swarm_companion.bus.measure_bare_hop`, two sessions in one process woken by
 an Event, is reported too (``zenoh_hop_in_process_ms``): it leaves out the process switch a
@@ -472,10 +476,14 @@ sock.close()
 """
 
 
-def measure_cross_process_hop(n: int, python: str = sys.executable) -> dict[str, float]:
+def measure_cross_process_hop(
+    n: int, python: str = sys.executable
+) -> tuple[dict[str, float], float | None]:
     """A bare Zenoh hop between two processes, as the daemon's: put here, a bare Python
     subscriber in a child process answers each sample with one UDP datagram (as the daemon
-    answers a state with SET_ATTITUDE_TARGET); put -> datagram back, p50/p99 ms."""
+    answers a state with SET_ATTITUDE_TARGET); put -> datagram back, p50/p99 ms. Also the
+    child's CPU over the measured puts, % of one core (None without /proc): the floor any
+    Python process receiving 50 Zenoh samples a second and answering each pays here."""
     zport = _free_tcp_port()
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind(("127.0.0.1", 0))
@@ -507,14 +515,17 @@ def measure_cross_process_hop(n: int, python: str = sys.executable) -> dict[str,
                             "bench: no echo from the subscriber within 10 s"
                         ) from None
             samples = []
+            cpu0, w0 = daemon_cpu_seconds(child.pid), time.perf_counter()
             for _ in range(n):
                 time.sleep(0.02)  # 50 Hz, as the daemon's states arrive
                 t0 = time.perf_counter()
                 pub.put(payload)
                 udp.recv(16)
                 samples.append(time.perf_counter() - t0)
+            cpu1, w1 = daemon_cpu_seconds(child.pid), time.perf_counter()
             pub.undeclare()
-        return percentiles_ms(samples)
+        cpu = None if cpu0 is None or cpu1 is None else round(100.0 * (cpu1 - cpu0) / (w1 - w0), 2)
+        return percentiles_ms(samples), cpu
     finally:
         udp.close()
         if child.stdin is not None:
@@ -652,11 +663,12 @@ def run_bench(
                     )
                     m = _measure(bus, ap, proc, log_path, geometry, period, warmup, samples, seq)
                     hop_in = _bare_hop(max(samples, 2))
-                    hop = measure_cross_process_hop(max(samples, 2), python)
+                    hop, hop_cpu = measure_cross_process_hop(max(samples, 2), python)
                     _check_alive(proc, log_path, "during the hop measurement")
                 counters = _daemon_counters(log_path)
     result = _result(m, hop, counters, rate_hz, warmup)
     result["zenoh_hop_in_process_ms"] = hop_in
+    result["bare_subscriber_cpu_percent"] = hop_cpu
     return result
 
 

@@ -12,7 +12,9 @@ ArduPilot expects of companions; component 191, MAV_COMP_ID_ONBOARD_COMPUTER) an
 - asks for ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, LOCAL_POSITION_NED and VFR_HUD at 50 Hz
   with MAV_CMD_SET_MESSAGE_INTERVAL and checks every COMMAND_ACK;
 - keeps the latest `OwnState`, assembled by one background reader thread that blocks in
-  select() on the connection and a wake-up pipe (no polling), under a lock;
+  select() on the connection and a wake-up pipe (no polling), under a lock; on UDP links the
+  control-rate messages (ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, VFR_HUD) are decoded by
+  `swarm_companion.mavfast` and everything else by pymavlink (see that module for why);
 - arms, changes mode (COMMAND_LONG MAV_CMD_DO_SET_MODE, ACK awaited with a bounded timeout and
   retries per the MAVLink command protocol) and streams SET_ATTITUDE_TARGET;
 - notices an operator take-over: once the companion has put the autopilot in GUIDED (ArduPlane)
@@ -28,8 +30,9 @@ above home (``alt_rel_m``); velocities are NED in m/s; body rates are rad/s in t
 Time base. The daemon's loop runs on the autopilot's clock, so it runs at any ``--speedup`` of
 the simulator. `ClockEstimator` maps local monotonic time to autopilot time from the
 ``time_boot_ms`` stamps of the streamed messages: a least-squares line (autopilot seconds
-against local seconds) over the last `ClockEstimator.window_s` of samples gives the rate
-(simulated seconds per wall second, 1.0 on real hardware), and the line is anchored on the
+against local seconds) over the last `ClockEstimator.window_s` of samples, refitted every
+`ClockEstimator.RATE_REFIT_S`, gives the rate (simulated seconds per wall second, 1.0 on real
+hardware), and the line is anchored on the
 upper envelope of the samples of the last `ClockEstimator.envelope_s` (0.1 s), because a stamp
 can only be older than the moment its message arrives. The anchor is kept that short so that a
 simulator that falls behind its nominal speed-up (a loaded machine) is followed within a tenth
@@ -444,7 +447,7 @@ class ClockEstimator:
     Pure: the caller passes both times in. Samples are kept over the last `window_s` local
     seconds, at most one per `window_s / max_samples` (the freshest of each slot). The rate
     (autopilot seconds per local second) is the least-squares slope once the samples span
-    `min_span_s`, 1.0 before; the line is then lifted onto the upper envelope of the samples
+    `min_span_s`, 1.0 before, refitted every `RATE_REFIT_S` (at once until measured); the line is then lifted onto the upper envelope of the samples
     of the last `envelope_s` local seconds, because a time stamp can only be older than the
     moment its message arrived. A sample that
     is more than `reset_jump_s` autopilot seconds off the current estimate (an autopilot reboot,
@@ -658,6 +661,7 @@ class AutopilotLink:
         # (the daemon publishes its state from there without waking its loop); must not block
         self._on_position = on_position
         self.position_count = 0  # GLOBAL_POSITION_INT reports folded in (read without the lock)
+        self._own_cache: OwnState | None = None  # OwnState of the current fields (under _lock)
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
@@ -1017,6 +1021,7 @@ class AutopilotLink:
             self._rx_other_source += 1
             return
         self._rx_by_type[mtype] += 1
+        self._own_cache = None  # fields may change from here on
         stamp_ms = getattr(msg, "time_boot_ms", None)
         stamp_s = math.nan
         if isinstance(stamp_ms, int):
@@ -1198,7 +1203,9 @@ class AutopilotLink:
             return None
         if math.isnan(f["global_rx_s"]):
             return None
-        return OwnState(**f)
+        if self._own_cache is None:  # built once per message: the reader and the loop share it
+            self._own_cache = OwnState(**f)
+        return self._own_cache
 
     def mode(self) -> FlightMode:
         """The autopilot's mode from its latest HEARTBEAT (OTHER before the first)."""

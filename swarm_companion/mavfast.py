@@ -123,11 +123,12 @@ class FastDecoder:
 
 
 def control_rate_decoder() -> FastDecoder:
-    """The decoder for the companion's 50 Hz streams: attitude and position."""
+    """The decoder for the companion's streams: attitude, position (50 Hz) and air data."""
     return FastDecoder(
         (
             mavlink.MAVLink_attitude_quaternion_message,
             mavlink.MAVLink_global_position_int_message,
+            mavlink.MAVLink_vfr_hud_message,
         )
     )
 

@@ -36,6 +36,7 @@ TOP_KEYS = {
     "zenoh_hop_in_process_ms",
     "daemon_added_ms",
     "cpu_percent_at_50hz",
+    "bare_subscriber_cpu_percent",
     "setpoint_rate_hz",
     "rate_hz",
     "samples",
@@ -70,6 +71,8 @@ def _check_result(r: dict[str, object], puts: int) -> None:
     assert samples["window_s"] > 0.0
     cpu = r["cpu_percent_at_50hz"]
     assert isinstance(cpu, float) and 0.0 <= cpu <= 100.0 * (os.cpu_count() or 1)
+    floor = r["bare_subscriber_cpu_percent"]
+    assert isinstance(floor, float) and 0.0 <= floor <= 100.0 * (os.cpu_count() or 1)
     rate = r["setpoint_rate_hz"]
     assert isinstance(rate, float) and 25.0 <= rate <= 75.0
     assert r["rate_hz"] == 50.0

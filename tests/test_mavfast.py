@@ -141,3 +141,17 @@ def test_set_attitude_target_leaves_signed_links_to_pymavlink() -> None:
     mav.signing.sign_outgoing = True
     q = (1.0, 0.0, 0.0, 0.0)
     assert encode_set_attitude_target(mav, 0, 1, 1, 7, q, (0.0, 0.0, 0.0), 0.5) is None
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(_F32, min_size=4, max_size=4), st.integers(-(2**15), 2**15 - 1), st.integers(0, 100)
+)
+def test_vfr_hud_matches_pymavlink(floats: list[float], heading: int, throttle: int) -> None:
+    a, g, alt, climb = floats
+    frame = bytes(mavlink.MAVLink_vfr_hud_message(a, g, heading, throttle, alt, climb).pack(_mav()))
+    fast = control_rate_decoder().decode(frame)
+    ref = _pymavlink_decode(frame)
+    assert fast is not None and fast.get_type() == "VFR_HUD"
+    for name in ref.fieldnames:  # type: ignore[attr-defined]
+        assert getattr(fast, name) == getattr(ref, name), name
