@@ -26,12 +26,13 @@ SET_ATTITUDE_TARGET (``zenoh_hop_ms``). The bare subscriber takes its samples on
 receive thread (``indirect=False``), as the daemon does, so the difference is the daemon's own
 work and not a delivery mode; its CPU over those puts is reported too
 (``bare_subscriber_cpu_percent``: the floor for any Python process answering 50 Zenoh samples
-a second on this machine, measured side by side with the daemon). ``daemon_added_ms`` is latency minus that hop,
-percentile by percentile: what the daemon itself adds (issue 3 bounds it: <= 0.5 ms at p50 and
-<= 2 ms at p99). `swarm_companion.bus.measure_bare_hop`, two sessions in one process woken by
+a second on this machine, measured side by side with the daemon). ``daemon_added_ms`` is
+latency minus that hop, percentile by percentile: what the daemon itself adds (issue 3 bounds
+it: <= 0.5 ms at p50 and <= 2 ms at p99). `swarm_companion.bus.measure_bare_hop`, two sessions in one process woken by
 an Event, is reported too (``zenoh_hop_in_process_ms``): it leaves out the process switch a
 real neighbour costs. The daemon's CPU is its utime + stime from ``/proc/<pid>/stat`` over the
-measured window, in % of one core (bound: <= 5 %).
+measured window, in % of one core (bound: <= 5 %), and split by thread group from
+``/proc/<pid>/task/*/stat`` (``cpu_percent_by_thread``: main loop, Zenoh's threads, others).
 
 Every socket, session, child process and the temporary directory is closed on every path.
 Times are this process's `time.perf_counter` (CLOCK_MONOTONIC on Linux), in seconds inside
@@ -423,15 +424,46 @@ def percentiles_ms(samples_s: list[float]) -> dict[str, float]:
     return {"p50": round(qs[49] * 1e3, 4), "p99": round(qs[98] * 1e3, 4)}
 
 
-def daemon_cpu_seconds(pid: int) -> float | None:
-    """utime + stime of process ``pid`` in seconds from ``/proc/<pid>/stat``; None without /proc."""
+def _stat_cpu_seconds(stat_path: Path) -> tuple[str, float] | None:
+    """(command name, utime + stime in seconds) from a ``/proc`` stat file; None if unreadable."""
     try:
-        text = Path(f"/proc/{pid}/stat").read_text()
+        text = stat_path.read_text()
     except OSError:
         return None
-    # fields after the parenthesised command name: state is field 3, utime 14, stime 15
+    # "pid (comm) state ...": after the parenthesised name, utime and stime are fields 14, 15
+    comm = text[text.index("(") + 1 : text.rindex(")")]
     fields = text[text.rindex(")") + 2 :].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return comm, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def daemon_cpu_seconds(pid: int) -> float | None:
+    """utime + stime of process ``pid`` in seconds from ``/proc/<pid>/stat``; None without /proc."""
+    got = _stat_cpu_seconds(Path(f"/proc/{pid}/stat"))
+    return None if got is None else got[1]
+
+
+_ZENOH_THREADS = ("app-", "acc-", "tx-", "rx-", "net-")  # Zenoh's runtime thread names
+
+
+def thread_cpu_seconds(pid: int) -> dict[str, float] | None:
+    """CPU seconds of process ``pid`` by thread group: ``main`` (the Python main thread),
+    ``zenoh`` (Zenoh's runtime threads, which also run the subscriber callbacks) and ``other``
+    (the MAVLink reader and the mode worker). None without /proc."""
+    try:
+        tids = sorted(os.listdir(f"/proc/{pid}/task"))
+    except OSError:
+        return None
+    out = {"main": 0.0, "zenoh": 0.0, "other": 0.0}
+    for tid in tids:
+        got = _stat_cpu_seconds(Path(f"/proc/{pid}/task/{tid}/stat"))
+        if got is None:
+            continue  # the thread ended meanwhile
+        comm, cpu_s = got
+        group = (
+            "main" if tid == str(pid) else "zenoh" if comm.startswith(_ZENOH_THREADS) else "other"
+        )
+        out[group] += cpu_s
+    return out
 
 
 def _free_tcp_port() -> int:
@@ -459,7 +491,6 @@ def _open_listening_bus(swarm: str, attempts: int = 5) -> tuple[SwarmBus, int]:
 
 _ECHO_CHILD = """
 import socket, sys, zenoh
-sys.path[:0] = [p for p in sys.argv[3:]]
 from swarm_companion.bus import make_config
 zport, uport = int(sys.argv[1]), int(sys.argv[2])
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -490,7 +521,7 @@ def measure_cross_process_hop(
     udp.settimeout(1.0)
     uport = udp.getsockname()[1]
     child = subprocess.Popen(
-        [python, "-c", _ECHO_CHILD, str(zport), str(uport), *sys.path],
+        [python, "-c", _ECHO_CHILD, str(zport), str(uport)],  # finds the package by PYTHONPATH
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
@@ -706,6 +737,7 @@ class _Measurement:
     setpoints: int
     window_s: float
     cpu_s: float | None
+    cpu_by_thread_s: dict[str, float] | None
 
 
 def _measure(
@@ -728,11 +760,13 @@ def _measure(
     latency: list[float] = []
     lost = 0
     cpu0: float | None = None
+    threads0: dict[str, float] | None = None
     t_window0 = sp0 = 0.0
     t_base = time.perf_counter() + period
     for i in range(total):
         if i == warmup:
             cpu0 = daemon_cpu_seconds(proc.pid)
+            threads0 = thread_cpu_seconds(proc.pid)
             t_window0 = time.perf_counter()
             sp0 = ap.setpoints_rx
         t_put = t_base + i * step
@@ -754,7 +788,11 @@ def _measure(
             latency.append(t1 - t0)
     t_window1 = time.perf_counter()
     cpu1 = daemon_cpu_seconds(proc.pid)
+    threads1 = thread_cpu_seconds(proc.pid)
     cpu_s = None if cpu0 is None or cpu1 is None else cpu1 - cpu0
+    by_thread = None
+    if threads0 is not None and threads1 is not None:
+        by_thread = {k: threads1[k] - threads0[k] for k in threads1}
     return _Measurement(
         latency_s=latency,
         puts=samples,
@@ -762,6 +800,7 @@ def _measure(
         setpoints=int(ap.setpoints_rx - sp0),
         window_s=t_window1 - t_window0,
         cpu_s=cpu_s,
+        cpu_by_thread_s=by_thread,
     )
 
 
@@ -787,6 +826,9 @@ def _result(
         "zenoh_hop_ms": hop,
         "daemon_added_ms": added,
         "cpu_percent_at_50hz": cpu,
+        "cpu_percent_by_thread": None
+        if m.cpu_by_thread_s is None
+        else {k: round(100.0 * v / m.window_s, 2) for k, v in m.cpu_by_thread_s.items()},
         "setpoint_rate_hz": round(m.setpoints / m.window_s, 2),
         "rate_hz": rate_hz,
         "samples": {

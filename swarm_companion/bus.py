@@ -255,8 +255,7 @@ class SwarmBus:
     ``max_peers`` bounds the per-peer tables; ``presence_queue_len`` and ``cmd_queue_len``
     bound the queues the daemon drains (overflow drops the newest event and is counted);
     ``seq_resync_after`` consecutive old/duplicate sequence numbers from one peer are taken as
-    a restart and accepted. ``wake``: an Event to set on every accepted state instead of a
-    private one (`wait_for_update` waits on it), so a loop can wake on this bus and other sources.
+    a restart and accepted.
     """
 
     def __init__(
@@ -270,7 +269,6 @@ class SwarmBus:
         presence_queue_len: int = 256,
         cmd_queue_len: int = 64,
         seq_resync_after: int = 25,
-        wake: threading.Event | None = None,
     ) -> None:
         self.swarm = check_swarm_name(swarm)
         self.uav_id = None if uav_id is None else check_uav_id(uav_id)
@@ -291,9 +289,7 @@ class SwarmBus:
 
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
-        # set on every accepted neighbour state; a daemon may share one Event with other
-        # sources (its autopilot link) so that one wait wakes on either
-        self._update = wake if wake is not None else threading.Event()
+        self._update = threading.Event()  # set on every accepted neighbour state
         # bumped on every accepted neighbour state: a loop compares it to skip `latest()`
         self.state_version = 0
         self._cmd_event = threading.Event()
@@ -459,16 +455,26 @@ class SwarmBus:
         Returns False, and counts ``tx_rejected``, when the state fails the codec's checks (a
         NaN from the autopilot, say); raises ValueError if ``s.uav_id`` is not this bus's id.
         """
-        return self._publish_own(self._state_pub, "state", s.uav_id, lambda: encode_state(s))
+        return self._publish_own(
+            self._state_pub, "state", s.uav_id, lambda: encode_state(s), "states_tx"
+        )
 
     def publish_status(self, m: StatusMessage) -> bool:
         """Put the own status on ``swarm/<swarm>/uav/<id>/status``; False if it is invalid."""
-        return self._publish_own(self._status_pub, "status", m.uav_id, lambda: encode_status(m))
+        return self._publish_own(
+            self._status_pub, "status", m.uav_id, lambda: encode_status(m), "status_tx"
+        )
 
     def _publish_own(
-        self, pub: zenoh.Publisher | None, what: str, uav_id: int, encode: Callable[[], bytes]
+        self,
+        pub: zenoh.Publisher | None,
+        what: str,
+        uav_id: int,
+        encode: Callable[[], bytes],
+        counter: str,
     ) -> bool:
-        """Encode and put one of this vehicle's own payloads; False (counted) if it is invalid."""
+        """Encode and put one of this vehicle's own payloads, counting it under ``counter``;
+        False (counted as ``tx_rejected``) if it is invalid."""
         if pub is None:
             self._require_session()
             raise BusError(f"an observer bus (uav_id=None) cannot publish {what}")
@@ -482,7 +488,7 @@ class SwarmBus:
             return False
         self._put(pub, data)
         with self._lock:
-            self._count("states_tx" if what == "state" else "status_tx")
+            self._count(counter)
         return True
 
     def publish_cmd(self, data: bytes) -> None:

@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control import (
-    AttitudeSetpoint,
     ControlState,
     ScalarControlState,
     ScalarSetpoint,
@@ -100,8 +99,8 @@ class OwnSample:
 class Decision:
     """The outcome of one `CompanionCore.step`.
 
-    ``command`` is the setpoint as plain floats (what the daemon sends); `setpoint` and
-    `slot_ned_m` give the same numbers as arrays, built on demand.
+    ``setpoint`` is in plain floats (what the daemon sends; `ScalarSetpoint.to_setpoint` gives
+    arrays); ``slot_ned_m`` is the slot (virtual leader) position in local NED.
     """
 
     time_s: float
@@ -109,20 +108,10 @@ class Decision:
     frontal_id: int | None
     engaged: bool
     mode_wish: ModeWish
-    command: ScalarSetpoint | None
+    setpoint: ScalarSetpoint | None
     slot_error_m: float | None
-    slot_ned: tuple[float, float, float] | None = None
+    slot_ned_m: tuple[float, float, float] | None = None
     reason: str = ""
-
-    @property
-    def setpoint(self) -> AttitudeSetpoint | None:
-        """`command` with array fields (None when there is no setpoint)."""
-        return None if self.command is None else self.command.to_setpoint()
-
-    @property
-    def slot_ned_m(self) -> np.ndarray | None:
-        """The slot (virtual leader) position in local NED, m, as an array."""
-        return None if self.slot_ned is None else np.array(self.slot_ned)
 
 
 @dataclass
@@ -251,55 +240,51 @@ class CompanionCore:
                 t_s, role, frontal_id, True, wish, None, None, reason="frontal state stale"
             )
         offset = own_a.offset_frd_m if own_a is not None else (0.0, 0.0, 0.0)
+        own_k, frontal_k = self._scalar_kinematics(own, frontal, rx_s, t_s)
         if type(self.guidance.law) is PurePursuit and type(self.controller) is SetpointController:
-            cmd, slot_error, slot = self._follow_floats(own, frontal, rx_s, t_s, offset, dt)
+            cmd, slot_error, slot = self._follow_floats(own_k, frontal_k, offset, dt)
         else:
-            cmd, slot_error, slot = self._follow_arrays(own, frontal, rx_s, t_s, offset, dt)
+            cmd, slot_error, slot = self._follow_arrays(own_k, frontal_k, offset, dt)
         self.counters.setpoints += 1
-        return Decision(t_s, role, frontal_id, True, wish, cmd, slot_error, slot_ned=slot)
+        return Decision(t_s, role, frontal_id, True, wish, cmd, slot_error, slot_ned_m=slot)
 
     def _follow_floats(
         self,
-        own: OwnSample,
-        frontal: VehicleState,
-        rx_s: float,
-        t_s: float,
+        own_k: ScalarKinematics,
+        frontal_k: ScalarKinematics,
         offset: tuple[float, float, float],
         dt: float,
     ) -> tuple[ScalarSetpoint, float, tuple[float, float, float]]:
         """One follower step in floats (the daemon's path: no numpy per cycle)."""
-        own_k, frontal_k = self._scalar_kinematics(own, frontal, rx_s, t_s)
         if self._fstate is None:
             self._fstate = (0.0, (0.0, 0.0, 0.0), ScalarControlState.initial(own_k))
         speed_integral, filt, cstate = self._fstate
         g = follower_guidance_floats(
             own_k, frontal_k, offset, self.guidance, speed_integral, filt, dt
         )
-        vl = frontal_k.vel
+        vl = frontal_k.vel_ned_mps
         gamma_ref = math.atan2(-vl[2], math.hypot(vl[0], vl[1]))
         sp, cstate = self.controller.step_floats(
-            g.accel,
+            g.accel_ned_mps2,
             own_k,
-            g.airspeed_cmd,
+            g.airspeed_cmd_mps,
             dt,
             cstate,
-            turn_rate_ff=g.turn_rate_ff,
-            gamma_ref=gamma_ref,
+            turn_rate_ff_radps=g.turn_rate_ff_radps,
+            gamma_ref_rad=gamma_ref,
         )
-        self._fstate = (g.speed_integral, g.frontal_euler_rate, cstate)
-        return sp, g.slot_error, g.slot
+        self._fstate = (g.speed_integral_m_s, g.frontal_euler_rate_radps, cstate)
+        return sp, g.slot_error_m, g.slot_ned_m
 
     def _follow_arrays(
         self,
-        own: OwnSample,
-        frontal: VehicleState,
-        rx_s: float,
-        t_s: float,
+        own_s: ScalarKinematics,
+        frontal_s: ScalarKinematics,
         offset: tuple[float, float, float],
         dt: float,
     ) -> tuple[ScalarSetpoint, float, tuple[float, float, float]]:
         """One follower step through the array API (any law or controller)."""
-        own_k, frontal_k = self._kinematics(own, frontal, rx_s, t_s)
+        own_k, frontal_k = KinematicState.from_scalar(own_s), KinematicState.from_scalar(frontal_s)
         if self._gstate is None or self._cstate is None:
             self._gstate = GuidanceState.zeros()
             self._cstate = ControlState.initial(own_k)
@@ -316,22 +301,8 @@ class CompanionCore:
             turn_rate_ff_radps=out.turn_rate_ff_radps,
             gamma_ref_rad=gamma_ref,
         )
-        w, x, y, z = np.asarray(sp.q_body_to_ned, dtype=float).tolist()
-        rates = None
-        if sp.body_rates_radps is not None:
-            r0, r1, r2 = np.asarray(sp.body_rates_radps, dtype=float).tolist()
-            rates = (r0, r1, r2)
-        cmd = ScalarSetpoint(
-            (w, x, y, z),
-            float(sp.roll_rad),
-            float(sp.pitch_rad),
-            float(sp.yaw_rad),
-            None if sp.thrust is None else float(sp.thrust),
-            rates,
-            float(sp.airspeed_cmd_mps),
-        )
         s0, s1, s2 = np.asarray(out.slot_ned_m, dtype=float).tolist()
-        return cmd, float(out.slot_error_m), (s0, s1, s2)
+        return ScalarSetpoint.from_setpoint(sp), float(out.slot_error_m), (s0, s1, s2)
 
     # --- internals ------------------------------------------------------------------------
     def _update_engagement(self, own: OwnSample, role: Role) -> None:
@@ -388,7 +359,8 @@ class CompanionCore:
     def _scalar_kinematics(
         self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float
     ) -> tuple[ScalarKinematics, ScalarKinematics]:
-        """`_kinematics` in floats: the same positions, extrapolations and checks."""
+        """Own and frontal state in local NED at `t_s`: each extrapolated along its velocity from
+        its time (the frontal UAV's by its receive age, at most the state timeout); checked."""
         assert self._origin is not None
         o = self._origin
         pn, pe, pd = o.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
@@ -410,32 +382,5 @@ class CompanionCore:
             frontal.q_body_to_ned,
             frontal.airspeed_mps,
             frontal.omega_body_radps,
-        )
-        return own_k, frontal_k
-
-    def _kinematics(
-        self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float
-    ) -> tuple[KinematicState, KinematicState]:
-        assert self._origin is not None
-        o = self._origin
-        p_own = o.to_ned(own.lat_deg, own.lon_deg, own.alt_m)
-        p_fr = o.to_ned(frontal.lat_deg, frontal.lon_deg, frontal.alt_m)
-        v_fr = np.asarray(frontal.vel_ned_mps, dtype=float)
-        # the frontal state is as old as its receive time says (own time base): extrapolate
-        age_s = min(max(t_s - rx_s, 0.0), self.state_timeout_s)
-        p_own = p_own + np.asarray(own.vel_ned_mps, dtype=float) * max(0.0, t_s - own.time_s)
-        own_k = KinematicState(
-            pos_ned_m=p_own,
-            vel_ned_mps=np.asarray(own.vel_ned_mps, dtype=float),
-            q_body_to_ned=np.asarray(own.q_body_to_ned, dtype=float),
-            airspeed_mps=np.asarray(own.airspeed_mps, dtype=float),
-            omega_body_radps=np.asarray(own.omega_body_radps, dtype=float),
-        )
-        frontal_k = KinematicState(
-            pos_ned_m=p_fr + v_fr * age_s,
-            vel_ned_mps=v_fr,
-            q_body_to_ned=np.asarray(frontal.q_body_to_ned, dtype=float),
-            airspeed_mps=np.asarray(frontal.airspeed_mps, dtype=float),
-            omega_body_radps=np.asarray(frontal.omega_body_radps, dtype=float),
         )
         return own_k, frontal_k

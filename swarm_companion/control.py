@@ -310,19 +310,8 @@ class SetpointController:
         own one); ``euler_rate_cmd_radps``: attitude-coordination rate command (guidance
         `AttitudeCoordination`), sent as body rates when given.
         """
-        if not math.isfinite(dt_s) or dt_s < 0.0:
-            raise ValueError(f"SetpointController.step: dt_s must be finite and >= 0, got {dt_s}")
         accel = np.asarray(accel_ned_mps2, dtype=np.float64)
         v_cmd = np.asarray(airspeed_cmd_mps, dtype=np.float64)
-        if accel.shape == (3,) and v_cmd.ndim == 0:
-            a0, a1, a2 = accel.tolist()
-            finite = all(map(math.isfinite, (a0, a1, a2, float(v_cmd))))
-        else:
-            finite = bool(np.all(np.isfinite(accel)) and np.all(np.isfinite(v_cmd)))
-        if not finite:
-            raise ValueError(
-                "SetpointController.step: accel_ned_mps2 and airspeed_cmd_mps must be finite"
-            )
         if (
             accel.shape == (3,)
             and v_cmd.ndim == 0
@@ -335,7 +324,7 @@ class SetpointController:
             and (gamma_ref_rad is None or np.ndim(gamma_ref_rad) == 0)
             and (euler_rate_cmd_radps is None or np.shape(euler_rate_cmd_radps) == (3,))
         ):
-            return self._step_single(
+            return self._step_single(  # `step_floats` checks dt and finiteness
                 accel,
                 own,
                 float(v_cmd),
@@ -344,6 +333,12 @@ class SetpointController:
                 turn_rate_ff_radps,
                 gamma_ref_rad,
                 euler_rate_cmd_radps,
+            )
+        if not math.isfinite(dt_s) or dt_s < 0.0:
+            raise ValueError(f"SetpointController.step: dt_s must be finite and >= 0, got {dt_s}")
+        if not (np.all(np.isfinite(accel)) and np.all(np.isfinite(v_cmd))):
+            raise ValueError(
+                "SetpointController.step: accel_ned_mps2 and airspeed_cmd_mps must be finite"
             )
         lim, gains = self.limits, self.gains
         vel = own.vel_ned_mps
@@ -450,34 +445,37 @@ class SetpointController:
                 float(state.thrust),
                 float(state.airspeed_integral_m),
             ),
-            turn_rate_ff=None if turn_rate_ff_radps is None else _as_float(turn_rate_ff_radps),
-            gamma_ref=None if gamma_ref_rad is None else _as_float(gamma_ref_rad),
-            euler_rate_cmd=rates,
+            turn_rate_ff_radps=None
+            if turn_rate_ff_radps is None
+            else _as_float(turn_rate_ff_radps),
+            gamma_ref_rad=None if gamma_ref_rad is None else _as_float(gamma_ref_rad),
+            euler_rate_cmd_radps=rates,
         )
         new_state = ControlState(
-            bank_rad=np.array(nxt.bank),
-            pitch_rad=np.array(nxt.pitch),
+            bank_rad=np.array(nxt.bank_rad),
+            pitch_rad=np.array(nxt.pitch_rad),
             thrust=np.array(nxt.thrust),
-            airspeed_integral_m=np.array(nxt.airspeed_integral),
+            airspeed_integral_m=np.array(nxt.airspeed_integral_m),
         )
         return sp.to_setpoint(), new_state
 
     def step_floats(
         self,
-        accel: Vec3,
+        accel_ned_mps2: Vec3,
         own: ScalarKinematics,
-        v_cmd: float,
+        airspeed_cmd_mps: float,
         dt_s: float,
         state: ScalarControlState,
         *,
-        turn_rate_ff: float | None = None,
-        gamma_ref: float | None = None,
-        euler_rate_cmd: Vec3 | None = None,
+        turn_rate_ff_radps: float | None = None,
+        gamma_ref_rad: float | None = None,
+        euler_rate_cmd_radps: Vec3 | None = None,
     ) -> tuple[ScalarSetpoint, ScalarControlState]:
         """`step` for one vehicle with floats: the array code's equations in the same order."""
+        v_cmd = airspeed_cmd_mps
         if not math.isfinite(dt_s) or dt_s < 0.0:
             raise ValueError(f"SetpointController.step: dt_s must be finite and >= 0, got {dt_s}")
-        a_n, a_e, a_d = accel
+        a_n, a_e, a_d = accel_ned_mps2
         if not (
             math.isfinite(a_n)
             and math.isfinite(a_e)
@@ -488,11 +486,11 @@ class SetpointController:
                 "SetpointController.step: accel_ned_mps2 and airspeed_cmd_mps must be finite"
             )
         lim, gains = self.limits, self.gains
-        v_n, v_e, v_d = own.vel
-        _, pitch, yaw = own.euler
+        v_n, v_e, v_d = own.vel_ned_mps
+        _, pitch, yaw = own.euler_rad
 
         # bank: coordinated turn on the horizontal lateral component plus turn feed-forward
-        ff = 0.0 if turn_rate_ff is None else turn_rate_ff
+        ff = 0.0 if turn_rate_ff_radps is None else turn_rate_ff_radps
         v_h = math.hypot(v_n, v_e)
         if v_h > _EPS_SPEED_MPS:
             a_lat = a_n * (-v_e / v_h) + a_e * (v_n / v_h)
@@ -501,26 +499,28 @@ class SetpointController:
         a_lat += v_h * ff
         b_max = lim.bank_max_rad
         bank_target = min(max(math.atan2(a_lat, gains.g_mps2), -b_max), b_max)
-        bank = _rate_limit_single(state.bank, bank_target, lim.bank_rate_max_radps, dt_s)
+        bank = _rate_limit_single(state.bank_rad, bank_target, lim.bank_rate_max_radps, dt_s)
         bank = min(max(bank, -b_max), b_max)
 
         # pitch: reference flight path + angle of attack + the vertical acceleration's share
         gamma_own = math.atan2(-v_d, v_h)
-        gamma_r = gamma_own if gamma_ref is None else gamma_ref
+        gamma_r = gamma_own if gamma_ref_rad is None else gamma_ref_rad
         alpha = min(max(pitch - gamma_own, _ALPHA_MIN_RAD), _ALPHA_MAX_RAD)
         speed = math.sqrt(v_n * v_n + v_e * v_e + v_d * v_d)
         dgamma = -a_d * gains.flight_path_tau_s / speed if speed > _EPS_SPEED_MPS else 0.0
         p_min, p_max = lim.pitch_min_rad, lim.pitch_max_rad
         pitch_target = min(max(gamma_r + alpha + dgamma, p_min), p_max)
-        pitch_cmd = _rate_limit_single(state.pitch, pitch_target, lim.pitch_rate_max_radps, dt_s)
+        pitch_cmd = _rate_limit_single(
+            state.pitch_rad, pitch_target, lim.pitch_rate_max_radps, dt_s
+        )
         pitch_cmd = min(max(pitch_cmd, p_min), p_max)
 
         # thrust: PI on airspeed around the trim throttle, anti-windup, rate limit
-        integral = state.airspeed_integral
+        integral = state.airspeed_integral_m
         thrust = state.thrust
         thrust_out: float | None = None
         if self.thrust_mode is ThrustMode.THROTTLE:
-            err = v_cmd - own.airspeed
+            err = v_cmd - own.airspeed_mps
             base = _trim_throttle_single(v_cmd) + gains.kp_per_mps * err
             raw = base + gains.ki_per_m * integral
             pushing_out = (raw >= lim.thrust_max and err > 0.0) or (
@@ -538,8 +538,8 @@ class SetpointController:
             thrust_out = thrust
 
         rates_out: Vec3 | None = None
-        if euler_rate_cmd is not None:
-            d_phi, d_theta, d_psi = euler_rate_cmd
+        if euler_rate_cmd_radps is not None:
+            d_phi, d_theta, d_psi = euler_rate_cmd_radps
             sf, cf = math.sin(bank), math.cos(bank)
             st, ct = math.sin(pitch_cmd), math.cos(pitch_cmd)
             rates_out = (
@@ -560,18 +560,18 @@ class SetpointController:
 
 
 class ScalarControlState(NamedTuple):
-    """`ControlState` of one vehicle as floats."""
+    """`ControlState` of one vehicle as floats (same names)."""
 
-    bank: float
-    pitch: float
+    bank_rad: float
+    pitch_rad: float
     thrust: float
-    airspeed_integral: float
+    airspeed_integral_m: float
 
     @staticmethod
     def initial(own: ScalarKinematics, thrust: float | None = None) -> ScalarControlState:
         """`ControlState.initial` for one vehicle: present bank and pitch, trim throttle."""
-        thr = _trim_throttle_single(own.airspeed) if thrust is None else float(thrust)
-        return ScalarControlState(own.euler[0], own.euler[1], thr, 0.0)
+        thr = _trim_throttle_single(own.airspeed_mps) if thrust is None else float(thrust)
+        return ScalarControlState(own.euler_rad[0], own.euler_rad[1], thr, 0.0)
 
 
 class ScalarSetpoint(NamedTuple):
@@ -584,6 +584,24 @@ class ScalarSetpoint(NamedTuple):
     thrust: float | None
     body_rates_radps: Vec3 | None
     airspeed_cmd_mps: float
+
+    @staticmethod
+    def from_setpoint(sp: AttitudeSetpoint) -> ScalarSetpoint:
+        """An unbatched `AttitudeSetpoint` as floats."""
+        w, x, y, z = np.asarray(sp.q_body_to_ned, dtype=np.float64).tolist()
+        rates: Vec3 | None = None
+        if sp.body_rates_radps is not None:
+            r0, r1, r2 = np.asarray(sp.body_rates_radps, dtype=np.float64).tolist()
+            rates = (r0, r1, r2)
+        return ScalarSetpoint(
+            (w, x, y, z),
+            float(sp.roll_rad),
+            float(sp.pitch_rad),
+            float(sp.yaw_rad),
+            None if sp.thrust is None else float(sp.thrust),
+            rates,
+            float(sp.airspeed_cmd_mps),
+        )
 
     def to_setpoint(self) -> AttitudeSetpoint:
         """The same setpoint with array fields."""

@@ -7,11 +7,12 @@ to the swarm at the autopilot's stream rate; neighbours' states arrive over Zeno
 Timing. The loop runs on the autopilot's clock (so it keeps its rate at any simulator
 speed-up): it wakes when a neighbour's state arrives, at its setpoint deadline, and at least
 every `poll_s` wall seconds. The own state is published from the link's reader thread as each
-position report arrives, so it needs no wake-up of the loop. A follower computes a setpoint as soon as its frontal UAV's state
-arrives (that is what bounds the latency from a neighbour's put to the setpoint it causes) and,
-when the frontal UAV's states stop, on a deadline every 1/rate autopilot seconds, so the
-stream never lapses into the autopilot's GUIDED timeout. A setpoint "deadline miss" is a gap
-of more than 1.5 periods between two setpoints while engaged; they are counted.
+position report arrives, so it needs no wake-up of the loop. A follower computes a setpoint as
+soon as its frontal UAV's state arrives (that is what bounds the latency from a neighbour's put
+to the setpoint it causes) and, when the frontal UAV's states stop, on a deadline every 1/rate
+autopilot seconds, so the stream never lapses into the autopilot's GUIDED timeout. A setpoint
+"deadline miss" is a gap of more than 1.5 periods between two setpoints while engaged; they are
+counted.
 
 Mode changes (arm, GUIDED, AUTO, LOITER, RTL) block on COMMAND_ACK, so a small worker thread
 applies the core's wish; the loop never waits on it.
@@ -221,8 +222,7 @@ class CompanionDaemon:
             system_id=sysid,
             streams_hz=dict(DAEMON_STREAMS_HZ),
         )
-        wake = threading.Event()  # set by the bus on every neighbour state
-        with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock, wake=wake) as bus:
+        with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock) as bus:
             formation = self._formation(bus)
             pending_formation: list[bytes] = []
             bus.on_formation(pending_formation.append)
@@ -308,8 +308,8 @@ class CompanionDaemon:
             if wish is ModeWish.AUTO and worker.auto_refused:
                 wish = ModeWish.CRUISE
             worker.set_wish(wish)
-            if d.command is not None:
-                sp = d.command
+            if d.setpoint is not None:
+                sp = d.setpoint
                 thrust = sp.thrust if sp.thrust is not None else 0.5
                 if link.send_attitude_target(sp.q_body_to_ned, thrust, sp.body_rates_radps):
                     self.counters.setpoints_sent += 1
@@ -393,7 +393,7 @@ class CompanionDaemon:
             health |= HealthFlags.MAVLINK_OK
             if own.age_s(self._clock()) < 0.5:
                 health |= HealthFlags.OWN_STATE_FRESH
-        if d.role is Role.FOLLOWER and d.command is not None:
+        if d.role is Role.FOLLOWER and d.setpoint is not None:
             health |= HealthFlags.FRONTAL_OK | HealthFlags.SETPOINTS_ACTIVE
         if link.taken_over:
             health |= HealthFlags.OPERATOR_OVERRIDE

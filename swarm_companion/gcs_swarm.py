@@ -16,6 +16,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -85,19 +86,24 @@ def wait_for_swarm(bus: SwarmBus, count: int | None, timeout_s: float) -> frozen
 
 
 def send_command(
-    bus: SwarmBus, cmd: SwarmCommand, timeout_s: float, expect: frozenset[int] | None = None
+    bus: SwarmBus,
+    cmd: SwarmCommand,
+    timeout_s: float,
+    expect: frozenset[int] | None = None,
+    clock: Callable[[], float] = time.monotonic,
 ) -> dict[int, str]:
     """Send a swarm command and wait until every companion's autopilot is in the mode it implies.
 
-    Returns uav id -> mode name of those that did not get there (empty when all did).
+    Returns uav id -> mode name of those that did not get there (empty when all did). The
+    command is put again every second of ``clock`` until confirmed or ``timeout_s`` passes.
     """
     ids = expect if expect is not None else wait_for_swarm(bus, None, min(timeout_s, 5.0))
     if not ids:
         raise GcsError(f"no companion of swarm {bus.swarm!r} reports: check the Zenoh endpoints", 3)
-    end = time.monotonic() + timeout_s
-    next_send = 0.0
+    end = clock() + timeout_s
+    next_send = -math.inf
     while True:
-        now = time.monotonic()
+        now = clock()
         if now >= next_send:  # repeat until confirmed: a put is lost if routes are still forming
             bus.publish_cmd(cmd.value.encode())
             next_send = now + 1.0

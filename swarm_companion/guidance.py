@@ -179,6 +179,17 @@ class KinematicState:
             return np.array(self.euler_single_rad)
         return np.stack(dcm_to_euler(self.dcm_body_to_ned), axis=-1)
 
+    @staticmethod
+    def from_scalar(k: ScalarKinematics) -> KinematicState:
+        """The unbatched `KinematicState` of `ScalarKinematics`."""
+        return KinematicState(
+            pos_ned_m=np.array(k.pos_ned_m),
+            vel_ned_mps=np.array(k.vel_ned_mps),
+            q_body_to_ned=np.array(k.q_body_to_ned),
+            airspeed_mps=np.asarray(k.airspeed_mps, dtype=np.float64),
+            omega_body_radps=None if k.omega_body_radps is None else np.array(k.omega_body_radps),
+        )
+
     def scalar(self) -> ScalarKinematics:
         """This (unbatched) state as `ScalarKinematics` floats."""
         if self.pos_ned_m.ndim != 1:
@@ -964,46 +975,46 @@ def _speed_command_single(
 class ScalarKinematics(NamedTuple):
     """One vehicle's `KinematicState` as plain floats: the daemon's per-cycle representation.
 
-    ``q`` is a unit quaternion with ``w >= 0``; ``euler`` its 3-2-1 angles (roll, pitch, yaw)
-    in rad; ``omega`` the body rates or None. Build it with `scalar_kinematics` (checked).
+    The fields of `KinematicState` (``q_body_to_ned`` unit, ``w >= 0``), plus ``euler_rad``, its
+    3-2-1 angles (roll, pitch, yaw). Build it with `scalar_kinematics` (checked) or
+    `KinematicState.scalar`; `KinematicState.from_scalar` goes back.
     """
 
-    pos: Vec3
-    vel: Vec3
-    q: tuple[float, float, float, float]
-    airspeed: float
-    omega: Vec3 | None
-    euler: Vec3
+    pos_ned_m: Vec3
+    vel_ned_mps: Vec3
+    q_body_to_ned: tuple[float, float, float, float]
+    airspeed_mps: float
+    omega_body_radps: Vec3 | None
+    euler_rad: Vec3
 
 
 def scalar_kinematics(
-    pos: Vec3,
-    vel: Vec3,
-    q: tuple[float, float, float, float],
-    airspeed: float,
-    omega: Vec3 | None,
+    pos_ned_m: Vec3,
+    vel_ned_mps: Vec3,
+    q_body_to_ned: tuple[float, float, float, float],
+    airspeed_mps: float,
+    omega_body_radps: Vec3 | None,
 ) -> ScalarKinematics:
     """Checked `ScalarKinematics` (the checks of `KinematicState`, same ValueErrors)."""
-    if not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
+    p, v, w = pos_ned_m, vel_ned_mps, omega_body_radps
+    if not (math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])):
         raise ValueError("KinematicState.pos_ned_m: every entry must be finite")
-    if not (math.isfinite(vel[0]) and math.isfinite(vel[1]) and math.isfinite(vel[2])):
+    if not (math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
         raise ValueError("KinematicState.vel_ned_mps: every entry must be finite")
     try:
-        qu = unit_quat(q[0], q[1], q[2], q[3])
+        qu = unit_quat(*q_body_to_ned)
     except ValueError as exc:
         raise ValueError(f"KinematicState.q_body_to_ned: {exc}") from None
-    if not (math.isfinite(airspeed) and airspeed >= 0.0):
+    if not (math.isfinite(airspeed_mps) and airspeed_mps >= 0.0):
         raise ValueError("KinematicState.airspeed_mps must be finite and >= 0")
-    if omega is not None and not (
-        math.isfinite(omega[0]) and math.isfinite(omega[1]) and math.isfinite(omega[2])
-    ):
+    if w is not None and not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])):
         raise ValueError("KinematicState.omega_body_radps: every entry must be finite")
     return ScalarKinematics(
-        (float(pos[0]), float(pos[1]), float(pos[2])),
-        (float(vel[0]), float(vel[1]), float(vel[2])),
+        (float(p[0]), float(p[1]), float(p[2])),
+        (float(v[0]), float(v[1]), float(v[2])),
         qu,
-        float(airspeed),
-        None if omega is None else (float(omega[0]), float(omega[1]), float(omega[2])),
+        float(airspeed_mps),
+        None if w is None else (float(w[0]), float(w[1]), float(w[2])),
         euler_from_unit_quat(*qu),
     )
 
@@ -1023,55 +1034,57 @@ def _scalar_of(k: KinematicState) -> ScalarKinematics:
 
 
 class ScalarGuidance(NamedTuple):
-    """`GuidanceOutput` and the next `GuidanceState` of one follower, as floats.
+    """`GuidanceOutput` and the next `GuidanceState` of one follower, as floats (same names).
 
     The law's memory is not here: the float path serves memoryless laws (`PurePursuit`), or a
     caller-supplied law function that keeps its own.
     """
 
-    accel: Vec3
-    airspeed_cmd: float
-    slot: Vec3
-    aim: Vec3
-    slot_error: float
-    along_error: float
-    turn_rate_ff: float
-    euler_rate_cmd: Vec3
-    speed_integral: float
-    frontal_euler_rate: Vec3
+    accel_ned_mps2: Vec3
+    airspeed_cmd_mps: float
+    slot_ned_m: Vec3
+    aim_ned_m: Vec3
+    slot_error_m: float
+    along_error_m: float
+    turn_rate_ff_radps: float
+    euler_rate_cmd_radps: Vec3
+    speed_integral_m_s: float  # next `SpeedLoopState.integral_m_s`
+    frontal_euler_rate_radps: Vec3  # next `CoordinationState.frontal_euler_rate_radps`
 
 
 def follower_guidance_floats(
     own: ScalarKinematics,
     frontal: ScalarKinematics,
-    offset: Vec3,
+    slot_offset_m: Vec3,
     config: GuidanceConfig,
-    speed_integral: float,
-    frontal_euler_rate: Vec3,
+    speed_integral_m_s: float,
+    frontal_euler_rate_radps: Vec3,
     dt_s: float,
     law_accel: Callable[[Vec3], Vec3] | None = None,
 ) -> ScalarGuidance:
     """`guidance_step` for one follower with floats (the same equations, in the same order).
 
-    ``law_accel`` maps the aim point to the law's acceleration; None means
+    ``speed_integral_m_s`` and ``frontal_euler_rate_radps`` are the speed loop's and the
+    coordination filter's memory (`GuidanceState`); ``law_accel`` maps the aim point (NED, m)
+    to the law's acceleration (NED, m/s²); None means
     ``config.law`` is a `PurePursuit` and is evaluated here.
     """
     _check_dt(dt_s)
-    ox, oy, oz = offset
+    ox, oy, oz = slot_offset_m
     if not (math.isfinite(ox) and math.isfinite(oy) and math.isfinite(oz)):
         raise ValueError("slot_offset_m: every entry must be finite")
     lead = config.lead_time_s
     if not math.isfinite(lead) or lead < 0.0:
         raise ValueError(f"lead_time_s must be finite and >= 0, got {lead}")
-    pl = frontal.pos
-    vl = frontal.vel
-    roll_l, pitch_l, yaw_l = frontal.euler
-    omega_l = frontal.omega
+    pl = frontal.pos_ned_m
+    vl = frontal.vel_ned_mps
+    roll_l, pitch_l, yaw_l = frontal.euler_rad
+    omega_l = frontal.omega_body_radps
 
     # virtual leader (Eq. 12-14) and its velocity
     frame = config.slot_frame
     if frame is SlotFrame.BODY:
-        r0, r1, r2 = unit_quat_to_dcm_rows(*frontal.q)
+        r0, r1, r2 = unit_quat_to_dcm_rows(*frontal.q_body_to_ned)
         off_n = r0[0] * ox + r0[1] * oy + r0[2] * oz
         off_e = r1[0] * ox + r1[1] * oy + r1[2] * oz
         off_d = r2[0] * ox + r2[1] * oy + r2[2] * oz
@@ -1087,8 +1100,8 @@ def follower_guidance_floats(
     aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
 
     # lateral law
-    po = own.pos
-    vo = own.vel
+    po = own.pos_ned_m
+    vo = own.vel_ned_mps
     if law_accel is None:
         law = config.law
         if type(law) is not PurePursuit:
@@ -1104,20 +1117,20 @@ def follower_guidance_floats(
         along_rate = ((sv[0] - vo[0]) * sv[0] + (sv[1] - vo[1]) * sv[1]) / sh
     else:
         along = along_rate = 0.0
-    ff = frontal.airspeed + (_norm3(sv) - _norm3(vl))
+    ff = frontal.airspeed_mps + (_norm3(sv) - _norm3(vl))
     airspeed_cmd, speed_integral = _speed_command_single(
-        config.speed_loop, along, along_rate, ff, dt_s, speed_integral
+        config.speed_loop, along, along_rate, ff, dt_s, speed_integral_m_s
     )
 
     # attitude coordination (Eq. 17-22)
     coord = config.coordination
     if coord.enabled:
-        roll_f, pitch_f, yaw_f = own.euler
+        roll_f, pitch_f, yaw_f = own.euler_rad
         rate_l = (
             (0.0, 0.0, 0.0) if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)
         )
         alpha = 1.0 - math.exp(-dt_s / coord.rate_filter_tau_s)
-        f0, f1, f2 = frontal_euler_rate
+        f0, f1, f2 = frontal_euler_rate_radps
         filt = (
             f0 + alpha * (rate_l[0] - f0),
             f1 + alpha * (rate_l[1] - f1),
@@ -1180,18 +1193,20 @@ def _guidance_step_single(
         law_accel,
     )
     out = GuidanceOutput(
-        accel_ned_mps2=np.array(g.accel),
-        airspeed_cmd_mps=np.array(g.airspeed_cmd),
-        slot_ned_m=np.array(g.slot),
-        aim_ned_m=np.array(g.aim),
-        slot_error_m=np.array(g.slot_error),
-        along_error_m=np.array(g.along_error),
-        turn_rate_ff_radps=np.array(g.turn_rate_ff),
-        euler_rate_cmd_radps=np.array(g.euler_rate_cmd),
+        accel_ned_mps2=np.array(g.accel_ned_mps2),
+        airspeed_cmd_mps=np.array(g.airspeed_cmd_mps),
+        slot_ned_m=np.array(g.slot_ned_m),
+        aim_ned_m=np.array(g.aim_ned_m),
+        slot_error_m=np.array(g.slot_error_m),
+        along_error_m=np.array(g.along_error_m),
+        turn_rate_ff_radps=np.array(g.turn_rate_ff_radps),
+        euler_rate_cmd_radps=np.array(g.euler_rate_cmd_radps),
     )
     new_state = GuidanceState(
         law=law_state,
-        speed=SpeedLoopState(integral_m_s=np.array(g.speed_integral)),
-        coordination=CoordinationState(frontal_euler_rate_radps=np.array(g.frontal_euler_rate)),
+        speed=SpeedLoopState(integral_m_s=np.array(g.speed_integral_m_s)),
+        coordination=CoordinationState(
+            frontal_euler_rate_radps=np.array(g.frontal_euler_rate_radps)
+        ),
     )
     return out, new_state

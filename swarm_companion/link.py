@@ -32,9 +32,9 @@ the simulator. `ClockEstimator` maps local monotonic time to autopilot time from
 ``time_boot_ms`` stamps of the streamed messages: a least-squares line (autopilot seconds
 against local seconds) over the last `ClockEstimator.window_s` of samples, refitted every
 `ClockEstimator.RATE_REFIT_S`, gives the rate (simulated seconds per wall second, 1.0 on real
-hardware), and the line is anchored on the
-upper envelope of the samples of the last `ClockEstimator.envelope_s` (0.1 s), because a stamp
-can only be older than the moment its message arrives. The anchor is kept that short so that a
+hardware), and the line is anchored on the upper envelope of the samples of the last
+`ClockEstimator.envelope_s` (0.1 s), because a stamp can only be older than the moment its
+message arrives. The anchor is kept that short so that a
 simulator that falls behind its nominal speed-up (a loaded machine) is followed within a tenth
 of a second instead of being extrapolated from its fastest moment. TIMESYNC (which sim-autopilot, ArduPilot and PX4 answer) was the alternative; the
 stamps were chosen because they cost no extra traffic, give ~150 samples per second instead
@@ -447,11 +447,11 @@ class ClockEstimator:
     Pure: the caller passes both times in. Samples are kept over the last `window_s` local
     seconds, at most one per `window_s / max_samples` (the freshest of each slot). The rate
     (autopilot seconds per local second) is the least-squares slope once the samples span
-    `min_span_s`, 1.0 before, refitted every `RATE_REFIT_S` (at once until measured); the line is then lifted onto the upper envelope of the samples
-    of the last `envelope_s` local seconds, because a time stamp can only be older than the
-    moment its message arrived. A sample that
-    is more than `reset_jump_s` autopilot seconds off the current estimate (an autopilot reboot,
-    a paused simulator) starts the estimate again from that sample.
+    `min_span_s`, 1.0 before, refitted every `RATE_REFIT_S` (at once until measured); the line
+    is then lifted onto the upper envelope of the samples of the last `envelope_s` local
+    seconds, because a time stamp can only be older than the moment its message arrived. A
+    sample that is more than `reset_jump_s` autopilot seconds off the current estimate (an
+    autopilot reboot, a paused simulator) starts the estimate again from that sample.
     """
 
     REFIT_S = 0.05  # local seconds between refits of the line's offset (the envelope)
@@ -641,24 +641,20 @@ class AutopilotLink:
     connection, waits for the autopilot, requests the streams and waits for the first state;
     leaving the block (or `close()`) stops the reader thread and closes the connection on
     every path. All public methods are thread-safe. `clock` is the local monotonic clock in
-    seconds (receive times and the autopilot-clock estimate are on it). `wake`, if given, is set
-    after every new GLOBAL_POSITION_INT (a loop can wait on it and on other sources at once).
+    seconds (receive times and the autopilot-clock estimate are on it). `on_position`, if
+    given, is called on the reader thread with the new `OwnState` after every
+    GLOBAL_POSITION_INT; it must not block.
     """
 
     def __init__(
         self,
         config: LinkConfig,
         clock: Callable[[], float] = time.monotonic,
-        wake: threading.Event | None = None,
         on_position: Callable[[OwnState], None] | None = None,
     ) -> None:
         self.config = config
         self._now = clock
-        # set whenever a new position report has been folded in (the daemon's loop waits on it,
-        # together with its swarm bus, instead of polling)
-        self._wake = wake
-        # called on the reader thread with the new OwnState after every GLOBAL_POSITION_INT
-        # (the daemon publishes its state from there without waking its loop); must not block
+        # (the daemon publishes its state from there without waking its loop)
         self._on_position = on_position
         self.position_count = 0  # GLOBAL_POSITION_INT reports folded in (read without the lock)
         self._own_cache: OwnState | None = None  # OwnState of the current fields (under _lock)
@@ -908,18 +904,15 @@ class AutopilotLink:
                     for msg, rx_s in batch:
                         self._handle(msg, rx_s)
                     self._cond.notify_all()
-                if (self._wake is not None or self._on_position is not None) and any(
+                if self._on_position is not None and any(
                     m.get_msgId() == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT for m, _ in batch
                 ):
-                    if self._on_position is not None:
-                        state = self.own_state()
-                        if state is not None:
-                            try:
-                                self._on_position(state)
-                            except Exception:  # a failing hook must not stop the reader
-                                log.exception("on_position hook failed")
-                    if self._wake is not None:
-                        self._wake.set()
+                    state = self.own_state()
+                    if state is not None:
+                        try:
+                            self._on_position(state)
+                        except Exception:  # a failing hook must not stop the reader
+                            log.exception("on_position hook failed")
                 if len(batch) == 64:
                     continue  # more may be waiting: read on before sleeping
             wait_s = max(next_heartbeat - self._now(), 0.0)
@@ -983,9 +976,10 @@ class AutopilotLink:
                 return False
         return True
 
-    def _send_frame(self, build: Callable[[Any], bytes | None]) -> bool:
+    def _send_frame(self, build: Callable[[Any], bytes | None]) -> bool | None:
         """Write the frame ``build(mav)`` makes, as ``mav.send`` would (sequence number and
-        counters); False when it returns None, the write fails or the link is closed."""
+        counters): True if written, False if the link is closed or the write failed, None
+        (nothing written) when ``build`` returns None and pymavlink must build the message."""
         conn = self._conn
         if conn is None or self._closed:
             return False
@@ -993,7 +987,7 @@ class AutopilotLink:
             mav = conn.mav
             frame = build(mav)
             if frame is None:
-                return False
+                return None
             try:
                 conn.write(frame)
             except Exception as e:  # a full buffer or a dead port must not kill the caller
@@ -1479,16 +1473,19 @@ class AutopilotLink:
         time_boot_ms = 0 if math.isnan(t_ap) else round(t_ap * 1000.0) % _TIME_BOOT_WRAP_MS
         r = rates if rates is not None else (0.0, 0.0, 0.0)
         mask = attitude_type_mask(rates is not None)
-        if not self._send_frame(
+        sent = self._send_frame(
             lambda mav: encode_set_attitude_target(
                 mav, time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, r, thr
             )
-        ):
-            msg = mavlink.MAVLink_set_attitude_target_message(
-                time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, *r, thr
+        )
+        if sent is None:  # signing or MAVLink 1: pymavlink builds it
+            sent = self._send(
+                mavlink.MAVLink_set_attitude_target_message(
+                    time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, *r, thr
+                )
             )
-            if not self._send(msg):
-                return False
+        if not sent:
+            return False
         with self._lock:
             self._setpoints_sent += 1
         return True

@@ -19,17 +19,12 @@ message the link reads (``get_type``, ``get_msgId``, ``get_srcSystem``, ``get_sr
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import Any
 
+from fastcrc.crc16 import mcrf4xx as _crc16  # the C routine pymavlink itself uses
+
 from .mav import mavlink
-
-_crc16: Callable[[bytes], int] | None
-try:  # pymavlink's own choice: the C routine when installed (the fast path needs it)
-    from fastcrc.crc16 import mcrf4xx as _crc16
-except ImportError:  # pragma: no cover - fastcrc is installed alongside pymavlink
-    _crc16 = None
-
 
 __all__ = ["FastDecoder", "FastMessage", "control_rate_decoder", "encode_set_attitude_target"]
 
@@ -87,11 +82,10 @@ class FastDecoder:
 
     def __init__(self, classes: Iterable[Any]) -> None:
         self._layouts = {int(cls.id): _Layout(cls) for cls in classes}
-        self.enabled = _crc16 is not None
 
     def decode(self, data: bytes) -> FastMessage | None:
         """The message in ``data``, or None when pymavlink must look at it."""
-        if not self.enabled or len(data) < _HEADER_LEN + 2 or data[0] != _MAGIC_V2 or data[2]:
+        if len(data) < _HEADER_LEN + 2 or data[0] != _MAGIC_V2 or data[2]:
             return None  # not MAVLink 2, too short, or incompat flags set (signed)
         n = data[1]
         if len(data) != _HEADER_LEN + n + 2:
@@ -101,7 +95,6 @@ class FastDecoder:
         if layout is None:
             return None
         end = _HEADER_LEN + n
-        assert _crc16 is not None
         if _crc16(data[1:end] + layout.crc_extra) != data[end] | data[end + 1] << 8:
             return None  # pymavlink reports the bad CRC
         payload = data[_HEADER_LEN:end]
@@ -110,10 +103,7 @@ class FastDecoder:
             payload += bytes(size - n)
         elif n > size:
             payload = payload[:size]
-        try:
-            values = layout.unpack(payload)
-        except struct.error:  # pragma: no cover - the size was fixed just above
-            return None
+        values = layout.unpack(payload)
         m = FastMessage(layout.name, msg_id, data[5], data[6])
         d = m.__dict__
         d.update(zip(layout.scalars, values, strict=False))  # the arrays follow
@@ -153,7 +143,7 @@ def encode_set_attitude_target(
     Uses (and does not advance) ``mav.seq`` and the sender ids. None when pymavlink must build
     it: signing on, or MAVLink 1. ``tests/test_mavfast.py`` compares the bytes with pymavlink's.
     """
-    if _crc16 is None or mav.signing.sign_outgoing or float(mavlink.WIRE_PROTOCOL_VERSION) != 2.0:
+    if mav.signing.sign_outgoing or float(mavlink.WIRE_PROTOCOL_VERSION) != 2.0:
         return None
     cls = _SET_ATTITUDE_TARGET
     payload = cls.unpacker.pack(

@@ -37,6 +37,7 @@ TOP_KEYS = {
     "daemon_added_ms",
     "cpu_percent_at_50hz",
     "bare_subscriber_cpu_percent",
+    "cpu_percent_by_thread",
     "setpoint_rate_hz",
     "rate_hz",
     "samples",
@@ -71,6 +72,12 @@ def _check_result(r: dict[str, object], puts: int) -> None:
     assert samples["window_s"] > 0.0
     cpu = r["cpu_percent_at_50hz"]
     assert isinstance(cpu, float) and 0.0 <= cpu <= 100.0 * (os.cpu_count() or 1)
+    by_thread = r["cpu_percent_by_thread"]
+    assert isinstance(by_thread, dict) and set(by_thread) == {"main", "zenoh", "other"}
+    # the groups add up to the process's own figure, give or take a clock tick per thread
+    tick_pct = 100.0 / os.sysconf("SC_CLK_TCK") / samples["window_s"]
+    assert sum(by_thread.values()) == pytest.approx(cpu, abs=16 * tick_pct)
+    assert all(v >= 0.0 for v in by_thread.values())
     floor = r["bare_subscriber_cpu_percent"]
     assert isinstance(floor, float) and 0.0 <= floor <= 100.0 * (os.cpu_count() or 1)
     rate = r["setpoint_rate_hz"]

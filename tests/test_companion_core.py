@@ -203,13 +203,13 @@ def test_float_path_equals_array_path_through_a_turn_and_climb() -> None:
             core.on_peer_state(front, t)
         a, b = fast.step(t + 0.005), ref.step(t + 0.005)
         assert (a.role, a.frontal_id, a.mode_wish) == (b.role, b.frontal_id, b.mode_wish)
-        assert (a.command is None) == (b.command is None)
-        if a.command is None or b.command is None:
+        assert (a.setpoint is None) == (b.setpoint is None)
+        if a.setpoint is None or b.setpoint is None:
             continue
         n_checked += 1
-        np.testing.assert_allclose(a.command.q_body_to_ned, b.command.q_body_to_ned, atol=1e-12)
-        assert a.command.thrust == pytest.approx(b.command.thrust, abs=1e-12)
-        assert a.command.airspeed_cmd_mps == pytest.approx(b.command.airspeed_cmd_mps, abs=1e-9)
+        np.testing.assert_allclose(a.setpoint.q_body_to_ned, b.setpoint.q_body_to_ned, atol=1e-12)
+        assert a.setpoint.thrust == pytest.approx(b.setpoint.thrust, abs=1e-12)
+        assert a.setpoint.airspeed_cmd_mps == pytest.approx(b.setpoint.airspeed_cmd_mps, abs=1e-9)
         assert a.slot_error_m == pytest.approx(b.slot_error_m, abs=1e-9)
         np.testing.assert_allclose(a.slot_ned_m, b.slot_ned_m, atol=1e-9)  # type: ignore[arg-type]
     assert n_checked == 300

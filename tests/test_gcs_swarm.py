@@ -20,7 +20,7 @@ class FakeBus:
         self.roles = roles
         self.mode_after = mode_after  # uav -> (puts needed, mode then)
         self.puts: list[bytes] = []
-        self.now = 100.0
+        self.now = 100.0  # the fake clock: only waiting moves it
 
     def publish_cmd(self, data: bytes) -> None:
         self.puts.append(data)
@@ -40,19 +40,35 @@ class FakeBus:
         return {uid: (None, self.now - 0.25) for uid in self.roles}
 
     def wait_for_update(self, timeout_s: float) -> bool:
+        self.now += timeout_s  # nothing arrives: the whole wait passes
         return False
+
+    def clock(self) -> float:
+        return self.now
 
 
 def test_start_is_confirmed_when_leader_auto_and_followers_guided() -> None:
     bus = FakeBus({1: Role.LEADER, 2: Role.FOLLOWER}, {1: (1, 10), 2: (1, 15)})
-    pending = gcs_swarm.send_command(bus, SwarmCommand.START, 2.0, expect=frozenset({1, 2}))  # type: ignore[arg-type]
+    pending = gcs_swarm.send_command(
+        bus,  # type: ignore[arg-type]
+        SwarmCommand.START,
+        2.0,
+        expect=frozenset({1, 2}),
+        clock=bus.clock,
+    )
     assert pending == {}
     assert bus.puts == [b"start"]
 
 
 def test_hold_reports_the_uav_that_did_not_get_there() -> None:
     bus = FakeBus({1: Role.LEADER, 2: Role.FOLLOWER}, {1: (1, 12), 2: (10**6, 12)})
-    pending = gcs_swarm.send_command(bus, SwarmCommand.HOLD, 1.2, expect=frozenset({1, 2}))  # type: ignore[arg-type]
+    pending = gcs_swarm.send_command(
+        bus,  # type: ignore[arg-type]
+        SwarmCommand.HOLD,
+        1.2,
+        expect=frozenset({1, 2}),
+        clock=bus.clock,
+    )
     assert pending == {2: "CRUISE"}
     assert (
         set(bus.puts) == {b"hold"} and len(bus.puts) == 2
