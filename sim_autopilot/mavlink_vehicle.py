@@ -44,7 +44,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import __version__
-from .mav import MAVLinkMessage, mavlink
+from .mav import MAVLinkMessage, datagrams, mavlink
 from .mission_protocol import MissionProtocol, MissionTimeouts
 from .modes import FlightMode
 from .params import ParamError
@@ -257,11 +257,14 @@ class StreamScheduler:
         for msg_id in STREAM_DEFAULTS:
             hz = self.rate_hz(msg_id)
             iv = 0.0 if not (math.isfinite(hz) and hz > 0) else max(1.0 / hz, self.dt_s)
-            if iv != self._interval_s.get(msg_id):
-                self._interval_s[msg_id] = iv
-                self._next_due_s[msg_id] = now_s
             if iv == 0.0:
+                self._interval_s[msg_id] = iv
                 self._next_due_s.pop(msg_id, None)
+            elif iv != self._interval_s.get(msg_id):
+                self._interval_s[msg_id] = iv
+                # on whole multiples of the interval: messages at one rate go out together,
+                # in one step (ArduPilot sends them from one bucket) and so one datagram
+                self._next_due_s[msg_id] = math.ceil((now_s - 0.5 * self.dt_s) / iv) * iv
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> None:
         """SET_MESSAGE_INTERVAL semantics: -1 off, 0 back to default, >0 microseconds."""
@@ -970,8 +973,8 @@ class MavlinkServer:
             log.info("peer %s:%d silent for %.0f s, forgotten", *addr, self.peer_timeout_s)
             del self.peers[addr]
         dests = list(dict.fromkeys([*self.peers, *self.outs]))
-        for m in msgs:
-            buf = self.core.pack(m)
+        # one step's messages in as few datagrams as fit, as ArduPilot's SITL sends them
+        for buf in datagrams(self.core.pack(m) for m in msgs):
             for d in dests:
                 try:
                     self.sock.sendto(buf, d)

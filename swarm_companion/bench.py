@@ -5,8 +5,9 @@ One run sets up, on loopback:
 - a fake autopilot in this process (`FakeAutopilot`): a UDP socket that answers like a
   minimal ArduPlane (HEARTBEAT, COMMAND_ACK for stream intervals, arming and mode changes),
   streams ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, LOCAL_POSITION_NED and VFR_HUD at the rates
-  the daemon asks for with SET_MESSAGE_INTERVAL (50 Hz until asked), and time-stamps every
-  SET_ATTITUDE_TARGET the moment its datagram is read;
+  the daemon asks for with SET_MESSAGE_INTERVAL (50 Hz until asked), one tick's messages in one
+  datagram as ArduPilot's SITL sends them, and time-stamps every SET_ATTITUDE_TARGET the moment
+  its datagram is read;
 - a real ``swarm-companion`` process, the follower (UAV 2), with a two-UAV formation file in a
   temporary directory, talking MAVLink to the fake autopilot and Zenoh to this process;
 - this process as the frontal UAV (UAV 1): a `SwarmBus` that puts a `VehicleState` 50 times a
@@ -62,6 +63,7 @@ from typing import Any
 import zenoh
 
 from sim_autopilot.geo import LocalGeo
+from sim_autopilot.mav import datagrams
 
 from .bus import BusError, SwarmBus, make_config, measure_bare_hop
 from .frames import GeoOrigin
@@ -281,16 +283,17 @@ class FakeAutopilot:
 
     # -- threads -------------------------------------------------------------------------------
 
-    def _send(self, msg: Any) -> None:
+    def _send(self, *msgs: Any) -> None:
+        """The messages in as few datagrams as fit, as ArduPilot's SITL sends one loop's."""
         sock, peer = self._sock, self._peer
         if sock is None or peer is None:
             return
         with self._tx_lock:
-            data = msg.pack(self._tx_mav)
-            try:
-                sock.sendto(data, peer)
-            except OSError:
-                pass  # the daemon went away; its next datagram (if any) re-learns the peer
+            for data in datagrams(bytes(m.pack(self._tx_mav)) for m in msgs):
+                try:
+                    sock.sendto(data, peer)
+                except OSError:
+                    pass  # the daemon went away; its next datagram (if any) re-learns the peer
 
     def _rx_loop(self) -> None:
         sock = self._sock
@@ -403,8 +406,7 @@ class FakeAutopilot:
                 self._send(self._heartbeat())
                 next_heartbeat = now + self.heartbeat_period_s
             if now >= next_state:
-                for msg in self._state_messages(self.time_boot_s(now)):
-                    self._send(msg)
+                self._send(*self._state_messages(self.time_boot_s(now)))
                 next_state += period
                 if next_state < now:  # fell behind (a stall): keep the rate, skip the backlog
                     next_state = now + period

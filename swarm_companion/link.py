@@ -70,7 +70,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from swarm_companion.mav import mavlink, mavutil
-from swarm_companion.mavfast import FastDecoder, control_rate_decoder, encode_set_attitude_target
+from swarm_companion.mavfast import (
+    FastDecoder,
+    FastMessage,
+    control_rate_decoder,
+    encode_set_attitude_target,
+)
 
 log = logging.getLogger("swarm_companion.link")
 
@@ -882,15 +887,17 @@ class AutopilotLink:
                 self._send_heartbeat()
                 next_heartbeat = max(next_heartbeat + self.config.heartbeat_period_s, now)
             batch: list[tuple[Any, float]] = []
+            more = False
             try:
                 if fast is not None and conn.mav.signing.secret_key is None:
-                    self._read_datagrams(conn, fast, batch)
+                    more = self._read_datagrams(conn, fast, batch)
                 else:
                     for _ in range(64):
                         msg = conn.recv_msg()
                         if msg is None:
                             break
                         batch.append((msg, self._now()))
+                    more = len(batch) == 64
             except Exception as e:  # the transport or decoder failed: count, back off, go on
                 with self._lock:
                     self._rx_errors += 1
@@ -913,7 +920,7 @@ class AutopilotLink:
                             self._on_position(state)
                         except Exception:  # a failing hook must not stop the reader
                             log.exception("on_position hook failed")
-                if len(batch) == 64:
+                if more:
                     continue  # more may be waiting: read on before sleeping
             wait_s = max(next_heartbeat - self._now(), 0.0)
             fd = conn.fd
@@ -931,25 +938,27 @@ class AutopilotLink:
                 except OSError:
                     pass
 
-    def _read_datagrams(self, conn: Any, fast: FastDecoder, batch: list[tuple[Any, float]]) -> None:
+    def _read_datagrams(self, conn: Any, fast: FastDecoder, batch: list[tuple[Any, float]]) -> bool:
         """Read up to 64 waiting datagrams into ``batch``: the control-rate messages through
-        ``fast``, everything else through pymavlink exactly as ``recv_msg`` would."""
+        ``fast``, everything else through pymavlink exactly as ``recv_msg`` would. True when
+        it stopped at the limit (more may be waiting)."""
         mav = conn.mav
         for _ in range(64):
             data = conn.recv()
             if not data:
-                return
+                return False
             now = self._now()
-            msg = fast.decode(data) if mav.buf_len() == 0 else None
-            if msg is not None:
-                batch.append((msg, now))
-                continue
-            if conn.first_byte:
-                conn.auto_mavlink_version(data)
-                mav = conn.mav
-            for m in mav.parse_buffer(data) or ():
-                conn.post_message(m)
-                batch.append((m, now))
+            for part in fast.split(data) if mav.buf_len() == 0 else (data,):
+                if type(part) is FastMessage:
+                    batch.append((part, now))
+                    continue
+                if conn.first_byte:
+                    conn.auto_mavlink_version(part)
+                    mav = conn.mav
+                for m in mav.parse_buffer(part) or ():
+                    conn.post_message(m)
+                    batch.append((m, now))
+        return True
 
     def _send_heartbeat(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(

@@ -3,13 +3,15 @@
 pymavlink's parser is pure Python and general: a byte-wise state machine, the signing checks,
 the array reordering and `mavutil`'s per-message bookkeeping cost about 12 us per message on a
 warm cache here and several times that when the daemon wakes with a cold one, and the daemon
-reads ATTITUDE_QUATERNION and GLOBAL_POSITION_INT 50 times a second each. `FastDecoder` decodes
-just those frames when they come one per UDP datagram, unsigned, in MAVLink 2: it checks the
-frame length and the CRC (with pymavlink's ``crc_extra`` for the message and the C ``fastcrc``
-routine pymavlink itself uses) and unpacks the payload with pymavlink's own generated struct
-layout, zero-filling a payload MAVLink 2 truncated. Anything else (MAVLink 1, a signed frame, a
-bad CRC, several frames in one datagram, any other message) returns None and goes to pymavlink
-unchanged, so errors are counted and signing is enforced in one place.
+reads ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and VFR_HUD 50 times a second each.
+`FastDecoder.split` cuts a UDP datagram into its MAVLink frames (ArduPilot's SITL and PX4 put
+every frame of one loop into one datagram) and decodes the unsigned MAVLink 2 frames of those
+messages itself: it checks the frame length and the CRC (with pymavlink's ``crc_extra`` for the
+message and the C ``fastcrc`` routine pymavlink itself uses) and unpacks the payload with
+pymavlink's own generated struct layout, zero-filling a payload MAVLink 2 truncated. Every other
+frame (MAVLink 1, signed, a bad CRC, any other message) and anything that is not a whole frame
+comes back as bytes for pymavlink, unchanged and in order, so errors are counted and signing is
+enforced in one place.
 
 The result, `FastMessage`, carries the fields as attributes and the few methods of a pymavlink
 message the link reads (``get_type``, ``get_msgId``, ``get_srcSystem``, ``get_srcComponent``).
@@ -28,8 +30,11 @@ from .mav import mavlink
 
 __all__ = ["FastDecoder", "FastMessage", "control_rate_decoder", "encode_set_attitude_target"]
 
+_MAGIC_V1 = 0xFE
 _MAGIC_V2 = 0xFD
 _HEADER_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
+_HEADER_LEN_V1 = 6  # magic, len, seq, sysid, compid, msgid
+_SIGNATURE_LEN = 13  # after the CRC when incompat flag 0x01 (signed) is set
 
 
 class FastMessage:
@@ -78,33 +83,74 @@ class _Layout:
 
 
 class FastDecoder:
-    """Decode single, unsigned MAVLink 2 frames of the given pymavlink message classes."""
+    """Decode unsigned MAVLink 2 frames of the given pymavlink message classes."""
 
     def __init__(self, classes: Iterable[Any]) -> None:
         self._layouts = {int(cls.id): _Layout(cls) for cls in classes}
 
     def decode(self, data: bytes) -> FastMessage | None:
-        """The message in ``data``, or None when pymavlink must look at it."""
-        if len(data) < _HEADER_LEN + 2 or data[0] != _MAGIC_V2 or data[2]:
-            return None  # not MAVLink 2, too short, or incompat flags set (signed)
-        n = data[1]
-        if len(data) != _HEADER_LEN + n + 2:
-            return None  # not exactly one frame
-        msg_id = data[7] | data[8] << 8 | data[9] << 16
+        """The message in ``data`` when it is exactly one such frame, else None."""
+        parts = self.split(data)
+        return parts[0] if len(parts) == 1 and isinstance(parts[0], FastMessage) else None
+
+    def split(self, data: bytes) -> list[FastMessage | bytes]:
+        """``data`` (one datagram) as its frames, in order: a `FastMessage` for each frame
+        decoded here, bytes for pymavlink for the others. A run of bytes that is not a whole
+        frame (garbage, a truncated frame) goes to pymavlink as it is, with all that follows."""
+        out: list[FastMessage | bytes] = []
+        size = len(data)
+        start = 0
+        raw_from = -1  # start of a run of frames for pymavlink, -1 if none
+        while start < size:
+            magic = data[start]
+            if magic == _MAGIC_V2 and start + _HEADER_LEN + 2 <= size:
+                incompat = data[start + 2]  # 0x01: signed; others unknown: pymavlink's call
+                end = start + _HEADER_LEN + data[start + 1] + 2
+                if incompat & 0x01:
+                    end += _SIGNATURE_LEN
+                ours = not incompat
+            elif magic == _MAGIC_V1 and start + _HEADER_LEN_V1 + 2 <= size:
+                end = start + _HEADER_LEN_V1 + data[start + 1] + 2
+                ours = False
+            else:
+                break
+            if end > size:
+                break
+            m = self._frame(data, start, end) if ours else None
+            if m is None:
+                if raw_from < 0:
+                    raw_from = start
+            else:
+                if raw_from >= 0:
+                    out.append(data[raw_from:start])
+                    raw_from = -1
+                out.append(m)
+            start = end
+        if raw_from >= 0:
+            start = raw_from
+        if start < size:
+            out.append(data[start:] if start else data)
+        return out
+
+    def _frame(self, data: bytes, start: int, end: int) -> FastMessage | None:
+        """The unsigned MAVLink 2 frame ``data[start:end]`` decoded, or None (another message,
+        a bad CRC)."""
+        msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
         layout = self._layouts.get(msg_id)
         if layout is None:
             return None
-        end = _HEADER_LEN + n
-        if _crc16(data[1:end] + layout.crc_extra) != data[end] | data[end + 1] << 8:
+        crc_at = end - 2
+        if _crc16(data[start + 1 : crc_at] + layout.crc_extra) != data[crc_at] | data[end - 1] << 8:
             return None  # pymavlink reports the bad CRC
-        payload = data[_HEADER_LEN:end]
+        payload = data[start + _HEADER_LEN : crc_at]
+        n = crc_at - start - _HEADER_LEN
         size = layout.size
         if n < size:
             payload += bytes(size - n)
         elif n > size:
             payload = payload[:size]
         values = layout.unpack(payload)
-        m = FastMessage(layout.name, msg_id, data[5], data[6])
+        m = FastMessage(layout.name, msg_id, data[start + 5], data[start + 6])
         d = m.__dict__
         d.update(zip(layout.scalars, values, strict=False))  # the arrays follow
         for name, first, count in layout.arrays:

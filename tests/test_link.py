@@ -204,6 +204,8 @@ class FakePX4:
         self.q = [1.0, 0.0, 0.0, 0.0]
         self._t0 = time.monotonic()
         self._stop = threading.Event()
+        self._pause = threading.Event()  # set: no telemetry of its own
+        self._paused = threading.Event()  # the telemetry loop saw it
         self._lock = threading.Lock()
         self._threads = [
             threading.Thread(target=self._recv_loop, name="fake-px4-rx"),
@@ -224,6 +226,11 @@ class FakePX4:
         if peer is not None:
             self.sock.sendto(buf, peer)
 
+    def pause_telemetry(self) -> None:
+        """Stop the 50 Hz telemetry; returns once the last of it has been sent."""
+        self._pause.set()
+        assert self._paused.wait(2.0), "fake PX4: telemetry did not pause"
+
     def send_raw(self, data: bytes) -> None:
         assert self.peer is not None
         self.sock.sendto(data, self.peer)
@@ -243,6 +250,9 @@ class FakePX4:
     def _stream_loop(self) -> None:
         k = 0
         while not self._stop.wait(0.02):  # the fake's own 50 Hz telemetry tick
+            if self._pause.is_set():
+                self._paused.set()
+                continue
             if self.peer is None:
                 continue
             tb = self.time_boot_ms()
@@ -429,6 +439,41 @@ def test_fake_bad_input_is_counted_not_fatal(fake_px4: FakePX4) -> None:
         assert c.rx_bad_values - before.rx_bad_values == 1
         assert c.rx_errors == 0
         assert all(math.isfinite(v) for v in s1.q_body_to_ned)
+
+
+def test_many_frames_in_one_datagram_are_each_read(fake_px4: FakePX4) -> None:
+    """ArduPilot's SITL packs a loop's frames into one datagram: every frame counts, in order,
+    whether the fast decoder or pymavlink reads it."""
+    fake = fake_px4
+    with _open(LinkConfig(f"udpout:127.0.0.1:{fake.port}")) as link:
+        assert link.wait_state(lambda st: True, 3.0) is not None
+        fake.pause_telemetry()  # from here on the datagram below is the last one
+        before = link.counters()
+        me, other = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 7, 1)
+        tb = fake.time_boot_ms()
+        bad = bytearray(
+            mavlink.MAVLink_attitude_quaternion_message(tb, 1, 0, 0, 0, 0, 0, 0).pack(me)
+        )
+        bad[-1] ^= 0xFF
+        q = (0.9238795, 0.3826834, 0.0, 0.0)  # 45 deg of roll
+        frames = [
+            mavlink.MAVLink_attitude_quaternion_message(tb, 1, 0, 0, 0, 0, 0, 0).pack(other),
+            bytes(bad),
+            mavlink.MAVLink_attitude_quaternion_message(tb, *q, 0.1, 0.2, 0.3).pack(me),
+            mavlink.MAVLink_global_position_int_message(
+                tb, -350000000, 1490000000, 900000, 100000, 100, 200, -300, 9000
+            ).pack(me),
+            mavlink.MAVLink_vfr_hud_message(23.5, 24.0, 90, 55, 900.0, 3.0).pack(me),
+        ]
+        fake.send_raw(b"".join(bytes(f) for f in frames))
+        s = link.wait_state(lambda st: st.lat_deg == -35.0 and st.airspeed_mps == 23.5, 3.0)
+        assert s is not None
+        assert s.q_body_to_ned == pytest.approx(q, abs=1e-6)
+        assert s.omega_body_radps == pytest.approx((0.1, 0.2, 0.3), abs=1e-6)
+        assert s.vel_ned_mps == pytest.approx((1.0, 2.0, -3.0))
+        c = link.counters()  # (the fake's telemetry has neither)
+        assert c.rx_other_source - before.rx_other_source == 1
+        assert c.rx_bad_frames - before.rx_bad_frames == 1
 
 
 def test_fake_autopilot_time_jumps_restart_the_clock(fake_px4: FakePX4) -> None:

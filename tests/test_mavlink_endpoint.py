@@ -36,7 +36,7 @@ from sim_autopilot.cli import (
     vehicle_config,
 )
 from sim_autopilot.cli import main as cli_main
-from sim_autopilot.mav import mavlink, mavutil
+from sim_autopilot.mav import datagrams, mavlink, mavutil
 from sim_autopilot.mavlink_vehicle import MavlinkVehicle
 from sim_autopilot.mission import MissionItem
 from sim_autopilot.mission_protocol import item_from_message
@@ -534,6 +534,40 @@ def test_default_rates_follow_sr_params_and_layers(core: MavlinkVehicle) -> None
     assert "ATTITUDE" not in n and "SYS_STATUS" not in n
     assert n["ATTITUDE_QUATERNION"] == pytest.approx(125, abs=1)
     assert n["HEARTBEAT"] == 5  # never part of a data stream
+
+
+def test_messages_at_one_rate_go_out_in_the_same_step(core: MavlinkVehicle) -> None:
+    """As ArduPilot's buckets: streams set to one interval at different times share a phase,
+    so one step's messages leave in one datagram (see `datagrams`)."""
+    ids = (
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    )
+    for msg_id in ids:
+        _send(
+            core,
+            mavlink.MAVLink_command_long_message(SYSID, 1, 511, 0, msg_id, 40_000, 0, 0, 0, 0, 0),
+        )
+        _run(core, 0.01)  # the next request comes one step later: another phase
+    steps: dict[str, list[int]] = {
+        m: [] for m in ("ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "VFR_HUD")
+    }
+    for i in range(100):  # 1 s at dt 0.01
+        for m in core.step():
+            if m.get_type() in steps:
+                steps[m.get_type()].append(i)
+    assert len(steps["ATTITUDE_QUATERNION"]) == 25  # 25 Hz: a rate none of them had
+    assert steps["ATTITUDE_QUATERNION"] == steps["GLOBAL_POSITION_INT"] == steps["VFR_HUD"]
+
+
+def test_datagrams_join_whole_frames_up_to_the_limit() -> None:
+    frames = [bytes([0xFD]) + bytes(n - 1) for n in (40, 50, 60, 280, 30)]
+    out = list(datagrams(frames, max_bytes=150))
+    assert [len(d) for d in out] == [150, 280, 30]
+    assert b"".join(out) == b"".join(frames)  # nothing lost, nothing reordered, no frame cut
+    assert list(datagrams([], max_bytes=150)) == []
+    assert [len(d) for d in datagrams(frames)] == [460]  # the default: one datagram
 
 
 def test_long_statustext_is_chunked(core: MavlinkVehicle) -> None:
