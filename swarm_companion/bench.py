@@ -494,7 +494,10 @@ def _open_listening_bus(swarm: str, attempts: int = 5) -> tuple[SwarmBus, int]:
 _ECHO_CHILD = """
 import socket, sys, zenoh
 from swarm_companion.bus import make_config
-zport, uport = int(sys.argv[1]), int(sys.argv[2])
+from swarm_companion.cli import pin_to_cpu
+zport, uport, cpu = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+if cpu >= 0:
+    pin_to_cpu(cpu)  # as the daemon is pinned: side by side on the same terms
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 with zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{zport}"])) as s:
     sub = s.declare_subscriber(
@@ -510,20 +513,21 @@ sock.close()
 
 
 def measure_cross_process_hop(
-    n: int, python: str = sys.executable
+    n: int, python: str = sys.executable, cpu: int | None = None
 ) -> tuple[dict[str, float], float | None]:
     """A bare Zenoh hop between two processes, as the daemon's: put here, a bare Python
     subscriber in a child process answers each sample with one UDP datagram (as the daemon
     answers a state with SET_ATTITUDE_TARGET); put -> datagram back, p50/p99 ms. Also the
     child's CPU over the measured puts, % of one core (None without /proc): the floor any
-    Python process receiving 50 Zenoh samples a second and answering each pays here."""
+    Python process receiving 50 Zenoh samples a second and answering each pays here. ``cpu``:
+    the one CPU the child runs on, as ``swarm-companion --cpu`` (None: any)."""
     zport = _free_tcp_port()
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind(("127.0.0.1", 0))
     udp.settimeout(1.0)
     uport = udp.getsockname()[1]
     child = subprocess.Popen(
-        [python, "-c", _ECHO_CHILD, str(zport), str(uport)],  # finds the package by PYTHONPATH
+        [python, "-c", _ECHO_CHILD, str(zport), str(uport), str(-1 if cpu is None else cpu)],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
@@ -557,8 +561,8 @@ def measure_cross_process_hop(
                 samples.append(time.perf_counter() - t0)
             cpu1, w1 = daemon_cpu_seconds(child.pid), time.perf_counter()
             pub.undeclare()
-        cpu = None if cpu0 is None or cpu1 is None else round(100.0 * (cpu1 - cpu0) / (w1 - w0), 2)
-        return percentiles_ms(samples), cpu
+        pct = None if cpu0 is None or cpu1 is None else round(100.0 * (cpu1 - cpu0) / (w1 - w0), 2)
+        return percentiles_ms(samples), pct
     finally:
         udp.close()
         if child.stdin is not None:
@@ -654,6 +658,7 @@ def run_bench(
     rate_hz: float = 50.0,
     startup_timeout_s: float = 60.0,
     python: str = sys.executable,
+    pin: bool = True,
 ) -> dict[str, Any]:
     """Run the latency + CPU benchmark (see the module docstring) and return its JSON object.
 
@@ -671,6 +676,8 @@ def run_bench(
     if not (math.isfinite(startup_timeout_s) and startup_timeout_s > 0.0):
         raise ValueError(f"bench startup_timeout_s must be > 0, got {startup_timeout_s!r}")
 
+    # as deployed (deploy/companion.toml `cpu`): the daemon on one CPU, the last this may use
+    cpu = max(os.sched_getaffinity(0)) if pin else None
     geometry = BenchGeometry()
     swarm = f"bench{os.getpid()}"
     period = 1.0 / rate_hz
@@ -690,18 +697,22 @@ def run_bench(
                     "--formation", str(formation), "--rate-hz", str(rate_hz),
                     "--autostart", "--log-level", "INFO", "--log-format", "json",
                 ]  # fmt: skip
+                if cpu is not None:
+                    cmd += ["--cpu", str(cpu)]
                 with _daemon(cmd, tmp_dir, log_path) as proc:
                     seq = _await_first_setpoint(
                         bus, ap, proc, log_path, geometry, period, startup_timeout_s
                     )
+                    daemon_cpus = sorted(os.sched_getaffinity(proc.pid))  # as it runs
                     m = _measure(bus, ap, proc, log_path, geometry, period, warmup, samples, seq)
                     hop_in = _bare_hop(max(samples, 2))
-                    hop, hop_cpu = measure_cross_process_hop(max(samples, 2), python)
+                    hop, hop_cpu = measure_cross_process_hop(max(samples, 2), python, cpu)
                     _check_alive(proc, log_path, "during the hop measurement")
                 counters = _daemon_counters(log_path)
     result = _result(m, hop, counters, rate_hz, warmup)
     result["zenoh_hop_in_process_ms"] = hop_in
     result["bare_subscriber_cpu_percent"] = hop_cpu
+    result["daemon_cpus"] = daemon_cpus  # the CPUs the daemon may run on (one when pinned)
     return result
 
 

@@ -289,7 +289,10 @@ class SwarmBus:
 
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
-        self._update = threading.Event()  # set on every accepted neighbour state
+        # a binary semaphore, released on every accepted neighbour state: the waiter wakes
+        # straight from the C lock (an Event would run a Condition's Python code twice a cycle)
+        self._update = threading.Lock()
+        self._update.acquire()
         # bumped on every accepted neighbour state: a loop compares it to skip `latest()`
         self.state_version = 0
         self._cmd_event = threading.Event()
@@ -539,7 +542,11 @@ class SwarmBus:
                 if not self._store_state(s, now_s):
                     return
                 self._count("states_accepted")
-            self._update.set()
+            if self._update.locked():
+                try:
+                    self._update.release()
+                except RuntimeError:
+                    pass  # another callback released it first: one wake-up is enough
         except Exception:
             with self._lock:
                 self._drops[DropReason.CALLBACK_ERROR] += 1
@@ -579,9 +586,9 @@ class SwarmBus:
 
         True if one arrived (read it with `latest`), False on timeout.
         """
-        got = self._update.wait(max(0.0, timeout_s))
-        self._update.clear()
-        return got
+        if timeout_s > 0.0:
+            return self._update.acquire(timeout=timeout_s)
+        return self._update.acquire(blocking=False)
 
     # -- status ----------------------------------------------------------------------------
 
@@ -645,6 +652,8 @@ class SwarmBus:
 
     def drain_presence(self) -> list[tuple[int, bool]]:
         """Presence events since the last call, oldest first: (uav_id, alive)."""
+        if not self._presence:  # the per-cycle case; a deque's length is read atomically
+            return []
         with self._lock:
             events = list(self._presence)
             self._presence.clear()
@@ -688,6 +697,8 @@ class SwarmBus:
 
     def drain_cmds(self) -> list[bytes]:
         """Commands received since the last call, oldest first (own commands excluded)."""
+        if not self._cmds:
+            return []
         with self._lock:
             cmds = list(self._cmds)
             self._cmds.clear()

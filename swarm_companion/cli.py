@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import tomllib
@@ -87,7 +88,27 @@ _CONFIG_KEYS = {
     "new_leader_mode": str,
     "log_level": str,
     "log_format": str,
+    "cpu": int,
 }
+
+
+def pin_to_cpu(cpu: int) -> None:
+    """Keep this process, every thread it has and every thread it starts, on one CPU.
+
+    A companion's threads (MAVLink reader, loop, Zenoh's runtime) wake each other several
+    times per control cycle; on one CPU those wake-ups need no inter-processor interrupt, which
+    is costly on small boards and on VMs. Raises ValueError naming the CPUs it may use.
+    """
+    allowed = sorted(os.sched_getaffinity(0))
+    if cpu not in allowed:
+        raise ValueError(
+            f"--cpu {cpu}: not a CPU this process may run on ({', '.join(map(str, allowed))})"
+        )
+    for tid in os.listdir("/proc/self/task"):  # threads already started (imports may start some)
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except ProcessLookupError:
+            pass  # the thread ended meanwhile
 
 
 def _apply_config_file(a: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
@@ -112,7 +133,7 @@ def _apply_config_file(a: argparse.Namespace, parser: argparse.ArgumentParser) -
             parser.error(f"--config {path}: {key} must be {typ.__name__}, got {value!r}")
         attr = {"sysid": "sysid"}.get(key, key)
         cur = getattr(a, attr, None)
-        if cur in (None, [], False):
+        if cur is None or cur is False or cur == []:  # (0 given on the command line wins)
             if key in ("zenoh_config", "formation"):
                 value = Path(str(value))
             setattr(a, attr, value)
@@ -147,6 +168,12 @@ def run_daemon(argv: Sequence[str]) -> int:
         default=None,
         help="when a follower takes the lead: hold course and altitude (default) or fly the mission",
     )
+    p.add_argument(
+        "--cpu",
+        type=int,
+        default=None,
+        help="run on this one CPU only (as systemd's CPUAffinity=): fewer cross-CPU wake-ups",
+    )
     p.add_argument("--log-level", default=None, choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--log-format", default=None, choices=("text", "json"))
     a = p.parse_args(argv)
@@ -162,8 +189,13 @@ def run_daemon(argv: Sequence[str]) -> int:
     rate = 50.0 if a.rate_hz is None else a.rate_hz
     if not 1.0 <= rate <= 400.0:
         p.error(f"--rate-hz must be within 1..400, got {rate}")
-    setup_logging(a.log_level or "INFO", a.log_format or "text")
     zenoh_cfg = _zenoh_source(a, p)
+    if a.cpu is not None:
+        try:
+            pin_to_cpu(a.cpu)  # before Zenoh's and the link's threads start: they inherit it
+        except ValueError as e:
+            p.error(str(e))
+    setup_logging(a.log_level or "INFO", a.log_format or "text")
 
     from .daemon import CompanionDaemon, DaemonConfig
     from .formation import FormationError
@@ -224,13 +256,18 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
     )
     p.add_argument("--json", action="store_true")
     p.add_argument("--samples", type=int, default=1500)
+    p.add_argument(
+        "--no-pin",
+        action="store_true",
+        help="let the daemon and the bare subscriber run on any CPU (default: both on the last one)",
+    )
     a = p.parse_args(argv)
     from .bench import run_bench
 
     if a.samples < 10:
         p.error(f"--samples must be at least 10, got {a.samples}")
     try:
-        result = run_bench(samples=a.samples)
+        result = run_bench(samples=a.samples, pin=not a.no_pin)
     except (ValueError, RuntimeError, TimeoutError, OSError) as e:
         print(f"swarm-companion bench: error: {e}", file=sys.stderr)
         return 1

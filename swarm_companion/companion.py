@@ -123,6 +123,13 @@ class CoreCounters:
     commands: dict[str, int] = field(default_factory=dict)
 
 
+_WISH_MODE_NUMBERS = {
+    ModeWish.GUIDED: MODE_GUIDED,
+    ModeWish.AUTO: MODE_AUTO,
+    ModeWish.CRUISE: MODE_CRUISE,
+}
+
+
 class CompanionCore:
     """One UAV's hierarchy + guidance + control, stepped on the own autopilot's clock."""
 
@@ -350,11 +357,7 @@ class CompanionCore:
 
     @staticmethod
     def _mode_number(w: ModeWish) -> int | None:
-        return {
-            ModeWish.GUIDED: MODE_GUIDED,
-            ModeWish.AUTO: MODE_AUTO,
-            ModeWish.CRUISE: MODE_CRUISE,
-        }.get(w)
+        return _WISH_MODE_NUMBERS.get(w)
 
     def _scalar_kinematics(
         self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float

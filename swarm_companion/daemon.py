@@ -106,6 +106,8 @@ class _ModeWorker(threading.Thread):
         self.auto_refused = False
 
     def set_wish(self, wish: ModeWish) -> None:
+        if wish is self._wish:  # the per-cycle case: no change, nothing to wake
+            return
         with self._cond:
             if wish is not self._wish:
                 self._wish = wish

@@ -412,13 +412,13 @@ def check_setpoint(
     `thrust` is 0..1; body rates (rad/s, body frame) finite and at most 10 rad/s each.
     """
     try:  # plain floats: this runs for every setpoint, and numpy costs more than the checks
-        w, x, y, z = (float(c) for c in q_body_to_ned)
+        w, x, y, z = map(float, q_body_to_ned)
     except (TypeError, ValueError):
         shape = np.shape(q_body_to_ned)
         raise SetpointError(
             f"q_body_to_ned must have 4 components [w, x, y, z], got {shape}"
         ) from None
-    if not all(math.isfinite(c) for c in (w, x, y, z)):
+    if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise SetpointError(f"q_body_to_ned is not finite: {[w, x, y, z]}")
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     if not 0.5 <= norm <= 1.5:
@@ -633,7 +633,7 @@ class _Pending:
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))
 
 
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -888,6 +888,7 @@ class AutopilotLink:
                 next_heartbeat = max(next_heartbeat + self.config.heartbeat_period_s, now)
             batch: list[tuple[Any, float]] = []
             more = False
+            positions = self.position_count
             try:
                 if fast is not None and conn.mav.signing.secret_key is None:
                     more = self._read_datagrams(conn, fast, batch)
@@ -911,9 +912,7 @@ class AutopilotLink:
                     for msg, rx_s in batch:
                         self._handle(msg, rx_s)
                     self._cond.notify_all()
-                if self._on_position is not None and any(
-                    m.get_msgId() == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT for m, _ in batch
-                ):
+                if self._on_position is not None and self.position_count != positions:
                     state = self.own_state()
                     if state is not None:
                         try:
@@ -943,8 +942,16 @@ class AutopilotLink:
         ``fast``, everything else through pymavlink exactly as ``recv_msg`` would. True when
         it stopped at the limit (more may be waiting)."""
         mav = conn.mav
+        # udpout: nothing of mavudp.recv's client bookkeeping applies, read the socket itself
+        port = conn.port if not (conn.udp_server or conn.broadcast) else None
         for _ in range(64):
-            data = conn.recv()
+            if port is None:
+                data = conn.recv()
+            else:
+                try:
+                    data = port.recv(65535)
+                except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                    data = b""  # (mavudp.recv's answer to EAGAIN and ECONNREFUSED)
             if not data:
                 return False
             now = self._now()
@@ -1110,7 +1117,8 @@ class AutopilotLink:
     def _on_attitude_quaternion(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
         q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
         w = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
-        if not _finite(*q, *w) or not 0.5 < math.sqrt(sum(c * c for c in q)) < 1.5:
+        q1, q2, q3, q4 = q
+        if not _finite(*q, *w) or not 0.5 < math.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4) < 1.5:
             return False
         self._f.update(
             q_body_to_ned=q, omega_body_radps=w, attitude_time_boot_s=stamp_s, attitude_rx_s=rx_s
@@ -1262,6 +1270,8 @@ class AutopilotLink:
 
     def drain_events(self) -> list[ModeEvent]:
         """Every queued `ModeEvent`, oldest first; the queue is left empty."""
+        if not self._events:  # the per-cycle case; a deque's length is read atomically
+            return []
         with self._lock:
             out = list(self._events)
             self._events.clear()

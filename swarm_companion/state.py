@@ -168,8 +168,11 @@ class PayloadError(ValueError):
 
 
 def _vec(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
-    if type(value) is tuple and len(value) == n and all(type(v) is float for v in value):
-        return value  # already what the codec wants (the per-cycle case): no copy
+    if type(value) is tuple and len(value) == n:
+        try:
+            return tuple(map(float, value))  # the per-cycle case: one C-level pass
+        except (TypeError, ValueError):
+            pass  # reported below
     try:
         out = tuple(float(v) for v in value)
     except (TypeError, ValueError) as exc:
@@ -213,7 +216,8 @@ class VehicleState:
         object.__setattr__(
             self, "omega_body_radps", _vec("omega_body_radps", self.omega_body_radps, 3)
         )
-        object.__setattr__(self, "role", Role(self.role))
+        if type(self.role) is not Role:
+            object.__setattr__(self, "role", Role(self.role))
 
     @property
     def ground_speed_mps(self) -> float:
@@ -278,8 +282,44 @@ def _impossible(detail: str) -> PayloadError:
     return PayloadError(PayloadReason.IMPOSSIBLE, detail)
 
 
+def _state_ok(s: VehicleState) -> bool:
+    """Every check of `check_state` in one expression (NaN and inf fail every range test):
+    the per-message path, twice per control cycle. False sends the state to the check that
+    names what is wrong."""
+    try:
+        vn, ve, vd = s.vel_ned_mps
+        qw, qx, qy, qz = s.q_body_to_ned
+        p, q, r = s.omega_body_radps
+        return bool(
+            UAV_ID_MIN <= s.uav_id <= UAV_ID_MAX
+            and 0 <= s.seq < _UINT32_END
+            and 0 <= s.mode < _UINT32_END
+            and 0.0 <= s.time_s < math.inf
+            and -90.0 <= s.lat_deg <= 90.0
+            and -180.0 <= s.lon_deg <= 180.0
+            and MIN_ALT_M <= s.alt_m <= MAX_ALT_M
+            and math.sqrt(vn * vn + ve * ve + vd * vd) <= MAX_SPEED_MPS
+            and abs(math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) - 1.0) <= QUAT_NORM_TOL
+            and abs(p) <= MAX_BODY_RATE_RADPS
+            and abs(q) <= MAX_BODY_RATE_RADPS
+            and abs(r) <= MAX_BODY_RATE_RADPS
+            and 0.0 <= s.airspeed_mps <= MAX_AIRSPEED_MPS
+        )
+    except (TypeError, ValueError):
+        return False
+
+
+_UINT32_END = 1 << 32
+
+
 def check_state(s: VehicleState) -> None:
     """Raise `PayloadError` if the state cannot be sent or accepted; return None if it can."""
+    if not _state_ok(s):
+        _check_state_fields(s)
+
+
+def _check_state_fields(s: VehicleState) -> None:
+    """`check_state` one field at a time: raises naming the first field that fails."""
     _check_id("uav_id", s.uav_id)
     _check_uint("seq", s.seq, 32)
     _check_uint("mode", s.mode, 32)

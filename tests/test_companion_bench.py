@@ -46,6 +46,7 @@ TOP_KEYS = {
     "daemon_counters",
     "load_average",
     "cpu_count",
+    "daemon_cpus",
 }
 
 
@@ -98,6 +99,7 @@ def test_run_bench_small_run_structure_counts_and_clean_up(
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     r = run_bench(samples=30, warmup=10)
     _check_result(r, puts=30)
+    assert r["daemon_cpus"] == [max(os.sched_getaffinity(0))]  # pinned, as deployed
     assert list(tmp_path.iterdir()) == []  # the formation file and the daemon log are gone
     assert _bench_threads() == []
 
@@ -114,6 +116,29 @@ def test_bench_cli_prints_one_json_object() -> None:
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
     _check_result(json.loads(lines[0]), puts=20)
+
+
+def test_bench_no_pin_leaves_the_daemon_every_cpu() -> None:
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "swarm_companion.cli",
+            "bench",
+            "--json",
+            "--samples",
+            "10",
+            "--no-pin",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads(proc.stdout)
+    _check_result(r, puts=10)
+    assert r["daemon_cpus"] == sorted(os.sched_getaffinity(0))
 
 
 def test_bench_failing_daemon_raises_with_its_exit_code_and_cleans_up(

@@ -372,3 +372,50 @@ def test_fuzz_valid_states_round_trip(
     assert d.alt_m == alt  # width=32 floats are exact in float32
     assert d.vel_ned_mps == vel
     assert_allclose(d.q_body_to_ned, q_unit, rtol=1e-6, atol=1e-7)
+
+
+def _edgy(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """Values inside, at and beyond a range, plus NaN and the infinities."""
+    return st.one_of(
+        st.floats(lo, hi),
+        st.sampled_from([lo, hi, math.nextafter(lo, -math.inf), math.nextafter(hi, math.inf)]),
+        st.floats(allow_nan=True, allow_infinity=True),
+    )
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    uav_id=st.integers(-2, 70000),
+    seq=st.integers(-2, 2**32 + 2),
+    mode=st.integers(-2, 2**32 + 2),
+    time_s=_edgy(0.0, 1e6),
+    lat=_edgy(-90.0, 90.0),
+    lon=_edgy(-180.0, 180.0),
+    alt=_edgy(-500.0, 20000.0),
+    vel=st.tuples(_edgy(-120.0, 120.0), _edgy(-120.0, 120.0), _edgy(-120.0, 120.0)),
+    q=st.tuples(_edgy(-1.0, 1.0), _edgy(-1.0, 1.0), _edgy(-1.0, 1.0), _edgy(-1.0, 1.0)),
+    omega=st.tuples(_edgy(-35.0, 35.0), _edgy(-35.0, 35.0), _edgy(-35.0, 35.0)),
+    airspeed=_edgy(0.0, 200.0),
+)
+def test_one_expression_check_agrees_with_the_field_by_field_check(
+    uav_id: int,
+    seq: int,
+    mode: int,
+    time_s: float,
+    lat: float,
+    lon: float,
+    alt: float,
+    vel: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+    omega: tuple[float, float, float],
+    airspeed: float,
+) -> None:
+    from swarm_companion.state import _check_state_fields, _state_ok
+
+    s = VehicleState(uav_id, seq, time_s, lat, lon, alt, vel, q, omega, airspeed, False, mode)
+    try:
+        _check_state_fields(s)
+        accepted = True
+    except PayloadError:
+        accepted = False
+    assert _state_ok(s) is accepted
