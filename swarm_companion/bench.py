@@ -35,6 +35,11 @@ real neighbour costs. The daemon's CPU is its utime + stime from ``/proc/<pid>/s
 measured window, in % of one core (bound: <= 5 %), and split by thread group from
 ``/proc/<pid>/task/*/stat`` (``cpu_percent_by_thread``: main loop, Zenoh's threads, others).
 
+As deployed (``deploy/companion.toml``'s ``cpu``), the daemon runs on one CPU: the last one
+this process may use, given with ``--cpu``; the bare subscriber runs on the same one, so the two
+are compared on the same terms. ``daemon_cpus`` reports the CPUs the running daemon may use;
+``pin=False`` (``--no-pin``) leaves both free to run anywhere.
+
 Every socket, session, child process and the temporary directory is closed on every path.
 Times are this process's `time.perf_counter` (CLOCK_MONOTONIC on Linux), in seconds inside
 and milliseconds in the result.
@@ -493,19 +498,17 @@ def _open_listening_bus(swarm: str, attempts: int = 5) -> tuple[SwarmBus, int]:
 
 _ECHO_CHILD = """
 import socket, sys, zenoh
-from swarm_companion.bus import make_config
+from swarm_companion.bus import keep_thread_state, make_config
 from swarm_companion.cli import pin_to_cpu
 zport, uport, cpu = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 if cpu >= 0:
     pin_to_cpu(cpu)  # as the daemon is pinned: side by side on the same terms
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def answer(smp):
+    keep_thread_state()  # as the daemon's callbacks do
+    sock.sendto(b"x", ("127.0.0.1", uport))
 with zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{zport}"])) as s:
-    sub = s.declare_subscriber(
-        "bench/xhop",
-        zenoh.handlers.Callback(
-            lambda smp: sock.sendto(b"x", ("127.0.0.1", uport)), indirect=False
-        ),
-    )
+    sub = s.declare_subscriber("bench/xhop", zenoh.handlers.Callback(answer, indirect=False))
     print("ready", flush=True)
     sys.stdin.read()
 sock.close()

@@ -26,6 +26,7 @@ duplicate or old sequence number, too many peers). Nothing a peer sends raises i
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
@@ -85,6 +86,28 @@ class DropReason(StrEnum):
 
 # ---------------------------------------------------------------------------------------------
 # keys
+
+
+_kept_thread_states: set[int] = set()
+_gil_state_ensure = ctypes.pythonapi.PyGILState_Ensure
+_gil_state_ensure.restype = ctypes.c_int
+
+
+def keep_thread_state() -> None:
+    """Call first in a callback that Zenoh runs on its own threads (``indirect=False``).
+
+    zenoh-python's binding (pyo3) enters Python from Zenoh's threads with
+    ``PyGILState_Ensure`` and leaves with ``PyGILState_Release``, so each sample creates and
+    deletes a Python thread state, with a fresh frame stack: one page fault and some 20-40 us
+    of CPU per sample on this project's test machine. One extra ``PyGILState_Ensure``, never
+    released, keeps each such thread's state for the life of the process (CPython deletes it
+    at exit). The GIL is still released after every callback: the binding's own release
+    does that. Costs one set lookup per callback after the first.
+    """
+    tid = threading.get_ident()
+    if tid not in _kept_thread_states:
+        _kept_thread_states.add(tid)
+        _gil_state_ensure()
 
 
 def check_swarm_name(swarm: str) -> str:
@@ -518,6 +541,7 @@ class SwarmBus:
         # Runs on a Zenoh thread: decode, check, store, signal. Never raises, never blocks
         # beyond the short lock.
         try:
+            keep_thread_state()
             now_s = self._clock()
             if sample.kind != zenoh.SampleKind.PUT:
                 return
@@ -594,6 +618,7 @@ class SwarmBus:
 
     def _on_status_sample(self, sample: zenoh.Sample) -> None:
         try:
+            keep_thread_state()
             now_s = self._clock()
             if sample.kind != zenoh.SampleKind.PUT:
                 return
@@ -821,6 +846,7 @@ def measure_bare_hop(port: int, n: int = 2000) -> HopLatency:
     ):
         # delivered on Zenoh's receive thread, as the daemon's states are (indirect=False)
         def on_sample(_s: zenoh.Sample) -> None:
+            keep_thread_state()  # as the daemon's callbacks do
             ev.set()
 
         sub = b.declare_subscriber("bench/hop", zenoh.handlers.Callback(on_sample, indirect=False))

@@ -668,3 +668,40 @@ def test_hop_benchmarks_return_their_sample_count(free_tcp_port: Callable[[], in
         assert 0.0 < result.p50_ms <= result.p99_ms < 1000.0
     with pytest.raises(ValueError, match="need at least 2 samples, got 1"):
         measure_bus_hop(free_tcp_port(), 1)
+
+
+def test_keep_thread_state_keeps_python_state_between_zenoh_callbacks(endpoint: str) -> None:
+    """Without it, every sample on Zenoh's thread gets a fresh Python thread state: a
+    thread-local set in one callback is gone in the next. With it, each thread keeps one."""
+    from swarm_companion.bus import keep_thread_state, make_config
+
+    local = threading.local()
+    seen: list[tuple[int, bool]] = []
+    done = threading.Semaphore(0)
+
+    def on_sample(_s: zenoh.Sample) -> None:
+        keep_thread_state()
+        seen.append((threading.get_ident(), getattr(local, "mark", False)))
+        local.mark = True
+        done.release()
+
+    with (
+        zenoh.open(make_config(listen=[endpoint])) as a,
+        zenoh.open(make_config(connect=[endpoint])) as b,
+    ):
+        sub = b.declare_subscriber("t/keep", zenoh.handlers.Callback(on_sample, indirect=False))
+        pub = a.declare_publisher("t/keep")
+        deadline = time.monotonic() + 5.0
+        while not seen and time.monotonic() < deadline:  # until the route exists
+            pub.put(b"x")
+            done.acquire(timeout=0.05)
+        seen.clear()
+        for _ in range(20):
+            pub.put(b"x")
+            assert done.acquire(timeout=2.0)
+        sub.undeclare()
+    threads = {tid for tid, _ in seen}
+    assert len(seen) == 20
+    # only a thread's first callback since the warm-up could have missed its mark
+    assert sum(not marked for _, marked in seen) <= len(threads)
+    assert sum(marked for _, marked in seen) >= 20 - len(threads)
