@@ -3,12 +3,13 @@
 pymavlink's parser is pure Python and general: a byte-wise state machine, the signing checks,
 the array reordering and `mavutil`'s per-message bookkeeping cost about 12 us per message on a
 warm cache here and several times that when the daemon wakes with a cold one, and the daemon
-reads ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and VFR_HUD 50 times a second each.
-`FastDecoder.split` cuts a UDP datagram into its MAVLink frames (ArduPilot's SITL and PX4 put
-every frame of one loop into one datagram) and decodes the unsigned MAVLink 2 frames of those
-messages itself: it checks the frame length and the CRC (with pymavlink's ``crc_extra`` for the
-message and the C ``fastcrc`` routine pymavlink itself uses) and unpacks the payload with
-pymavlink's own generated struct layout, zero-filling a payload MAVLink 2 truncated. Every other
+reads ATTITUDE_QUATERNION and GLOBAL_POSITION_INT 50 times a second and VFR_HUD 10 times.
+`FastDecoder.split` cuts a UDP datagram into its MAVLink frames (ArduPilot's SITL puts every
+frame of one loop into one datagram; PX4 sends one frame per datagram) and decodes the
+unsigned MAVLink 2 frames of those messages itself: it checks the frame length and the CRC
+(with pymavlink's ``crc_extra`` for the message and the C ``fastcrc`` routine pymavlink itself
+uses) and unpacks the payload with pymavlink's own generated struct layout, zero-filling a
+payload MAVLink 2 truncated. Every other
 frame (MAVLink 1, signed, a bad CRC, any other message) and anything that is not a whole frame
 comes back as bytes for pymavlink, unchanged and in order, so errors are counted and signing is
 enforced in one place.

@@ -168,13 +168,8 @@ class PayloadError(ValueError):
 
 
 def _vec(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
-    if type(value) is tuple and len(value) == n:
-        try:
-            return tuple(map(float, value))  # the per-cycle case: one C-level pass
-        except (TypeError, ValueError):
-            pass  # reported below
     try:
-        out = tuple(float(v) for v in value)
+        out = tuple(map(float, value))  # one C-level pass: this runs for every state
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a sequence of {n} numbers, got {value!r}") from exc
     if len(out) != n:
@@ -282,6 +277,9 @@ def _impossible(detail: str) -> PayloadError:
     return PayloadError(PayloadReason.IMPOSSIBLE, detail)
 
 
+_UINT32_END = 1 << 32
+
+
 def _state_ok(s: VehicleState) -> bool:
     """Every check of `check_state` in one expression (NaN and inf fail every range test):
     the per-message path, twice per control cycle. False sends the state to the check that
@@ -307,9 +305,6 @@ def _state_ok(s: VehicleState) -> bool:
         )
     except (TypeError, ValueError):
         return False
-
-
-_UINT32_END = 1 << 32
 
 
 def check_state(s: VehicleState) -> None:

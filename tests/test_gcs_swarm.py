@@ -46,29 +46,27 @@ class FakeBus:
     def clock(self) -> float:
         return self.now
 
+    def send(self, cmd: SwarmCommand, timeout_s: float) -> dict[int, str]:
+        """`send_command` to UAVs 1 and 2 on this fake's clock."""
+        return gcs_swarm.send_command(
+            self,  # type: ignore[arg-type]
+            cmd,
+            timeout_s,
+            expect=frozenset({1, 2}),
+            clock=self.clock,
+        )
+
 
 def test_start_is_confirmed_when_leader_auto_and_followers_guided() -> None:
     bus = FakeBus({1: Role.LEADER, 2: Role.FOLLOWER}, {1: (1, 10), 2: (1, 15)})
-    pending = gcs_swarm.send_command(
-        bus,  # type: ignore[arg-type]
-        SwarmCommand.START,
-        2.0,
-        expect=frozenset({1, 2}),
-        clock=bus.clock,
-    )
+    pending = bus.send(SwarmCommand.START, 2.0)
     assert pending == {}
     assert bus.puts == [b"start"]
 
 
 def test_hold_reports_the_uav_that_did_not_get_there() -> None:
     bus = FakeBus({1: Role.LEADER, 2: Role.FOLLOWER}, {1: (1, 12), 2: (10**6, 12)})
-    pending = gcs_swarm.send_command(
-        bus,  # type: ignore[arg-type]
-        SwarmCommand.HOLD,
-        1.2,
-        expect=frozenset({1, 2}),
-        clock=bus.clock,
-    )
+    pending = bus.send(SwarmCommand.HOLD, 1.2)
     assert pending == {2: "CRUISE"}
     assert (
         set(bus.puts) == {b"hold"} and len(bus.puts) == 2

@@ -383,36 +383,27 @@ def _edgy(lo: float, hi: float) -> st.SearchStrategy[float]:
     )
 
 
-@settings(max_examples=500, deadline=None)
-@given(
+_EDGY_STATES = st.builds(
+    VehicleState,
     uav_id=st.integers(-2, 70000),
     seq=st.integers(-2, 2**32 + 2),
-    mode=st.integers(-2, 2**32 + 2),
     time_s=_edgy(0.0, 1e6),
-    lat=_edgy(-90.0, 90.0),
-    lon=_edgy(-180.0, 180.0),
-    alt=_edgy(-500.0, 20000.0),
-    vel=st.tuples(_edgy(-120.0, 120.0), _edgy(-120.0, 120.0), _edgy(-120.0, 120.0)),
-    q=st.tuples(_edgy(-1.0, 1.0), _edgy(-1.0, 1.0), _edgy(-1.0, 1.0), _edgy(-1.0, 1.0)),
-    omega=st.tuples(_edgy(-35.0, 35.0), _edgy(-35.0, 35.0), _edgy(-35.0, 35.0)),
-    airspeed=_edgy(0.0, 200.0),
+    lat_deg=_edgy(-90.0, 90.0),
+    lon_deg=_edgy(-180.0, 180.0),
+    alt_m=_edgy(-500.0, 20000.0),
+    vel_ned_mps=st.tuples(*[_edgy(-120.0, 120.0)] * 3),
+    q_body_to_ned=st.tuples(*[_edgy(-1.0, 1.0)] * 4),
+    omega_body_radps=st.tuples(*[_edgy(-35.0, 35.0)] * 3),
+    airspeed_mps=_edgy(0.0, 200.0),
+    mode=st.integers(-2, 2**32 + 2),
 )
-def test_one_expression_check_agrees_with_the_field_by_field_check(
-    uav_id: int,
-    seq: int,
-    mode: int,
-    time_s: float,
-    lat: float,
-    lon: float,
-    alt: float,
-    vel: tuple[float, float, float],
-    q: tuple[float, float, float, float],
-    omega: tuple[float, float, float],
-    airspeed: float,
-) -> None:
+
+
+@settings(max_examples=500, deadline=None)
+@given(_EDGY_STATES)
+def test_one_expression_check_agrees_with_the_field_by_field_check(s: VehicleState) -> None:
     from swarm_companion.state import _check_state_fields, _state_ok
 
-    s = VehicleState(uav_id, seq, time_s, lat, lon, alt, vel, q, omega, airspeed, False, mode)
     try:
         _check_state_fields(s)
         accepted = True
