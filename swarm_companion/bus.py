@@ -93,6 +93,9 @@ _gil_state_ensure = ctypes.pythonapi.PyGILState_Ensure
 _gil_state_ensure.restype = ctypes.c_int
 
 
+_PUT = zenoh.SampleKind.PUT
+
+
 def keep_thread_state() -> None:
     """Call first in a callback that Zenoh runs on its own threads (``indirect=False``).
 
@@ -328,6 +331,9 @@ class SwarmBus:
         self._c: dict[str, int] = {}
         self._payload_errors = dict.fromkeys(PayloadReason, 0)
         self._drops = dict.fromkeys(DropReason, 0)
+        # state key -> the UAV id it names (None: not a canonical id), parsed once per key;
+        # bounded, so a peer inventing keys costs a parse each, never memory
+        self._key_ids: dict[str, int | None] = {}
 
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
@@ -485,6 +491,13 @@ class SwarmBus:
             self._state_pub, "state", s.uav_id, lambda: encode_state(s), "states_tx"
         )
 
+    def publish_state_payload(self, encode: Callable[[], bytes]) -> bool:
+        """`publish_state` of the payload ``encode()`` returns: for a caller that encodes the
+        own state from its values (`state.encode_state_values`) without building it. ``encode``
+        raises `PayloadError` for an invalid state (counted, False) and must encode this bus's
+        own id."""
+        return self._publish_own(self._state_pub, "state", self.uav_id, encode, "states_tx")
+
     def publish_status(self, m: StatusMessage) -> bool:
         """Put the own status on ``swarm/<swarm>/uav/<id>/status``; False if it is invalid."""
         return self._publish_own(
@@ -495,7 +508,7 @@ class SwarmBus:
         self,
         pub: zenoh.Publisher | None,
         what: str,
-        uav_id: int,
+        uav_id: int | None,
         encode: Callable[[], bytes],
         counter: str,
     ) -> bool:
@@ -543,9 +556,15 @@ class SwarmBus:
         try:
             keep_thread_state()
             now_s = self._clock()
-            if sample.kind != zenoh.SampleKind.PUT:
+            if sample.kind != _PUT:
                 return
-            key_id = parse_uav_chunk(str(sample.key_expr).split("/")[3])
+            key = str(sample.key_expr)
+            try:
+                key_id = self._key_ids[key]
+            except KeyError:
+                key_id = parse_uav_chunk(key.split("/")[3])
+                if len(self._key_ids) < 4 * self._max_peers:
+                    self._key_ids[key] = key_id
             if key_id is None:
                 with self._lock:
                     self._drops[DropReason.BAD_KEY] += 1

@@ -36,7 +36,7 @@ from .companion import CompanionCore, Decision, ModeWish, OwnSample, SwarmComman
 from .formation import Formation, FormationError, from_bytes, load
 from .link import ARDUPLANE_MODES, AutopilotLink, FlightMode, LinkConfig, OwnState
 from .mav import mavlink
-from .state import HealthFlags, Role, StatusMessage, VehicleState
+from .state import HealthFlags, Role, StatusMessage, encode_state_values
 
 log = logging.getLogger("swarm_companion.daemon")
 
@@ -363,28 +363,31 @@ class CompanionDaemon:
 
     def _publish_state(self, bus: SwarmBus, own: OwnState, core: CompanionCore) -> None:
         role = core.monitor.own()
-        self._seq = (self._seq + 1) % (1 << 32)
-        try:
-            s = VehicleState(
-                uav_id=self.config.uav_id,
-                seq=self._seq,
-                time_s=own.global_time_boot_s,
-                lat_deg=own.lat_deg,
-                lon_deg=own.lon_deg,
-                alt_m=own.alt_amsl_m,
-                vel_ned_mps=own.vel_ned_mps,
-                q_body_to_ned=own.q_body_to_ned,
-                omega_body_radps=own.omega_body_radps,
-                airspeed_mps=own.airspeed_mps if math.isfinite(own.airspeed_mps) else 0.0,
-                armed=own.armed,
-                mode=ARDUPLANE_MODES.get(own.mode, own.custom_mode),
-                role=role.role if role is not None else Role.UNKNOWN,
+        self._seq = seq = (self._seq + 1) % (1 << 32)
+        airspeed = own.airspeed_mps
+
+        def encode() -> bytes:  # the own state's payload, straight from the link's fields
+            return encode_state_values(
+                self.config.uav_id,
+                seq,
+                own.global_time_boot_s,
+                own.lat_deg,
+                own.lon_deg,
+                own.alt_amsl_m,
+                own.vel_ned_mps,
+                own.q_body_to_ned,
+                own.omega_body_radps,
+                airspeed if math.isfinite(airspeed) else 0.0,
+                own.armed,
+                ARDUPLANE_MODES.get(own.mode, own.custom_mode),
+                role.role if role is not None else Role.UNKNOWN,
             )
-        except (ValueError, TypeError) as e:  # an incomplete own state (NaN field): skip it
+
+        try:
+            if bus.publish_state_payload(encode):
+                self.counters.states_published += 1
+        except ValueError as e:  # an incomplete own state (a vector of the wrong size): skip
             log.debug("own state not published: %s", e)
-            return
-        if bus.publish_state(s):
-            self.counters.states_published += 1
 
     def _publish_status(self, bus: SwarmBus, link: AutopilotLink, d: Decision, t_s: float) -> None:
         self._status_seq = (self._status_seq + 1) % (1 << 32)

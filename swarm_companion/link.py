@@ -677,6 +677,7 @@ class AutopilotLink:
         self._kind: AutopilotKind | None = None
         self._unsupported_autopilot: int | None = None
         self._clock = ClockEstimator(window_s=config.clock_window_s)
+        self._clock_last = (math.nan, math.nan)  # the last (local, autopilot) pair it was fed
         self._meters: dict[str, RateMeter] = {}
         self._engagement = _Engagement.IDLE
         self._events: deque[ModeEvent] = deque()
@@ -1036,7 +1037,10 @@ class AutopilotLink:
         stamp_s = math.nan
         if isinstance(stamp_ms, int):
             stamp_s = self._unwrap_time_boot(stamp_ms)
-            jumped = self._clock.add(rx_s, stamp_s)
+            # the frames of one datagram share both times: the estimator needs the pair once
+            pair = (rx_s, stamp_s)
+            jumped = pair != self._clock_last and self._clock.add(rx_s, stamp_s)
+            self._clock_last = pair
             if jumped:
                 log.warning("autopilot time jumped to %.3f s: clock estimate restarted", stamp_s)
             newest = self._f["time_boot_s"]

@@ -82,6 +82,7 @@ import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag, StrEnum
+from typing import Any, NoReturn
 
 MAGIC = b"SW"
 SCHEMA_VERSION = 1
@@ -108,6 +109,7 @@ _STATE = struct.Struct("<2sBBHBBIdddf3f4f3ffI")
 _STATUS = struct.Struct("<2sBBHBBIdHHfIIIIHH")
 STATE_SIZE = _STATE.size
 STATUS_SIZE = _STATUS.size
+_STATE_N = len(_STATE.unpack(bytes(STATE_SIZE)))  # values in a state's wire tuple
 _NO_SLOT_WIRE = -1.0
 
 _FLAG_ARMED = 0x01
@@ -119,6 +121,9 @@ class Role(IntEnum):
     UNKNOWN = 0
     LEADER = 1
     FOLLOWER = 2
+
+
+_ROLES = {int(r): r for r in Role}
 
 
 class HealthFlags(IntFlag):
@@ -280,37 +285,106 @@ def _impossible(detail: str) -> PayloadError:
 _UINT32_END = 1 << 32
 
 
-def _state_ok(s: VehicleState) -> bool:
-    """Every check of `check_state` in one expression (NaN and inf fail every range test):
-    the per-message path, twice per control cycle. False sends the state to the check that
-    names what is wrong."""
+def _wire_ok(f: tuple[object, ...]) -> bool:
+    """Every check of `check_state` in one expression, over a state's wire values (the
+    `_STATE` layout, as `_wire_values` lays them out and `_STATE.unpack` returns them): the
+    per-message path, twice per control cycle. NaN and inf fail every range test. False sends
+    the state to the check that names what is wrong."""
     try:
-        vn, ve, vd = s.vel_ned_mps
-        qw, qx, qy, qz = s.q_body_to_ned
-        p, q, r = s.omega_body_radps
         return bool(
-            UAV_ID_MIN <= s.uav_id <= UAV_ID_MAX
-            and 0 <= s.seq < _UINT32_END
-            and 0 <= s.mode < _UINT32_END
-            and 0.0 <= s.time_s < math.inf
-            and -90.0 <= s.lat_deg <= 90.0
-            and -180.0 <= s.lon_deg <= 180.0
-            and MIN_ALT_M <= s.alt_m <= MAX_ALT_M
-            and math.sqrt(vn * vn + ve * ve + vd * vd) <= MAX_SPEED_MPS
-            and abs(math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) - 1.0) <= QUAT_NORM_TOL
-            and abs(p) <= MAX_BODY_RATE_RADPS
-            and abs(q) <= MAX_BODY_RATE_RADPS
-            and abs(r) <= MAX_BODY_RATE_RADPS
-            and 0.0 <= s.airspeed_mps <= MAX_AIRSPEED_MPS
+            UAV_ID_MIN <= f[3] <= UAV_ID_MAX  # type: ignore[operator]
+            and f[4] in _ROLES
+            and 0 <= f[6] < _UINT32_END  # type: ignore[operator]
+            and 0 <= f[22] < _UINT32_END  # type: ignore[operator]
+            and 0.0 <= f[7] < math.inf  # type: ignore[operator]
+            and -90.0 <= f[8] <= 90.0  # type: ignore[operator]
+            and -180.0 <= f[9] <= 180.0  # type: ignore[operator]
+            and MIN_ALT_M <= f[10] <= MAX_ALT_M  # type: ignore[operator]
+            and math.sqrt(f[11] * f[11] + f[12] * f[12] + f[13] * f[13])  # type: ignore[operator]
+            <= MAX_SPEED_MPS
+            and abs(
+                math.sqrt(f[14] * f[14] + f[15] * f[15] + f[16] * f[16] + f[17] * f[17])  # type: ignore[operator]
+                - 1.0
+            )
+            <= QUAT_NORM_TOL
+            and abs(f[18]) <= MAX_BODY_RATE_RADPS  # type: ignore[arg-type]
+            and abs(f[19]) <= MAX_BODY_RATE_RADPS  # type: ignore[arg-type]
+            and abs(f[20]) <= MAX_BODY_RATE_RADPS  # type: ignore[arg-type]
+            and 0.0 <= f[21] <= MAX_AIRSPEED_MPS  # type: ignore[operator]
         )
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, IndexError):
         return False
+
+
+def _wire_values(
+    uav_id: int,
+    seq: int,
+    time_s: float,
+    lat_deg: float,
+    lon_deg: float,
+    alt_m: float,
+    vel_ned_mps: Sequence[float],
+    q_body_to_ned: Sequence[float],
+    omega_body_radps: Sequence[float],
+    airspeed_mps: float,
+    armed: bool,
+    mode: int,
+    role: int,
+) -> tuple[object, ...]:
+    """A state's values in `_STATE`'s order (header first), ready for `_wire_ok` and pack."""
+    return (
+        MAGIC,
+        SCHEMA_VERSION,
+        KIND_STATE,
+        uav_id,
+        role,
+        _FLAG_ARMED if armed else 0,
+        seq,
+        time_s,
+        lat_deg,
+        lon_deg,
+        alt_m,
+        *vel_ned_mps,
+        *q_body_to_ned,
+        *omega_body_radps,
+        airspeed_mps,
+        mode,
+    )
+
+
+def _state_wire(s: VehicleState) -> tuple[object, ...]:
+    return _wire_values(
+        s.uav_id,
+        s.seq,
+        s.time_s,
+        s.lat_deg,
+        s.lon_deg,
+        s.alt_m,
+        s.vel_ned_mps,
+        s.q_body_to_ned,
+        s.omega_body_radps,
+        s.airspeed_mps,
+        s.armed,
+        s.mode,
+        int(s.role),
+    )
+
+
+def _state_ok(s: VehicleState) -> bool:
+    """`_wire_ok` of a `VehicleState` (its vectors have their lengths: `__post_init__`)."""
+    return _wire_ok(_state_wire(s))
 
 
 def check_state(s: VehicleState) -> None:
     """Raise `PayloadError` if the state cannot be sent or accepted; return None if it can."""
     if not _state_ok(s):
-        _check_state_fields(s)
+        _reject(s)
+
+
+def _reject(s: VehicleState) -> NoReturn:
+    """Raise the `PayloadError` that names the first field of ``s`` that fails."""
+    _check_state_fields(s)
+    raise PayloadError(PayloadReason.IMPOSSIBLE, "the state fails the plausibility checks")
 
 
 def _check_state_fields(s: VehicleState) -> None:
@@ -404,32 +478,81 @@ def _role(value: int) -> Role:
 
 def encode_state(s: VehicleState) -> bytes:
     """Pack a state into its 88-byte v1 wire form; raise `PayloadError` if it is not valid."""
-    check_state(s)
-    return _STATE.pack(
-        MAGIC,
-        SCHEMA_VERSION,
-        KIND_STATE,
-        s.uav_id,
-        int(s.role),
-        _FLAG_ARMED if s.armed else 0,
-        s.seq,
-        s.time_s,
-        s.lat_deg,
-        s.lon_deg,
-        s.alt_m,
-        *s.vel_ned_mps,
-        *s.q_body_to_ned,
-        *s.omega_body_radps,
-        s.airspeed_mps,
-        s.mode,
-    )
+    f = _state_wire(s)
+    if not _wire_ok(f):
+        _reject(s)
+    return _STATE.pack(*f)
+
+
+def encode_state_values(
+    uav_id: int,
+    seq: int,
+    time_s: float,
+    lat_deg: float,
+    lon_deg: float,
+    alt_m: float,
+    vel_ned_mps: tuple[float, float, float],
+    q_body_to_ned: tuple[float, float, float, float],
+    omega_body_radps: tuple[float, float, float],
+    airspeed_mps: float,
+    armed: bool,
+    mode: int,
+    role: Role,
+) -> bytes:
+    """`encode_state` of the state these values make, without building it: the own state's
+    path, once per autopilot position report. Raises `PayloadError` (or ValueError for a
+    vector of the wrong length) exactly as building the `VehicleState` and encoding it would.
+    """
+    try:
+        f = _wire_values(
+            uav_id, seq, time_s, lat_deg, lon_deg, alt_m, vel_ned_mps, q_body_to_ned,
+            omega_body_radps, airspeed_mps, armed, mode, int(role),
+        )  # fmt: skip
+        ok = len(f) == _STATE_N and _wire_ok(f)
+    except (TypeError, ValueError):
+        ok = False
+    if ok:
+        return _STATE.pack(*f)
+    s = VehicleState(
+        uav_id, seq, time_s, lat_deg, lon_deg, alt_m, vel_ned_mps, q_body_to_ned,
+        omega_body_radps, airspeed_mps, armed, mode, role,
+    )  # fmt: skip
+    return encode_state(s)
+
+
+_STATE_HEAD = _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_STATE)
+_new = object.__new__
+_set = object.__setattr__
+
+
+def _state_from_wire(f: tuple[Any, ...]) -> VehicleState:
+    """The `VehicleState` of wire values that passed `_wire_ok`, built without re-converting
+    them (struct gives floats and ints already)."""
+    s = _new(VehicleState)
+    _set(s, "uav_id", f[3])
+    _set(s, "seq", f[6])
+    _set(s, "time_s", f[7])
+    _set(s, "lat_deg", f[8])
+    _set(s, "lon_deg", f[9])
+    _set(s, "alt_m", f[10])
+    _set(s, "vel_ned_mps", f[11:14])
+    _set(s, "q_body_to_ned", f[14:18])
+    _set(s, "omega_body_radps", f[18:21])
+    _set(s, "airspeed_mps", f[21])
+    _set(s, "armed", bool(f[5] & _FLAG_ARMED))
+    _set(s, "mode", f[22])
+    _set(s, "role", _ROLES[f[4]])
+    return s
 
 
 def decode_state(data: bytes | bytearray | memoryview) -> VehicleState:
     """Unpack and validate a v1 state payload; raise only `PayloadError` on any bad input."""
-    raw = bytes(data)
-    _check_header(raw, KIND_STATE, STATE_SIZE)
+    raw = data if type(data) is bytes else bytes(data)
+    if len(raw) != STATE_SIZE or raw[:4] != _STATE_HEAD:
+        _check_header(raw, KIND_STATE, STATE_SIZE)  # raises, naming what is wrong
     f = _STATE.unpack(raw)
+    if _wire_ok(f):
+        return _state_from_wire(f)
     state = VehicleState(
         uav_id=f[3],
         seq=f[6],
@@ -445,8 +568,7 @@ def decode_state(data: bytes | bytearray | memoryview) -> VehicleState:
         mode=f[22],
         role=_role(f[4]),
     )
-    check_state(state)
-    return state
+    _reject(state)
 
 
 def encode_status(m: StatusMessage) -> bytes:

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
+from dataclasses import fields as dc_fields
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -23,6 +27,7 @@ from swarm_companion.state import (
     decode_state,
     decode_status,
     encode_state,
+    encode_state_values,
     encode_status,
     seq_newer,
 )
@@ -410,3 +415,57 @@ def test_one_expression_check_agrees_with_the_field_by_field_check(s: VehicleSta
     except PayloadError:
         accepted = False
     assert _state_ok(s) is accepted
+
+
+def _outcome(encode: Callable[[], bytes]) -> bytes | PayloadReason | str:
+    try:
+        return encode()
+    except PayloadError as e:
+        return e.reason
+    except ValueError as e:
+        return f"ValueError: {e}"
+
+
+@settings(max_examples=500, deadline=None)
+@given(_EDGY_STATES, st.sampled_from(list(Role)), st.booleans())
+def test_encoding_from_values_is_encoding_the_state(
+    s: VehicleState, role: Role, armed: bool
+) -> None:
+    # the daemon's own-state path packs the link's fields without building a VehicleState:
+    # same bytes for a valid state, the same rejection for an invalid one
+    s = replace(s, role=role, armed=armed)
+
+    def from_values() -> bytes:
+        return encode_state_values(
+            s.uav_id, s.seq, s.time_s, s.lat_deg, s.lon_deg, s.alt_m, s.vel_ned_mps,
+            s.q_body_to_ned, s.omega_body_radps, s.airspeed_mps, s.armed, s.mode, s.role,
+        )  # fmt: skip
+
+    assert _outcome(from_values) == _outcome(lambda: encode_state(s))
+
+
+def test_encoding_from_values_names_a_short_vector() -> None:
+    short: Any = (1.0, 2.0)
+    with pytest.raises(ValueError, match="vel_ned_mps must have 3 elements"):
+        encode_state_values(
+            1, 1, 1.0, 0.0, 0.0, 100.0, short, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+            20.0, True, 10, Role.LEADER,
+        )  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(_EDGY_STATES, st.sampled_from(list(Role)))
+def test_decoding_builds_the_state_the_constructor_builds(s: VehicleState, role: Role) -> None:
+    # decode_state builds accepted states without __init__: every field, with its type
+    s = replace(s, role=role)
+    try:
+        data = encode_state(s)
+    except PayloadError:
+        return
+    d = decode_state(data)
+    ref = VehicleState(
+        *(getattr(d, f.name) for f in dc_fields(VehicleState))  # through __init__/__post_init__
+    )
+    assert d == ref
+    for f in dc_fields(VehicleState):
+        assert type(getattr(d, f.name)) is type(getattr(ref, f.name)), f.name
