@@ -73,7 +73,7 @@ from sim_autopilot.mav import datagrams
 from .bus import BusError, SwarmBus, make_config, measure_bare_hop
 from .frames import GeoOrigin
 from .mav import mavlink
-from .state import Role, VehicleState
+from .state import Role, VehicleState, decode_state, encode_state, encode_state_values
 
 __all__ = [
     "BOUND_CPU_PERCENT",
@@ -421,6 +421,66 @@ class FakeAutopilot:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+# --------------------------------------------------------------------------- codec
+
+
+def run_codec_bench(calls: int = 20000, rounds: int = 200, gap_s: float = 0.02) -> dict[str, Any]:
+    """The state codec's per-call cost, warm and cold, in this process (``bench --codec``).
+
+    Three paths on the bench's frontal state: ``decode_state`` (every neighbour state), and the
+    own state's encoding from the link's values both ways, ``encode_state(VehicleState(...))``
+    (build, then encode) and ``encode_state_values`` (what the daemon does), side by side.
+    ``warm_us``: the mean over ``calls`` calls in a row. ``cold_us``: the median over
+    ``rounds`` single calls, each after ``gap_s`` of sleep, as the daemon calls them 50 times
+    a second, when other work has had the caches meanwhile. ``own_state_ratio``: the values
+    path over the build-then-encode path, warm and cold.
+    """
+    if isinstance(calls, bool) or not isinstance(calls, int) or calls < 1:
+        raise ValueError(f"codec bench calls must be an integer >= 1, got {calls!r}")
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
+        raise ValueError(f"codec bench rounds must be an integer >= 1, got {rounds!r}")
+    if not (math.isfinite(gap_s) and 0.0 <= gap_s <= 1.0):
+        raise ValueError(f"codec bench gap_s must be within 0..1 s, got {gap_s!r}")
+    s = BenchGeometry().frontal_state(7, 12.5)
+    payload = encode_state(s)
+    values = (s.uav_id, s.seq, s.time_s, s.lat_deg, s.lon_deg, s.alt_m, s.vel_ned_mps)
+    more = (s.q_body_to_ned, s.omega_body_radps, s.airspeed_mps, s.armed, s.mode, s.role)
+    paths: dict[str, Callable[[], object]] = {
+        "decode_state": lambda: decode_state(payload),
+        "encode_state(VehicleState(...))": lambda: encode_state(VehicleState(*values, *more)),
+        "encode_state_values": lambda: encode_state_values(*values, *more),
+    }
+    clock = time.perf_counter
+    idle = threading.Event()  # never set: an interruptible sleep
+    warm: dict[str, float] = {}
+    cold: dict[str, float] = {}
+    for name, fn in paths.items():
+        fn()
+        t0 = clock()
+        for _ in range(calls):
+            fn()
+        warm[name] = (clock() - t0) / calls * 1e6
+        singles = []
+        for _ in range(rounds):
+            idle.wait(gap_s)
+            t0 = clock()
+            fn()
+            singles.append(clock() - t0)
+        cold[name] = statistics.median(singles) * 1e6
+    old, new = "encode_state(VehicleState(...))", "encode_state_values"
+    return {
+        "warm_us": {k: round(v, 3) for k, v in warm.items()},
+        "cold_us": {k: round(v, 2) for k, v in cold.items()},
+        "own_state_ratio": {
+            "warm": round(warm[new] / warm[old], 3),
+            "cold": round(cold[new] / cold[old], 3),
+        },
+        "calls": calls,
+        "rounds": rounds,
+        "gap_s": gap_s,
+    }
 
 
 def percentiles_ms(samples_s: list[float]) -> dict[str, float]:

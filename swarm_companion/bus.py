@@ -88,12 +88,11 @@ class DropReason(StrEnum):
 # keys
 
 
+_PUT = zenoh.SampleKind.PUT
+
 _kept_thread_states: set[int] = set()
 _gil_state_ensure = ctypes.pythonapi.PyGILState_Ensure
 _gil_state_ensure.restype = ctypes.c_int
-
-
-_PUT = zenoh.SampleKind.PUT
 
 
 def keep_thread_state() -> None:
@@ -639,7 +638,7 @@ class SwarmBus:
         try:
             keep_thread_state()
             now_s = self._clock()
-            if sample.kind != zenoh.SampleKind.PUT:
+            if sample.kind != _PUT:
                 return
             key_id = parse_uav_chunk(str(sample.key_expr).split("/")[3])
             try:
@@ -670,7 +669,7 @@ class SwarmBus:
         try:
             parts = str(sample.key_expr).split("/")
             uid = parse_uav_chunk(parts[3]) if len(parts) == 4 else None
-            alive = sample.kind == zenoh.SampleKind.PUT
+            alive = sample.kind == _PUT
             with self._cond:
                 if uid is None:
                     self._count("presence_bad_key")
@@ -717,7 +716,7 @@ class SwarmBus:
 
     def _on_cmd_sample(self, sample: zenoh.Sample) -> None:
         try:
-            if sample.kind != zenoh.SampleKind.PUT:
+            if sample.kind != _PUT:
                 return
             data = sample.payload.to_bytes()
             with self._lock:
@@ -806,7 +805,7 @@ class SwarmBus:
 
         def _on_sample(sample: zenoh.Sample) -> None:
             try:
-                if sample.kind != zenoh.SampleKind.PUT:
+                if sample.kind != _PUT:
                     return
                 data = sample.payload.to_bytes()
                 with self._lock:

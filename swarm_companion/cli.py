@@ -255,19 +255,27 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
         prog="swarm-companion bench", description="Latency and CPU benchmark."
     )
     p.add_argument("--json", action="store_true")
-    p.add_argument("--samples", type=int, default=1500)
+    p.add_argument("--samples", type=int, default=None, help="measured puts (default 1500)")
     p.add_argument(
         "--no-pin",
         action="store_true",
         help="let the daemon and the bare subscriber run on any CPU (default: both on the last one)",
     )
+    p.add_argument(
+        "--codec",
+        action="store_true",
+        help="time the state codec instead, warm and after 20 ms idle (no daemon, no Zenoh)",
+    )
     a = p.parse_args(argv)
-    from .bench import run_bench
+    from .bench import run_bench, run_codec_bench
 
-    if a.samples < 10:
-        p.error(f"--samples must be at least 10, got {a.samples}")
+    if a.codec and (a.samples is not None or a.no_pin):
+        p.error("--codec runs no daemon: --samples and --no-pin do not apply")
+    samples = 1500 if a.samples is None else a.samples
+    if samples < 10:
+        p.error(f"--samples must be at least 10, got {samples}")
     try:
-        result = run_bench(samples=a.samples, pin=not a.no_pin)
+        result = run_codec_bench() if a.codec else run_bench(samples=samples, pin=not a.no_pin)
     except (ValueError, RuntimeError, TimeoutError, OSError) as e:
         print(f"swarm-companion bench: error: {e}", file=sys.stderr)
         return 1

@@ -488,6 +488,7 @@ class ClockEstimator:
         self._last_slot = -1  # index of the newest sample's slot of local time
         self._rate_fit_s: float | None = None  # local time of the last slope fit
         self._rate_measured = False  # that fit had the samples span min_span_s
+        self._last_added: tuple[float, float] | None = None  # the pair `add` was last given
         self.resets = 0
 
     def __len__(self) -> int:
@@ -507,6 +508,10 @@ class ClockEstimator:
 
     def add(self, local_s: float, autopilot_s: float) -> bool:
         """Fold in one sample; True if it restarted the estimate (a jump in autopilot time)."""
+        pair = (local_s, autopilot_s)
+        if pair == self._last_added:  # the frames of one datagram share both times: a no-op
+            return False
+        self._last_added = pair
         if not (math.isfinite(local_s) and math.isfinite(autopilot_s)):
             return False
         reset = False
@@ -677,7 +682,6 @@ class AutopilotLink:
         self._kind: AutopilotKind | None = None
         self._unsupported_autopilot: int | None = None
         self._clock = ClockEstimator(window_s=config.clock_window_s)
-        self._clock_last = (math.nan, math.nan)  # the last (local, autopilot) pair it was fed
         self._meters: dict[str, RateMeter] = {}
         self._engagement = _Engagement.IDLE
         self._events: deque[ModeEvent] = deque()
@@ -1037,10 +1041,7 @@ class AutopilotLink:
         stamp_s = math.nan
         if isinstance(stamp_ms, int):
             stamp_s = self._unwrap_time_boot(stamp_ms)
-            # the frames of one datagram share both times: the estimator needs the pair once
-            pair = (rx_s, stamp_s)
-            jumped = pair != self._clock_last and self._clock.add(rx_s, stamp_s)
-            self._clock_last = pair
+            jumped = self._clock.add(rx_s, stamp_s)
             if jumped:
                 log.warning("autopilot time jumped to %.3f s: clock estimate restarted", stamp_s)
             newest = self._f["time_boot_s"]

@@ -285,100 +285,36 @@ def _impossible(detail: str) -> PayloadError:
 _UINT32_END = 1 << 32
 
 
-def _wire_ok(f: tuple[object, ...]) -> bool:
+def _wire_ok(f: tuple[Any, ...]) -> bool:
     """Every check of `check_state` in one expression, over a state's wire values (the
-    `_STATE` layout, as `_wire_values` lays them out and `_STATE.unpack` returns them): the
+    `_STATE` layout, as `encode_state_values` lays them out and `_STATE.unpack` returns them): the
     per-message path, twice per control cycle. NaN and inf fail every range test. False sends
     the state to the check that names what is wrong."""
     try:
         return bool(
-            UAV_ID_MIN <= f[3] <= UAV_ID_MAX  # type: ignore[operator]
+            UAV_ID_MIN <= f[3] <= UAV_ID_MAX
             and f[4] in _ROLES
-            and 0 <= f[6] < _UINT32_END  # type: ignore[operator]
-            and 0 <= f[22] < _UINT32_END  # type: ignore[operator]
-            and 0.0 <= f[7] < math.inf  # type: ignore[operator]
-            and -90.0 <= f[8] <= 90.0  # type: ignore[operator]
-            and -180.0 <= f[9] <= 180.0  # type: ignore[operator]
-            and MIN_ALT_M <= f[10] <= MAX_ALT_M  # type: ignore[operator]
-            and math.sqrt(f[11] * f[11] + f[12] * f[12] + f[13] * f[13])  # type: ignore[operator]
-            <= MAX_SPEED_MPS
-            and abs(
-                math.sqrt(f[14] * f[14] + f[15] * f[15] + f[16] * f[16] + f[17] * f[17])  # type: ignore[operator]
-                - 1.0
-            )
+            and 0 <= f[6] < _UINT32_END
+            and 0 <= f[22] < _UINT32_END
+            and 0.0 <= f[7] < math.inf
+            and -90.0 <= f[8] <= 90.0
+            and -180.0 <= f[9] <= 180.0
+            and MIN_ALT_M <= f[10] <= MAX_ALT_M
+            and math.sqrt(f[11] * f[11] + f[12] * f[12] + f[13] * f[13]) <= MAX_SPEED_MPS
+            and abs(math.sqrt(f[14] * f[14] + f[15] * f[15] + f[16] * f[16] + f[17] * f[17]) - 1.0)
             <= QUAT_NORM_TOL
-            and abs(f[18]) <= MAX_BODY_RATE_RADPS  # type: ignore[arg-type]
-            and abs(f[19]) <= MAX_BODY_RATE_RADPS  # type: ignore[arg-type]
-            and abs(f[20]) <= MAX_BODY_RATE_RADPS  # type: ignore[arg-type]
-            and 0.0 <= f[21] <= MAX_AIRSPEED_MPS  # type: ignore[operator]
+            and abs(f[18]) <= MAX_BODY_RATE_RADPS
+            and abs(f[19]) <= MAX_BODY_RATE_RADPS
+            and abs(f[20]) <= MAX_BODY_RATE_RADPS
+            and 0.0 <= f[21] <= MAX_AIRSPEED_MPS
         )
     except (TypeError, ValueError, IndexError):
         return False
 
 
-def _wire_values(
-    uav_id: int,
-    seq: int,
-    time_s: float,
-    lat_deg: float,
-    lon_deg: float,
-    alt_m: float,
-    vel_ned_mps: Sequence[float],
-    q_body_to_ned: Sequence[float],
-    omega_body_radps: Sequence[float],
-    airspeed_mps: float,
-    armed: bool,
-    mode: int,
-    role: int,
-) -> tuple[object, ...]:
-    """A state's values in `_STATE`'s order (header first), ready for `_wire_ok` and pack."""
-    return (
-        MAGIC,
-        SCHEMA_VERSION,
-        KIND_STATE,
-        uav_id,
-        role,
-        _FLAG_ARMED if armed else 0,
-        seq,
-        time_s,
-        lat_deg,
-        lon_deg,
-        alt_m,
-        *vel_ned_mps,
-        *q_body_to_ned,
-        *omega_body_radps,
-        airspeed_mps,
-        mode,
-    )
-
-
-def _state_wire(s: VehicleState) -> tuple[object, ...]:
-    return _wire_values(
-        s.uav_id,
-        s.seq,
-        s.time_s,
-        s.lat_deg,
-        s.lon_deg,
-        s.alt_m,
-        s.vel_ned_mps,
-        s.q_body_to_ned,
-        s.omega_body_radps,
-        s.airspeed_mps,
-        s.armed,
-        s.mode,
-        int(s.role),
-    )
-
-
-def _state_ok(s: VehicleState) -> bool:
-    """`_wire_ok` of a `VehicleState` (its vectors have their lengths: `__post_init__`)."""
-    return _wire_ok(_state_wire(s))
-
-
 def check_state(s: VehicleState) -> None:
     """Raise `PayloadError` if the state cannot be sent or accepted; return None if it can."""
-    if not _state_ok(s):
-        _reject(s)
+    encode_state(s)
 
 
 def _reject(s: VehicleState) -> NoReturn:
@@ -478,10 +414,10 @@ def _role(value: int) -> Role:
 
 def encode_state(s: VehicleState) -> bytes:
     """Pack a state into its 88-byte v1 wire form; raise `PayloadError` if it is not valid."""
-    f = _state_wire(s)
-    if not _wire_ok(f):
-        _reject(s)
-    return _STATE.pack(*f)
+    return encode_state_values(
+        s.uav_id, s.seq, s.time_s, s.lat_deg, s.lon_deg, s.alt_m, s.vel_ned_mps, s.q_body_to_ned,
+        s.omega_body_radps, s.airspeed_mps, s.armed, s.mode, s.role,
+    )  # fmt: skip
 
 
 def encode_state_values(
@@ -503,10 +439,11 @@ def encode_state_values(
     path, once per autopilot position report. Raises `PayloadError` (or ValueError for a
     vector of the wrong length) exactly as building the `VehicleState` and encoding it would.
     """
-    try:
-        f = _wire_values(
-            uav_id, seq, time_s, lat_deg, lon_deg, alt_m, vel_ned_mps, q_body_to_ned,
-            omega_body_radps, airspeed_mps, armed, mode, int(role),
+    try:  # the values in `_STATE`'s order, header first
+        f = (
+            MAGIC, SCHEMA_VERSION, KIND_STATE, uav_id, int(role), _FLAG_ARMED if armed else 0,
+            seq, time_s, lat_deg, lon_deg, alt_m, *vel_ned_mps, *q_body_to_ned,
+            *omega_body_radps, airspeed_mps, mode,
         )  # fmt: skip
         ok = len(f) == _STATE_N and _wire_ok(f)
     except (TypeError, ValueError):
@@ -517,7 +454,7 @@ def encode_state_values(
         uav_id, seq, time_s, lat_deg, lon_deg, alt_m, vel_ned_mps, q_body_to_ned,
         omega_body_radps, airspeed_mps, armed, mode, role,
     )  # fmt: skip
-    return encode_state(s)
+    _reject(s)
 
 
 _STATE_HEAD = _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_STATE)

@@ -27,6 +27,7 @@ from swarm_companion.bench import (
     daemon_cpu_seconds,
     percentiles_ms,
     run_bench,
+    run_codec_bench,
 )
 from swarm_companion.link import AutopilotLink, CommandResult, FlightMode, LinkConfig
 
@@ -210,3 +211,56 @@ def test_percentiles_and_cpu_helpers() -> None:
     own = daemon_cpu_seconds(os.getpid())
     assert own is not None and own > 0.0
     assert daemon_cpu_seconds(2**22 + 12345) is None  # above Linux's PID_MAX_LIMIT: no such pid
+
+
+def test_codec_bench_times_each_path_and_its_ratio() -> None:
+    r = run_codec_bench(calls=5, rounds=3, gap_s=0.0)
+    paths = ["decode_state", "encode_state(VehicleState(...))", "encode_state_values"]
+    assert list(r["warm_us"]) == list(r["cold_us"]) == paths
+    assert all(v > 0.0 for v in (*r["warm_us"].values(), *r["cold_us"].values()))
+    for kind, digits in (("warm", 3), ("cold", 2)):
+        t = r[f"{kind}_us"]
+        ratio = t["encode_state_values"] / t["encode_state(VehicleState(...))"]
+        assert_allclose(r["own_state_ratio"][kind], ratio, atol=10.0**-digits * 10)
+    assert (r["calls"], r["rounds"], r["gap_s"]) == (5, 3, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"calls": 0}, "calls must be an integer >= 1"),
+        ({"rounds": True}, "rounds must be an integer >= 1"),
+        ({"gap_s": math.inf}, "gap_s must be within 0..1 s"),
+    ],
+)
+def test_codec_bench_rejects_bad_arguments(kwargs: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        run_codec_bench(**kwargs)  # type: ignore[arg-type]
+
+
+def test_bench_cli_codec_prints_one_json_object(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import functools
+
+    import swarm_companion.bench as bench_mod
+    from swarm_companion.cli import main
+
+    small = functools.partial(bench_mod.run_codec_bench, calls=5, rounds=2, gap_s=0.0)
+    monkeypatch.setattr(bench_mod, "run_codec_bench", small)
+    assert main(["bench", "--codec", "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1
+    assert json.loads(lines[0])["rounds"] == 2
+
+
+@pytest.mark.parametrize("extra", [["--samples", "20"], ["--no-pin"]])
+def test_bench_cli_codec_refuses_daemon_options(
+    extra: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarm_companion.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--codec", *extra])
+    assert exc.value.code == 2
+    assert "--codec runs no daemon" in capsys.readouterr().err

@@ -138,6 +138,20 @@ def test_clock_estimator_before_lock_and_after_jump() -> None:
     assert_allclose(clock.estimate(10.16), 0.2)
 
 
+def test_clock_estimator_takes_a_repeated_pair_once() -> None:
+    # the frames of one datagram carry the same (receive, autopilot) times: feeding each
+    # pair twice, a reboot jump among them, gives what feeding it once gives
+    once, twice = ClockEstimator(min_span_s=0.2), ClockEstimator(min_span_s=0.2)
+    pairs = [(10.0 + 0.02 * k, 5.0 + 0.02 * k) for k in range(30)] + [(10.6, 0.1), (10.62, 0.12)]
+    for local, ap in pairs:
+        assert once.add(local, ap) == twice.add(local, ap)
+        assert twice.add(local, ap) is False
+    assert (
+        (once.resets, len(once), once.rate) == (twice.resets, len(twice), twice.rate) == (1, 2, 1.0)
+    )
+    assert once.estimate(10.7) == twice.estimate(10.7)
+
+
 def test_rate_meter() -> None:
     meter = RateMeter(n=64)
     assert math.isnan(meter.rate_hz())

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable
 from dataclasses import fields as dc_fields
 from dataclasses import replace
 from typing import Any
@@ -24,6 +23,7 @@ from swarm_companion.state import (
     Role,
     StatusMessage,
     VehicleState,
+    _check_state_fields,
     decode_state,
     decode_status,
     encode_state,
@@ -407,41 +407,65 @@ _EDGY_STATES = st.builds(
 @settings(max_examples=500, deadline=None)
 @given(_EDGY_STATES)
 def test_one_expression_check_agrees_with_the_field_by_field_check(s: VehicleState) -> None:
-    from swarm_companion.state import _check_state_fields, _state_ok
+    from swarm_companion.state import check_state
 
     try:
         _check_state_fields(s)
         accepted = True
     except PayloadError:
         accepted = False
-    assert _state_ok(s) is accepted
-
-
-def _outcome(encode: Callable[[], bytes]) -> bytes | PayloadReason | str:
     try:
-        return encode()
-    except PayloadError as e:
-        return e.reason
-    except ValueError as e:
-        return f"ValueError: {e}"
+        check_state(s)  # the one-expression check, and the field check only when it fails
+        passes = True
+    except PayloadError:
+        passes = False
+    assert passes is accepted
+
+
+_STATE_LAYOUT = "<2sBBHBBIdddf3f4f3ffI"  # the v1 state table of the module docstring
 
 
 @settings(max_examples=500, deadline=None)
 @given(_EDGY_STATES, st.sampled_from(list(Role)), st.booleans())
-def test_encoding_from_values_is_encoding_the_state(
+def test_encoding_packs_the_documented_layout_or_names_the_failing_field(
     s: VehicleState, role: Role, armed: bool
 ) -> None:
-    # the daemon's own-state path packs the link's fields without building a VehicleState:
-    # same bytes for a valid state, the same rejection for an invalid one
+    # the daemon's own-state path packs the link's values without building a VehicleState,
+    # and encode_state goes through it: the documented bytes for a valid state, the field
+    # check's reason for an invalid one
     s = replace(s, role=role, armed=armed)
-
-    def from_values() -> bytes:
-        return encode_state_values(
-            s.uav_id, s.seq, s.time_s, s.lat_deg, s.lon_deg, s.alt_m, s.vel_ned_mps,
-            s.q_body_to_ned, s.omega_body_radps, s.airspeed_mps, s.armed, s.mode, s.role,
+    try:
+        _check_state_fields(s)
+        expected: bytes | PayloadReason = struct.pack(
+            _STATE_LAYOUT, b"SW", 1, 1, s.uav_id, int(role), int(armed), s.seq, s.time_s,
+            s.lat_deg, s.lon_deg, s.alt_m, *s.vel_ned_mps, *s.q_body_to_ned,
+            *s.omega_body_radps, s.airspeed_mps, s.mode,
         )  # fmt: skip
-
-    assert _outcome(from_values) == _outcome(lambda: encode_state(s))
+    except PayloadError as e:
+        expected = e.reason
+    for encode in (
+        lambda: encode_state(s),
+        lambda: encode_state_values(
+            s.uav_id,
+            s.seq,
+            s.time_s,
+            s.lat_deg,
+            s.lon_deg,
+            s.alt_m,
+            s.vel_ned_mps,
+            s.q_body_to_ned,
+            s.omega_body_radps,
+            s.airspeed_mps,
+            s.armed,
+            s.mode,
+            s.role,
+        ),
+    ):
+        try:
+            got: bytes | PayloadReason = encode()
+        except PayloadError as e:
+            got = e.reason
+        assert got == expected
 
 
 def test_encoding_from_values_names_a_short_vector() -> None:
