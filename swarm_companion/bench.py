@@ -434,7 +434,7 @@ def run_codec_bench(calls: int = 20000, rounds: int = 200, gap_s: float = 0.02) 
     (build, then encode) and ``encode_state_values`` (what the daemon does), side by side.
     ``warm_us``: the mean over ``calls`` calls in a row. ``cold_us``: the median over
     ``rounds`` single calls, each after ``gap_s`` of sleep, as the daemon calls them 50 times
-    a second, when other work has had the caches meanwhile. ``own_state_ratio``: the values
+    a second, when other work has had the caches meanwhile; the three paths take turns. ``own_state_ratio``: the values
     path over the build-then-encode path, warm and cold.
     """
     if isinstance(calls, bool) or not isinstance(calls, int) or calls < 1:
@@ -455,20 +455,20 @@ def run_codec_bench(calls: int = 20000, rounds: int = 200, gap_s: float = 0.02) 
     clock = time.perf_counter
     idle = threading.Event()  # never set: an interruptible sleep
     warm: dict[str, float] = {}
-    cold: dict[str, float] = {}
     for name, fn in paths.items():
         fn()
         t0 = clock()
         for _ in range(calls):
             fn()
         warm[name] = (clock() - t0) / calls * 1e6
-        singles = []
-        for _ in range(rounds):
+    singles: dict[str, list[float]] = {name: [] for name in paths}
+    for _ in range(rounds):  # the paths take turns, so the host's drift meets them alike
+        for name, fn in paths.items():
             idle.wait(gap_s)
             t0 = clock()
             fn()
-            singles.append(clock() - t0)
-        cold[name] = statistics.median(singles) * 1e6
+            singles[name].append(clock() - t0)
+    cold = {name: statistics.median(v) * 1e6 for name, v in singles.items()}
     old, new = "encode_state(VehicleState(...))", "encode_state_values"
     return {
         "warm_us": {k: round(v, 3) for k, v in warm.items()},
