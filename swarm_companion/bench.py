@@ -35,6 +35,16 @@ real neighbour costs. The daemon's CPU is its utime + stime from ``/proc/<pid>/s
 measured window, in % of one core (bound: <= 5 %), and split by thread group from
 ``/proc/<pid>/task/*/stat`` (``cpu_percent_by_thread``: main loop, Zenoh's threads, others).
 
+``cpu_ratio_to_bare_subscriber`` is the daemon's CPU over the bare subscriber's: the host's
+load moves both (on this project's VM the same code measured 3.9 to 7.4 %, the bare subscriber
+0.8 to 1.5 %), their ratio much less.
+
+With ``neighbours`` > 1 (``--neighbours``) more UAVs put their states at the same rate, spread
+over each period, as the rest of a swarm does: UAVs 3, 4, ... in a line behind the follower,
+with the formation file to match. The latency is still the frontal UAV's; the CPU is the
+daemon's with every stream coming in (``states_received`` in ``daemon_counters`` counts them,
+``loops`` its wake-ups: it wakes for its frontal UAV's states only).
+
 As deployed (``deploy/companion.toml``'s ``cpu``), the daemon runs on one CPU: the last one
 this process may use, given with ``--cpu``; the bare subscriber runs on the same one, so the two
 are compared on the same terms. ``daemon_cpus`` reports the CPUs the running daemon may use;
@@ -58,7 +68,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,7 +80,7 @@ import zenoh
 from sim_autopilot.geo import LocalGeo
 from sim_autopilot.mav import datagrams
 
-from .bus import BusError, SwarmBus, make_config, measure_bare_hop
+from .bus import BusError, SwarmBus, make_config, measure_bare_hop, state_key
 from .frames import GeoOrigin
 from .mav import mavlink
 from .state import Role, VehicleState, decode_state, encode_state, encode_state_values
@@ -101,6 +111,8 @@ HOME = GeoOrigin(-35.363262, 149.165237, 0.0)  # ArduPilot's SITL home (CMAC), a
 _HOME_GEO = LocalGeo(HOME.lat_deg, HOME.lon_deg, HOME.alt_m)
 MODE_GUIDED = 15  # ArduPlane custom modes (mode.h)
 MODE_AUTO = 10
+MAX_NEIGHBOURS = 8
+"""The most neighbours `run_bench` puts states for (a swarm of nine)."""
 _STOPPED_PREFIX = "stopped: "
 
 
@@ -122,13 +134,18 @@ class BenchGeometry:
     slot_side_m: float = 30.0
     behind_m: float = 5.0
 
-    def formation_toml(self, swarm: str) -> str:
-        """The two-UAV formation file of this geometry."""
-        return (
-            f'swarm = "{swarm}"\npriority = [{FRONTAL_ID}, {FOLLOWER_ID}]\n\n[[slot]]\n'
-            f"uav = {FOLLOWER_ID}\nfrontal = {FRONTAL_ID}\n"
-            f"offset_frd_m = [{-self.slot_back_m}, {self.slot_side_m}, 0.0]\n"
-        )
+    def formation_toml(self, swarm: str, neighbours: int = 1) -> str:
+        """The formation file of this geometry: the frontal UAV, the follower and, for
+        ``neighbours`` > 1, UAVs 3, 4, ... in a line behind it, each in the same slot behind
+        and right of the one before (a swarm of ``neighbours + 1``)."""
+        ids = list(range(FRONTAL_ID, FOLLOWER_ID + neighbours))
+        text = f'swarm = "{swarm}"\npriority = [{", ".join(map(str, ids))}]\n'
+        for uav, frontal in zip(ids[1:], ids, strict=False):
+            text += (
+                f"\n[[slot]]\nuav = {uav}\nfrontal = {frontal}\n"
+                f"offset_frd_m = [{-self.slot_back_m}, {self.slot_side_m}, 0.0]\n"
+            )
+        return text
 
     def follower_ned_m(self, t_s: float) -> tuple[float, float, float]:
         return (0.0, self.speed_mps * t_s - self.behind_m, -self.alt_m)
@@ -146,11 +163,22 @@ class BenchGeometry:
         half = math.pi / 4.0
         return (math.cos(half), 0.0, 0.0, math.sin(half))
 
+    def neighbour_ned_m(self, uav_id: int, t_s: float) -> tuple[float, float, float]:
+        """Where UAV ``uav_id`` (3, 4, ...: behind the follower) flies: in its slot."""
+        n, e, d = self.frontal_ned_m(t_s)
+        rows = uav_id - FRONTAL_ID
+        return (n - rows * self.slot_side_m, e - rows * self.slot_back_m, d)
+
     def frontal_state(self, seq: int, t_s: float) -> VehicleState:
         """The frontal UAV's state at ``t_s`` as it travels on Zenoh."""
-        lat, lon, alt = _HOME_GEO.ned_to_geodetic(*self.frontal_ned_m(t_s))
+        return self.neighbour_state(FRONTAL_ID, seq, t_s)
+
+    def neighbour_state(self, uav_id: int, seq: int, t_s: float) -> VehicleState:
+        """UAV ``uav_id``'s state at ``t_s``: the frontal UAV's (1), or one behind the follower."""
+        ned = self.frontal_ned_m(t_s) if uav_id == FRONTAL_ID else self.neighbour_ned_m(uav_id, t_s)
+        lat, lon, alt = _HOME_GEO.ned_to_geodetic(*ned)
         return VehicleState(
-            uav_id=FRONTAL_ID,
+            uav_id=uav_id,
             seq=seq % (1 << 32),
             time_s=t_s,
             lat_deg=float(lat),
@@ -161,8 +189,8 @@ class BenchGeometry:
             omega_body_radps=(0.0, 0.0, 0.0),
             airspeed_mps=self.speed_mps,
             armed=True,
-            mode=MODE_AUTO,
-            role=Role.LEADER,
+            mode=MODE_AUTO if uav_id == FRONTAL_ID else MODE_GUIDED,
+            role=Role.LEADER if uav_id == FRONTAL_ID else Role.FOLLOWER,
         )
 
 
@@ -722,8 +750,13 @@ def run_bench(
     startup_timeout_s: float = 60.0,
     python: str = sys.executable,
     pin: bool = True,
+    neighbours: int = 1,
 ) -> dict[str, Any]:
     """Run the latency + CPU benchmark (see the module docstring) and return its JSON object.
+
+    ``neighbours``: how many UAVs put states at ``rate_hz``: the frontal UAV and, beyond one,
+    UAVs 3, 4, ... behind the follower (a swarm of ``neighbours + 1``; the latency is the
+    frontal UAV's, the CPU the daemon's with all of them).
 
     ``samples`` measured puts after ``warmup`` unmeasured ones, at ``rate_hz`` (the daemon's
     setpoint rate too); ``startup_timeout_s`` wall seconds for the daemon's first setpoint;
@@ -738,6 +771,10 @@ def run_bench(
         raise ValueError(f"bench rate_hz must be within 1..400, got {rate_hz!r}")
     if not (math.isfinite(startup_timeout_s) and startup_timeout_s > 0.0):
         raise ValueError(f"bench startup_timeout_s must be > 0, got {startup_timeout_s!r}")
+    if isinstance(neighbours, bool) or not isinstance(neighbours, int):
+        raise ValueError(f"bench neighbours must be an integer within 1..{MAX_NEIGHBOURS}")
+    if not 1 <= neighbours <= MAX_NEIGHBOURS:
+        raise ValueError(f"bench neighbours must be within 1..{MAX_NEIGHBOURS}, got {neighbours}")
 
     # as deployed (deploy/companion.toml `cpu`): the daemon on one CPU, the last this may use
     cpu = max(os.sched_getaffinity(0)) if pin else None
@@ -747,7 +784,7 @@ def run_bench(
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
         tmp_dir = Path(tmp)
         formation = tmp_dir / "formation.toml"
-        formation.write_text(geometry.formation_toml(swarm))
+        formation.write_text(geometry.formation_toml(swarm, neighbours))
         log_path = tmp_dir / "daemon.log"
         with FakeAutopilot(FOLLOWER_ID, geometry, rate_hz=50.0) as ap:
             bus, zenoh_port = _open_listening_bus(swarm)
@@ -767,7 +804,25 @@ def run_bench(
                         bus, ap, proc, log_path, geometry, period, startup_timeout_s
                     )
                     daemon_cpus = sorted(os.sched_getaffinity(proc.pid))  # as it runs
-                    m = _measure(bus, ap, proc, log_path, geometry, period, warmup, samples, seq)
+                    others = [  # declared as the daemons declare theirs (SwarmBus)
+                        (
+                            uav_id,
+                            bus.session.declare_publisher(
+                                state_key(swarm, uav_id),
+                                congestion_control=zenoh.CongestionControl.DROP,
+                                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                                express=True,
+                            ),
+                        )
+                        for uav_id in range(FOLLOWER_ID + 1, FOLLOWER_ID + neighbours)
+                    ]
+                    try:
+                        m = _measure(
+                            bus, ap, proc, log_path, geometry, period, warmup, samples, seq, others
+                        )
+                    finally:
+                        for _, pub in others:
+                            pub.undeclare()
                     hop_in = _bare_hop(max(samples, 2))
                     hop, hop_cpu = measure_cross_process_hop(max(samples, 2), python, cpu)
                     _check_alive(proc, log_path, "during the hop measurement")
@@ -775,7 +830,13 @@ def run_bench(
     result = _result(m, hop, counters, rate_hz, warmup)
     result["zenoh_hop_in_process_ms"] = hop_in
     result["bare_subscriber_cpu_percent"] = hop_cpu
+    daemon_pct = result["cpu_percent_at_50hz"]
+    # side by side in one run: the host's load moves both figures, much less their ratio
+    result["cpu_ratio_to_bare_subscriber"] = (
+        round(daemon_pct / hop_cpu, 2) if daemon_pct is not None and hop_cpu else None
+    )
     result["daemon_cpus"] = daemon_cpus  # the CPUs the daemon may run on (one when pinned)
+    result["neighbours"] = neighbours
     return result
 
 
@@ -826,8 +887,14 @@ def _measure(
     warmup: int,
     samples: int,
     first_seq: int,
+    others: Sequence[tuple[int, zenoh.Publisher]] = (),
 ) -> _Measurement:
-    """Paced puts; each one's latency to the next setpoint, the setpoint count and daemon CPU."""
+    """Paced puts; each one's latency to the next setpoint, the setpoint count and daemon CPU.
+
+    After each of the frontal UAV's puts (and its setpoint), every UAV of ``others`` puts its
+    state too, spread evenly over the rest of the period, as a swarm's neighbours put theirs
+    at phases of their own.
+    """
     total = warmup + samples
     # the put period is stretched so the puts drift by one autopilot period over the run
     step = period + (1.0 / ap.rate_hz) / total
@@ -862,6 +929,12 @@ def _measure(
                 lost += 1
         elif i >= warmup:
             latency.append(t1 - t0)
+        for j, (uav_id, pub) in enumerate(others, start=1):
+            t_other = t_put + j * step / (len(others) + 1)
+            now = time.perf_counter()
+            if now < t_other:
+                idle.wait(t_other - now)
+            pub.put(encode_state(geometry.neighbour_state(uav_id, first_seq + i, ap.time_boot_s())))
     t_window1 = time.perf_counter()
     cpu1 = daemon_cpu_seconds(proc.pid)
     threads1 = thread_cpu_seconds(proc.pid)

@@ -318,6 +318,8 @@ class SwarmBus:
         # straight from the C lock (an Event would run a Condition's Python code twice a cycle)
         self._update = threading.Lock()
         self._update.acquire()
+        # the neighbours whose states release it (None: every neighbour), see `wake_on`
+        self._wake_ids: frozenset[int] | None = None
         # bumped on every accepted neighbour state: a loop compares it to skip `latest()`
         self.state_version = 0
         self._cmd_event = threading.Event()
@@ -458,6 +460,13 @@ class SwarmBus:
         except zenoh.ZError:
             pass
 
+    @property
+    def session(self) -> zenoh.Session:
+        """The open Zenoh session (BusError when the bus is closed), for a tool that declares
+        entities of its own beside the bus's: the bench puts more neighbours' states on it.
+        Closing the bus closes it."""
+        return self._require_session()
+
     def _require_session(self) -> zenoh.Session:
         if self._session is None:
             raise BusError("bus is not open")
@@ -584,7 +593,8 @@ class SwarmBus:
                 if not self._store_state(s, now_s):
                     return
                 self._count("states_accepted")
-            if self._update.locked():
+            wake = self._wake_ids
+            if (wake is None or s.uav_id in wake) and self._update.locked():
                 try:
                     self._update.release()
                 except RuntimeError:
@@ -623,10 +633,21 @@ class SwarmBus:
         with self._lock:
             return {uid: (p.state, p.rx_time_s) for uid, p in self._peers.items()}
 
+    def wake_on(self, uav_ids: Iterable[int] | None) -> None:
+        """Let only these neighbours' states end `wait_for_update` (None: every neighbour's).
+
+        The others' states are still accepted, counted and kept for `latest` (and bump
+        `state_version`); they just wake nobody. A follower's loop waits for its frontal UAV
+        only: in a swarm of five, the other three neighbours' 150 states a second would
+        otherwise wake it three times a cycle for nothing it must answer at once.
+        """
+        self._wake_ids = None if uav_ids is None else frozenset(uav_ids)
+
     def wait_for_update(self, timeout_s: float) -> bool:
         """Block up to ``timeout_s`` for a neighbour state accepted since the last call.
 
-        True if one arrived (read it with `latest`), False on timeout.
+        True if one arrived (read it with `latest`), False on timeout. Only the neighbours
+        given to `wake_on` count, when it was given a set.
         """
         if timeout_s > 0.0:
             return self._update.acquire(timeout=timeout_s)

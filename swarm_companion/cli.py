@@ -262,20 +262,33 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
         help="let the daemon and the bare subscriber run on any CPU (default: both on the last one)",
     )
     p.add_argument(
+        "--neighbours",
+        type=int,
+        default=None,
+        help="UAVs putting states at 50 Hz: the frontal one, and more behind the follower"
+        " (default 1; 4 is a swarm of five)",
+    )
+    p.add_argument(
         "--codec",
         action="store_true",
         help="time the state codec instead, warm and after 20 ms idle (no daemon, no Zenoh)",
     )
     a = p.parse_args(argv)
-    from .bench import run_bench, run_codec_bench
+    from .bench import MAX_NEIGHBOURS, run_bench, run_codec_bench
 
-    if a.codec and (a.samples is not None or a.no_pin):
-        p.error("--codec runs no daemon: --samples and --no-pin do not apply")
+    if a.codec and (a.samples is not None or a.no_pin or a.neighbours is not None):
+        p.error("--codec runs no daemon: --samples, --no-pin and --neighbours do not apply")
     samples = 1500 if a.samples is None else a.samples
     if samples < 10:
         p.error(f"--samples must be at least 10, got {samples}")
+    neighbours = 1 if a.neighbours is None else a.neighbours
+    if not 1 <= neighbours <= MAX_NEIGHBOURS:
+        p.error(f"--neighbours must be within 1..{MAX_NEIGHBOURS}, got {neighbours}")
     try:
-        result = run_codec_bench() if a.codec else run_bench(samples=samples, pin=not a.no_pin)
+        if a.codec:
+            result = run_codec_bench()
+        else:
+            result = run_bench(samples=samples, pin=not a.no_pin, neighbours=neighbours)
     except (ValueError, RuntimeError, TimeoutError, OSError) as e:
         print(f"swarm-companion bench: error: {e}", file=sys.stderr)
         return 1

@@ -5,9 +5,10 @@ to the swarm at the autopilot's stream rate; neighbours' states arrive over Zeno
 (`bus.SwarmBus`); `companion.CompanionCore` decides; setpoints go back as SET_ATTITUDE_TARGET.
 
 Timing. The loop runs on the autopilot's clock (so it keeps its rate at any simulator
-speed-up): it wakes when a neighbour's state arrives, at its setpoint deadline, and at least
-every `poll_s` wall seconds. The own state is published from the link's reader thread as each
-position report arrives, so it needs no wake-up of the loop. A follower computes a setpoint as
+speed-up): it wakes when its frontal UAV's state arrives (`SwarmBus.wake_on`: the other
+neighbours' states are taken in at the next wake-up, with their own receive times), at its
+setpoint deadline, and at least every `poll_s` wall seconds. The own state is published from
+the link's reader thread as each position report arrives, so it needs no wake-up of the loop. A follower computes a setpoint as
 soon as its frontal UAV's state arrives (that is what bounds the latency from a neighbour's put
 to the setpoint it causes) and, when the frontal UAV's states stop, on a deadline every 1/rate
 autopilot seconds, so the stream never lapses into the autopilot's GUIDED timeout. A setpoint
@@ -84,6 +85,7 @@ class DaemonConfig:
 @dataclass
 class DaemonCounters:
     loops: int = 0
+    states_received: int = 0  # neighbours' states the bus accepted (set when the loop ends)
     states_published: int = 0
     setpoints_sent: int = 0
     setpoints_not_sent: int = 0
@@ -244,6 +246,7 @@ class CompanionDaemon:
                 finally:
                     worker.stop()
                     worker.join(timeout=5.0)
+                    self.counters.states_received = bus.counters().states_accepted
         out = asdict(self.counters)
         if len(self._processing_s) >= 2:
             q = statistics.quantiles(self._processing_s, n=100, method="inclusive")
@@ -266,13 +269,14 @@ class CompanionDaemon:
         next_status = -math.inf
         last_setpoint_t: float | None = None
         next_deadline = -math.inf
+        wake_id: int | None = -1  # (no UAV has id -1: the first step sets the wake-up filter)
         while not self._stop.is_set():
             rate = max(link.clock_rate(), 1e-3)
             now_ap = link.autopilot_time_s()
             wait_wall = cfg.poll_s
             if math.isfinite(next_deadline) and math.isfinite(now_ap):
                 wait_wall = min(wait_wall, max(0.0, (next_deadline - now_ap) / rate))
-            bus.wait_for_update(wait_wall)  # wakes on a neighbour's state or a deadline
+            bus.wait_for_update(wait_wall)  # wakes on the frontal's state or a deadline
             t_wake = time.perf_counter()
             self.counters.loops += 1
             now_mono = self._clock()
@@ -306,6 +310,9 @@ class CompanionDaemon:
                 continue
             d = core.step(now_ap)
             self.last_decision = d
+            if d.frontal_id != wake_id:  # wake for the UAV this one follows (none: a leader)
+                wake_id = d.frontal_id
+                bus.wake_on(() if wake_id is None else (wake_id,))
             wish = d.mode_wish
             if wish is ModeWish.AUTO and worker.auto_refused:
                 wish = ModeWish.CRUISE

@@ -184,6 +184,35 @@ def test_hundred_states_arrive_all_in_order_and_latest_is_the_last(
     assert a.latest() == {}  # own states are never delivered back
 
 
+def test_wake_on_lets_only_the_given_neighbours_end_the_wait(
+    pair: tuple[SwarmBus, SwarmBus],
+    injector: tuple[zenoh.Session, Callable[[], None]],
+) -> None:
+    a, b = pair
+    raw, sync = injector
+    b.wake_on([1])
+    b.wait_for_update(0.0)  # clear what the fixtures' states released
+    accepted = b.counters().states_accepted
+    put(raw, state_key("t", 7), encode_state(st(7, 0)))
+    sync()  # (its probe states, from UAV 200, wake nobody either)
+    assert b.latest()[7][0].seq == 0  # accepted and kept ...
+    assert b.counters().states_accepted >= accepted + 2  # UAV 7's state and a probe
+    assert b.wait_for_update(0.0) is False  # ... but it released no waiter
+    assert a.publish_state(st(1, 0))
+    assert b.wait_for_update(WAIT_S) is True  # the frontal UAV's state does
+    assert b.wait_for_update(0.0) is False  # once
+    b.wake_on(None)  # every neighbour again
+    put(raw, state_key("t", 7), encode_state(st(7, 1)))
+    assert b.wait_for_update(WAIT_S) is True
+    assert b.latest()[7][0].seq == 1
+    b.wake_on(())  # nobody (a leader): only deadlines end the wait
+    b.wait_for_update(0.0)
+    put(raw, state_key("t", 7), encode_state(st(7, 2)))
+    sync()
+    assert b.latest()[7][0].seq == 2
+    assert b.wait_for_update(0.0) is False
+
+
 def test_receive_time_comes_from_the_clock_passed_in(endpoint: str) -> None:
     fake_now = [1234.5]
     with (

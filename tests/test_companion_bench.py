@@ -22,6 +22,7 @@ from numpy.testing import assert_allclose
 from swarm_companion.bench import (
     FOLLOWER_ID,
     HOME,
+    MODE_GUIDED,
     BenchGeometry,
     FakeAutopilot,
     daemon_cpu_seconds,
@@ -29,7 +30,9 @@ from swarm_companion.bench import (
     run_bench,
     run_codec_bench,
 )
+from swarm_companion.formation import loads as load_formation
 from swarm_companion.link import AutopilotLink, CommandResult, FlightMode, LinkConfig
+from swarm_companion.state import Role
 
 TOP_KEYS = {
     "latency_ms",
@@ -48,6 +51,8 @@ TOP_KEYS = {
     "load_average",
     "cpu_count",
     "daemon_cpus",
+    "neighbours",
+    "cpu_ratio_to_bare_subscriber",
 }
 
 
@@ -82,6 +87,11 @@ def _check_result(r: dict[str, object], puts: int) -> None:
     assert all(v >= 0.0 for v in by_thread.values())
     floor = r["bare_subscriber_cpu_percent"]
     assert isinstance(floor, float) and 0.0 <= floor <= 100.0 * (os.cpu_count() or 1)
+    ratio = r["cpu_ratio_to_bare_subscriber"]
+    if floor > 0.0:
+        assert ratio == pytest.approx(cpu / floor, abs=0.01)
+    else:
+        assert ratio is None
     rate = r["setpoint_rate_hz"]
     assert isinstance(rate, float) and 25.0 <= rate <= 75.0
     assert r["rate_hz"] == 50.0
@@ -103,6 +113,54 @@ def test_run_bench_small_run_structure_counts_and_clean_up(
     assert r["daemon_cpus"] == [max(os.sched_getaffinity(0))]  # pinned, as deployed
     assert list(tmp_path.iterdir()) == []  # the formation file and the daemon log are gone
     assert _bench_threads() == []
+
+
+def test_run_bench_with_a_swarm_of_five_wakes_for_the_frontal_uav_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    puts, warmup = 150, 10
+    r = run_bench(samples=puts, warmup=warmup, neighbours=4)
+    _check_result(r, puts=puts)  # one setpoint per frontal put: the others cause none
+    assert r["neighbours"] == 4
+    counters = r["daemon_counters"]
+    assert isinstance(counters, dict)
+    # every neighbour's states came in: four streams over the measured puts, at least
+    assert counters["states_received"] >= 4 * (puts + warmup) - 8
+    # ... and only the frontal UAV's woke the loop. Waking for every state, as it did before
+    # `SwarmBus.wake_on`, made more loops than states (827 of 650 here); waking for the
+    # frontal's makes one per frontal state (160) plus the deadline wake-ups of the phases
+    # without a frontal stream (startup, the hop measurement: about 200 here), under the
+    # threshold by about as many as the three other streams' 480 states.
+    assert counters["loops"] < counters["states_received"] - (puts + warmup)
+    assert list(tmp_path.iterdir()) == []
+    assert _bench_threads() == []
+
+
+def test_bench_formation_of_a_swarm_puts_each_uav_in_its_slot() -> None:
+    g = BenchGeometry()
+    f = load_formation(g.formation_toml("b", 4), source="bench")
+    assert f.priority == (1, 2, 3, 4, 5)
+    assert {u: (s.frontal_id, s.offset_frd_m) for u, s in f.slots.items()} == {
+        u: (u - 1, (-30.0, 30.0, 0.0)) for u in (2, 3, 4, 5)
+    }
+    assert load_formation(g.formation_toml("b"), source="bench").priority == (1, 2)
+    t = 3.0
+    # heading east, the slot 30 m behind and 30 m right is 30 m west and 30 m south
+    step = (-g.slot_side_m, -g.slot_back_m, 0.0)
+    fn, fe, fd = g.frontal_ned_m(t)
+    follower_slot = (fn + step[0], fe + step[1], fd)
+    assert g.follower_ned_m(t) == pytest.approx(
+        (follower_slot[0], follower_slot[1] - g.behind_m, fd)
+    )
+    for uav in (3, 4, 5):
+        prev = follower_slot if uav == 3 else g.neighbour_ned_m(uav - 1, t)
+        here = g.neighbour_ned_m(uav, t)
+        assert [h - p for h, p in zip(here, prev, strict=True)] == pytest.approx(step, abs=1e-9)
+        s = g.neighbour_state(uav, 7, t)
+        assert (s.uav_id, s.seq, s.role, s.mode) == (uav, 7, Role.FOLLOWER, MODE_GUIDED)
+    s = g.neighbour_state(1, 7, t)
+    assert s == g.frontal_state(7, t) and s.role is Role.LEADER
 
 
 def test_bench_cli_prints_one_json_object() -> None:
@@ -159,6 +217,9 @@ def test_bench_failing_daemon_raises_with_its_exit_code_and_cleans_up(
         ({"samples": 10, "warmup": -1}, "warmup must be an integer >= 0"),
         ({"samples": 10, "rate_hz": 0.0}, "rate_hz must be within 1..400"),
         ({"samples": 10, "startup_timeout_s": math.nan}, "startup_timeout_s must be > 0"),
+        ({"samples": 10, "neighbours": 0}, "neighbours must be within 1..8, got 0"),
+        ({"samples": 10, "neighbours": 9}, "neighbours must be within 1..8, got 9"),
+        ({"samples": 10, "neighbours": True}, "neighbours must be an integer within 1..8"),
     ],
 )
 def test_bench_rejects_bad_arguments(kwargs: dict[str, float], message: str) -> None:
@@ -254,7 +315,7 @@ def test_bench_cli_codec_prints_one_json_object(
     assert json.loads(lines[0])["rounds"] == 2
 
 
-@pytest.mark.parametrize("extra", [["--samples", "20"], ["--no-pin"]])
+@pytest.mark.parametrize("extra", [["--samples", "20"], ["--no-pin"], ["--neighbours", "2"]])
 def test_bench_cli_codec_refuses_daemon_options(
     extra: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -264,3 +325,15 @@ def test_bench_cli_codec_refuses_daemon_options(
         main(["bench", "--codec", *extra])
     assert exc.value.code == 2
     assert "--codec runs no daemon" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["0", "9"])
+def test_bench_cli_rejects_a_neighbour_count_out_of_range(
+    value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarm_companion.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--neighbours", value])
+    assert exc.value.code == 2
+    assert f"--neighbours must be within 1..8, got {value}" in capsys.readouterr().err
