@@ -452,11 +452,18 @@ class ClockEstimator:
     Pure: the caller passes both times in. Samples are kept over the last `window_s` local
     seconds, at most one per `window_s / max_samples` (the freshest of each slot). The rate
     (autopilot seconds per local second) is the least-squares slope once the samples span
-    `min_span_s`, 1.0 before, refitted every `RATE_REFIT_S` (at once until measured); the line
+    `min_span_s`, 1.0 before (after a restart: the rate before it), refitted every `RATE_REFIT_S` (at once until measured); the line
     is then lifted onto the upper envelope of the samples of the last `envelope_s` local
-    seconds, because a time stamp can only be older than the moment its message arrived. A
-    sample that is more than `reset_jump_s` autopilot seconds off the current estimate (an
-    autopilot reboot, a paused simulator) starts the estimate again from that sample.
+    seconds, because a time stamp can only be older than the moment its message arrived.
+
+    A sample more than `reset_jump_s` autopilot seconds ahead of the line (a resumed or
+    restarted simulator), or older than the previous sample by as much (an autopilot reboot),
+    starts the estimate again from that sample at once. Samples that lag the line by more than
+    `reset_jump_s` but still move forward are what a reader held up for a moment reads late
+    (at a speed-up of 10, 100 ms of wall time is 1 s of autopilot time), or a paused autopilot:
+    they are left out, and they restart the estimate only when the lag lasts `reset_confirm_s`
+    local seconds. After a restart the rate measured before it stands until it is measured
+    again.
     """
 
     REFIT_S = 0.05  # local seconds between refits of the line's offset (the envelope)
@@ -469,14 +476,20 @@ class ClockEstimator:
         min_span_s: float = 0.2,
         reset_jump_s: float = 1.0,
         envelope_s: float = 0.1,
+        reset_confirm_s: float = 0.05,
     ) -> None:
-        if not (window_s > 0 and max_samples >= 2 and min_span_s > 0 and reset_jump_s > 0) or not (
-            0 < envelope_s <= window_s
-        ):
+        if not (
+            window_s > 0
+            and max_samples >= 2
+            and min_span_s > 0
+            and reset_jump_s > 0
+            and reset_confirm_s >= 0
+        ) or not (0 < envelope_s <= window_s):
             raise ValueError(
-                "ClockEstimator: window, span, jump must be > 0, max_samples >= 2,"
-                " 0 < envelope_s <= window_s"
+                "ClockEstimator: window, span, jump must be > 0, confirm >= 0,"
+                " max_samples >= 2, 0 < envelope_s <= window_s"
             )
+        self.reset_confirm_s = reset_confirm_s
         self.window_s = window_s
         self.envelope_s = envelope_s
         self.min_span_s = min_span_s
@@ -485,6 +498,8 @@ class ClockEstimator:
         self._samples: deque[tuple[float, float]] = deque(maxlen=max_samples + 1)
         self._fit: tuple[float, float, float] | None = None  # (local_ref, autopilot_ref, rate)
         self._rate_hint = 1.0  # the last fitted rate: cheap prediction between fits
+        self._rate_prior = 1.0  # the rate until one is measured (the last one, after a restart)
+        self._lag_since: float | None = None  # local time the samples began to lag the line
         self._last_slot = -1  # index of the newest sample's slot of local time
         self._rate_fit_s: float | None = None  # local time of the last slope fit
         self._rate_measured = False  # that fit had the samples span min_span_s
@@ -518,14 +533,24 @@ class ClockEstimator:
         s = self._samples
         if s:
             last_l, last_a = s[-1]
-            predicted = last_a + self._rate_hint * (local_s - last_l)
-            if abs(autopilot_s - predicted) > self.reset_jump_s:
+            ahead = autopilot_s - (last_a + self._rate_hint * (local_s - last_l))
+            if ahead > self.reset_jump_s or autopilot_s < last_a - self.reset_jump_s:
+                reset = True  # no delay explains a leap ahead, or time going back
+            elif ahead < -self.reset_jump_s:  # late, or the autopilot paused: wait and see
+                if self._lag_since is None:
+                    self._lag_since = local_s
+                if local_s - self._lag_since < self.reset_confirm_s:
+                    return False
+                reset = True
+            self._lag_since = None
+            if reset:
+                if self._rate_measured:
+                    self._rate_prior = self._rate_hint
                 s.clear()
-                self._rate_hint = 1.0
+                self._rate_hint = self._rate_prior
                 self._rate_fit_s = None
                 self._rate_measured = False
                 self.resets += 1
-                reset = True
         slot = math.floor(local_s / self._slot_s)
         if s and slot == self._last_slot:
             last_l, last_a = s[-1]
@@ -557,7 +582,7 @@ class ClockEstimator:
         ):
             # least-squares slope over the window, in plain floats (a few hundred samples,
             # a few times a second: cheaper than building arrays on every refit)
-            rate = 1.0
+            rate = self._rate_prior
             n = len(s)
             self._rate_measured = n >= 2 and l_ref - s[0][0] >= self.min_span_s
             if self._rate_measured:
@@ -587,8 +612,8 @@ class ClockEstimator:
 
     @property
     def rate(self) -> float:
-        """Autopilot seconds per local second (1.0 until locked)."""
-        return 1.0 if not self._samples else self._solve()[2]
+        """Autopilot seconds per local second (until locked: 1.0, or the rate before a restart)."""
+        return self._rate_prior if not self._samples else self._solve()[2]
 
     def estimate(self, local_s: float) -> float:
         """Autopilot time at local time `local_s`, s; NaN before the first sample."""

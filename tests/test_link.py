@@ -138,6 +138,58 @@ def test_clock_estimator_before_lock_and_after_jump() -> None:
     assert_allclose(clock.estimate(10.16), 0.2)
 
 
+def _locked_at_10x(clock: ClockEstimator, n: int = 50) -> tuple[float, float]:
+    """Feed ``n`` samples 20 ms apart at 10 autopilot s per local s; the last (local, ap)."""
+    for k in range(n):
+        clock.add(100.0 + 0.02 * k, 5.0 + 0.2 * k)
+    assert clock.locked and clock.rate == pytest.approx(10.0, rel=1e-9)
+    return 100.0 + 0.02 * (n - 1), 5.0 + 0.2 * (n - 1)
+
+
+def test_clock_estimator_rides_out_a_held_up_reader() -> None:
+    # at a speed-up of 10 the reader is held up for 150 ms, then reads the 7 datagrams that
+    # waited, all at once: their stamps lag the line by up to 1.4 s, yet nothing restarted
+    clock = ClockEstimator()
+    last_l, last_a = _locked_at_10x(clock)
+    resume = last_l + 0.15
+    for k in range(1, 8):
+        assert clock.add(resume + 1e-5 * k, last_a + 0.2 * k) is False
+    assert clock.resets == 0
+    # the freshest of them is on the line again: the estimate holds, to a step (0.1 s of
+    # autopilot time at 10x: it was sent 10 ms before the reader woke)
+    truth = last_a + 10.0 * (resume - last_l)
+    assert abs(clock.estimate(resume) - truth) <= 0.101  # (+ the 70 us the reads took)
+    assert clock.rate == pytest.approx(10.0, rel=1e-9)
+
+
+def test_clock_estimator_restarts_when_the_lag_lasts_and_keeps_the_rate() -> None:
+    clock = ClockEstimator(reset_confirm_s=0.05)
+    last_l, last_a = _locked_at_10x(clock)
+    # the simulator pauses for 0.5 s (it sends nothing), then goes on from where it stopped:
+    # its stamps lag the line by 5 s, and still do 0.05 s later, so the estimate restarts
+    resume = last_l + 0.5
+    restarted = [k for k in range(8) if clock.add(resume + 0.02 * k, last_a + 0.2 * (k + 1))]
+    assert restarted == [3]  # the first sample 0.05 s after the lag began (0.06 s)
+    assert clock.resets == 1
+    # the rate measured before the pause stands until it is measured again
+    t = resume + 0.02 * 7
+    assert not clock.locked
+    assert clock.rate == pytest.approx(10.0, rel=1e-9)
+    assert clock.estimate(t + 0.01) == pytest.approx(last_a + 0.2 * 8 + 0.1, abs=1e-9)
+
+
+def test_clock_estimator_restarts_at_once_on_a_reboot_or_a_leap() -> None:
+    clock = ClockEstimator()
+    last_l, _ = _locked_at_10x(clock)
+    assert clock.add(last_l + 0.02, 0.05) is True  # time went back: a reboot
+    assert clock.resets == 1 and len(clock) == 1
+    assert clock.rate == pytest.approx(10.0, rel=1e-9)  # (a rebooted SITL keeps its speed-up)
+    clock2 = ClockEstimator()
+    last_l, last_a = _locked_at_10x(clock2)
+    assert clock2.add(last_l + 0.02, last_a + 100.0) is True  # a leap ahead
+    assert clock2.resets == 1
+
+
 def test_clock_estimator_takes_a_repeated_pair_once() -> None:
     # the frames of one datagram carry the same (receive, autopilot) times: feeding each
     # pair twice, a reboot jump among them, gives what feeding it once gives
