@@ -36,7 +36,7 @@ measured window, in % of one core (bound: <= 5 %), and split by thread group fro
 ``/proc/<pid>/task/*/stat`` (``cpu_percent_by_thread``: main loop, Zenoh's threads, others).
 
 ``cpu_ratio_to_bare_subscriber`` is the daemon's CPU over the bare subscriber's: the host's
-load moves both (on this project's VM the same code measured 3.9 to 7.4 %, the bare subscriber
+load moves both (on this project's VM the same code measured 3.6 to 7.4 %, the bare subscriber
 0.8 to 1.5 %), their ratio much less.
 
 With ``neighbours`` > 1 (``--neighbours``) more UAVs put their states at the same rate, spread
@@ -164,7 +164,8 @@ class BenchGeometry:
         return (math.cos(half), 0.0, 0.0, math.sin(half))
 
     def neighbour_ned_m(self, uav_id: int, t_s: float) -> tuple[float, float, float]:
-        """Where UAV ``uav_id`` (3, 4, ...: behind the follower) flies: in its slot."""
+        """Where UAV ``uav_id`` flies: in its slot, ``uav_id - 1`` rows behind the frontal UAV
+        (1 is the frontal UAV itself; 2's slot is where the follower should be)."""
         n, e, d = self.frontal_ned_m(t_s)
         rows = uav_id - FRONTAL_ID
         return (n - rows * self.slot_side_m, e - rows * self.slot_back_m, d)
@@ -174,9 +175,8 @@ class BenchGeometry:
         return self.neighbour_state(FRONTAL_ID, seq, t_s)
 
     def neighbour_state(self, uav_id: int, seq: int, t_s: float) -> VehicleState:
-        """UAV ``uav_id``'s state at ``t_s``: the frontal UAV's (1), or one behind the follower."""
-        ned = self.frontal_ned_m(t_s) if uav_id == FRONTAL_ID else self.neighbour_ned_m(uav_id, t_s)
-        lat, lon, alt = _HOME_GEO.ned_to_geodetic(*ned)
+        """UAV ``uav_id``'s state at ``t_s``, at `neighbour_ned_m`: the frontal UAV's for 1."""
+        lat, lon, alt = _HOME_GEO.ned_to_geodetic(*self.neighbour_ned_m(uav_id, t_s))
         return VehicleState(
             uav_id=uav_id,
             seq=seq % (1 << 32),
@@ -454,6 +454,12 @@ class FakeAutopilot:
 # --------------------------------------------------------------------------- codec
 
 
+def _check_count(what: str, value: object, minimum: int) -> None:
+    """ValueError naming ``what`` unless ``value`` is an integer (not a bool) >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
+
+
 def run_codec_bench(calls: int = 20000, rounds: int = 200, gap_s: float = 0.02) -> dict[str, Any]:
     """The state codec's per-call cost, warm and cold, in this process (``bench --codec``).
 
@@ -462,13 +468,11 @@ def run_codec_bench(calls: int = 20000, rounds: int = 200, gap_s: float = 0.02) 
     (build, then encode) and ``encode_state_values`` (what the daemon does), side by side.
     ``warm_us``: the mean over ``calls`` calls in a row. ``cold_us``: the median over
     ``rounds`` single calls, each after ``gap_s`` of sleep, as the daemon calls them 50 times
-    a second, when other work has had the caches meanwhile; the three paths take turns. ``own_state_ratio``: the values
-    path over the build-then-encode path, warm and cold.
+    a second, when other work has had the caches meanwhile; the three paths take turns.
+    ``own_state_ratio``: the values path over the build-then-encode path, warm and cold.
     """
-    if isinstance(calls, bool) or not isinstance(calls, int) or calls < 1:
-        raise ValueError(f"codec bench calls must be an integer >= 1, got {calls!r}")
-    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
-        raise ValueError(f"codec bench rounds must be an integer >= 1, got {rounds!r}")
+    _check_count("codec bench calls", calls, 1)
+    _check_count("codec bench rounds", rounds, 1)
     if not (math.isfinite(gap_s) and 0.0 <= gap_s <= 1.0):
         raise ValueError(f"codec bench gap_s must be within 0..1 s, got {gap_s!r}")
     s = BenchGeometry().frontal_state(7, 12.5)
@@ -763,10 +767,8 @@ def run_bench(
     ``python`` the interpreter that runs ``-m swarm_companion.cli``. Raises ValueError for bad
     arguments and RuntimeError when the daemon fails (with the end of its log).
     """
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
-        raise ValueError(f"bench samples must be an integer >= 2, got {samples!r}")
-    if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
-        raise ValueError(f"bench warmup must be an integer >= 0, got {warmup!r}")
+    _check_count("bench samples", samples, 2)
+    _check_count("bench warmup", warmup, 0)
     if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 400.0):
         raise ValueError(f"bench rate_hz must be within 1..400, got {rate_hz!r}")
     if not (math.isfinite(startup_timeout_s) and startup_timeout_s > 0.0):

@@ -8,12 +8,12 @@ Timing. The loop runs on the autopilot's clock (so it keeps its rate at any simu
 speed-up): it wakes when its frontal UAV's state arrives (`SwarmBus.wake_on`: the other
 neighbours' states are taken in at the next wake-up, with their own receive times), at its
 setpoint deadline, and at least every `poll_s` wall seconds. The own state is published from
-the link's reader thread as each position report arrives, so it needs no wake-up of the loop. A follower computes a setpoint as
-soon as its frontal UAV's state arrives (that is what bounds the latency from a neighbour's put
-to the setpoint it causes) and, when the frontal UAV's states stop, on a deadline every 1/rate
-autopilot seconds, so the stream never lapses into the autopilot's GUIDED timeout. A setpoint
-"deadline miss" is a gap of more than 1.5 periods between two setpoints while engaged; they are
-counted.
+the link's reader thread as each position report arrives, so it needs no wake-up of the loop.
+A follower computes a setpoint as soon as its frontal UAV's state arrives (that is what bounds
+the latency from a neighbour's put to the setpoint it causes) and, when the frontal UAV's
+states stop, on a deadline every 1/rate autopilot seconds, so the stream never lapses into the
+autopilot's GUIDED timeout. A setpoint "deadline miss" is a gap of more than 1.5 periods
+between two setpoints while engaged; they are counted.
 
 Mode changes (arm, GUIDED, AUTO, LOITER, RTL) block on COMMAND_ACK, so a small worker thread
 applies the core's wish; the loop never waits on it.

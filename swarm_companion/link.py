@@ -452,9 +452,10 @@ class ClockEstimator:
     Pure: the caller passes both times in. Samples are kept over the last `window_s` local
     seconds, at most one per `window_s / max_samples` (the freshest of each slot). The rate
     (autopilot seconds per local second) is the least-squares slope once the samples span
-    `min_span_s`, 1.0 before (after a restart: the rate before it), refitted every `RATE_REFIT_S` (at once until measured); the line
-    is then lifted onto the upper envelope of the samples of the last `envelope_s` local
-    seconds, because a time stamp can only be older than the moment its message arrived.
+    `min_span_s`, 1.0 before (after a restart: the rate before it), refitted every
+    `RATE_REFIT_S` (at once until measured); the line is then lifted onto the upper envelope
+    of the samples of the last `envelope_s` local seconds, because a time stamp can only be
+    older than the moment its message arrived.
 
     A sample more than `reset_jump_s` autopilot seconds ahead of the line (a resumed or
     restarted simulator), or older than the previous sample by as much (an autopilot reboot),
