@@ -80,7 +80,8 @@ import zenoh
 from sim_autopilot.geo import LocalGeo
 from sim_autopilot.mav import datagrams
 
-from .bus import BusError, SwarmBus, make_config, measure_bare_hop, state_key
+from .bus import BusError, SwarmBus, declare_state_publisher, make_config, measure_bare_hop
+from .formation import Formation, Slot
 from .frames import GeoOrigin
 from .mav import mavlink
 from .state import Role, VehicleState, decode_state, encode_state, encode_state_values
@@ -138,14 +139,10 @@ class BenchGeometry:
         """The formation file of this geometry: the frontal UAV, the follower and, for
         ``neighbours`` > 1, UAVs 3, 4, ... in a line behind it, each in the same slot behind
         and right of the one before (a swarm of ``neighbours + 1``)."""
-        ids = list(range(FRONTAL_ID, FOLLOWER_ID + neighbours))
-        text = f'swarm = "{swarm}"\npriority = [{", ".join(map(str, ids))}]\n'
-        for uav, frontal in zip(ids[1:], ids, strict=False):
-            text += (
-                f"\n[[slot]]\nuav = {uav}\nfrontal = {frontal}\n"
-                f"offset_frd_m = [{-self.slot_back_m}, {self.slot_side_m}, 0.0]\n"
-            )
-        return text
+        ids = tuple(range(FRONTAL_ID, FOLLOWER_ID + neighbours))
+        offset = (-self.slot_back_m, self.slot_side_m, 0.0)
+        slots = {u: Slot(u, frontal, offset) for u, frontal in zip(ids[1:], ids, strict=False)}
+        return Formation(swarm, ids, slots).to_toml()
 
     def follower_ned_m(self, t_s: float) -> tuple[float, float, float]:
         return (0.0, self.speed_mps * t_s - self.behind_m, -self.alt_m)
@@ -806,16 +803,8 @@ def run_bench(
                         bus, ap, proc, log_path, geometry, period, startup_timeout_s
                     )
                     daemon_cpus = sorted(os.sched_getaffinity(proc.pid))  # as it runs
-                    others = [  # declared as the daemons declare theirs (SwarmBus)
-                        (
-                            uav_id,
-                            bus.session.declare_publisher(
-                                state_key(swarm, uav_id),
-                                congestion_control=zenoh.CongestionControl.DROP,
-                                priority=zenoh.Priority.INTERACTIVE_HIGH,
-                                express=True,
-                            ),
-                        )
+                    others = [  # declared as the daemons declare theirs
+                        (uav_id, declare_state_publisher(bus.session, swarm, uav_id))
                         for uav_id in range(FOLLOWER_ID + 1, FOLLOWER_ID + neighbours)
                     ]
                     try:

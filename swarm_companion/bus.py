@@ -138,6 +138,18 @@ def state_key(swarm: str, uav_id: int) -> str:
     return f"swarm/{swarm}/uav/{uav_id}/state"
 
 
+def declare_state_publisher(session: zenoh.Session, swarm: str, uav_id: int) -> zenoh.Publisher:
+    """The publisher of a vehicle's state stream, as every vehicle declares it: express (no
+    batching delay), interactive-high priority, dropped rather than blocking when congested
+    (the next state supersedes it)."""
+    return session.declare_publisher(
+        state_key(swarm, uav_id),
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.INTERACTIVE_HIGH,
+        express=True,
+    )
+
+
 def status_key(swarm: str, uav_id: int) -> str:
     """Key expression of a vehicle's status topic."""
     return f"swarm/{swarm}/uav/{uav_id}/status"
@@ -418,12 +430,7 @@ class SwarmBus:
         )
         self._entities.append(self._cmd_pub)
         if self.uav_id is not None:
-            self._state_pub = session.declare_publisher(
-                state_key(s, self.uav_id),
-                congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.INTERACTIVE_HIGH,
-                express=True,
-            )
+            self._state_pub = declare_state_publisher(session, s, self.uav_id)
             self._entities.append(self._state_pub)
             self._status_pub = session.declare_publisher(
                 status_key(s, self.uav_id),
