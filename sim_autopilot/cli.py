@@ -27,6 +27,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .extras import missing_extra
+
 BASE_PORT = 14560
 PORT_STRIDE = 10
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
@@ -194,13 +196,20 @@ def _print_report(report: dict[str, Any], as_json: bool) -> None:
         print(f"{k}: {v}")
 
 
+def _missing(extra: str, what: str) -> bool:
+    """Print the one-line message and say True when an extra `what` needs is not installed."""
+    message = missing_extra(extra, what)
+    if message is not None:
+        print(f"sim-autopilot: error: {message}", file=sys.stderr)
+    return message is not None
+
+
 def run_trim(argv: Sequence[str]) -> int:
     args = trim_parser().parse_args(argv)
-    try:
-        from . import trim  # lazy: only this subcommand needs it
-    except ImportError as e:
-        print(f"sim-autopilot trim: the trim module is not available: {e}", file=sys.stderr)
-        return 1
+    if _missing("sim", "sim-autopilot trim"):
+        return 2
+    from . import trim  # lazy: only this subcommand needs it
+
     report = trim.trim_report(args.airspeed_mps, args.turn_radius_m, args.climb_angle_deg)
     _print_report(dict(report), args.json)
     return 0
@@ -208,11 +217,10 @@ def run_trim(argv: Sequence[str]) -> int:
 
 def run_bench(argv: Sequence[str]) -> int:
     args = bench_parser().parse_args(argv)
-    try:
-        from . import bench  # type: ignore[attr-defined]  # lazy: only this subcommand
-    except ImportError as e:
-        print(f"sim-autopilot bench: the bench module is not available: {e}", file=sys.stderr)
-        return 1
+    if _missing("sim", "sim-autopilot bench") or _missing("bench", "sim-autopilot bench"):
+        return 2
+    from . import bench  # lazy: only this subcommand
+
     _print_report(dict(bench.run_bench(quick=args.quick)), args.json)
     return 0
 
@@ -263,6 +271,8 @@ def run_server(argv: Sequence[str]) -> int:
         format="%(asctime)s sim-autopilot %(levelname)s %(message)s",
     )
     sysid, bind = resolve_endpoint(args.instance, args.sysid, args.mavlink)
+    if _missing("sim", "sim-autopilot"):
+        return 2
 
     # heavy imports after argument checks, so `--help` and bad arguments answer at once
     from .mavlink_vehicle import MavlinkServer, MavlinkVehicle

@@ -19,6 +19,7 @@ from pathlib import Path
 import pymap3d
 
 from .mav import mavlink, mavutil
+from .modes import FlightMode
 
 HOME = (-35.363262, 149.165237, 0.0)
 ROUTE_NED = [
@@ -123,7 +124,7 @@ def run(speedup: float, out_dir: Path) -> int:
             conn, ["COMMAND_ACK"], 10.0, lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         )
         conn.set_mode("AUTO")
-        _wait(conn, ["HEARTBEAT"], 10.0, lambda m: m.custom_mode == 10)
+        _wait(conn, ["HEARTBEAT"], 10.0, lambda m: m.custom_mode == FlightMode.AUTO)
         print("armed, AUTO")
         track: list[tuple[float, float, float, float]] = []
         reached: dict[int, float] = {}

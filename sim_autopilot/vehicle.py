@@ -16,6 +16,8 @@ from enum import Enum
 import numpy as np
 import pymap3d
 
+from swarm_companion.frames import GeoOrigin
+
 from . import autopilot as ap
 from .aerosonde import DEFAULT, AerosondeParams
 from .atmosphere import Atmosphere, AtmosphereConfig, Turbulence
@@ -39,7 +41,6 @@ from .dynamics import (
     W,
     forces_moments,
 )
-from .geo import LocalGeo
 from .mission import RELATIVE_FRAMES, MavCmd, MissionItem
 from .modes import FlightMode
 from .params import ParamStore
@@ -180,7 +181,7 @@ class SimVehicle:
         self._guided_since_s = 0.0
         self.airspeed_target_mps = float(config.airspeed_mps)
         self._prm = aero.pack()
-        self._geo = LocalGeo(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
+        self._geo = GeoOrigin(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
         self._thr_table = _throttle_table(aero)
         self._gains = ap.gain_vector(self.params)
         self._params_version = self.params.version
@@ -401,7 +402,7 @@ class SimVehicle:
         roll, pitch, yaw = quat_to_euler(x[E0], x[E0 + 1], x[E0 + 2], x[E3])
         q = x[E0 : E3 + 1].copy()
         vel = _body_to_ned(q, x[U : W + 1])
-        lat, lon, alt = self._geo.ned_to_geodetic(float(x[PN]), float(x[PE]), float(x[PD]))
+        lat, lon, alt = self._geo.point_to_geodetic(float(x[PN]), float(x[PE]), float(x[PD]))
         gs = math.hypot(vel[0], vel[1])
         return VehicleSnapshot(
             time_s=self.time_s,

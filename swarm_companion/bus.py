@@ -27,19 +27,15 @@ duplicate or old sequence number, too many peers). Nothing a peer sends raises i
 from __future__ import annotations
 
 import ctypes
-import json
 import math
-import os
-import statistics
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
-from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal, Self
+from typing import Any, Self
 
 import zenoh
 
@@ -56,9 +52,7 @@ from swarm_companion.state import (
     encode_status,
     seq_newer,
 )
-
-ZenohMode = Literal["peer", "client"]
-ConfigSource = zenoh.Config | str | os.PathLike[str] | None
+from swarm_companion.zenoh_config import ConfigSource, resolve_config
 
 MAX_CMD_BYTES = 64 * 1024
 MAX_FORMATION_BYTES = 1024 * 1024
@@ -176,57 +170,6 @@ def parse_uav_chunk(chunk: str) -> int | None:
         return None
     value = int(chunk)
     return value if UAV_ID_MIN <= value <= UAV_ID_MAX else None
-
-
-# ---------------------------------------------------------------------------------------------
-# configuration
-
-
-def make_config(
-    mode: ZenohMode = "peer",
-    listen: Iterable[str] = (),
-    connect: Iterable[str] = (),
-    scouting: bool = False,
-) -> zenoh.Config:
-    """Build a Zenoh config in code: mode, listen/connect endpoints, multicast scouting on/off.
-
-    Endpoints are Zenoh locators such as ``"tcp/127.0.0.1:7447"``. Exactly the endpoints given
-    are used: no ``listen`` means this session accepts no connections (Zenoh's own default
-    would listen on every interface), so with scouting off two sessions have one link.
-    """
-    if mode not in ("peer", "client"):
-        raise ValueError(f"Zenoh mode must be 'peer' or 'client', got {mode!r}")
-    listen_list = [str(e) for e in listen]
-    connect_list = [str(e) for e in connect]
-    for name, endpoints in (("listen", listen_list), ("connect", connect_list)):
-        for e in endpoints:
-            if "/" not in e:
-                raise ValueError(f"{name} endpoint {e!r} is not a locator like tcp/HOST:PORT")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("scouting/multicast/enabled", "true" if scouting else "false")
-    conf.insert_json5("listen/endpoints", json.dumps(listen_list))
-    conf.insert_json5("connect/endpoints", json.dumps(connect_list))
-    return conf
-
-
-def load_config(path: str | os.PathLike[str]) -> zenoh.Config:
-    """Read a Zenoh JSON5 config file; errors name the file and what is wrong."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"Zenoh config file {str(p)!r} does not exist")
-    try:
-        return zenoh.Config.from_file(str(p))
-    except zenoh.ZError as exc:
-        raise ValueError(f"Zenoh config file {str(p)!r} is not valid: {exc}") from exc
-
-
-def _resolve_config(config: ConfigSource) -> zenoh.Config:
-    if config is None:
-        return zenoh.Config()
-    if isinstance(config, zenoh.Config):
-        return config
-    return load_config(config)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -383,7 +326,7 @@ class SwarmBus:
         """
         if self._session is not None:
             raise BusError("bus is already open")
-        conf = _resolve_config(self._config_source)
+        conf = resolve_config(self._config_source)
         try:
             self._session = zenoh.open(conf)
         except zenoh.ZError as exc:
@@ -860,93 +803,3 @@ class SwarmBus:
             if len(data) <= MAX_FORMATION_BYTES:
                 return data
         return None
-
-
-# ---------------------------------------------------------------------------------------------
-# latency measurement (for `swarm-companion bench` and the README figures)
-
-
-@dataclass(frozen=True)
-class HopLatency:
-    """Loopback hop latency percentiles [ms] over ``n`` samples."""
-
-    p50_ms: float
-    p99_ms: float
-    n: int
-
-
-def _percentiles(samples_s: list[float]) -> HopLatency:
-    qs = statistics.quantiles(samples_s, n=100, method="inclusive")
-    return HopLatency(p50_ms=qs[49] * 1e3, p99_ms=qs[98] * 1e3, n=len(samples_s))
-
-
-def measure_bare_hop(port: int, n: int = 2000) -> HopLatency:
-    """A bare Zenoh put → subscriber callback → `threading.Event` wake, two loopback sessions."""
-    if n < 2:
-        raise ValueError(f"need at least 2 samples, got {n}")
-    ev = threading.Event()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    with (
-        zenoh.open(make_config(listen=[endpoint])) as a,
-        zenoh.open(make_config(connect=[endpoint])) as b,
-    ):
-        # delivered on Zenoh's receive thread, as the daemon's states are (indirect=False)
-        def on_sample(_s: zenoh.Sample) -> None:
-            keep_thread_state()  # as the daemon's callbacks do
-            ev.set()
-
-        sub = b.declare_subscriber("bench/hop", zenoh.handlers.Callback(on_sample, indirect=False))
-        pub = a.declare_publisher("bench/hop", express=True)
-        samples: list[float] = []
-        payload = bytes(88)
-        # warm up until the route exists; bounded
-        deadline = time.monotonic() + 5.0
-        while not ev.is_set() and time.monotonic() < deadline:
-            pub.put(payload)
-            ev.wait(0.01)
-        if not ev.is_set():
-            raise BusError("bare hop benchmark: no sample arrived within 5 s")
-        for _ in range(n):
-            ev.clear()
-            t0 = time.perf_counter()
-            pub.put(payload)
-            if not ev.wait(1.0):
-                raise BusError("bare hop benchmark: a sample was lost")
-            samples.append(time.perf_counter() - t0)
-        sub.undeclare()
-        pub.undeclare()
-    return _percentiles(samples)
-
-
-def measure_bus_hop(port: int, n: int = 2000) -> HopLatency:
-    """`SwarmBus.publish_state` on one bus → `wait_for_update` wakes on another, loopback."""
-    if n < 2:
-        raise ValueError(f"need at least 2 samples, got {n}")
-    endpoint = f"tcp/127.0.0.1:{port}"
-    with (
-        SwarmBus("bench", 1, make_config(listen=[endpoint])) as a,
-        SwarmBus("bench", 2, make_config(connect=[endpoint])) as b,
-    ):
-        if not a.wait_for_peer(2, timeout_s=5.0):
-            raise BusError("bus hop benchmark: the two buses did not see each other in 5 s")
-        samples: list[float] = []
-        for seq in range(n):
-            s = VehicleState(
-                uav_id=1,
-                seq=seq,
-                time_s=seq * 0.02,
-                lat_deg=47.0,
-                lon_deg=8.0,
-                alt_m=500.0,
-                vel_ned_mps=(20.0, 0.0, 0.0),
-                q_body_to_ned=(1.0, 0.0, 0.0, 0.0),
-                omega_body_radps=(0.0, 0.0, 0.0),
-                airspeed_mps=20.0,
-            )
-            b.wait_for_update(0.0)  # clear
-            t0 = time.perf_counter()
-            a.publish_state(s)
-            if not b.wait_for_update(1.0):
-                raise BusError("bus hop benchmark: a state was lost")
-            samples.append(time.perf_counter() - t0)
-    return _percentiles(samples)

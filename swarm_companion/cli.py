@@ -12,9 +12,8 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
-from .bus import make_config
+from swarm_companion.zenoh_config import add_zenoh_arguments, zenoh_config_from_args
 
 log = logging.getLogger("swarm_companion")
 
@@ -42,36 +41,6 @@ def setup_logging(level: str, fmt: str) -> None:
     root.setLevel(level)
 
 
-def _zenoh_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--zenoh-config", type=Path, help="Zenoh JSON5 config file (mode, endpoints, TLS)"
-    )
-    p.add_argument(
-        "--zenoh-listen",
-        action="append",
-        default=[],
-        metavar="LOCATOR",
-        help="e.g. tcp/127.0.0.1:7447",
-    )
-    p.add_argument("--zenoh-connect", action="append", default=[], metavar="LOCATOR")
-    p.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
-
-
-def _zenoh_source(a: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
-    if a.zenoh_config is not None:
-        if a.zenoh_listen or a.zenoh_connect:
-            parser.error("--zenoh-config and --zenoh-listen/--zenoh-connect are exclusive")
-        if not a.zenoh_config.is_file():
-            parser.error(f"--zenoh-config {a.zenoh_config}: no such file")
-        return str(a.zenoh_config)
-    if a.zenoh_listen or a.zenoh_connect:
-        try:
-            return make_config(a.zenoh_mode, a.zenoh_listen, a.zenoh_connect, scouting=False)
-        except ValueError as e:
-            parser.error(str(e))
-    return None  # Zenoh defaults: peer, multicast scouting
-
-
 _CONFIG_KEYS = {
     "uav_id": int,
     "swarm": str,
@@ -81,6 +50,7 @@ _CONFIG_KEYS = {
     "zenoh_config": str,
     "zenoh_listen": list,
     "zenoh_connect": list,
+    "zenoh_mode": str,
     "formation": str,
     "rate_hz": float,
     "state_timeout_s": float,
@@ -155,7 +125,7 @@ def run_daemon(argv: Sequence[str]) -> int:
     p.add_argument(
         "--sysid", type=int, default=None, help="autopilot system id (default: the UAV id)"
     )
-    _zenoh_args(p)
+    add_zenoh_arguments(p)
     p.add_argument("--formation", type=Path, help="formation TOML (default: take it from Zenoh)")
     p.add_argument("--rate-hz", type=float, dest="rate_hz", default=None)
     p.add_argument("--state-timeout-s", type=float, dest="state_timeout_s", default=None)
@@ -189,7 +159,10 @@ def run_daemon(argv: Sequence[str]) -> int:
     rate = 50.0 if a.rate_hz is None else a.rate_hz
     if not 1.0 <= rate <= 400.0:
         p.error(f"--rate-hz must be within 1..400, got {rate}")
-    zenoh_cfg = _zenoh_source(a, p)
+    try:
+        zenoh_cfg = zenoh_config_from_args(a)
+    except ValueError as e:
+        p.error(str(e))
     if a.cpu is not None:
         try:
             pin_to_cpu(a.cpu)  # before Zenoh's and the link's threads start: they inherit it
@@ -237,14 +210,15 @@ def run_echo_cmd(argv: Sequence[str]) -> int:
         prog="swarm-companion echo", description="Print the live swarm states."
     )
     p.add_argument("--swarm", required=True)
-    _zenoh_args(p)
+    add_zenoh_arguments(p)
     p.add_argument("--count", type=int, default=None, help="stop after N lines")
     p.add_argument("--timeout-s", type=float, default=None, help="stop after S seconds")
     a = p.parse_args(argv)
     from .echo import run_echo
 
     try:
-        run_echo(a.swarm, _zenoh_source(a, p), count=a.count, timeout_s=a.timeout_s)
+        zenoh_cfg = zenoh_config_from_args(a)
+        run_echo(a.swarm, zenoh_cfg, count=a.count, timeout_s=a.timeout_s)
     except ValueError as e:
         p.error(str(e))
     return 0

@@ -19,64 +19,30 @@ Engagement (when a follower's autopilot should be in GUIDED, and the leader's in
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import (
+from swarm_companion.control import (
     ControlState,
     ScalarControlState,
     ScalarSetpoint,
     SetpointController,
 )
-from .formation import Formation
-from .frames import GeoOrigin
-from .guidance import (
+from swarm_companion.formation import Formation
+from swarm_companion.frames import GeoOrigin
+from swarm_companion.guidance import (
     GuidanceConfig,
     GuidanceState,
-    KinematicState,
-    PurePursuit,
-    ScalarKinematics,
     follower_guidance_floats,
     guidance_step,
-    scalar_kinematics,
 )
-from .hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
-from .state import Role, VehicleState
-
-# ArduPlane custom-mode numbers as they travel in VehicleState.mode
-MODE_CRUISE = 7
-MODE_AUTO = 10
-MODE_GUIDED = 15
-
-
-class SwarmCommand(enum.Enum):
-    """Commands on swarm/<swarm>/cmd (ASCII payloads 'start', 'hold', 'rtl')."""
-
-    START = "start"
-    HOLD = "hold"
-    RTL = "rtl"
-
-    @classmethod
-    def parse(cls, data: bytes) -> SwarmCommand | None:
-        """The command in a payload, or None for anything else (dropped and counted)."""
-        try:
-            return cls(data.decode("ascii").strip().lower())
-        except (UnicodeDecodeError, ValueError):
-            return None
-
-
-class ModeWish(enum.Enum):
-    """What the core wants its autopilot to be doing."""
-
-    NONE = "none"  # leave it alone
-    GUIDED = "guided"  # follower, engaged
-    AUTO = "auto"  # leader, engaged (fly the mission)
-    CRUISE = "cruise"  # acting leader without a mission: hold course and altitude
-    LOITER = "loiter"  # HOLD
-    RTL = "rtl"
+from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
+from swarm_companion.kinematics import KinematicState, ScalarKinematics, scalar_kinematics
+from swarm_companion.laws import PurePursuit
+from swarm_companion.modes import FLYING_LEADER_MODES, ModeWish, SwarmCommand, wish_mode_number
+from swarm_companion.state import Role, VehicleState
 
 
 @dataclass(frozen=True)
@@ -121,13 +87,6 @@ class CoreCounters:
     no_frontal_state: int = 0
     stale_frontal: int = 0
     commands: dict[str, int] = field(default_factory=dict)
-
-
-_WISH_MODE_NUMBERS = {
-    ModeWish.GUIDED: MODE_GUIDED,
-    ModeWish.AUTO: MODE_AUTO,
-    ModeWish.CRUISE: MODE_CRUISE,
-}
 
 
 class CompanionCore:
@@ -313,7 +272,7 @@ class CompanionCore:
 
     # --- internals ------------------------------------------------------------------------
     def _update_engagement(self, own: OwnSample, role: Role) -> None:
-        wished = self._mode_number(self._mode_wish(role))
+        wished = wish_mode_number(self._mode_wish(role))
         if wished != self._wished_number:
             self._wished_number = wished  # the wish changed (new role): wait for the new mode
             self._was_in_wished_mode = False
@@ -338,7 +297,7 @@ class CompanionCore:
         if leader is None or leader == self.uav_id or self._hold_wish is not ModeWish.NONE:
             return False
         entry = self._peers.get(leader)
-        return entry is not None and entry[0].armed and entry[0].mode in (MODE_AUTO, MODE_CRUISE)
+        return entry is not None and entry[0].armed and entry[0].mode in FLYING_LEADER_MODES
 
     def _mode_wish(self, role: Role) -> ModeWish:
         if self._hold_wish is not ModeWish.NONE:
@@ -354,10 +313,6 @@ class CompanionCore:
             # leader that was there and went
             return self.new_leader_wish if self._leader_seen else ModeWish.NONE
         return ModeWish.NONE
-
-    @staticmethod
-    def _mode_number(w: ModeWish) -> int | None:
-        return _WISH_MODE_NUMBERS.get(w)
 
     def _scalar_kinematics(
         self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from swarm_companion.frames import FloatArray, euler_to_quat, euler_to_unit_quat
-from swarm_companion.guidance import KinematicState, ScalarKinematics, Vec3
+from swarm_companion.kinematics import KinematicState, ScalarKinematics, Vec3
 
 __all__ = [
     "TRIM_THROTTLE_TABLE",

@@ -32,12 +32,15 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from .bus import ConfigSource, SwarmBus
-from .companion import CompanionCore, Decision, ModeWish, OwnSample, SwarmCommand
-from .formation import Formation, FormationError, from_bytes, load
-from .link import ARDUPLANE_MODES, AutopilotLink, FlightMode, LinkConfig, OwnState
-from .mav import mavlink
-from .state import HealthFlags, Role, StatusMessage, encode_state_values
+from swarm_companion.bus import SwarmBus
+from swarm_companion.companion import CompanionCore, Decision, OwnSample
+from swarm_companion.formation import Formation, FormationError, from_bytes, load
+from swarm_companion.link import AutopilotLink
+from swarm_companion.link_types import LinkConfig, OwnState
+from swarm_companion.mav import mavlink
+from swarm_companion.modes import WISH_TO_MODE, FlightMode, ModeWish, SwarmCommand, wire_mode_number
+from swarm_companion.state import HealthFlags, Role, StatusMessage, encode_state_values
+from swarm_companion.zenoh_config import ConfigSource
 
 log = logging.getLogger("swarm_companion.daemon")
 
@@ -54,14 +57,6 @@ DAEMON_STREAMS_HZ = {
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.0,
-}
-
-_WISH_TO_MODE = {
-    ModeWish.GUIDED: FlightMode.GUIDED,
-    ModeWish.AUTO: FlightMode.AUTO,
-    ModeWish.CRUISE: FlightMode.CRUISE,
-    ModeWish.LOITER: FlightMode.LOITER,
-    ModeWish.RTL: FlightMode.RTL,
 }
 
 
@@ -128,7 +123,7 @@ class _ModeWorker(threading.Thread):
                 if self._halt:
                     return
                 wish = self._wish
-            target = _WISH_TO_MODE.get(wish)
+            target = WISH_TO_MODE.get(wish)
             if target is None or self._link.mode() is target:
                 continue
             if time.monotonic() - last_try < MODE_RETRY_S:
@@ -167,7 +162,7 @@ def own_sample(s: OwnState, t_s: float) -> OwnSample:
         omega_body_radps=s.omega_body_radps,
         airspeed_mps=s.airspeed_mps if math.isfinite(s.airspeed_mps) else s.groundspeed_mps,
         armed=s.armed,
-        mode=ARDUPLANE_MODES.get(s.mode, s.custom_mode),
+        mode=wire_mode_number(s.mode, s.custom_mode),
     )
 
 
@@ -386,7 +381,7 @@ class CompanionDaemon:
                 own.omega_body_radps,
                 airspeed if math.isfinite(airspeed) else 0.0,
                 own.armed,
-                ARDUPLANE_MODES.get(own.mode, own.custom_mode),
+                wire_mode_number(own.mode, own.custom_mode),
                 role.role if role is not None else Role.UNKNOWN,
             )
 
@@ -419,7 +414,7 @@ class CompanionDaemon:
                 role=d.role,
                 frontal_id=d.frontal_id,
                 slot_error_m=d.slot_error_m,
-                mode=ARDUPLANE_MODES.get(link.mode(), 0),
+                mode=wire_mode_number(link.mode(), 0),
                 health=health,
                 states_rx=bc.states_accepted,
                 states_dropped=bc.states_dropped,

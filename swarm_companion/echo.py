@@ -19,8 +19,9 @@ import time
 from collections.abc import Callable, Mapping
 from typing import TextIO
 
-from swarm_companion.bus import ConfigSource, SwarmBus
+from swarm_companion.bus import SwarmBus
 from swarm_companion.state import SEQ_MODULUS, VehicleState, seq_newer
+from swarm_companion.zenoh_config import ConfigSource
 
 
 def format_state_line(s: VehicleState, skipped: int = 0) -> str:

@@ -414,6 +414,40 @@ class GeoOrigin:
             r[6] * dx + r[7] * dy + r[8] * dz,
         )
 
+    def point_to_geodetic(
+        self, north_m: float, east_m: float, down_m: float
+    ) -> tuple[float, float, float]:
+        """`to_geodetic` of one point as three floats ``(lat_deg, lon_deg, alt_m)``.
+
+        NED -> ECEF is the exact linear step; ECEF -> geodetic is Bowring's closed form
+        refined twice by fixed-point iteration on the latitude, which makes it exact to
+        round-off (sub-micrometre) below 20 km, without pymap3d's per-call cost on scalars.
+        """
+        if not (math.isfinite(north_m) and math.isfinite(east_m) and math.isfinite(down_m)):
+            raise ValueError("GeoOrigin.to_geodetic: pos_ned_m must be finite")
+        (x0, y0, z0), r = self._ned_basis
+        # ECEF offset: the transpose of the ECEF -> NED rotation
+        x = x0 + r[0] * north_m + r[3] * east_m + r[6] * down_m
+        y = y0 + r[1] * north_m + r[4] * east_m + r[7] * down_m
+        z = z0 + r[2] * north_m + r[5] * east_m + r[8] * down_m
+        a, b = WGS84_A_M, WGS84_B_M
+        e2 = 1.0 - (b / a) ** 2
+        ep2 = e2 / (1.0 - e2)
+        p = math.hypot(x, y)
+        lon = math.atan2(y, x)
+        th = math.atan2(z * a, p * b)
+        lat = math.atan2(z + ep2 * b * math.sin(th) ** 3, p - e2 * a * math.cos(th) ** 3)
+        h = 0.0
+        for _ in range(3):
+            s = math.sin(lat)
+            n = a / math.sqrt(1.0 - e2 * s * s)
+            h = p / math.cos(lat) - n if abs(lat) < 1.4 else z / s - n * (1.0 - e2)
+            lat = math.atan2(z, p * (1.0 - e2 * n / (n + h)))
+        s = math.sin(lat)
+        n = a / math.sqrt(1.0 - e2 * s * s)
+        h = p / math.cos(lat) - n if abs(lat) < 1.4 else z / s - n * (1.0 - e2)
+        return math.degrees(lat), math.degrees(lon), h
+
     def to_geodetic(self, pos_ned_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``pos_ned_m`` (..., 3) relative to this origin -> ``(lat_deg, lon_deg, alt_m)``."""
         p = _as_vectors(pos_ned_m, 3, "pos_ned_m")

@@ -25,42 +25,38 @@ and the setpoint it causes.
 from __future__ import annotations
 
 import enum
-import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
-from typing import NamedTuple, Protocol
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from swarm_companion.frames import (
-    FloatArray,
-    dcm_to_euler,
-    euler_from_unit_quat,
-    heading_dcm,
-    quat_normalize,
-    quat_to_dcm,
-    unit_quat,
-    unit_quat_to_dcm_rows,
+from swarm_companion.frames import FloatArray, heading_dcm, unit_quat_to_dcm_rows
+from swarm_companion.kinematics import (
+    EPS_SPEED_MPS,
+    MIN_COURSE_SPEED_MPS,
+    KinematicState,
+    ScalarKinematics,
+    Vec3,
+    as_vec3,
+    check_dt,
+    dot,
+    norm,
+    norm3,
+    scalar_of,
 )
+from swarm_companion.laws import GuidanceLaw, LawState, PurePursuit, pure_pursuit_floats
 
 __all__ = [
     "AttitudeCoordination",
     "CoordinationState",
     "GuidanceConfig",
-    "GuidanceLaw",
     "GuidanceOutput",
     "GuidanceState",
-    "KinematicState",
-    "LawState",
-    "NonlinearGuidance",
-    "ProportionalNavigation",
-    "PurePursuit",
     "ScalarGuidance",
-    "ScalarKinematics",
     "SlotFrame",
-    "SlotPid",
     "SpeedLoop",
     "SpeedLoopState",
     "aim_point_ned",
@@ -69,140 +65,10 @@ __all__ = [
     "euler_rates_from_body_rates",
     "follower_guidance_floats",
     "guidance_step",
-    "pure_pursuit_accel",
-    "scalar_kinematics",
     "slot_frame_dcm",
     "slot_velocity_ned",
     "virtual_leader_ned",
 ]
-
-_EPS_RANGE_M = 1e-6
-_EPS_SPEED_MPS = 1e-6
-# Below this |sin| of the angle between V and the line of sight the target counts as dead
-# ahead or dead behind: no usable perpendicular direction from the geometry.
-_EPS_SIN = 1e-9
-# Below this horizontal speed the course is undefined and the heading (yaw) is used instead.
-_MIN_COURSE_SPEED_MPS = 1.0
-
-
-Vec3 = tuple[float, float, float]
-
-
-def _vec3(x: ArrayLike, name: str) -> FloatArray:
-    arr = np.asarray(x, dtype=np.float64)
-    if arr.shape == (3,):  # one vector: three math.isfinite calls beat np.isfinite().all()
-        a, b, c = arr.tolist()
-        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
-            return arr
-        raise ValueError(f"{name}: every entry must be finite")
-    if arr.ndim == 0 or arr.shape[-1] != 3:
-        raise ValueError(f"{name}: last axis must have length 3, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: every entry must be finite")
-    return arr
-
-
-def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
-    return np.asarray(np.sum(a * b, axis=-1), dtype=np.float64)
-
-
-def _norm(a: FloatArray) -> FloatArray:
-    return np.asarray(np.linalg.norm(a, axis=-1), dtype=np.float64)
-
-
-@dataclass(frozen=True)
-class KinematicState:
-    """What guidance needs of one vehicle (or a batch: leading axis = vehicle).
-
-    ``pos_ned_m`` (..., 3) position in local NED, m; ``vel_ned_mps`` (..., 3) ground velocity
-    in NED, m/s; ``q_body_to_ned`` (..., 4) attitude ``[w, x, y, z]`` (normalised on entry);
-    ``airspeed_mps`` (...) true airspeed, m/s; ``omega_body_radps`` (..., 3) body rates
-    ``[p, q, r]`` in rad/s, or None when unknown. Inputs are checked: wrong shapes or
-    non-finite values raise ValueError naming the field.
-    """
-
-    pos_ned_m: FloatArray
-    vel_ned_mps: FloatArray
-    q_body_to_ned: FloatArray
-    airspeed_mps: FloatArray
-    omega_body_radps: FloatArray | None = None
-
-    def __post_init__(self) -> None:
-        set_ = object.__setattr__
-        set_(self, "pos_ned_m", _vec3(self.pos_ned_m, "KinematicState.pos_ned_m"))
-        set_(self, "vel_ned_mps", _vec3(self.vel_ned_mps, "KinematicState.vel_ned_mps"))
-        try:
-            q = quat_normalize(self.q_body_to_ned)
-        except ValueError as exc:
-            raise ValueError(f"KinematicState.q_body_to_ned: {exc}") from None
-        set_(self, "q_body_to_ned", q)
-        airspeed = np.asarray(self.airspeed_mps, dtype=np.float64)
-        if airspeed.ndim == 0:
-            v = float(airspeed)
-            bad_airspeed = not (math.isfinite(v) and v >= 0.0)
-        else:
-            bad_airspeed = not np.all(np.isfinite(airspeed)) or bool(np.any(airspeed < 0.0))
-        if bad_airspeed:
-            raise ValueError("KinematicState.airspeed_mps must be finite and >= 0")
-        set_(self, "airspeed_mps", airspeed)
-        if self.omega_body_radps is not None:
-            set_(
-                self,
-                "omega_body_radps",
-                _vec3(self.omega_body_radps, "KinematicState.omega_body_radps"),
-            )
-        batch = self.pos_ned_m.shape[:-1]
-        for name, shape in (
-            ("vel_ned_mps", self.vel_ned_mps.shape[:-1]),
-            ("q_body_to_ned", self.q_body_to_ned.shape[:-1]),
-            ("airspeed_mps", airspeed.shape),
-        ):
-            if shape != batch:
-                raise ValueError(
-                    f"KinematicState.{name}: batch shape {shape} differs from pos_ned_m's {batch}"
-                )
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        """Leading (vehicle) shape; () for a single vehicle."""
-        return tuple(self.pos_ned_m.shape[:-1])
-
-    @functools.cached_property
-    def dcm_body_to_ned(self) -> FloatArray:
-        """Rotation matrix (..., 3, 3) of ``q_body_to_ned``; computed once per state."""
-        return quat_to_dcm(self.q_body_to_ned)
-
-    @functools.cached_property
-    def euler_rad(self) -> FloatArray:
-        """3-2-1 Euler angles ``[roll, pitch, yaw]`` (..., 3) in rad; computed once per state."""
-        if self.pos_ned_m.ndim == 1:
-            return np.array(self.euler_single_rad)
-        return np.stack(dcm_to_euler(self.dcm_body_to_ned), axis=-1)
-
-    @staticmethod
-    def from_scalar(k: ScalarKinematics) -> KinematicState:
-        """The unbatched `KinematicState` of `ScalarKinematics`."""
-        return KinematicState(
-            pos_ned_m=np.array(k.pos_ned_m),
-            vel_ned_mps=np.array(k.vel_ned_mps),
-            q_body_to_ned=np.array(k.q_body_to_ned),
-            airspeed_mps=np.asarray(k.airspeed_mps, dtype=np.float64),
-            omega_body_radps=None if k.omega_body_radps is None else np.array(k.omega_body_radps),
-        )
-
-    def scalar(self) -> ScalarKinematics:
-        """This (unbatched) state as `ScalarKinematics` floats."""
-        if self.pos_ned_m.ndim != 1:
-            raise ValueError(f"scalar: a batch of shape {self.batch_shape}")
-        return _scalar_of(self)
-
-    @functools.cached_property
-    def euler_single_rad(self) -> Vec3:
-        """`euler_rad` of a single vehicle as three floats ``(roll, pitch, yaw)``, rad."""
-        if self.pos_ned_m.ndim != 1:
-            raise ValueError(f"euler_single_rad: a batch of shape {self.batch_shape}")
-        return euler_from_unit_quat(*unit_quat(*self.q_body_to_ned.tolist()))
-
 
 # --------------------------------------------------------------------------- virtual leader
 
@@ -234,7 +100,7 @@ def slot_frame_dcm(frontal: KinematicState, frame: SlotFrame = SlotFrame.HEADING
     if frame is SlotFrame.COURSE:
         v = frontal.vel_ned_mps
         course = np.arctan2(v[..., 1], v[..., 0])
-        moving = np.hypot(v[..., 0], v[..., 1]) >= _MIN_COURSE_SPEED_MPS
+        moving = np.hypot(v[..., 0], v[..., 1]) >= MIN_COURSE_SPEED_MPS
         yaw = np.where(moving, course, yaw)
     return heading_dcm(yaw)
 
@@ -252,7 +118,7 @@ def virtual_leader_ned(
     reference as leader minus follower (Eq. 11, 14); this function uses follower minus
     leader, so the slot is ``pos_L + R · offset``.
     """
-    offset = _vec3(slot_offset_m, "slot_offset_m")
+    offset = as_vec3(slot_offset_m, "slot_offset_m")
     rot = slot_frame_dcm(frontal, frame)
     return np.asarray(
         frontal.pos_ned_m + np.einsum("...ij,...j->...i", rot, offset), dtype=np.float64
@@ -267,7 +133,7 @@ def euler_rates_from_body_rates(
     ``omega_body_radps`` is ``[p, q, r]``. Pitch is clipped to ±89.9° so the result stays
     finite at gimbal lock (where yaw and roll rates are not separable anyway).
     """
-    w = _vec3(omega_body_radps, "omega_body_radps")
+    w = as_vec3(omega_body_radps, "omega_body_radps")
     phi = np.asarray(roll_rad, dtype=np.float64)
     theta = np.clip(np.asarray(pitch_rad, dtype=np.float64), -1.5690509, 1.5690509)
     p, q, r = w[..., 0], w[..., 1], w[..., 2]
@@ -303,7 +169,7 @@ def slot_velocity_ned(
     the outside of a turn of radius R must fly at ``V·(R + y)/R``; this is that speed.
     Roll and pitch rates of the ``BODY`` frame are neglected.
     """
-    offset = _vec3(slot_offset_m, "slot_offset_m")
+    offset = as_vec3(slot_offset_m, "slot_offset_m")
     rot = slot_frame_dcm(frontal, frame)
     offset_ned = np.einsum("...ij,...j->...i", rot, offset)
     yaw_rate = _frame_turn_rate_radps(frontal, frame)
@@ -329,8 +195,8 @@ def aim_point_ned(
     """
     if not math.isfinite(lead_time_s) or lead_time_s < 0.0:
         raise ValueError(f"lead_time_s must be finite and >= 0, got {lead_time_s}")
-    slot = _vec3(slot_ned_m, "slot_ned_m")
-    vel = _vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
+    slot = as_vec3(slot_ned_m, "slot_ned_m")
+    vel = as_vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
     return np.asarray(slot + lead_time_s * vel, dtype=np.float64)
 
 
@@ -342,14 +208,14 @@ def along_track_error_m(
     Measured along the horizontal direction of ``track_vel_ned_mps`` (normally the slot's or
     the frontal UAV's ground velocity). Zero when that velocity has no horizontal part.
     """
-    own = _vec3(own_pos_ned_m, "own_pos_ned_m")
-    slot = _vec3(slot_ned_m, "slot_ned_m")
-    v = _vec3(track_vel_ned_mps, "track_vel_ned_mps")
+    own = as_vec3(own_pos_ned_m, "own_pos_ned_m")
+    slot = as_vec3(slot_ned_m, "slot_ned_m")
+    v = as_vec3(track_vel_ned_mps, "track_vel_ned_mps")
     v_h = v * np.array([1.0, 1.0, 0.0])
-    speed = _norm(v_h)
-    safe = np.where(speed > _EPS_SPEED_MPS, speed, 1.0)
-    along = _dot(slot - own, v_h) / safe
-    return np.asarray(np.where(speed > _EPS_SPEED_MPS, along, 0.0), dtype=np.float64)
+    speed = norm(v_h)
+    safe = np.where(speed > EPS_SPEED_MPS, speed, 1.0)
+    along = dot(slot - own, v_h) / safe
+    return np.asarray(np.where(speed > EPS_SPEED_MPS, along, 0.0), dtype=np.float64)
 
 
 def along_track_rate_mps(own_vel_ned_mps: ArrayLike, slot_vel_ned_mps: ArrayLike) -> FloatArray:
@@ -357,271 +223,9 @@ def along_track_rate_mps(own_vel_ned_mps: ArrayLike, slot_vel_ned_mps: ArrayLike
 
     The track direction is the slot velocity's horizontal part; zero when it has none.
     """
-    own = _vec3(own_vel_ned_mps, "own_vel_ned_mps")
-    v = _vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
+    own = as_vec3(own_vel_ned_mps, "own_vel_ned_mps")
+    v = as_vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
     return along_track_error_m(own, v, v)
-
-
-# --------------------------------------------------------------------------- pursuit helpers
-
-
-def _perp_direction(
-    vel_hat: FloatArray, los_hat: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Unit direction perpendicular to V toward the LOS, |sin λ| and cos λ.
-
-    When the LOS is (anti)parallel to V the direction is the right-hand horizontal normal of V
-    (``down × V``), or north when V is vertical, so the sign never flips on round-off.
-    """
-    cos_l = _dot(los_hat, vel_hat)
-    perp = los_hat - cos_l[..., None] * vel_hat
-    sin_l = _norm(perp)
-    down = np.array([0.0, 0.0, 1.0])
-    right = np.cross(down, vel_hat)
-    right_n = _norm(right)
-    north = np.array([1.0, 0.0, 0.0])
-    right = np.where(
-        (right_n > _EPS_SIN)[..., None],
-        right / np.where(right_n > _EPS_SIN, right_n, 1.0)[..., None],
-        north,
-    )
-    ok = sin_l > _EPS_SIN
-    direction = np.where(ok[..., None], perp / np.where(ok, sin_l, 1.0)[..., None], right)
-    return direction, sin_l, cos_l
-
-
-def _los_and_speed(
-    pos_ned_m: FloatArray, vel_ned_mps: FloatArray, target_ned_m: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    rel = target_ned_m - pos_ned_m
-    rng = _norm(rel)
-    speed = _norm(vel_ned_mps)
-    los_hat = rel / np.where(rng > _EPS_RANGE_M, rng, 1.0)[..., None]
-    vel_hat = vel_ned_mps / np.where(speed > _EPS_SPEED_MPS, speed, 1.0)[..., None]
-    return rel, rng, speed, los_hat, vel_hat
-
-
-def pure_pursuit_accel(
-    pos_ned_m: ArrayLike,
-    vel_ned_mps: ArrayLike,
-    target_ned_m: ArrayLike,
-    gain_per_s: float = 1.5,
-) -> FloatArray:
-    """Pure-pursuit acceleration ``accel_ned_mps2`` (..., 3), paper Eq. 15 with the sign fixed.
-
-    ``a = N·|V|·sin(λ)·ê⊥`` where λ is the angle between the velocity V and the line of sight
-    to the target, ê⊥ the unit vector perpendicular to V in the plane of V and the LOS,
-    pointing toward the target, and N = ``gain_per_s`` (1/s). Eq. 15 as printed,
-    ``N (R×V)×V / (|V||R|)``, equals ``-N|V| sin(λ) ê⊥`` (it turns V away from the target;
-    guidance-notes.md); this is its negation, which turns V toward the target.
-
-    The result is perpendicular to V: it turns, it cannot speed up (the speed loop does).
-    Singular and rear-hemisphere cases, all finite and sign-stable:
-
-    - zero range or zero speed: zero acceleration;
-    - target in the rear hemisphere (λ > 90°): the full ``N·|V|`` toward the target, so the
-      follower turns round at once instead of creeping away from an unstable equilibrium;
-    - target exactly behind: the full ``N·|V|`` to the right (``down × V``), deterministically.
-    """
-    if not math.isfinite(gain_per_s) or gain_per_s < 0.0:
-        raise ValueError(f"pure pursuit gain_per_s must be finite and >= 0, got {gain_per_s}")
-    pos = _vec3(pos_ned_m, "pos_ned_m")
-    vel = _vec3(vel_ned_mps, "vel_ned_mps")
-    tgt = _vec3(target_ned_m, "target_ned_m")
-    _, rng, speed, los_hat, vel_hat = _los_and_speed(pos, vel, tgt)
-    direction, sin_l, cos_l = _perp_direction(vel_hat, los_hat)
-    mag = gain_per_s * speed * np.where(cos_l < 0.0, 1.0, sin_l)
-    live = (rng > _EPS_RANGE_M) & (speed > _EPS_SPEED_MPS)
-    return np.asarray(np.where(live[..., None], mag[..., None] * direction, 0.0), dtype=np.float64)
-
-
-# --------------------------------------------------------------------------- law protocol
-
-
-@dataclass(frozen=True)
-class LawState:
-    """Memory of a guidance law between calls; memoryless laws pass it through unchanged.
-
-    ``integral_m_s`` (..., 3): time integral of the NED position error, m·s (PID only).
-    """
-
-    integral_m_s: FloatArray
-
-    @staticmethod
-    def zeros(batch_shape: tuple[int, ...] = ()) -> LawState:
-        """Fresh state for a batch of vehicles (``()`` for one)."""
-        return LawState(integral_m_s=np.zeros((*batch_shape, 3)))
-
-
-class GuidanceLaw(Protocol):
-    """A lateral guidance law: own state and an aim point in, NED acceleration out.
-
-    ``aim_ned_m`` is the point to fly to (normally the carrot of `aim_point_ned`); the
-    frontal UAV's state gives the aim point's motion. The result is a command for the lateral
-    and vertical channels (perpendicular to the own velocity); the along-track channel belongs
-    to `SpeedLoop`. Memory travels in the returned `LawState`.
-    """
-
-    @property
-    def name(self) -> str:
-        """Short label for reports and tables ("PP", "PN", "NGL", "PID")."""
-        ...
-
-    def accel_ned(
-        self,
-        own: KinematicState,
-        aim_ned_m: FloatArray,
-        frontal: KinematicState,
-        dt_s: float,
-        state: LawState,
-    ) -> tuple[FloatArray, LawState]:
-        """Commanded ``accel_ned_mps2`` (..., 3) and the law's next state."""
-        ...
-
-
-def _check_dt(dt_s: float) -> None:
-    if not math.isfinite(dt_s) or dt_s < 0.0:
-        raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
-
-
-def _perpendicular_part(accel: FloatArray, vel: FloatArray) -> FloatArray:
-    speed = _norm(vel)
-    v_hat = vel / np.where(speed > _EPS_SPEED_MPS, speed, 1.0)[..., None]
-    along = _dot(accel, v_hat)
-    perp = accel - along[..., None] * v_hat
-    return np.asarray(np.where((speed > _EPS_SPEED_MPS)[..., None], perp, accel), np.float64)
-
-
-@dataclass(frozen=True)
-class PurePursuit:
-    """Pure pursuit (paper Eq. 15, sign fixed): ``a = N·|V|·sin λ`` toward the aim point.
-
-    Default ``gain_per_s`` N = 1.5 1/s. With a carrot ``T`` seconds ahead, the lateral error
-    linearises to ``ψ'' + N ψ' + (N/T) ψ = 0``: ωn = √(N/T), ζ = √(N·T)/2; for T = 2 s that is
-    ωn ≈ 0.87 rad/s, ζ ≈ 0.87, slow enough for a 0.4 s roll lag. Memoryless.
-    """
-
-    gain_per_s: float = 1.5
-    name: str = "PP"
-
-    def accel_ned(
-        self,
-        own: KinematicState,
-        aim_ned_m: FloatArray,
-        frontal: KinematicState,
-        dt_s: float,
-        state: LawState,
-    ) -> tuple[FloatArray, LawState]:
-        _check_dt(dt_s)
-        accel = pure_pursuit_accel(own.pos_ned_m, own.vel_ned_mps, aim_ned_m, self.gain_per_s)
-        return accel, state
-
-
-@dataclass(frozen=True)
-class ProportionalNavigation:
-    """Proportional navigation with a pursuit bias, for the paper's comparison tables.
-
-    ``a = N'·(Ω × V) + K_pp·|V|·sin λ·ê⊥``, with the LOS rate ``Ω = (R × Ṙ)/|R|²`` from the
-    relative position R = aim − own and relative velocity Ṙ = V_frontal − V (the aim point moves
-    with the frontal UAV), N' = ``nav_gain`` (dimensionless, 3–5 is the classic range;
-    default 3). Pure PN only nulls the LOS rate: a follower flying parallel to its slot at the
-    same speed sees no LOS rate and would keep any offset, so a small pure-pursuit term
-    ``pursuit_gain_per_s`` (default 0.5 1/s) is added to make it converge; set it to 0 for
-    textbook PN. Memoryless; the ``Ω × V`` term is perpendicular to V by construction.
-    """
-
-    nav_gain: float = 3.0
-    pursuit_gain_per_s: float = 0.5
-    name: str = "PN"
-
-    def accel_ned(
-        self,
-        own: KinematicState,
-        aim_ned_m: FloatArray,
-        frontal: KinematicState,
-        dt_s: float,
-        state: LawState,
-    ) -> tuple[FloatArray, LawState]:
-        _check_dt(dt_s)
-        aim = _vec3(aim_ned_m, "aim_ned_m")
-        rel = aim - own.pos_ned_m
-        rel_vel = frontal.vel_ned_mps - own.vel_ned_mps
-        rng2 = _dot(rel, rel)
-        omega = np.cross(rel, rel_vel) / np.where(rng2 > _EPS_RANGE_M**2, rng2, 1.0)[..., None]
-        omega = np.where((rng2 > _EPS_RANGE_M**2)[..., None], omega, 0.0)
-        pn = self.nav_gain * np.cross(omega, own.vel_ned_mps)
-        pp = pure_pursuit_accel(own.pos_ned_m, own.vel_ned_mps, aim, self.pursuit_gain_per_s)
-        return np.asarray(pn + pp, dtype=np.float64), state
-
-
-@dataclass(frozen=True)
-class NonlinearGuidance:
-    """Nonlinear guidance logic of Park, Deyst & How (2004): ``a = 2·|V|²/L1 · sin η``.
-
-    η is the angle between the velocity and the line to the reference point at distance L1;
-    here the reference point is the aim point, so L1 is the range to it, floored at
-    ``l1_min_m`` (default 20 m) to bound the gain near the point. With a carrot T seconds
-    ahead (L1 = |V|·T) it is pure pursuit with N = 2/T, and the linearised loop has
-    ζ = 0.707 and ωn = √2/T, the values Park et al. derive. Rear hemisphere and singular
-    cases as in `pure_pursuit_accel`. Memoryless.
-    """
-
-    l1_min_m: float = 20.0
-    name: str = "NGL"
-
-    def accel_ned(
-        self,
-        own: KinematicState,
-        aim_ned_m: FloatArray,
-        frontal: KinematicState,
-        dt_s: float,
-        state: LawState,
-    ) -> tuple[FloatArray, LawState]:
-        _check_dt(dt_s)
-        aim = _vec3(aim_ned_m, "aim_ned_m")
-        _, rng, speed, los_hat, vel_hat = _los_and_speed(own.pos_ned_m, own.vel_ned_mps, aim)
-        direction, sin_eta, cos_eta = _perp_direction(vel_hat, los_hat)
-        l1 = np.maximum(rng, self.l1_min_m)
-        mag = 2.0 * speed**2 / l1 * np.where(cos_eta < 0.0, 1.0, sin_eta)
-        live = (rng > _EPS_RANGE_M) & (speed > _EPS_SPEED_MPS)
-        accel = np.where(live[..., None], mag[..., None] * direction, 0.0)
-        return np.asarray(accel, dtype=np.float64), state
-
-
-@dataclass(frozen=True)
-class SlotPid:
-    """PID on the NED position error to the aim point, projected perpendicular to V.
-
-    ``a = Kp·e + Ki·∫e dt + Kd·ė`` with e = aim − own (m) and ė = V_frontal − V (m/s, the aim
-    point moves with the frontal UAV, so no numerical differentiation). Defaults Kp 0.09 1/s²,
-    Kd 0.42 1/s (a double integrator with ωn = 0.3 rad/s, ζ = 0.7) and Ki 0.005 1/s³; the
-    integral is clamped to ±``integral_limit_m_s`` (default 200 m·s) per axis against windup.
-    The along-velocity part is removed: that channel belongs to the speed loop.
-    Pass the slot itself (no carrot) as the aim point for the paper's "PID on slot error".
-    """
-
-    kp_per_s2: float = 0.09
-    ki_per_s3: float = 0.005
-    kd_per_s: float = 0.42
-    integral_limit_m_s: float = 200.0
-    name: str = "PID"
-
-    def accel_ned(
-        self,
-        own: KinematicState,
-        aim_ned_m: FloatArray,
-        frontal: KinematicState,
-        dt_s: float,
-        state: LawState,
-    ) -> tuple[FloatArray, LawState]:
-        _check_dt(dt_s)
-        aim = _vec3(aim_ned_m, "aim_ned_m")
-        err = aim - own.pos_ned_m
-        err_rate = frontal.vel_ned_mps - own.vel_ned_mps
-        lim = self.integral_limit_m_s
-        integral = np.clip(state.integral_m_s + err * dt_s, -lim, lim)
-        accel = self.kp_per_s2 * err + self.ki_per_s3 * integral + self.kd_per_s * err_rate
-        return _perpendicular_part(accel, own.vel_ned_mps), replace(state, integral_m_s=integral)
 
 
 # --------------------------------------------------------------------------- speed loop
@@ -683,7 +287,7 @@ class SpeedLoop:
         state: SpeedLoopState,
     ) -> tuple[FloatArray, SpeedLoopState]:
         """Commanded airspeed (...) in m/s and the next state, from the along-track error."""
-        _check_dt(dt_s)
+        check_dt(dt_s)
         err = np.asarray(along_error_m, dtype=np.float64)
         rate = np.asarray(along_rate_mps, dtype=np.float64)
         ff = np.asarray(feedforward_airspeed_mps, dtype=np.float64)
@@ -710,8 +314,8 @@ class SpeedLoop:
         self, frontal: KinematicState, slot_vel_ned_mps: ArrayLike
     ) -> FloatArray:
         """Frontal airspeed plus the slot's extra ground speed over the frontal's (m/s)."""
-        v_slot = _vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
-        extra = _norm(v_slot) - _norm(frontal.vel_ned_mps)
+        v_slot = as_vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
+        extra = norm(v_slot) - norm(frontal.vel_ned_mps)
         return np.asarray(frontal.airspeed_mps + extra, dtype=np.float64)
 
 
@@ -767,7 +371,7 @@ class AttitudeCoordination:
         state: CoordinationState,
     ) -> tuple[FloatArray, CoordinationState]:
         """Euler-rate command ``[roll_dot, pitch_dot, yaw_dot]`` (..., 3) rad/s, next state."""
-        _check_dt(dt_s)
+        check_dt(dt_s)
         if not self.enabled:
             zeros = np.zeros((*own.batch_shape, 3))
             return zeros, CoordinationState(frontal_euler_rate_radps=zeros.copy())
@@ -868,7 +472,7 @@ def guidance_step(
     One follower with unbatched states takes the scalar path (same numbers, see the module
     docstring).
     """
-    _check_dt(dt_s)
+    check_dt(dt_s)
     offset_arr = np.asarray(slot_offset_m, dtype=np.float64)
     if (
         own.pos_ned_m.ndim == 1
@@ -897,7 +501,7 @@ def guidance_step(
         airspeed_cmd_mps=airspeed_cmd,
         slot_ned_m=slot,
         aim_ned_m=aim,
-        slot_error_m=_norm(slot - own.pos_ned_m),
+        slot_error_m=norm(slot - own.pos_ned_m),
         along_error_m=along,
         turn_rate_ff_radps=np.asarray(turn_rate_ff, dtype=np.float64),
         euler_rate_cmd_radps=rate_cmd,
@@ -924,34 +528,6 @@ def _wrap_pi_single(angle_rad: float) -> float:
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _norm3(a: Vec3) -> float:
-    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-
-
-def _pure_pursuit_single(pos: Vec3, vel: Vec3, tgt: Vec3, gain_per_s: float) -> Vec3:
-    """Scalar `pure_pursuit_accel` (inputs already checked finite)."""
-    if not math.isfinite(gain_per_s) or gain_per_s < 0.0:
-        raise ValueError(f"pure pursuit gain_per_s must be finite and >= 0, got {gain_per_s}")
-    rel = (tgt[0] - pos[0], tgt[1] - pos[1], tgt[2] - pos[2])
-    rng = _norm3(rel)
-    speed = _norm3(vel)
-    if not (rng > _EPS_RANGE_M and speed > _EPS_SPEED_MPS):
-        return (0.0, 0.0, 0.0)
-    lx, ly, lz = rel[0] / rng, rel[1] / rng, rel[2] / rng
-    vx, vy, vz = vel[0] / speed, vel[1] / speed, vel[2] / speed
-    cos_l = lx * vx + ly * vy + lz * vz
-    px, py, pz = lx - cos_l * vx, ly - cos_l * vy, lz - cos_l * vz
-    sin_l = math.sqrt(px * px + py * py + pz * pz)
-    if sin_l > _EPS_SIN:
-        d = (px / sin_l, py / sin_l, pz / sin_l)
-    else:
-        # right = down x v_hat = (-v_e, v_n, 0); north when V is vertical
-        right_n = math.sqrt(vy * vy + vx * vx)
-        d = (-vy / right_n, vx / right_n, 0.0) if right_n > _EPS_SIN else (1.0, 0.0, 0.0)
-    mag = gain_per_s * speed * (1.0 if cos_l < 0.0 else sin_l)
-    return (mag * d[0], mag * d[1], mag * d[2])
-
-
 def _speed_command_single(
     loop: SpeedLoop, err: float, rate: float, ff: float, dt_s: float, integral: float
 ) -> tuple[float, float]:
@@ -970,67 +546,6 @@ def _speed_command_single(
         bound = (hi - lo) / loop.ki_per_s2
         integral = min(max(integral, -bound), bound)
     return min(max(base + loop.ki_per_s2 * integral, lo), hi), integral
-
-
-class ScalarKinematics(NamedTuple):
-    """One vehicle's `KinematicState` as plain floats: the daemon's per-cycle representation.
-
-    The fields of `KinematicState` (``q_body_to_ned`` unit, ``w >= 0``), plus ``euler_rad``, its
-    3-2-1 angles (roll, pitch, yaw). Build it with `scalar_kinematics` (checked) or
-    `KinematicState.scalar`; `KinematicState.from_scalar` goes back.
-    """
-
-    pos_ned_m: Vec3
-    vel_ned_mps: Vec3
-    q_body_to_ned: tuple[float, float, float, float]
-    airspeed_mps: float
-    omega_body_radps: Vec3 | None
-    euler_rad: Vec3
-
-
-def scalar_kinematics(
-    pos_ned_m: Vec3,
-    vel_ned_mps: Vec3,
-    q_body_to_ned: tuple[float, float, float, float],
-    airspeed_mps: float,
-    omega_body_radps: Vec3 | None,
-) -> ScalarKinematics:
-    """Checked `ScalarKinematics` (the checks of `KinematicState`, same ValueErrors)."""
-    p, v, w = pos_ned_m, vel_ned_mps, omega_body_radps
-    if not (math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])):
-        raise ValueError("KinematicState.pos_ned_m: every entry must be finite")
-    if not (math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
-        raise ValueError("KinematicState.vel_ned_mps: every entry must be finite")
-    try:
-        qu = unit_quat(*q_body_to_ned)
-    except ValueError as exc:
-        raise ValueError(f"KinematicState.q_body_to_ned: {exc}") from None
-    if not (math.isfinite(airspeed_mps) and airspeed_mps >= 0.0):
-        raise ValueError("KinematicState.airspeed_mps must be finite and >= 0")
-    if w is not None and not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])):
-        raise ValueError("KinematicState.omega_body_radps: every entry must be finite")
-    return ScalarKinematics(
-        (float(p[0]), float(p[1]), float(p[2])),
-        (float(v[0]), float(v[1]), float(v[2])),
-        qu,
-        float(airspeed_mps),
-        None if w is None else (float(w[0]), float(w[1]), float(w[2])),
-        euler_from_unit_quat(*qu),
-    )
-
-
-def _scalar_of(k: KinematicState) -> ScalarKinematics:
-    """An (already checked) unbatched `KinematicState` as `ScalarKinematics`."""
-    p0, p1, p2 = k.pos_ned_m.tolist()
-    v0, v1, v2 = k.vel_ned_mps.tolist()
-    w, x, y, z = k.q_body_to_ned.tolist()
-    omega: Vec3 | None = None
-    if k.omega_body_radps is not None:
-        o0, o1, o2 = k.omega_body_radps.tolist()
-        omega = (o0, o1, o2)
-    return ScalarKinematics(
-        (p0, p1, p2), (v0, v1, v2), (w, x, y, z), float(k.airspeed_mps), omega, k.euler_single_rad
-    )
 
 
 class ScalarGuidance(NamedTuple):
@@ -1069,7 +584,7 @@ def follower_guidance_floats(
     to the law's acceleration (NED, m/s²); None means
     ``config.law`` is a `PurePursuit` and is evaluated here.
     """
-    _check_dt(dt_s)
+    check_dt(dt_s)
     ox, oy, oz = slot_offset_m
     if not (math.isfinite(ox) and math.isfinite(oy) and math.isfinite(oz)):
         raise ValueError("slot_offset_m: every entry must be finite")
@@ -1090,7 +605,7 @@ def follower_guidance_floats(
         off_d = r2[0] * ox + r2[1] * oy + r2[2] * oz
     else:
         yaw = yaw_l
-        if frame is SlotFrame.COURSE and math.hypot(vl[0], vl[1]) >= _MIN_COURSE_SPEED_MPS:
+        if frame is SlotFrame.COURSE and math.hypot(vl[0], vl[1]) >= MIN_COURSE_SPEED_MPS:
             yaw = math.atan2(vl[1], vl[0])
         c, s_ = math.cos(yaw), math.sin(yaw)
         off_n, off_e, off_d = c * ox - s_ * oy, s_ * ox + c * oy, oz
@@ -1106,18 +621,18 @@ def follower_guidance_floats(
         law = config.law
         if type(law) is not PurePursuit:
             raise TypeError(f"follower_guidance_floats: {type(law).__name__} needs law_accel")
-        accel = _pure_pursuit_single(po, vo, aim, law.gain_per_s)
+        accel = pure_pursuit_floats(po, vo, aim, law.gain_per_s)
     else:
         accel = law_accel(aim)
 
     # along-track channel
     sh = math.sqrt(sv[0] * sv[0] + sv[1] * sv[1])
-    if sh > _EPS_SPEED_MPS:
+    if sh > EPS_SPEED_MPS:
         along = ((slot[0] - po[0]) * sv[0] + (slot[1] - po[1]) * sv[1]) / sh
         along_rate = ((sv[0] - vo[0]) * sv[0] + (sv[1] - vo[1]) * sv[1]) / sh
     else:
         along = along_rate = 0.0
-    ff = frontal.airspeed_mps + (_norm3(sv) - _norm3(vl))
+    ff = frontal.airspeed_mps + (norm3(sv) - norm3(vl))
     airspeed_cmd, speed_integral = _speed_command_single(
         config.speed_loop, along, along_rate, ff, dt_s, speed_integral_m_s
     )
@@ -1152,7 +667,7 @@ def follower_guidance_floats(
         airspeed_cmd,
         slot,
         aim,
-        _norm3(d),
+        norm3(d),
         along,
         turn_rate_ff,
         rate_cmd,
@@ -1169,7 +684,7 @@ def _guidance_step_single(
     state: GuidanceState,
     dt_s: float,
 ) -> tuple[GuidanceOutput, GuidanceState]:
-    ox, oy, oz = _vec3(offset_arr, "slot_offset_m").tolist()
+    ox, oy, oz = as_vec3(offset_arr, "slot_offset_m").tolist()
     law = config.law
     law_state = state.law
     law_accel: Callable[[Vec3], Vec3] | None = None
@@ -1183,8 +698,8 @@ def _guidance_step_single(
 
     f0, f1, f2 = state.coordination.frontal_euler_rate_radps.tolist()
     g = follower_guidance_floats(
-        _scalar_of(own),
-        _scalar_of(frontal),
+        scalar_of(own),
+        scalar_of(frontal),
         (ox, oy, oz),
         config,
         float(state.speed.integral_m_s),

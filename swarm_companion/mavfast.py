@@ -27,7 +27,7 @@ from typing import Any
 
 from fastcrc.crc16 import mcrf4xx as _crc16  # the C routine pymavlink itself uses
 
-from .mav import mavlink
+from swarm_companion.mav import mavlink
 
 __all__ = ["FastDecoder", "FastMessage", "control_rate_decoder", "encode_set_attitude_target"]
 

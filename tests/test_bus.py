@@ -22,17 +22,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st_
 from numpy.testing import assert_allclose
 
-from swarm_companion.bus import (
-    BusError,
-    DropReason,
-    SwarmBus,
-    load_config,
-    make_config,
-    measure_bare_hop,
-    measure_bus_hop,
-    parse_uav_chunk,
-    state_key,
-)
+from swarm_companion.bench.hop import measure_bare_hop, measure_bus_hop
+from swarm_companion.bus import BusError, DropReason, SwarmBus, parse_uav_chunk, state_key
 from swarm_companion.echo import EchoCursor, format_state_line, run_echo
 from swarm_companion.state import (
     HealthFlags,
@@ -43,6 +34,7 @@ from swarm_companion.state import (
     encode_state,
     encode_status,
 )
+from swarm_companion.zenoh_config import load_config, make_config
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -702,7 +694,8 @@ def test_hop_benchmarks_return_their_sample_count(free_tcp_port: Callable[[], in
 def test_keep_thread_state_keeps_python_state_between_zenoh_callbacks(endpoint: str) -> None:
     """Without it, every sample on Zenoh's thread gets a fresh Python thread state: a
     thread-local set in one callback is gone in the next. With it, each thread keeps one."""
-    from swarm_companion.bus import keep_thread_state, make_config
+    from swarm_companion.bus import keep_thread_state
+    from swarm_companion.zenoh_config import make_config
 
     local = threading.local()
     seen: list[tuple[int, bool]] = []

@@ -22,7 +22,6 @@ from numpy.testing import assert_allclose
 from swarm_companion.bench import (
     FOLLOWER_ID,
     HOME,
-    MODE_GUIDED,
     BenchGeometry,
     FakeAutopilot,
     daemon_cpu_seconds,
@@ -31,7 +30,9 @@ from swarm_companion.bench import (
     run_codec_bench,
 )
 from swarm_companion.formation import loads as load_formation
-from swarm_companion.link import AutopilotLink, CommandResult, FlightMode, LinkConfig
+from swarm_companion.link import AutopilotLink
+from swarm_companion.link_types import CommandResult, LinkConfig
+from swarm_companion.modes import ArduPlaneMode, FlightMode
 from swarm_companion.state import Role
 
 TOP_KEYS = {
@@ -158,7 +159,7 @@ def test_bench_formation_of_a_swarm_puts_each_uav_in_its_slot() -> None:
         here = g.neighbour_ned_m(uav, t)
         assert [h - p for h, p in zip(here, prev, strict=True)] == pytest.approx(step, abs=1e-9)
         s = g.neighbour_state(uav, 7, t)
-        assert (s.uav_id, s.seq, s.role, s.mode) == (uav, 7, Role.FOLLOWER, MODE_GUIDED)
+        assert (s.uav_id, s.seq, s.role, s.mode) == (uav, 7, Role.FOLLOWER, ArduPlaneMode.GUIDED)
     s = g.neighbour_state(1, 7, t)
     assert s == g.frontal_state(7, t) and s.role is Role.LEADER
 
@@ -248,7 +249,7 @@ def test_fake_autopilot_serves_the_companion_link() -> None:
         assert link.arm(True) is CommandResult.ACCEPTED
         assert link.request_guided() is CommandResult.ACCEPTED
         assert link.mode() is FlightMode.GUIDED
-        assert ap.custom_mode == 15 and ap.armed
+        assert ap.custom_mode == ArduPlaneMode.GUIDED and ap.armed
         # three setpoints: three arrival stamps, each after its send
         before = ap.setpoints_rx
         for _ in range(3):

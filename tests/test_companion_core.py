@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from swarm_companion.companion import CompanionCore, ModeWish, OwnSample, SwarmCommand
+from swarm_companion.companion import CompanionCore, OwnSample
 from swarm_companion.formation import TrackingMode, v_formation
 from swarm_companion.frames import GeoOrigin
+from swarm_companion.modes import ModeWish, SwarmCommand
 from swarm_companion.state import Role, VehicleState
 
 ORIGIN = GeoOrigin(-35.363262, 149.165237, 0.0)

@@ -17,12 +17,13 @@ import pytest
 from sim_autopilot.swarm.metrics import slot_errors
 from sim_autopilot.swarm.scenario import load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
+from swarm_companion.modes import ArduPlaneMode
 
 SCENARIO = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios" / "v2_join.toml"
 KILL_AT_S = 110.0
 RESTART_AT_S = 125.0
-LOITER = 12
-GUIDED = 15
+LOITER = ArduPlaneMode.LOITER
+GUIDED = ArduPlaneMode.GUIDED
 
 pytestmark = pytest.mark.sitl
 

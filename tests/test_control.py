@@ -22,12 +22,8 @@ from swarm_companion.control import (
     trim_throttle,
 )
 from swarm_companion.frames import euler_to_quat
-from swarm_companion.guidance import (
-    GuidanceConfig,
-    GuidanceState,
-    KinematicState,
-    guidance_step,
-)
+from swarm_companion.guidance import GuidanceConfig, GuidanceState, guidance_step
+from swarm_companion.kinematics import KinematicState
 
 DEG = math.pi / 180.0
 G = 9.81

@@ -16,9 +16,9 @@ import pytest
 
 from sim_autopilot.mission import MissionItem as SimItem
 from sim_autopilot.mission_protocol import MissionProtocol
-from swarm_companion import gcs_cli
+from swarm_companion.gcs import cli as gcs_cli
+from swarm_companion.gcs.mission_file import load_mission, paper_mission
 from swarm_companion.mav import mavlink
-from swarm_companion.mission_file import load_mission, paper_mission
 
 MISSIONS = Path(__file__).resolve().parents[1] / "mission_files" / "missions"
 HELICAL = MISSIONS / "helical.plan"
@@ -27,7 +27,7 @@ SQUARE = MISSIONS / "square_4wp.waypoints"
 
 def gcs(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "swarm_companion.gcs_cli", *args],
+        [sys.executable, "-m", "swarm_companion.gcs.cli", *args],
         capture_output=True,
         text=True,
         timeout=timeout_s,

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from swarm_companion import gcs_swarm
-from swarm_companion.companion import SwarmCommand
+from swarm_companion.gcs import swarm as gcs_swarm
+from swarm_companion.modes import SwarmCommand
 from swarm_companion.state import Role, StatusMessage
 
 

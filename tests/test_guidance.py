@@ -14,15 +14,8 @@ from swarm_companion.guidance import (
     AttitudeCoordination,
     CoordinationState,
     GuidanceConfig,
-    GuidanceLaw,
     GuidanceState,
-    KinematicState,
-    LawState,
-    NonlinearGuidance,
-    ProportionalNavigation,
-    PurePursuit,
     SlotFrame,
-    SlotPid,
     SpeedLoop,
     SpeedLoopState,
     aim_point_ned,
@@ -30,9 +23,18 @@ from swarm_companion.guidance import (
     along_track_rate_mps,
     euler_rates_from_body_rates,
     guidance_step,
-    pure_pursuit_accel,
     slot_velocity_ned,
     virtual_leader_ned,
+)
+from swarm_companion.kinematics import KinematicState
+from swarm_companion.laws import (
+    GuidanceLaw,
+    LawState,
+    NonlinearGuidance,
+    ProportionalNavigation,
+    PurePursuit,
+    SlotPid,
+    pure_pursuit_accel,
 )
 
 DEG = math.pi / 180.0

@@ -30,17 +30,19 @@ from swarm_companion.frames import (
 from swarm_companion.guidance import (
     AttitudeCoordination,
     GuidanceConfig,
-    GuidanceLaw,
     GuidanceOutput,
     GuidanceState,
-    KinematicState,
+    SlotFrame,
+    guidance_step,
+)
+from swarm_companion.kinematics import KinematicState
+from swarm_companion.laws import (
+    GuidanceLaw,
     LawState,
     NonlinearGuidance,
     ProportionalNavigation,
     PurePursuit,
-    SlotFrame,
     SlotPid,
-    guidance_step,
 )
 
 RTOL = ATOL = 1e-11  # round-off only: the two paths evaluate the same formulas

@@ -24,25 +24,26 @@ import pytest
 from numpy.testing import assert_allclose
 
 from swarm_companion import frames
-from swarm_companion.link import (
+from swarm_companion.clock import ClockEstimator, RateMeter
+from swarm_companion.link import AutopilotLink
+from swarm_companion.link_types import (
     IGNORE_BODY_RATES,
-    AutopilotKind,
-    AutopilotLink,
-    ClockEstimator,
     CommandResult,
-    FlightMode,
     LinkConfig,
     LinkError,
     ModeEventKind,
-    RateMeter,
     SetpointError,
     attitude_type_mask,
     check_setpoint,
+)
+from swarm_companion.mav import mavlink, mavutil
+from swarm_companion.modes import (
+    AutopilotKind,
+    FlightMode,
     decode_mode,
     px4_custom_mode,
     set_mode_params,
 )
-from swarm_companion.mav import mavlink, mavutil
 
 SIM_SPEEDUP = 5.0
 LINK_THREAD_PREFIX = "mavlink-link"

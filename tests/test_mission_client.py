@@ -11,8 +11,7 @@ from typing import Any
 
 import pytest
 
-from swarm_companion.mav import mavlink
-from swarm_companion.mission_client import (
+from swarm_companion.gcs.mission_client import (
     ClearTransfer,
     DownloadTransfer,
     FailureKind,
@@ -24,7 +23,13 @@ from swarm_companion.mission_client import (
     item_to_message,
     open_connection,
 )
-from swarm_companion.mission_file import Mission, load_mission, mission_differences, paper_mission
+from swarm_companion.gcs.mission_file import (
+    Mission,
+    load_mission,
+    mission_differences,
+    paper_mission,
+)
+from swarm_companion.mav import mavlink
 
 MISSIONS = Path(__file__).resolve().parents[1] / "mission_files" / "missions"
 SQUARE = load_mission(MISSIONS / "square_4wp.waypoints")  # 7 items

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from swarm_companion import mission_file as mf
-from swarm_companion.mission_file import (
+from swarm_companion.gcs import mission_file as mf
+from swarm_companion.gcs.mission_file import (
     Mission,
     MissionFileError,
     MissionItem,

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .scenario import ScenarioError, load_scenario
+from ..extras import missing_extra
 
 
 def _summary(report: dict) -> str:  # type: ignore[type-arg]
@@ -68,6 +68,16 @@ def run_sitl(argv: Sequence[str]) -> int:
         p.error(f"--speedup must be within 0.1..50, got {a.speedup}")
     if a.duration_s is not None and not a.duration_s > 0:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
+    for extra, what, needed in (
+        ("sim", "swarm-sim sitl", True),
+        ("plot", "--plot", a.plot is not None),
+    ):
+        message = missing_extra(extra, what) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    from .scenario import ScenarioError, load_scenario  # needs the simulator (checked above)
+
     try:
         sc = load_scenario(a.scenario)
     except ScenarioError as e:

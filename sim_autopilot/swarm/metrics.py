@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from swarm_companion.formation import Formation
+from swarm_companion.modes import ArduPlaneMode
 
 COLLISION_RADIUS_M = 3.0
 NEAR_MISS_M = 10.0
@@ -215,7 +216,9 @@ def build_report(
                 initial_slot_distance_m=round(float(e[0]), 1),
             )
         modes = tracks.mode[tracks.index(uid)]
-        entry["failsafes"] = _episodes(modes == 12) if uid != leader else 0  # LOITER fallbacks
+        entry["failsafes"] = (
+            _episodes(modes == ArduPlaneMode.LOITER) if uid != leader else 0
+        )  # LOITER fallbacks
         entry.update((per_vehicle or {}).get(uid, {}))
         vehicles.append(entry)
     return {

@@ -39,7 +39,7 @@ from typing import Any
 
 from swarm_companion.formation import Formation, FormationError, TrackingMode, v_formation
 from swarm_companion.formation import load as load_formation
-from swarm_companion.mission_file import Mission, MissionFileError, load_mission
+from swarm_companion.gcs.mission_file import Mission, MissionFileError, load_mission
 
 from ..atmosphere import Turbulence
 from ..params import ParamError, ParamStore

@@ -22,44 +22,35 @@ import contextlib
 import itertools
 import json
 import logging
-import math
 import os
 import re
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
-import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
-import pymap3d
 
-from swarm_companion.bus import SwarmBus, make_config
-from swarm_companion.companion import SwarmCommand
-from swarm_companion.gcs_swarm import publish_formation, send_command
-from swarm_companion.mission_client import LinkIds, MissionClient
-from swarm_companion.mission_file import mission_differences
+from swarm_companion.bus import SwarmBus
+from swarm_companion.gcs.mission_client import LinkIds, MissionClient
+from swarm_companion.gcs.mission_file import mission_differences
+from swarm_companion.gcs.swarm import publish_formation, send_command
+from swarm_companion.modes import SwarmCommand
+from swarm_companion.zenoh_config import make_config
 
-from ..mav import mavlink, mavutil
+from ..mav import mavutil
 from ..params import ParamStore
 from .metrics import Tracks, build_report
+from .recorder import Recorder, align_tracks
 from .scenario import Scenario
 
 log = logging.getLogger("swarm_sim.sitl")
 
-RESAMPLE_HZ = 20.0
-RECORDED_STREAMS_HZ = {
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
-    mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
-    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
-}
 # Default stream rates for SITL autopilots: only what the companions and the recorder ask for
 # is streamed (they raise their streams with SET_MESSAGE_INTERVAL), to spare the two cores.
 SITL_STREAM_PARAMS = {"SR_ATTITUDE_HZ": 0.0, "SR_POSITION_HZ": 0.0, "SR_EXTRA_HZ": 2.0}
@@ -87,123 +78,6 @@ class SitlOptions:
 
 
 @dataclass
-class _Sample:
-    wall: list[float] = field(default_factory=list)
-    boot: list[float] = field(default_factory=list)
-    lat: list[float] = field(default_factory=list)
-    lon: list[float] = field(default_factory=list)
-    alt: list[float] = field(default_factory=list)
-    vel: list[tuple[float, float, float]] = field(default_factory=list)
-    yaw: list[float] = field(default_factory=list)
-    airspeed: list[float] = field(default_factory=list)
-    mode: list[int] = field(default_factory=list)
-    surfaces: list[tuple[float, float, float, float]] = field(default_factory=list)
-
-
-class _Recorder(threading.Thread):
-    """Reads one autopilot's telemetry: positions for the tracks, everything into the tlog."""
-
-    def __init__(self, uav_id: int, port: int, tlog: Path | None) -> None:
-        super().__init__(name=f"rec-{uav_id}", daemon=True)
-        self.uav_id = uav_id
-        self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=254, source_component=mavlink.MAV_COMP_ID_LOG
-        )
-        # tlog: each message as pymavlink's tools read it (8-byte big-endian Unix µs + frame);
-        # written here since pymavlink's UDP reader does not feed its own logfile
-        self._tlog: BinaryIO | None = None
-        if tlog is not None:
-            tlog.parent.mkdir(parents=True, exist_ok=True)
-            self._tlog = tlog.open("wb")
-        self.data = _Sample()
-        self._halt = threading.Event()
-        self._yaw = 0.0
-        self._airspeed = 0.0
-        self._mode = 0
-        self._surfaces = (0.0, 0.0, 0.0, 0.0)
-        self.lock = threading.Lock()
-        self.last_boot_s = -math.inf
-        self.statustexts: list[tuple[float, str]] = []
-
-    def stop(self) -> None:
-        self._halt.set()
-
-    def request_streams(self) -> None:
-        """The streams the tracks need (rates are per vehicle: the companion asks the same)."""
-        for msg_id, hz in RECORDED_STREAMS_HZ.items():
-            self.conn.mav.command_long_send(
-                self.uav_id,
-                1,
-                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                0,
-                msg_id,
-                1e6 / hz,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-
-    def run(self) -> None:
-        next_hb = 0.0
-        try:
-            self.conn.mav.heartbeat_send(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-            )
-            self.request_streams()
-            while not self._halt.is_set():
-                now = time.monotonic()
-                if now >= next_hb:  # a ground station heartbeats, so the autopilot keeps us
-                    self.conn.mav.heartbeat_send(
-                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-                    )
-                    next_hb = now + 1.0
-                m = self.conn.recv_match(blocking=True, timeout=0.2)
-                if m is None or m.get_type() == "BAD_DATA":
-                    continue
-                if self._tlog is not None:
-                    usec = int(time.time() * 1e6)
-                    self._tlog.write(struct.pack(">Q", usec) + m.get_msgbuf())
-                self._on(m, time.monotonic())
-        finally:
-            self.conn.close()
-            if self._tlog is not None:
-                self._tlog.close()
-
-    def _on(self, m: Any, wall: float) -> None:
-        t = m.get_type()
-        if t == "ATTITUDE_QUATERNION":
-            self._yaw = math.atan2(
-                2.0 * (m.q1 * m.q4 + m.q2 * m.q3), 1.0 - 2.0 * (m.q3 * m.q3 + m.q4 * m.q4)
-            )
-        elif t == "VFR_HUD":
-            self._airspeed = m.airspeed
-        elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
-            self._mode = int(m.custom_mode)
-        elif t == "SERVO_OUTPUT_RAW":
-            # ArduPlane outputs: 1 aileron, 2 elevator, 3 throttle, 4 rudder
-            self._surfaces = (m.servo1_raw, m.servo2_raw, m.servo4_raw, m.servo3_raw)
-        elif t == "STATUSTEXT":
-            self.statustexts.append((self.last_boot_s, m.text))
-        elif t == "GLOBAL_POSITION_INT":
-            boot = m.time_boot_ms * 1e-3
-            d = self.data
-            with self.lock:
-                d.wall.append(wall)
-                d.boot.append(boot)
-                d.lat.append(m.lat * 1e-7)
-                d.lon.append(m.lon * 1e-7)
-                d.alt.append(m.relative_alt * 1e-3)
-                d.vel.append((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
-                d.yaw.append(self._yaw)
-                d.airspeed.append(self._airspeed)
-                d.mode.append(self._mode)
-                d.surfaces.append(self._surfaces)
-                self.last_boot_s = boot
-
-
-@dataclass
 class _Proc:
     name: str
     popen: subprocess.Popen[bytes]
@@ -219,7 +93,7 @@ class SitlRun:
         self.speedup = options.speedup or scenario.speedup
         self.duration_s = options.duration_s or scenario.duration_s
         self._procs: list[_Proc] = []
-        self._recorders: dict[int, _Recorder] = {}
+        self._recorders: dict[int, Recorder] = {}
         self._expected_dead: set[str] = set()
         self.action_log: list[dict[str, Any]] = []
         self._log_dir = Path(".")
@@ -387,7 +261,7 @@ class SitlRun:
             self._upload_missions()
             for uid in self.sc.ids:
                 tlog = self.opt.tlog_dir / f"uav{uid}.tlog" if self.opt.tlog_dir else None
-                rec = _Recorder(uid, self.mav_ports[uid], tlog)
+                rec = Recorder(uid, self.mav_ports[uid], tlog)
                 self._recorders[uid] = rec
                 rec.start()
             for uid in self.sc.ids:
@@ -536,76 +410,6 @@ class SitlRun:
         )
         report["speedup"] = self.speedup
         return report
-
-
-def align_tracks(
-    recorders: dict[int, _Recorder],
-    sc: Scenario,
-    t_start_wall: float,
-    speedup: float,
-    duration_s: float,
-) -> Tracks:
-    """Put every vehicle's samples on one grid of common simulated time since START.
-
-    Each autopilot's clock started when its process did; a straight line fitted through
-    (receive wall time, time_boot) per vehicle maps its stamps onto the wall clock, and so onto
-    the common time `speedup · (wall − t_start_wall)`. Samples are then interpolated on the
-    grid by their own stamps (not by the jittery receive times).
-    """
-    # the grid starts with the recording (before START, while the V had not begun to gather)
-    first = []
-    for uid in sc.ids:
-        d = recorders[uid].data
-        with recorders[uid].lock:
-            if d.wall:
-                first.append(speedup * (d.wall[0] - t_start_wall))
-    t0 = min(0.0, max(first)) if first else 0.0
-    grid = np.arange(math.ceil(t0 * RESAMPLE_HZ) / RESAMPLE_HZ, duration_s, 1.0 / RESAMPLE_HZ)
-    ids = sc.ids
-    n, tn = len(ids), len(grid)
-    pos = np.zeros((n, tn, 3))
-    vel = np.zeros((n, tn, 3))
-    yaw = np.zeros((n, tn))
-    va = np.zeros((n, tn))
-    mode = np.zeros((n, tn), dtype=int)
-    surf = np.zeros((n, tn, 4))
-    h = sc.home
-    for i, uid in enumerate(ids):
-        d = recorders[uid].data
-        with recorders[uid].lock:
-            wall = np.array(d.wall)
-            boot = np.array(d.boot)
-            lat, lon, alt = np.array(d.lat), np.array(d.lon), np.array(d.alt)
-            v = np.array(d.vel)
-            yw = np.unwrap(np.array(d.yaw))
-            a = np.array(d.airspeed)
-            md = np.array(d.mode)
-            sf = np.array(d.surfaces, dtype=float)
-        if len(boot) < 10:
-            raise RuntimeError(f"autopilot {uid}: only {len(boot)} position reports recorded")
-        # boot = k·wall + b, robustly: the rate is the speed-up; the offset the lower envelope of
-        # the delays (a stamp is never later than its arrival)
-        k = float(np.polyfit(wall - wall[0], boot, 1)[0])
-        b = float(np.max(boot - k * (wall - wall[0])))
-        common = speedup * ((boot - b) / k + wall[0] - t_start_wall)
-        n_, e_, d_ = pymap3d.geodetic2ned(lat, lon, alt + h[2], h[0], h[1], h[2])
-        pos[i] = np.stack([np.interp(grid, common, c) for c in (n_, e_, d_)], axis=-1)
-        vel[i] = np.stack([np.interp(grid, common, v[:, j]) for j in range(3)], axis=-1)
-        yaw[i] = np.interp(grid, common, yw)
-        va[i] = np.interp(grid, common, a)
-        idx = np.clip(np.searchsorted(common, grid), 0, len(md) - 1)
-        mode[i] = md[idx]
-        surf[i] = sf[idx]
-    return Tracks(
-        ids=ids,
-        t_s=grid,
-        pos_ned_m=pos,
-        vel_ned_mps=vel,
-        yaw_rad=yaw,
-        airspeed_mps=va,
-        mode=mode,
-        extra={"servo_pwm": surf},
-    )
 
 
 def _progress(total_s: float, enabled: bool) -> Any:

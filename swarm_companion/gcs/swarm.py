@@ -4,8 +4,8 @@
     swarm-gcs start|hold|rtl --swarm NAME [--timeout-s T]     command every companion, confirm
     swarm-gcs status --swarm NAME [--once] [--json]           live table of the swarm
 
-Zenoh options as for `swarm-companion`: --zenoh-config FILE, or --zenoh-connect/--zenoh-listen
-LOCATOR (explicit endpoints, multicast scouting off). The functions below take an open
+Zenoh options as for every command (`swarm_companion.zenoh_config`): --zenoh-config FILE, or
+--zenoh-connect/--zenoh-listen LOCATOR (explicit endpoints, multicast scouting off). The functions below take an open
 observer `SwarmBus`, so the SITL harness drives the swarm through the same code.
 """
 
@@ -20,18 +20,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .bus import SwarmBus, make_config
-from .companion import SwarmCommand
-from .formation import Formation, FormationError, load
-from .state import Role
-
-MODE_NAMES = {0: "MANUAL", 7: "CRUISE", 10: "AUTO", 11: "RTL", 12: "LOITER", 15: "GUIDED"}
-# the autopilot mode each command should bring a UAV to, by role
-_EXPECTED = {
-    SwarmCommand.START: {Role.LEADER: {10, 7}, Role.FOLLOWER: {15}},
-    SwarmCommand.HOLD: {Role.LEADER: {12}, Role.FOLLOWER: {12}},
-    SwarmCommand.RTL: {Role.LEADER: {11}, Role.FOLLOWER: {11}},
-}
+from swarm_companion.bus import SwarmBus
+from swarm_companion.formation import Formation, FormationError, load
+from swarm_companion.modes import SwarmCommand, command_target_modes, mode_name
+from swarm_companion.state import Role
+from swarm_companion.zenoh_config import add_zenoh_arguments, zenoh_config_from_args
 
 
 class GcsError(RuntimeError):
@@ -41,26 +34,14 @@ class GcsError(RuntimeError):
 
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+    """``--swarm`` and the Zenoh flags every swarm command takes (`swarm_companion.zenoh_config`)."""
     p.add_argument("--swarm", required=True, help="swarm name (Zenoh key chunk)")
-    p.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config file")
-    p.add_argument("--zenoh-connect", action="append", default=[], metavar="LOCATOR")
-    p.add_argument("--zenoh-listen", action="append", default=[], metavar="LOCATOR")
+    add_zenoh_arguments(p)
 
 
 def _open_bus(args: argparse.Namespace) -> SwarmBus:
-    if args.zenoh_config is not None:
-        if not args.zenoh_config.is_file():
-            raise GcsError(f"--zenoh-config {args.zenoh_config}: no such file", 2)
-        cfg: Any = str(args.zenoh_config)
-    elif args.zenoh_connect or args.zenoh_listen:
-        try:
-            cfg = make_config("peer", args.zenoh_listen, args.zenoh_connect, scouting=False)
-        except ValueError as e:
-            raise GcsError(str(e), 2) from None
-    else:
-        cfg = None
     try:
-        return SwarmBus(args.swarm, None, cfg)
+        return SwarmBus(args.swarm, None, zenoh_config_from_args(args))
     except ValueError as e:
         raise GcsError(str(e), 2) from None
 
@@ -115,9 +96,10 @@ def send_command(
                 pending[uid] = "no status"
                 continue
             m = entry[0]
-            want = _EXPECTED[cmd].get(m.role, set())
-            if m.mode not in want:
-                pending[uid] = MODE_NAMES.get(m.mode, str(m.mode))
+            if m.role not in (Role.LEADER, Role.FOLLOWER):
+                pending[uid] = f"role {m.role.name.lower()}"
+            elif m.mode not in command_target_modes(cmd, is_leader=m.role is Role.LEADER):
+                pending[uid] = mode_name(m.mode)
         if not pending or now >= end:
             return pending
         bus.wait_for_update(0.1)
@@ -135,7 +117,7 @@ def status_rows(bus: SwarmBus, now_s: float | None = None) -> list[dict[str, Any
                 "id": uid,
                 "role": m.role.name.lower(),
                 "frontal_id": m.frontal_id,
-                "mode": MODE_NAMES.get(m.mode, str(m.mode)),
+                "mode": mode_name(m.mode),
                 "slot_error_m": None if m.slot_error_m is None else round(m.slot_error_m, 2),
                 "link_age_s": round(now - (st[1] if st is not None else rx), 3),
                 "setpoints_tx": m.setpoints_tx,

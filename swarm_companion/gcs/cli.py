@@ -22,8 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import gcs_swarm
-from .mav import mavlink
+from swarm_companion.mav import mavlink
+
+from . import swarm as gcs_swarm
 from .mission_client import (
     FailureKind,
     LinkIds,

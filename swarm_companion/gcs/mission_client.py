@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
-from .mav import mavlink
+from swarm_companion.mav import mavlink
+
 from .mission_file import POSITION_FRAMES, Mission, MissionItem
 
 MISSION_TYPE_MISSION = 0
@@ -608,7 +609,7 @@ def open_connection(
     own_component: int = GCS_COMPONENT_ID,
 ) -> Any:
     """A pymavlink connection for `conn` (udpin:/udpout:/tcp:/serial device) with our ids."""
-    from .mav import mavutil
+    from swarm_companion.mav import mavutil
 
     return mavutil.mavlink_connection(
         conn, baud=baud, source_system=own_system, source_component=own_component
