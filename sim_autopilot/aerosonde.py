@@ -4,7 +4,7 @@ Source for every value unless noted: Beard & McLain, *Small Unmanned Aircraft: T
 Practice*, 2nd ed., book code `mavsim_public`, `mavsim_python/parameters/aerosonde_parameters.py`
 (descended from the Unmanned Dynamics AeroSim Aerosonde model the paper used). Where the book's
 MATLAB and Python copies disagree, the values that reproduce the published chapter 4 check are
-used: C_n_p = +0.069 and C_ell_r = 0.25 (see shared/reference/aerosonde.md).
+used: C_n_p = +0.069 and C_ell_r = 0.25 (see docs/aerosonde.md).
 Actuator limits: the book's chapter 6 (aileron/elevator ±45°); rates and lags are this project's
 choice for a small servo-driven airframe (stated below, configurable).
 """

@@ -23,7 +23,7 @@ profile). p = 1/7 is the usual neutral-stability exponent.
 
 Dryden turbulence
 -----------------
-Filters after Beard & McLain section 4.4 (see reference/aerosonde.md), with a = Va / L:
+Filters after Beard & McLain section 4.4 (see docs/aerosonde.md), with a = Va / L:
 H_u(s) = σ_u √(2a/π) / (s + a),  H_v(s) = σ_v √(3a/π) (s + a/√3) / (s + a)²,  H_w likewise.
 Each filter is integrated in dimensionless "distance" s = a·t (Taylor's frozen turbulence:
 the aircraft flies Va·dt metres through a field of scale L per step), normalised to unit
@@ -42,7 +42,7 @@ Scale lengths L and intensities σ vary with height h above ground, after MIL-F-
 - Low altitude, h ≤ 304.8 m (1000 ft): L_w = h, L_u = L_v ∝ h / (0.177 + 0.000823 h_ft)^1.2,
   σ_w constant (the spec's 0.1·W20), σ_u = σ_v ∝ σ_w / (0.177 + 0.000823 h_ft)^0.4. The
   proportionality constants are set so that at 50 m the model gives exactly the Beard &
-  McLain table in reference/aerosonde.md (L_u 200 m, σ_u 1.06/2.12 m/s, σ_w 0.70/1.40 m/s
+  McLain table in docs/aerosonde.md (L_u 200 m, σ_u 1.06/2.12 m/s, σ_w 0.70/1.40 m/s
   for light/moderate); the raw spec forms would give 202 m and a σ_u/σ_w ratio 5 % higher.
 - Medium altitude, h ≥ 600 m: L_u = L_v = L_w = 533.4 m (1750 ft, spec section 3.7.2.1);
   σ = 1.5 / 3.0 m/s for light / moderate (Beard & McLain table at 600 m). The spec starts
@@ -80,7 +80,7 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 RHO_BEARD_KG_M3 = 1.2682
-"""Constant air density of the Beard & McLain Aerosonde code, kg/m^3 (reference/aerosonde.md)."""
+"""Constant air density of the Beard & McLain Aerosonde code, kg/m^3 (docs/aerosonde.md)."""
 
 # International Standard Atmosphere, troposphere and lower stratosphere (ISO 2533:1975,
 # identical to the U.S. Standard Atmosphere 1976 below 20 km).

@@ -17,6 +17,7 @@ one message and exit status 2; SIGINT/SIGTERM end the server with status 0.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -168,6 +169,12 @@ def serve_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--turbulence", choices=TURBULENCE_LEVELS, default="none")
     p.add_argument("--params", type=Path, metavar="FILE", help="TOML file of NAME = value")
+    p.add_argument(
+        "--setpoint-log",
+        type=Path,
+        metavar="FILE",
+        help="write the simulated time of every accepted SET_ATTITUDE_TARGET here, one per line",
+    )
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -277,6 +284,7 @@ def run_server(argv: Sequence[str]) -> int:
     # heavy imports after argument checks, so `--help` and bad arguments answer at once
     from .mavlink_vehicle import MavlinkServer, MavlinkVehicle
     from .params import ParamError, ParamStore
+    from .setpoint_log import SetpointLog
     from .vehicle import SimVehicle
 
     params = ParamStore()
@@ -295,7 +303,14 @@ def run_server(argv: Sequence[str]) -> int:
     except OSError as e:
         log.error("cannot listen on udp %s:%d: %s", bind[0], bind[1], e)
         return 1
-    with server:
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(server)
+        if args.setpoint_log is not None:
+            try:
+                setpoints = stack.enter_context(SetpointLog(args.setpoint_log))
+            except OSError as e:
+                parser.error(f"--setpoint-log {args.setpoint_log}: {e.strerror}")
+            core.on_setpoint = setpoints.add
         server.install_signal_handlers()
         outs = ", ".join(f"{h}:{p}" for h, p in server.outs) or "none"
         log.info(

@@ -2,7 +2,7 @@
 
 Model: Beard & McLain, *Small Unmanned Aircraft*, 2nd ed., ch. 3 (kinematics and rigid-body
 dynamics, Eq. 3.14-3.17 with quaternions, appendix B) and ch. 4 (forces and moments: stall-blended
-lift, the quadratic "parabolic" drag of shared/reference/aerosonde.md, and the propeller model
+lift, the quadratic "parabolic" drag of docs/aerosonde.md, and the propeller model
 with motor voltage V_in = V_max·δt). These forms reproduce the book code's published chapter 4
 check values (tests/test_dynamics_reference.py).
 

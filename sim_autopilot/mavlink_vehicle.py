@@ -328,6 +328,9 @@ class MavlinkVehicle:
         self._report_due_s = REPORT_PERIOD_S
         self._reported_bad = 0
         self._snapshot: VehicleSnapshot | None = None
+        # called with the simulated time of every accepted SET_ATTITUDE_TARGET (a harness's
+        # record of the setpoint stream as the autopilot received it); must not block
+        self.on_setpoint: Callable[[float], None] | None = None
 
     # --- time ---------------------------------------------------------------------------------
     @property
@@ -858,7 +861,8 @@ class MavlinkVehicle:
             # The vehicle takes all three rates or none: an ignored axis is passed as 0 rad/s.
             rates = [0.0 if ign else float(r) for r, ign in zip(rate_fields, ignored, strict=True)]
         thrust = None if mask & 64 else float(msg.thrust)
-        self.vehicle.set_attitude_target(q, rates, thrust)
+        if self.vehicle.set_attitude_target(q, rates, thrust) and self.on_setpoint is not None:
+            self.on_setpoint(self.now_s)
         return []
 
     def _on_request_data_stream(self, msg: Any) -> list[Any]:

@@ -4,7 +4,7 @@ Unknowns: α, β, φ, θ and the four controls; equations: zero body acceleratio
 angular accelerations with the body rates of a steady turn of radius R, zero sideslip
 (coordinated), and a climb rate Va·sin γ. Solved with scipy's Levenberg-Marquardt to machine
 precision, so the result is the converged trim (the book's published point is not fully
-converged; see shared/reference/aerosonde.md).
+converged; see docs/aerosonde.md).
 """
 
 from __future__ import annotations

@@ -59,6 +59,7 @@ _CONFIG_KEYS = {
     "log_level": str,
     "log_format": str,
     "cpu": int,
+    "guidance": dict,
 }
 
 
@@ -91,6 +92,8 @@ def _apply_config_file(a: argparse.Namespace, parser: argparse.ArgumentParser) -
     except tomllib.TOMLDecodeError as e:
         parser.error(f"--config {path}: {e}")
     table = data.get("companion", data)
+    if table is not data and "guidance" in data:  # [companion] and [guidance] side by side
+        table = {**table, "guidance": data["guidance"]}
     for key, value in table.items():
         typ = _CONFIG_KEYS.get(key)
         if typ is None:
@@ -101,6 +104,15 @@ def _apply_config_file(a: argparse.Namespace, parser: argparse.ArgumentParser) -
             value = float(value)
         if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
             parser.error(f"--config {path}: {key} must be {typ.__name__}, got {value!r}")
+        if isinstance(value, list) and not all(isinstance(v, str) for v in value):
+            parser.error(f"--config {path}: {key} must be a list of strings, got {value!r}")
+        if isinstance(value, dict):  # the [guidance] table
+            from swarm_companion.guidance_config import GuidanceSpec, GuidanceSpecError
+
+            try:
+                GuidanceSpec.from_table(value, "[guidance]")
+            except GuidanceSpecError as e:
+                parser.error(f"--config {path}: {e}")
         attr = {"sysid": "sysid"}.get(key, key)
         cur = getattr(a, attr, None)
         if cur is None or cur is False or cur == []:  # (0 given on the command line wins)
@@ -170,6 +182,8 @@ def run_daemon(argv: Sequence[str]) -> int:
             p.error(str(e))
     setup_logging(a.log_level or "INFO", a.log_format or "text")
 
+    from swarm_companion.guidance_config import GuidanceSpecError
+
     from .daemon import CompanionDaemon, DaemonConfig
     from .formation import FormationError
 
@@ -186,6 +200,7 @@ def run_daemon(argv: Sequence[str]) -> int:
             state_timeout_s=a.state_timeout_s or 0.5,
             autostart=a.autostart,
             new_leader_auto=a.new_leader_mode == "auto",
+            guidance=getattr(a, "guidance", None),
         )
     )
 
@@ -197,7 +212,7 @@ def run_daemon(argv: Sequence[str]) -> int:
     signal.signal(signal.SIGINT, _stop)
     try:
         return daemon.run()
-    except FormationError as e:
+    except (FormationError, GuidanceSpecError) as e:  # (the formation's and our [guidance])
         print(f"swarm-companion: error: {e}", file=sys.stderr)
         return 2
     except (TimeoutError, OSError) as e:

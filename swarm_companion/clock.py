@@ -222,3 +222,66 @@ class RateMeter:
             return math.nan
         span = self._stamps[-1] - self._stamps[0]
         return (len(self._stamps) - 1) / span if span > 0 else math.nan
+
+
+_MISS_TOLERANCE = 1e-9  # of a period
+
+
+def missed_deadlines(gap_s: float, period_s: float) -> int:
+    """Setpoint deadlines missed in a gap of ``gap_s`` between two setpoints due every ``period_s``.
+
+    A setpoint is due every period, with half a period of slack: a gap of up to 1.5 periods
+    misses none, each period beyond that one more: ``max(0, ceil(gap / period - 1.5))``
+    (to 1e-9 of a period, so a gap of exactly k + 1.5 periods misses k). The companion counts
+    its own stream with it and the run report the stream its autopilot received.
+    """
+    if not (period_s > 0.0 and math.isfinite(period_s)):
+        raise ValueError(f"period_s must be a positive number, got {period_s!r}")
+    if not math.isfinite(gap_s):
+        raise ValueError(f"gap_s must be finite, got {gap_s!r}")
+    return max(0, math.ceil(gap_s / period_s - 1.5 - _MISS_TOLERANCE))
+
+
+class DeadlineMeter:
+    """The setpoint stream as its sender sees it: deadlines missed and the longest gap.
+
+    Times are the caller's (the daemon uses the autopilot's clock, seconds). `due(t)` says
+    setpoints are expected from ``t`` on (an engaged follower); `sent(t)` records one;
+    `not_due(t)` ends the expectation (a leader, a hold, the end of the run), closing the gap
+    that is still open. A gap is measured from the last setpoint, or from the moment setpoints
+    became due, so a follower that stops sending because its frontal UAV went silent misses
+    every deadline of the outage (`missed_deadlines`).
+    """
+
+    def __init__(self, period_s: float) -> None:
+        missed_deadlines(0.0, period_s)  # checks the period
+        self.period_s = period_s
+        self.misses = 0
+        self.gap_max_s = 0.0
+        self.sent_count = 0
+        self._since: float | None = None  # last setpoint, or when they became due; None: not due
+
+    @property
+    def is_due(self) -> bool:
+        return self._since is not None
+
+    def due(self, t_s: float) -> None:
+        if self._since is None:
+            self._since = t_s
+
+    def sent(self, t_s: float) -> None:
+        self.sent_count += 1
+        if self._since is not None:
+            self._close(t_s)
+            self._since = t_s
+
+    def not_due(self, t_s: float) -> None:
+        if self._since is not None:
+            self._close(t_s)
+        self._since = None
+
+    def _close(self, t_s: float) -> None:
+        assert self._since is not None
+        gap = max(0.0, t_s - self._since)
+        self.gap_max_s = max(self.gap_max_s, gap)
+        self.misses += missed_deadlines(gap, self.period_s)

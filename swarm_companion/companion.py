@@ -20,7 +20,9 @@ Engagement (when a follower's autopilot should be in GUIDED, and the leader's in
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -101,10 +103,19 @@ class CompanionCore:
         state_timeout_s: float = DEFAULT_STATE_TIMEOUT_S,
         autostart: bool = False,
         new_leader_wish: ModeWish | None = None,
+        guidance_overrides: Mapping[str, Any] | None = None,
     ) -> None:
+        """``guidance`` fixes the guidance whatever the formation says (tests, the batch
+        engine); without it the core flies the formation's ``[guidance]`` with
+        ``guidance_overrides`` (the companion's own ``[guidance]`` table) laid over it, and
+        follows a new formation's. Raises `GuidanceSpecError` for overrides that cannot be
+        flown."""
         self.uav_id = uav_id
         self.monitor = HierarchyMonitor(formation, uav_id, state_timeout_s)
-        self.guidance = guidance if guidance is not None else GuidanceConfig()
+        self._fixed_guidance = guidance
+        self._guidance_overrides: Mapping[str, Any] = dict(guidance_overrides or {})
+        self.guidance_spec = formation.guidance.merged(self._guidance_overrides, "[guidance]")
+        self.guidance = guidance if guidance is not None else self.guidance_spec.config()
         self.controller = controller if controller is not None else SetpointController()
         self.state_timeout_s = state_timeout_s
         # a follower that takes the lead holds course and altitude by default: if the swarm is
@@ -130,7 +141,16 @@ class CompanionCore:
 
     # --- inputs ---------------------------------------------------------------------------
     def set_formation(self, formation: Formation) -> None:
+        """Fly a new formation plan, and its guidance (raises `GuidanceSpecError`, keeping the
+        old plan, when its guidance and this companion's overrides cannot be flown together)."""
+        spec = formation.guidance.merged(self._guidance_overrides, "[guidance]")
         self.monitor.set_formation(formation)
+        if spec != self.guidance_spec:
+            self.guidance_spec = spec
+            if self._fixed_guidance is None:
+                self.guidance = spec.config()
+                self._gstate = None  # a new law: restart its memory and the filters
+                self._fstate = None
 
     def on_own(self, s: OwnSample) -> None:
         self._own = s
@@ -238,6 +258,7 @@ class CompanionCore:
             cstate,
             turn_rate_ff_radps=g.turn_rate_ff_radps,
             gamma_ref_rad=gamma_ref,
+            euler_rate_cmd_radps=g.euler_rate_cmd_radps if self._coordinating else None,
         )
         self._fstate = (g.speed_integral_m_s, g.frontal_euler_rate_radps, cstate)
         return sp, g.slot_error_m, g.slot_ned_m
@@ -266,11 +287,17 @@ class CompanionCore:
             self._cstate,
             turn_rate_ff_radps=out.turn_rate_ff_radps,
             gamma_ref_rad=gamma_ref,
+            euler_rate_cmd_radps=out.euler_rate_cmd_radps if self._coordinating else None,
         )
         s0, s1, s2 = np.asarray(out.slot_ned_m, dtype=float).tolist()
         return ScalarSetpoint.from_setpoint(sp), float(out.slot_error_m), (s0, s1, s2)
 
     # --- internals ------------------------------------------------------------------------
+    @property
+    def _coordinating(self) -> bool:
+        """Attitude coordination on: its rate command reaches the autopilot as body rates."""
+        return self.guidance.coordination.enabled
+
     def _update_engagement(self, own: OwnSample, role: Role) -> None:
         wished = wish_mode_number(self._mode_wish(role))
         if wished != self._wished_number:

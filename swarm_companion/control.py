@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 G_MPS2 = 9.81
-"""Gravity, m/s² (Beard & McLain's Aerosonde parameter set, aerosonde.md)."""
+"""Gravity, m/s² (Beard & McLain's Aerosonde parameter set, docs/aerosonde.md)."""
 
 TRIM_THROTTLE_TABLE: tuple[tuple[float, float], ...] = (
     (20.0, 0.555),
@@ -61,7 +61,7 @@ TRIM_THROTTLE_TABLE: tuple[tuple[float, float], ...] = (
 
 Source: Beard & McLain, *Small Unmanned Aircraft*, book code ``mavsim_public`` chapter 5 trim
 (0.6768 at 25 m/s) and the same model trimmed at 20 and 36 m/s, as collected in
-``reference/aerosonde.md``. Interpolated linearly, held constant outside the table.
+``docs/aerosonde.md``. Interpolated linearly, held constant outside the table.
 """
 
 _EPS_SPEED_MPS = 1e-6
@@ -85,7 +85,7 @@ class ThrustMode(enum.Enum):
 class ControlLimits:
     """Setpoint limits. Angles in rad, rates in rad/s, thrust 0..1 and 1/s.
 
-    Defaults: bank ±35° (guidance-notes' point-mass study; inside ArduPlane's 45° ROLL_LIMIT
+    Defaults: bank ±35° (the point-mass study of docs/guidance.md; inside ArduPlane's 45° ROLL_LIMIT
     and the sim autopilot's LIM_ROLL_DEG 45), bank rate 45°/s, pitch −20°..+20° (inside the
     book autopilot's ±30°), pitch rate 15°/s, thrust 0..1 at up to 0.5 per second.
     """

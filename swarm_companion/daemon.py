@@ -12,8 +12,9 @@ the link's reader thread as each position report arrives, so it needs no wake-up
 A follower computes a setpoint as soon as its frontal UAV's state arrives (that is what bounds
 the latency from a neighbour's put to the setpoint it causes) and, when the frontal UAV's
 states stop, on a deadline every 1/rate autopilot seconds, so the stream never lapses into the
-autopilot's GUIDED timeout. A setpoint "deadline miss" is a gap of more than 1.5 periods
-between two setpoints while engaged; they are counted.
+autopilot's GUIDED timeout. While the core wants GUIDED (an engaged follower) a setpoint is due
+every period: a gap of more than 1.5 periods misses deadlines, one per period beyond (the
+frontal UAV's silence included, `swarm_companion.clock.DeadlineMeter`), and they are counted.
 
 Mode changes (arm, GUIDED, AUTO, LOITER, RTL) block on COMMAND_ACK, so a small worker thread
 applies the core's wish; the loop never waits on it.
@@ -28,11 +29,13 @@ import statistics
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from swarm_companion.bus import SwarmBus
+from swarm_companion.clock import DeadlineMeter
 from swarm_companion.companion import CompanionCore, Decision, OwnSample
 from swarm_companion.formation import Formation, FormationError, from_bytes, load
 from swarm_companion.link import AutopilotLink
@@ -75,6 +78,7 @@ class DaemonConfig:
     new_leader_auto: bool = False  # a promoted leader flies the mission instead of holding course
     poll_s: float = 0.1  # wall s: the longest the loop sleeps when nothing arrives
     formation_wait_s: float = 30.0  # wall s to wait for a formation over Zenoh
+    guidance: Mapping[str, Any] | None = None  # [guidance] laid over the formation's
 
 
 @dataclass
@@ -85,6 +89,7 @@ class DaemonCounters:
     setpoints_sent: int = 0
     setpoints_not_sent: int = 0
     deadline_misses: int = 0
+    setpoint_gap_max_s: float = 0.0  # longest gap while setpoints were due, autopilot s
     bad_commands: int = 0
     bad_formations: int = 0
     mode_requests: dict[str, int] = field(default_factory=dict)
@@ -233,7 +238,9 @@ class CompanionDaemon:
                     state_timeout_s=cfg.state_timeout_s,
                     autostart=cfg.autostart,
                     new_leader_wish=ModeWish.AUTO if cfg.new_leader_auto else ModeWish.CRUISE,
+                    guidance_overrides=cfg.guidance,
                 )
+                log.info("guidance %s", json.dumps(self.core.guidance_spec.describe()))
                 worker = _ModeWorker(link, self.counters)
                 worker.start()
                 try:
@@ -243,6 +250,8 @@ class CompanionDaemon:
                     worker.join(timeout=5.0)
                     self.counters.states_received = bus.counters().states_accepted
         out = asdict(self.counters)
+        if self.core is not None:
+            out["guidance"] = self.core.guidance_spec.describe()
         if len(self._processing_s) >= 2:
             q = statistics.quantiles(self._processing_s, n=100, method="inclusive")
             out["processing_ms"] = {"p50": round(q[49] * 1e3, 4), "p99": round(q[98] * 1e3, 4)}
@@ -262,7 +271,7 @@ class CompanionDaemon:
         period = 1.0 / cfg.rate_hz
         last_own_rx = -1
         next_status = -math.inf
-        last_setpoint_t: float | None = None
+        deadlines = DeadlineMeter(period)
         next_deadline = -math.inf
         wake_id: int | None = -1  # (no UAV has id -1: the first step sets the wake-up filter)
         while not self._stop.is_set():
@@ -312,24 +321,30 @@ class CompanionDaemon:
             if wish is ModeWish.AUTO and worker.auto_refused:
                 wish = ModeWish.CRUISE
             worker.set_wish(wish)
+            if d.mode_wish is ModeWish.GUIDED:
+                deadlines.due(now_ap)
+            else:
+                deadlines.not_due(now_ap)
             if d.setpoint is not None:
-                sp = d.setpoint
-                thrust = sp.thrust if sp.thrust is not None else 0.5
-                if link.send_attitude_target(sp.q_body_to_ned, thrust, sp.body_rates_radps):
+                sp = d.setpoint  # (thrust None: the autopilot holds its airspeed)
+                if link.send_attitude_target(sp.q_body_to_ned, sp.thrust, sp.body_rates_radps):
                     self.counters.setpoints_sent += 1
                     if frontal_updated:  # wake -> setpoint out, for the latency figures
                         self._processing_s.append(time.perf_counter() - t_wake)
-                    if last_setpoint_t is not None and now_ap - last_setpoint_t > 1.5 * period:
-                        self.counters.deadline_misses += 1
-                    last_setpoint_t = now_ap
+                    deadlines.sent(now_ap)
                 else:
                     self.counters.setpoints_not_sent += 1
-            else:
-                last_setpoint_t = None
+            self.counters.deadline_misses = deadlines.misses
+            self.counters.setpoint_gap_max_s = round(deadlines.gap_max_s, 4)
             next_deadline = now_ap + (1.5 if frontal_updated else 1.0) * period
             if now_ap >= next_status:
                 next_status = now_ap + STATUS_PERIOD_S
                 self._publish_status(bus, link, d, now_ap)
+        end_ap = link.autopilot_time_s()
+        if math.isfinite(end_ap):
+            deadlines.not_due(end_ap)  # a gap still open at the end counts too
+        self.counters.deadline_misses = deadlines.misses
+        self.counters.setpoint_gap_max_s = round(deadlines.gap_max_s, 4)
 
     def _feed_peers(self, bus: SwarmBus, link: AutopilotLink, core: CompanionCore) -> bool:
         frontal = core.monitor.own()
@@ -354,7 +369,12 @@ class CompanionDaemon:
             self.counters.bad_formations += 1
             log.warning("dropped a formation for swarm %r", f.swarm)
             return
-        core.set_formation(f)
+        try:
+            core.set_formation(f)
+        except ValueError as e:  # its guidance and this companion's [guidance] do not fit
+            self.counters.bad_formations += 1
+            log.warning("dropped a formation: %s", e)
+            return
         log.info("formation updated from Zenoh")
 
     def _on_position(self, own: OwnState) -> None:

@@ -42,6 +42,10 @@ or a generated V (see :func:`v_formation`) instead of ``priority`` and ``[[slot]
     spacing_side_m = 30.0
     ids = [1, 2, 3, 4, 5, 6, 7, 8, 9]   # optional, default 1..count, in priority order
 
+Both forms may carry a ``[guidance]`` table: the guidance law, its parameters, the carrot and
+the slot frame every companion flies (format in `swarm_companion.guidance_config`; without
+it, pure pursuit at a 2 s carrot in the heading frame).
+
 Loading checks everything and raises :class:`FormationError` naming the file, the key or entry
 (``slot #3`` is the third ``[[slot]]`` table) and the reason: bad types, unknown keys, unknown or
 duplicate ids, a follower without a slot, a chain that cycles instead of reaching the leader, a
@@ -69,11 +73,13 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_companion.guidance_config import DEFAULT_GUIDANCE, GuidanceSpec, GuidanceSpecError
+
 Vec3 = tuple[float, float, float]
 
 DEFAULT_MIN_SEPARATION_M = 10.0
 """Default smallest leader-frame distance between two slots, m: the near-miss distance of the
-project's run report (ARCHITECTURE.md), so a held formation never counts as a near miss."""
+project's run report (docs/run-report.md), so a held formation never counts as a near miss."""
 
 MAX_UAV_ID = 65535
 """Largest UAV id accepted (fits an unsigned 16-bit field)."""
@@ -88,7 +94,7 @@ WIRE_VERSION = 1
 """Schema version of the wire (JSON) form."""
 
 _SWARM_RE = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
-_TOP_KEYS = ("swarm", "tracking", "min_separation_m", "priority", "slot", "v")
+_TOP_KEYS = ("swarm", "tracking", "min_separation_m", "priority", "slot", "v", "guidance")
 _SLOT_KEYS = ("uav", "frontal", "offset_frd_m")
 _V_KEYS = ("count", "spacing_back_m", "spacing_side_m", "ids")
 _IN_MEMORY = "<formation>"
@@ -316,6 +322,7 @@ class Formation:
     slots: Mapping[int, Slot]
     tracking: TrackingMode = TrackingMode.PRIORITY
     min_separation_m: float = DEFAULT_MIN_SEPARATION_M
+    guidance: GuidanceSpec = DEFAULT_GUIDANCE
     _rank: Mapping[int, int] = field(init=False, repr=False, compare=False)
     _pos_leader_frd_m: Mapping[int, Vec3] = field(init=False, repr=False, compare=False)
 
@@ -361,6 +368,7 @@ class Formation:
                 tuple(self.slots.values()),
                 self.tracking,
                 self.min_separation_m,
+                self.guidance,
             )
         )
 
@@ -415,11 +423,16 @@ class Formation:
         """The same shape with every slot referenced to the leader (tracking mode LEADER)."""
         slots = {u: Slot(u, self.leader_id, self._pos_leader_frd_m[u]) for u in self.priority[1:]}
         return Formation(
-            self.swarm, self.priority, slots, TrackingMode.LEADER, self.min_separation_m
+            self.swarm,
+            self.priority,
+            slots,
+            TrackingMode.LEADER,
+            self.min_separation_m,
+            self.guidance,
         )
 
     def _document(self) -> dict[str, object]:
-        return {
+        doc: dict[str, object] = {
             "swarm": self.swarm,
             "tracking": self.tracking.value,
             "min_separation_m": self.min_separation_m,
@@ -429,6 +442,9 @@ class Formation:
                 for s in self.slots.values()
             ],
         }
+        if self.guidance != DEFAULT_GUIDANCE:
+            doc["guidance"] = self.guidance.to_table()
+        return doc
 
     def to_toml(self) -> str:
         """The plan as a TOML document with explicit slots, readable by :func:`loads`."""
@@ -449,6 +465,8 @@ class Formation:
                 f"frontal = {s.frontal_id}",
                 f"offset_frd_m = [{x!r}, {y!r}, {z!r}]",
             ]
+        if self.guidance != DEFAULT_GUIDANCE:
+            lines += ["", *self.guidance.toml_lines()]
         return "\n".join(lines) + "\n"
 
     def to_bytes(self) -> bytes:
@@ -566,6 +584,13 @@ def _from_document(doc: object, source: str) -> Formation:
             source, "tracking", f"must be 'priority' or 'leader', got {tracking_text!r}"
         ) from None
     min_sep = doc.get("min_separation_m", DEFAULT_MIN_SEPARATION_M)
+    guidance = DEFAULT_GUIDANCE
+    if "guidance" in doc:
+        try:
+            guidance = GuidanceSpec.from_table(doc["guidance"], "guidance")
+        except GuidanceSpecError as exc:
+            location, _, reason = str(exc).partition(": ")  # "guidance.pn: unknown key ..."
+            raise FormationError(source, location, reason) from None
 
     if "v" in doc:
         extra = [k for k in ("priority", "slot") if k in doc]
@@ -586,7 +611,7 @@ def _from_document(doc: object, source: str) -> Formation:
         slots = _v_slots(id_list, float(back), float(side), tracking)
         labelled = [(f"v (uav {u})", s) for u, s in slots.items()]
         _validate(swarm, id_list, labelled, tracking, min_sep, source)
-        return Formation(swarm, id_list, slots, tracking, min_sep)
+        return Formation(swarm, id_list, slots, tracking, min_sep, guidance)
 
     if "priority" not in doc:
         raise FormationError(source, "priority", "missing (or give a [v] generator table)")
@@ -625,6 +650,7 @@ def _from_document(doc: object, source: str) -> Formation:
         {s.uav_id: s for _, s in labelled},
         tracking,
         min_sep,
+        guidance,
     )
 
 

@@ -1,6 +1,6 @@
 """Formation guidance core: virtual leader, carrot aim point, pure pursuit and comparison laws.
 
-Pure maths after Haghighi et al. (JATM 2019, ``paper.txt``): the virtual leader of Eq. 12–14,
+Pure maths after Haghighi et al. (JATM 2019): the virtual leader of Eq. 12–14,
 the pure-pursuit acceleration of Eq. 15, the along-track speed loop behind Eq. 7, 11 and 16,
 and the attitude coordination of Eq. 17–22. The comparison laws of the paper's Tables 1–3
 (PN, NGL after Park, Deyst & How 2004, PID on the slot error) sit behind one `GuidanceLaw`
@@ -189,7 +189,7 @@ def aim_point_ned(
     """The "carrot": the slot moved ``lead_time_s`` ahead along its velocity, ``pos_ned_m``.
 
     Pursuing the slot itself is singular once the follower sits on it (the line of sight
-    swings with every metre of error: an 8–10 m weave in guidance-notes.md); a point 1–3 s
+    swings with every metre of error: an 8–10 m weave in docs/guidance.md); a point 1–3 s
     ahead gives a well-damped approach (0.4 m RMS there). Paparazzi's formation module uses a
     2 s carrot. ``lead_time_s`` = 0 gives the slot itself.
     """
@@ -259,7 +259,7 @@ class SpeedLoop:
     Anti-windup: the integral only runs within ``integral_zone_m`` (10 m) of the slot, only
     when the unclamped command is inside the limits or the error drives it back inside
     (conditional integration), and is clamped to ±``(max - min)/Ki``. Limits 15–36 m/s (the
-    Aerosonde's level top speed is about 37 m/s, aerosonde.md).
+    Aerosonde's level top speed is about 37 m/s, docs/aerosonde.md).
     """
 
     kp_per_s: float = 0.3
@@ -342,21 +342,24 @@ class AttitudeCoordination:
 
     - the frontal UAV's Euler rates (Eq. 17–19 from its body rates) pass a first-order
       low-pass of time constant ``rate_filter_tau_s`` (its state is `CoordinationState`);
-    - the coordination rate command is ``Θ̇_c = Θ̇_L,filtered + (Θ_L − Θ_F)/τ_Θ``: match the
-      frontal UAV's rate and close the angle difference with time constant τ_Θ.
+      the filtered yaw rate is the turn feed-forward of the bank command
+      (`swarm_companion.control`), whether coordination is on or not;
+    - with ``enabled``, the coordination rate command is ``Θ̇_c = Θ̇_L,filtered + (Θ_L − Θ_F)/τ_Θ``
+      (match the frontal UAV's rate, close the angle difference with time constant τ_Θ),
+      and it reaches the autopilot as the body-rate feed-forward of SET_ATTITUDE_TARGET.
 
-    The filtered yaw rate feeds the bank feed-forward in `swarm_companion.control`, the rate
-    command can ride in SET_ATTITUDE_TARGET's body-rate fields. ``enabled=False`` returns zero
-    commands and resets the filter, so runs with and without coordination compare cleanly.
-    Defaults: τ_roll 1 s, τ_pitch 2 s, τ_yaw 4 s (slower than the guidance loop, ωn ≈ 0.9
-    rad/s, so coordination never fights position keeping), rate filter 0.2 s.
+    Off by default (the command is then zero and no body rates are sent): the rate command
+    pulls the follower's roll toward the frontal UAV's, against the bank the guidance asks
+    for, and it hands every gust the frontal UAV meets on down the chain. Defaults when on:
+    τ_roll 1 s, τ_pitch 2 s, τ_yaw 4 s (slower than the guidance loop, ωn ≈ 0.9 rad/s);
+    rate filter 0.2 s.
     """
 
     tau_roll_s: float = 1.0
     tau_pitch_s: float = 2.0
     tau_yaw_s: float = 4.0
     rate_filter_tau_s: float = 0.2
-    enabled: bool = True
+    enabled: bool = False
 
     def __post_init__(self) -> None:
         taus = (self.tau_roll_s, self.tau_pitch_s, self.tau_yaw_s)
@@ -370,11 +373,11 @@ class AttitudeCoordination:
         dt_s: float,
         state: CoordinationState,
     ) -> tuple[FloatArray, CoordinationState]:
-        """Euler-rate command ``[roll_dot, pitch_dot, yaw_dot]`` (..., 3) rad/s, next state."""
+        """Euler-rate command ``[roll_dot, pitch_dot, yaw_dot]`` (..., 3) rad/s, next state.
+
+        The command is zero when coordination is off; the filter runs either way.
+        """
         check_dt(dt_s)
-        if not self.enabled:
-            zeros = np.zeros((*own.batch_shape, 3))
-            return zeros, CoordinationState(frontal_euler_rate_radps=zeros.copy())
         euler_l = frontal.euler_rad
         euler_f = own.euler_rad
         if frontal.omega_body_radps is None:
@@ -389,7 +392,7 @@ class AttitudeCoordination:
         diff[..., 0] = _wrap_pi(diff[..., 0])
         diff[..., 2] = _wrap_pi(diff[..., 2])
         taus = np.array([self.tau_roll_s, self.tau_pitch_s, self.tau_yaw_s])
-        cmd = filt + diff / taus
+        cmd = filt + diff / taus if self.enabled else np.zeros_like(filt)
         return np.asarray(cmd, dtype=np.float64), CoordinationState(
             frontal_euler_rate_radps=np.asarray(filt, dtype=np.float64)
         )
@@ -492,10 +495,7 @@ def guidance_step(
     ff = config.speed_loop.feedforward_airspeed_mps(frontal, slot_vel)
     airspeed_cmd, speed_state = config.speed_loop.command(along, along_rate, ff, dt_s, state.speed)
     rate_cmd, coord_state = config.coordination.command(own, frontal, dt_s, state.coordination)
-    if config.coordination.enabled:
-        turn_rate_ff = coord_state.frontal_euler_rate_radps[..., 2]
-    else:
-        turn_rate_ff = _frame_turn_rate_radps(frontal, config.slot_frame)
+    turn_rate_ff = coord_state.frontal_euler_rate_radps[..., 2]
     out = GuidanceOutput(
         accel_ned_mps2=accel,
         airspeed_cmd_mps=airspeed_cmd,
@@ -610,7 +610,8 @@ def follower_guidance_floats(
         c, s_ = math.cos(yaw), math.sin(yaw)
         off_n, off_e, off_d = c * ox - s_ * oy, s_ * ox + c * oy, oz
     slot = (pl[0] + off_n, pl[1] + off_e, pl[2] + off_d)
-    yaw_rate = 0.0 if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)[2]
+    rate_l = (0.0, 0.0, 0.0) if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)
+    yaw_rate = rate_l[2]
     sv = (vl[0] - yaw_rate * off_e, vl[1] + yaw_rate * off_n, vl[2])
     aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
 
@@ -637,29 +638,26 @@ def follower_guidance_floats(
         config.speed_loop, along, along_rate, ff, dt_s, speed_integral_m_s
     )
 
-    # attitude coordination (Eq. 17-22)
+    # the frontal UAV's filtered Euler rates (the turn feed-forward) and the attitude
+    # coordination of Eq. 17-22 when it is on
     coord = config.coordination
+    alpha = 1.0 - math.exp(-dt_s / coord.rate_filter_tau_s)
+    f0, f1, f2 = frontal_euler_rate_radps
+    filt = (
+        f0 + alpha * (rate_l[0] - f0),
+        f1 + alpha * (rate_l[1] - f1),
+        f2 + alpha * (rate_l[2] - f2),
+    )
+    turn_rate_ff = filt[2]
     if coord.enabled:
         roll_f, pitch_f, yaw_f = own.euler_rad
-        rate_l = (
-            (0.0, 0.0, 0.0) if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)
-        )
-        alpha = 1.0 - math.exp(-dt_s / coord.rate_filter_tau_s)
-        f0, f1, f2 = frontal_euler_rate_radps
-        filt = (
-            f0 + alpha * (rate_l[0] - f0),
-            f1 + alpha * (rate_l[1] - f1),
-            f2 + alpha * (rate_l[2] - f2),
-        )
         rate_cmd = (
             filt[0] + _wrap_pi_single(roll_l - roll_f) / coord.tau_roll_s,
             filt[1] + (pitch_l - pitch_f) / coord.tau_pitch_s,
             filt[2] + _wrap_pi_single(yaw_l - yaw_f) / coord.tau_yaw_s,
         )
-        turn_rate_ff = filt[2]
     else:
-        filt = rate_cmd = (0.0, 0.0, 0.0)
-        turn_rate_ff = yaw_rate
+        rate_cmd = (0.0, 0.0, 0.0)
 
     d = (slot[0] - po[0], slot[1] - po[1], slot[2] - po[2])
     return ScalarGuidance(

@@ -82,7 +82,7 @@ def pure_pursuit_accel(
     to the target, ê⊥ the unit vector perpendicular to V in the plane of V and the LOS,
     pointing toward the target, and N = ``gain_per_s`` (1/s). Eq. 15 as printed,
     ``N (R×V)×V / (|V||R|)``, equals ``-N|V| sin(λ) ê⊥`` (it turns V away from the target;
-    guidance-notes.md); this is its negation, which turns V toward the target.
+    docs/guidance.md); this is its negation, which turns V toward the target.
 
     The result is perpendicular to V: it turns, it cannot speed up (the speed loop does).
     Singular and rear-hemisphere cases, all finite and sign-stable:

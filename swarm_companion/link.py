@@ -931,13 +931,14 @@ class AutopilotLink:
     def send_attitude_target(
         self,
         q_body_to_ned: Sequence[float] | np.ndarray,
-        thrust: float,
+        thrust: float | None,
         body_rates: Sequence[float] | np.ndarray | None = None,
     ) -> bool:
         """Send one SET_ATTITUDE_TARGET; True if it went out.
 
         `q_body_to_ned` [w, x, y, z] is the attitude to hold (ArduPlane and PX4 fixed-wing
-        take roll and pitch from it), `thrust` the throttle 0..1, `body_rates` optional
+        take roll and pitch from it), `thrust` the throttle 0..1 or None to hold airspeed
+        (type_mask bit 64: the autopilot's own speed loop), `body_rates` optional
         (p, q, r) rad/s feed-forward (type_mask bits 1|2|4 set when None). time_boot_ms is
         on the autopilot's clock. Returns False, and counts it, when the values are not a
         valid setpoint (NaN, inf, thrust outside 0..1, ...; see `check_setpoint`) or when the
@@ -961,7 +962,8 @@ class AutopilotLink:
         cfg = self.config
         time_boot_ms = 0 if math.isnan(t_ap) else round(t_ap * 1000.0) % _TIME_BOOT_WRAP_MS
         r = rates if rates is not None else (0.0, 0.0, 0.0)
-        mask = attitude_type_mask(rates is not None)
+        mask = attitude_type_mask(rates is not None, thr is not None)
+        thr = 0.0 if thr is None else thr
         sent = self._send_frame(
             lambda mav: encode_set_attitude_target(
                 mav, time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, r, thr

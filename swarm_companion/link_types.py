@@ -247,13 +247,14 @@ class SetpointError(ValueError):
 
 def check_setpoint(
     q_body_to_ned: Sequence[float] | np.ndarray,
-    thrust: float,
+    thrust: float | None,
     body_rates_radps: Sequence[float] | np.ndarray | None,
-) -> tuple[tuple[float, float, float, float], float, tuple[float, float, float] | None]:
+) -> tuple[tuple[float, float, float, float], float | None, tuple[float, float, float] | None]:
     """Validate and normalise one attitude setpoint; raises SetpointError naming the problem.
 
     `q_body_to_ned` [w, x, y, z] must be finite with a norm in 0.5..1.5 (it is normalised);
-    `thrust` is 0..1; body rates (rad/s, body frame) finite and at most 10 rad/s each.
+    `thrust` is 0..1, or None for "hold airspeed" (the autopilot's own speed loop); body rates
+    (rad/s, body frame) finite and at most 10 rad/s each.
     """
     try:  # plain floats: this runs for every setpoint, and numpy costs more than the checks
         w, x, y, z = map(float, q_body_to_ned)
@@ -268,10 +269,11 @@ def check_setpoint(
     if not 0.5 <= norm <= 1.5:
         raise SetpointError(f"q_body_to_ned norm {norm:.3g} is not near 1")
     qn = (w / norm, x / norm, y / norm, z / norm)
-    if not isinstance(thrust, int | float | np.floating) or not math.isfinite(thrust):
-        raise SetpointError(f"thrust is not a finite number: {thrust!r}")
-    if not 0.0 <= float(thrust) <= 1.0:
-        raise SetpointError(f"thrust {float(thrust):.3g} outside 0..1")
+    if thrust is not None:
+        if not isinstance(thrust, int | float | np.floating) or not math.isfinite(thrust):
+            raise SetpointError(f"thrust is not a finite number: {thrust!r}")
+        if not 0.0 <= float(thrust) <= 1.0:
+            raise SetpointError(f"thrust {float(thrust):.3g} outside 0..1")
     rates: tuple[float, float, float] | None = None
     if body_rates_radps is not None:
         r = np.asarray(body_rates_radps, dtype=float)
@@ -282,9 +284,13 @@ def check_setpoint(
         if float(np.max(np.abs(r))) > _MAX_BODY_RATE_RADPS:
             raise SetpointError(f"body_rates {r.tolist()} exceed {_MAX_BODY_RATE_RADPS} rad/s")
         rates = (float(r[0]), float(r[1]), float(r[2]))
-    return qn, float(thrust), rates
+    return qn, None if thrust is None else float(thrust), rates
 
 
-def attitude_type_mask(has_body_rates: bool) -> int:
-    """SET_ATTITUDE_TARGET type_mask: attitude and thrust always used; rates only if given."""
-    return 0 if has_body_rates else IGNORE_BODY_RATES
+def attitude_type_mask(has_body_rates: bool, has_thrust: bool = True) -> int:
+    """SET_ATTITUDE_TARGET type_mask: attitude always used; rates and thrust only if given.
+
+    Without a thrust the ignore-thrust bit (64) tells the autopilot to hold its airspeed with
+    its own speed loop (ArduPlane, PX4 TECS, sim-autopilot).
+    """
+    return (0 if has_body_rates else IGNORE_BODY_RATES) | (0 if has_thrust else IGNORE_THRUST)

@@ -33,7 +33,7 @@ def _run(atm: Atmosphere, alt_m: np.ndarray, va_mps: np.ndarray, steps: int) -> 
 
 # ----------------------------------------------------------------------------- parameters
 
-# reference/aerosonde.md (Beard & McLain table): L_u = L_v, L_w in m; σ_u = σ_v, σ_w in m/s.
+# docs/aerosonde.md (Beard & McLain table): L_u = L_v, L_w in m; σ_u = σ_v, σ_w in m/s.
 TABLE = [
     (50.0, Turbulence.LIGHT, 200.0, 50.0, 1.06, 0.7),
     (50.0, Turbulence.MODERATE, 200.0, 50.0, 2.12, 1.4),

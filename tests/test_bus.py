@@ -22,7 +22,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st_
 from numpy.testing import assert_allclose
 
-from swarm_companion.bench.hop import measure_bare_hop, measure_bus_hop
 from swarm_companion.bus import BusError, DropReason, SwarmBus, parse_uav_chunk, state_key
 from swarm_companion.echo import EchoCursor, format_state_line, run_echo
 from swarm_companion.state import (
@@ -677,18 +676,6 @@ def test_run_echo_times_out_with_nothing_to_print(endpoint: str) -> None:
     assert n == 0
     assert 0.25 <= time.monotonic() - t0 < 5.0
     assert out.getvalue() == ""
-
-
-# ---- latency helpers (the figures themselves are measured by a script, not asserted) ------
-
-
-def test_hop_benchmarks_return_their_sample_count(free_tcp_port: Callable[[], int]) -> None:
-    for measure in (measure_bare_hop, measure_bus_hop):
-        result = measure(free_tcp_port(), 50)
-        assert result.n == 50
-        assert 0.0 < result.p50_ms <= result.p99_ms < 1000.0
-    with pytest.raises(ValueError, match="need at least 2 samples, got 1"):
-        measure_bus_hop(free_tcp_port(), 1)
 
 
 def test_keep_thread_state_keeps_python_state_between_zenoh_callbacks(endpoint: str) -> None:

@@ -1,7 +1,11 @@
-"""`swarm-companion bench` plumbing with tiny sample counts: structure, counts, clean-up.
+"""`swarm-companion bench`: the result's arithmetic, small real runs, the bare hops, clean-up.
 
-No timing thresholds here: the figures depend on the machine. The checks are the result's
-shape, the percentile order, the arithmetic between its parts and the exact counts.
+No timing thresholds here: the figures depend on the machine. `_result` is checked on
+measurements worked out by hand (percentiles, CPU %, rate, the bounds' verdict, each bound
+breaking it alone); the real runs are checked for what must hold whatever the machine: the
+result's shape, the percentile order, exact counts (every put answered or lost, every latency
+sample a setpoint), CPU figures that are whole /proc clock ticks over the window, the rate as
+setpoints over the window, and the verdict as the bounds applied to the figures.
 """
 
 from __future__ import annotations
@@ -9,17 +13,22 @@ from __future__ import annotations
 import json
 import math
 import os
+import random
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from numpy.testing import assert_allclose
 
 from swarm_companion.bench import (
+    BOUND_CPU_PERCENT,
+    BOUND_DAEMON_ADDED_P50_MS,
+    BOUND_DAEMON_ADDED_P99_MS,
     FOLLOWER_ID,
     HOME,
     BenchGeometry,
@@ -28,7 +37,11 @@ from swarm_companion.bench import (
     percentiles_ms,
     run_bench,
     run_codec_bench,
+    thread_cpu_seconds,
 )
+from swarm_companion.bench.hop import _percentiles, bare_hop, measure_bare_hop, measure_bus_hop
+from swarm_companion.bench.procstat import _stat_cpu_seconds
+from swarm_companion.bench.runner import _Measurement, _result
 from swarm_companion.formation import loads as load_formation
 from swarm_companion.link import AutopilotLink
 from swarm_companion.link_types import CommandResult, LinkConfig
@@ -61,48 +74,215 @@ def _bench_threads() -> list[str]:
     return [t.name for t in threading.enumerate() if t.name.startswith("fake-ap-")]
 
 
-def _check_result(r: dict[str, object], puts: int) -> None:
+def _whole_ticks(percent: float, window_s: float) -> float:
+    """Check that ``percent`` of one core over the reported ``window_s`` is a whole number of
+    /proc clock ticks, to what the result's two roundings (2 decimals for the percentage, 3
+    for the window) can move it; return the number of ticks."""
+    tck = os.sysconf("SC_CLK_TCK")
+    ticks = percent / 100.0 * window_s * tck
+    allowance = tck / 100.0 * (0.005 * window_s + (percent + 0.005) * 0.0005) + 1e-9
+    assert abs(ticks - round(ticks)) <= allowance, (percent, window_s, ticks)
+    return ticks
+
+
+def _check_result(r: dict[str, object], puts: int, warmup: int) -> None:
     assert set(r) == TOP_KEYS
     lat, hop, added = r["latency_ms"], r["zenoh_hop_ms"], r["daemon_added_ms"]
+    hop_in = r["zenoh_hop_in_process_ms"]
     assert isinstance(lat, dict) and isinstance(hop, dict) and isinstance(added, dict)
-    for d in (lat, hop):
+    assert isinstance(hop_in, dict)
+    for d in (lat, hop, hop_in):
         assert set(d) == {"p50", "p99"}
         assert 0.0 < d["p50"] <= d["p99"]
+    # added = latency - hop, percentile by percentile, of two 4-decimal figures: exact
+    assert set(added) == {"p50", "p99"}
     for k in ("p50", "p99"):
-        assert_allclose(added[k], lat[k] - hop[k], atol=2e-4)
+        assert abs(added[k] - (lat[k] - hop[k])) <= 1e-9
     samples = r["samples"]
     assert isinstance(samples, dict)
-    assert samples["puts"] == puts
+    assert (samples["puts"], samples["warmup"]) == (puts, warmup)
+    # every measured put has a latency sample or is lost, never both
     assert samples["latency"] + samples["lost"] == puts
-    assert samples["latency"] >= puts - 2
-    # each put causes exactly one setpoint, give or take a deadline fallback
-    assert abs(samples["setpoints"] - puts) <= 3
-    assert samples["window_s"] > 0.0
+    assert samples["lost"] <= 2
+    # each latency sample is a distinct setpoint that arrived in the window; beyond those, at
+    # most a few deadline fallbacks (the daemon sends one only after 1.5 periods without a put)
+    assert samples["latency"] <= samples["setpoints"] <= puts + 3
+    # the puts are paced at 1/rate_hz (slightly stretched): the window holds puts - 1 periods,
+    # less at most one period of lag at its start
+    window_s = samples["window_s"]
+    assert window_s >= (puts - 2) / 50.0
+    # the rate is setpoints / window_s, rounded to 2 decimals (the window here to 3 decimals)
+    rate = r["setpoint_rate_hz"]
+    assert isinstance(rate, float)
+    n_sp = samples["setpoints"]
+    assert n_sp / (window_s + 5e-4) - 0.005 <= rate <= n_sp / (window_s - 5e-4) + 0.005
+    assert r["rate_hz"] == 50.0
+    # CPU: utime + stime from /proc, whole clock ticks over the window
     cpu = r["cpu_percent_at_50hz"]
-    assert isinstance(cpu, float) and 0.0 <= cpu <= 100.0 * (os.cpu_count() or 1)
+    assert isinstance(cpu, float) and cpu >= 0.0
+    _whole_ticks(cpu, window_s)
     by_thread = r["cpu_percent_by_thread"]
     assert isinstance(by_thread, dict) and set(by_thread) == {"main", "zenoh", "other"}
+    for v in by_thread.values():
+        assert v >= 0.0
+        _whole_ticks(v, window_s)
     # the groups add up to the process's own figure, give or take a clock tick per thread
-    tick_pct = 100.0 / os.sysconf("SC_CLK_TCK") / samples["window_s"]
+    tick_pct = 100.0 / os.sysconf("SC_CLK_TCK") / window_s
     assert sum(by_thread.values()) == pytest.approx(cpu, abs=16 * tick_pct)
-    assert all(v >= 0.0 for v in by_thread.values())
     floor = r["bare_subscriber_cpu_percent"]
-    assert isinstance(floor, float) and 0.0 <= floor <= 100.0 * (os.cpu_count() or 1)
+    assert isinstance(floor, float) and floor >= 0.0
     ratio = r["cpu_ratio_to_bare_subscriber"]
     if floor > 0.0:
-        assert ratio == pytest.approx(cpu / floor, abs=0.01)
+        assert ratio == round(cpu / floor, 2)
     else:
         assert ratio is None
-    rate = r["setpoint_rate_hz"]
-    assert isinstance(rate, float) and 25.0 <= rate <= 75.0
-    assert r["rate_hz"] == 50.0
+    assert r["bounds"] == {
+        "daemon_added_p50_ms": BOUND_DAEMON_ADDED_P50_MS,
+        "daemon_added_p99_ms": BOUND_DAEMON_ADDED_P99_MS,
+        "cpu_percent": BOUND_CPU_PERCENT,
+    }
+    assert (BOUND_DAEMON_ADDED_P50_MS, BOUND_DAEMON_ADDED_P99_MS, BOUND_CPU_PERCENT) == (
+        0.5,
+        2.0,
+        5.0,
+    )
+    # the verdict is the three bounds applied to this result's own figures
+    assert r["within_bounds"] is (added["p50"] <= 0.5 and added["p99"] <= 2.0 and cpu <= 5.0)
     counters = r["daemon_counters"]
     assert isinstance(counters, dict)
-    assert counters["setpoints_sent"] >= puts
+    # the daemon sent every setpoint that arrived in the window and the first one, before it
+    assert counters["setpoints_sent"] >= n_sp + 1
     assert counters["setpoints_not_sent"] == 0
     load = r["load_average"]
-    assert isinstance(load, list) and len(load) == 3
-    assert r["within_bounds"] in (True, False)
+    assert isinstance(load, list) and len(load) == 3 and all(x >= 0.0 for x in load)
+    assert r["cpu_count"] == os.cpu_count()
+
+
+# --- the result's arithmetic, on measurements worked out by hand ------------------------------
+
+# 101 latencies: 50 of 0.5 ms, one of 1.0, 48 of 1.5, one of 2.5 and one of 3.0, shuffled.
+# Inclusive percentiles of 101 sorted values are the values at index 50 and 99: 1.0 and 2.5 ms.
+_LATENCY_S = [0.5e-3] * 50 + [1.0e-3] + [1.5e-3] * 48 + [2.5e-3] + [3.0e-3]
+random.Random(7).shuffle(_LATENCY_S)
+
+
+def _measurement(**kw: object) -> _Measurement:
+    fields: dict[str, object] = dict(
+        latency_s=list(_LATENCY_S),
+        puts=103,
+        lost=2,
+        setpoints=100,
+        window_s=2.0,
+        cpu_s=0.1,
+        cpu_by_thread_s={"main": 0.04, "zenoh": 0.03, "other": 0.03},
+    )
+    fields.update(kw)
+    return _Measurement(**fields)  # type: ignore[arg-type]
+
+
+_HOP = {"p50": 0.6, "p99": 1.0}
+
+
+def test_result_arithmetic_on_a_measurement_worked_out_by_hand() -> None:
+    counters = {"loops": 7}
+    r = _result(_measurement(), _HOP, counters, 50.0, 10)
+    assert r["latency_ms"] == {"p50": 1.0, "p99": 2.5}
+    assert r["zenoh_hop_ms"] == _HOP
+    assert r["daemon_added_ms"] == {"p50": 0.4, "p99": 1.5}  # 1.0 - 0.6, 2.5 - 1.0
+    assert r["cpu_percent_at_50hz"] == 5.0  # 0.1 s of CPU over 2 s
+    assert r["cpu_percent_by_thread"] == {"main": 2.0, "zenoh": 1.5, "other": 1.5}
+    assert r["setpoint_rate_hz"] == 50.0  # 100 setpoints over 2 s
+    assert r["rate_hz"] == 50.0
+    assert r["samples"] == {
+        "puts": 103,
+        "latency": 101,
+        "lost": 2,
+        "setpoints": 100,
+        "warmup": 10,
+        "window_s": 2.0,
+    }
+    assert r["bounds"] == {
+        "daemon_added_p50_ms": 0.5,
+        "daemon_added_p99_ms": 2.0,
+        "cpu_percent": 5.0,
+    }
+    assert r["within_bounds"] is True  # 0.4 <= 0.5, 1.5 <= 2.0, 5.0 <= 5.0
+    assert r["daemon_counters"] is counters
+    assert r["cpu_count"] == os.cpu_count()
+    assert len(r["load_average"]) == 3
+
+
+def test_result_rounds_rate_cpu_and_window() -> None:
+    r = _result(
+        _measurement(setpoints=99, window_s=2.0004, cpu_s=0.0333, cpu_by_thread_s=None),
+        _HOP,
+        None,
+        50.0,
+        0,
+    )
+    assert r["setpoint_rate_hz"] == 49.49  # 99 / 2.0004 = 49.4901
+    assert r["cpu_percent_at_50hz"] == 1.66  # 100 * 0.0333 / 2.0004 = 1.6647
+    assert r["samples"]["window_s"] == 2.0
+    assert r["cpu_percent_by_thread"] is None
+    assert r["daemon_counters"] is None
+
+
+@pytest.mark.parametrize(
+    ("hop", "cpu_s", "within"),
+    [
+        ({"p50": 0.6, "p99": 1.0}, 0.1, True),  # added 0.4 / 1.5 ms, 5.0 %
+        ({"p50": 0.5, "p99": 1.0}, 0.1, True),  # added 0.5 at p50: on the bound is within
+        ({"p50": 0.4999, "p99": 1.0}, 0.1, False),  # added 0.5001 at p50
+        ({"p50": 0.6, "p99": 0.5}, 0.1, True),  # added 2.0 at p99: on the bound
+        ({"p50": 0.6, "p99": 0.4999}, 0.1, False),  # added 2.0001 at p99
+        ({"p50": 0.6, "p99": 1.0}, 0.1002, False),  # 5.01 % CPU
+        ({"p50": 0.6, "p99": 1.0}, None, True),  # no /proc: the latency bounds alone
+        ({"p50": 0.4, "p99": 1.0}, None, False),
+    ],
+)
+def test_result_within_bounds_fires_on_each_bound_alone(
+    hop: dict[str, float], cpu_s: float | None, within: bool
+) -> None:
+    r = _result(_measurement(cpu_s=cpu_s), hop, None, 50.0, 0)
+    assert r["within_bounds"] is within
+    assert r["cpu_percent_at_50hz"] == (None if cpu_s is None else round(50.0 * cpu_s, 2))
+
+
+def test_result_needs_two_latency_samples() -> None:
+    m = _measurement(latency_s=[0.001], puts=5, lost=4)
+    with pytest.raises(RuntimeError, match=r"only 1 of 5 puts got a setpoint \(4 lost\)"):
+        _result(m, _HOP, None, 50.0, 0)
+
+
+def test_stat_file_reader_takes_utime_and_stime_after_the_command_name(tmp_path: Path) -> None:
+    tck = os.sysconf("SC_CLK_TCK")
+    # fields 14 and 15 (utime, stime) = 250 and 50 ticks; the name holds ") (" and spaces
+    rest = ["S", "1", "2", "3", "4", "5", "6", "7", "8", "9", "10", "250", "50", "11", "12"]
+    stat = tmp_path / "stat"
+    stat.write_text(f"4242 (rx-0) (x y) {' '.join(rest)} 20 1 0\n")
+    assert _stat_cpu_seconds(stat) == ("rx-0) (x y", 300 / tck)
+    assert _stat_cpu_seconds(tmp_path / "absent") is None
+
+
+def test_process_cpu_seconds_agree_with_os_times() -> None:
+    # /proc/<pid>/stat and times(2) count the same clock ticks of this process: read between
+    # two times(2) calls, the /proc figure lies between them (a tick of leeway each side)
+    before = os.times()
+    own = daemon_cpu_seconds(os.getpid())
+    after = os.times()
+    assert own is not None
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    assert before.user + before.system - tick <= own <= after.user + after.system + tick
+    threads = thread_cpu_seconds(os.getpid())
+    assert threads is not None and set(threads) == {"main", "zenoh", "other"}
+    # the live threads' ticks add up to at most the process's (ended threads count there only)
+    total = daemon_cpu_seconds(os.getpid())
+    assert total is not None and sum(threads.values()) <= total + 2 * tick
+    assert daemon_cpu_seconds(2**22 + 12345) is None  # above Linux's PID_MAX_LIMIT: no such pid
+    assert thread_cpu_seconds(2**22 + 12345) is None
+
+
+# --- small real runs ------------------------------------------------------------------------
 
 
 def test_run_bench_small_run_structure_counts_and_clean_up(
@@ -110,7 +290,7 @@ def test_run_bench_small_run_structure_counts_and_clean_up(
 ) -> None:
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     r = run_bench(samples=30, warmup=10)
-    _check_result(r, puts=30)
+    _check_result(r, puts=30, warmup=10)
     assert r["daemon_cpus"] == [max(os.sched_getaffinity(0))]  # pinned, as deployed
     assert list(tmp_path.iterdir()) == []  # the formation file and the daemon log are gone
     assert _bench_threads() == []
@@ -122,7 +302,8 @@ def test_run_bench_with_a_swarm_of_five_wakes_for_the_frontal_uav_only(
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     puts, warmup = 150, 10
     r = run_bench(samples=puts, warmup=warmup, neighbours=4)
-    _check_result(r, puts=puts)  # one setpoint per frontal put: the others cause none
+    # one setpoint per frontal put: the others cause none
+    _check_result(r, puts=puts, warmup=warmup)
     assert r["neighbours"] == 4
     counters = r["daemon_counters"]
     assert isinstance(counters, dict)
@@ -175,7 +356,7 @@ def test_bench_cli_prints_one_json_object() -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
-    _check_result(json.loads(lines[0]), puts=20)
+    _check_result(json.loads(lines[0]), puts=20, warmup=100)  # the CLI's warm-up
 
 
 def test_bench_no_pin_leaves_the_daemon_every_cpu() -> None:
@@ -197,7 +378,7 @@ def test_bench_no_pin_leaves_the_daemon_every_cpu() -> None:
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(proc.stdout)
-    _check_result(r, puts=10)
+    _check_result(r, puts=10, warmup=100)
     assert r["daemon_cpus"] == sorted(os.sched_getaffinity(0))
 
 
@@ -263,16 +444,49 @@ def test_fake_autopilot_serves_the_companion_link() -> None:
     assert _bench_threads() == []
 
 
-def test_percentiles_and_cpu_helpers() -> None:
+def test_percentiles_worked_out_by_hand() -> None:
     values_s = [i * 1e-3 for i in range(1, 101)]  # 1..100 ms
     p = percentiles_ms(values_s)
     assert_allclose(p["p50"], 50.5)
     assert_allclose(p["p99"], 99.01)
-    with pytest.raises(ValueError, match="at least 2 samples"):
+    # 1, 2, 3 ms, in any order: the middle one, and 2 + 0.98 of the step to 3 at p99
+    assert percentiles_ms([3e-3, 1e-3, 2e-3]) == {"p50": 2.0, "p99": 2.98}
+    with pytest.raises(ValueError, match="at least 2 samples for percentiles, got 1"):
         percentiles_ms([0.001])
-    own = daemon_cpu_seconds(os.getpid())
-    assert own is not None and own > 0.0
-    assert daemon_cpu_seconds(2**22 + 12345) is None  # above Linux's PID_MAX_LIMIT: no such pid
+    hop = _percentiles(values_s[::-1])  # the hop benchmarks' own (unrounded) percentiles
+    assert (hop.n, hop.p50_ms, hop.p99_ms) == (100, pytest.approx(50.5), pytest.approx(99.01))
+
+
+# --- the bare hops the daemon's latency is measured against -------------------------------
+
+
+@pytest.mark.parametrize("measure", [measure_bare_hop, measure_bus_hop])
+def test_hop_benchmark_takes_exactly_the_samples_asked_for(
+    measure: object, free_tcp_port: Callable[[], int]
+) -> None:
+    result = measure(free_tcp_port(), 50)  # type: ignore[operator]
+    assert result.n == 50
+    assert 0.0 < result.p50_ms <= result.p99_ms
+    two = measure(free_tcp_port(), 2)  # type: ignore[operator]
+    assert two.n == 2
+    assert 0.0 < two.p50_ms <= two.p99_ms
+
+
+@pytest.mark.parametrize("measure", [measure_bare_hop, measure_bus_hop])
+@pytest.mark.parametrize("n", [1, 0, -3])
+def test_hop_benchmark_refuses_fewer_than_two_samples(measure: object, n: int) -> None:
+    # refused before any session is opened: the port is never used
+    with pytest.raises(ValueError, match=f"need at least 2 samples, got {n}$"):
+        measure(1, n)  # type: ignore[operator]
+
+
+def test_bare_hop_reports_rounded_ordered_percentiles() -> None:
+    hop = bare_hop(20)
+    assert set(hop) == {"p50", "p99"}
+    assert 0.0 < hop["p50"] <= hop["p99"]
+    assert all(v == round(v, 4) for v in hop.values())
+    with pytest.raises(RuntimeError, match="bare Zenoh hop measurement failed 2 times"):
+        bare_hop(1, attempts=2)
 
 
 def test_codec_bench_times_each_path_and_its_ratio() -> None:

@@ -2,14 +2,30 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
+import swarm_companion.companion as companion_module
 from swarm_companion.companion import CompanionCore, OwnSample
+from swarm_companion.control import AttitudeSetpoint, ControlState, SetpointController
 from swarm_companion.formation import TrackingMode, v_formation
 from swarm_companion.frames import GeoOrigin
+from swarm_companion.guidance import (
+    AttitudeCoordination,
+    CoordinationState,
+    GuidanceConfig,
+    GuidanceOutput,
+    GuidanceState,
+    SlotFrame,
+    SpeedLoopState,
+    guidance_step,
+)
+from swarm_companion.kinematics import KinematicState
+from swarm_companion.laws import LawState
 from swarm_companion.modes import ModeWish, SwarmCommand
 from swarm_companion.state import Role, VehicleState
 
@@ -181,16 +197,135 @@ def test_a_follower_does_not_take_the_lead_from_a_leader_it_never_heard() -> Non
     assert core.step(1.02).mode_wish is ModeWish.GUIDED
 
 
-def test_float_path_equals_array_path_through_a_turn_and_climb() -> None:
-    """The daemon's per-cycle path (floats, PurePursuit) gives the array API's numbers."""
-    from swarm_companion.control import SetpointController
+def _batch(k: KinematicState) -> KinematicState:
+    """``k`` as a batch of one vehicle (a leading axis of length 1)."""
+    return KinematicState(
+        pos_ned_m=k.pos_ned_m[None],
+        vel_ned_mps=k.vel_ned_mps[None],
+        q_body_to_ned=k.q_body_to_ned[None],
+        airspeed_mps=np.asarray(k.airspeed_mps)[None],
+        omega_body_radps=None if k.omega_body_radps is None else k.omega_body_radps[None],
+    )
 
-    class ArrayController(SetpointController):  # any subclass takes the array path
-        pass
 
-    fast = CompanionCore(2, V5, autostart=True)
-    ref = CompanionCore(2, V5, controller=ArrayController(), autostart=True)
-    n_checked = 0
+def _add_axis(a: Any, unbatched_ndim: int) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    return a[None] if a.ndim == unbatched_ndim else a
+
+
+def _batched_guidance_state(g: GuidanceState) -> GuidanceState:
+    return GuidanceState(
+        law=LawState(integral_m_s=_add_axis(g.law.integral_m_s, 1)),
+        speed=SpeedLoopState(integral_m_s=_add_axis(g.speed.integral_m_s, 0)),
+        coordination=CoordinationState(
+            frontal_euler_rate_radps=_add_axis(g.coordination.frontal_euler_rate_radps, 1)
+        ),
+    )
+
+
+def _batched_control_state(c: ControlState) -> ControlState:
+    return ControlState(*(_add_axis(getattr(c, f.name), 0) for f in dataclasses.fields(c)))
+
+
+def _first(obj: Any) -> Any:
+    """A batch-of-one dataclass of arrays (GuidanceOutput, AttitudeSetpoint) unbatched."""
+    return type(obj)(
+        *(None if (v := getattr(obj, f.name)) is None else v[0] for f in dataclasses.fields(obj))
+    )
+
+
+class _BatchedController(SetpointController):
+    """`SetpointController` on a batch of one: its numpy array code, not the per-vehicle
+    float code that an unbatched call delegates to (`step_floats`). Being a subclass, it also
+    sends `CompanionCore` down its array path."""
+
+    calls = 0
+
+    def step(  # type: ignore[override]
+        self,
+        accel_ned_mps2: Any,
+        own: KinematicState,
+        airspeed_cmd_mps: Any,
+        dt_s: float,
+        state: ControlState,
+        *,
+        turn_rate_ff_radps: Any = None,
+        gamma_ref_rad: Any = None,
+        euler_rate_cmd_radps: Any = None,
+    ) -> tuple[AttitudeSetpoint, ControlState]:
+        def batch(x: Any, ndim: int) -> Any:
+            return None if x is None else _add_axis(x, ndim)
+
+        sp, nxt = super().step(
+            batch(accel_ned_mps2, 1),
+            _batch(own),
+            batch(airspeed_cmd_mps, 0),
+            dt_s,
+            _batched_control_state(state),
+            turn_rate_ff_radps=batch(turn_rate_ff_radps, 0),
+            gamma_ref_rad=batch(gamma_ref_rad, 0),
+            euler_rate_cmd_radps=batch(euler_rate_cmd_radps, 1),
+        )
+        assert sp.q_body_to_ned.shape == (1, 4) and nxt.bank_rad.shape == (1,)
+        type(self).calls += 1
+        return _first(sp), nxt  # the state stays batched between calls
+
+
+_COORDINATION_ON = AttitudeCoordination(enabled=True)
+_COORDINATION_OFF = AttitudeCoordination(enabled=False)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        GuidanceConfig(coordination=_COORDINATION_ON),
+        GuidanceConfig(coordination=_COORDINATION_OFF),
+        GuidanceConfig(slot_frame=SlotFrame.BODY, coordination=_COORDINATION_ON),
+        GuidanceConfig(slot_frame=SlotFrame.COURSE, coordination=_COORDINATION_OFF),
+    ],
+    ids=["heading-coordinated", "heading", "body-coordinated", "course"],
+)
+def test_float_path_equals_array_path_through_a_turn_and_climb(
+    config: GuidanceConfig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The daemon's per-cycle path (floats: `follower_guidance_floats`, `step_floats`) gives
+    the numbers of the array code (`guidance_step`, `SetpointController.step` on arrays).
+
+    An unbatched call of the array API delegates to the float code itself, so the reference
+    core runs both on a batch of one: `guidance_step` through a wrapper that adds the batch
+    axis (the module's name, which only `CompanionCore._follow_arrays` calls), the controller
+    through `_BatchedController`. The two cores see the same inputs at the same times.
+    """
+    guidance_calls = 0
+
+    def batched_guidance_step(
+        own: KinematicState,
+        frontal: KinematicState,
+        offset: Any,
+        cfg: GuidanceConfig,
+        state: GuidanceState,
+        dt_s: float,
+    ) -> tuple[GuidanceOutput, GuidanceState]:
+        nonlocal guidance_calls
+        out, nxt = guidance_step(
+            _batch(own),
+            _batch(frontal),
+            _add_axis(offset, 1),
+            cfg,
+            _batched_guidance_state(state),
+            dt_s,
+        )
+        assert out.slot_ned_m.shape == (1, 3)
+        guidance_calls += 1
+        return _first(out), nxt
+
+    monkeypatch.setattr(companion_module, "guidance_step", batched_guidance_step)
+    monkeypatch.setattr(_BatchedController, "calls", 0)
+    fast = CompanionCore(2, V5, guidance=config, autostart=True)
+    ref = CompanionCore(2, V5, guidance=config, controller=_BatchedController(), autostart=True)
+    keys = ("q", "angles", "thrust", "body_rates", "airspeed", "slot", "slot_error")
+    worst = dict.fromkeys(keys, 0.0)
+    n_checked = rates_sent = 0
     for i in range(300):
         t = i * 0.02
         yaw = math.pi / 2 + 0.05 * t  # the frontal UAV turns right and climbs
@@ -203,14 +338,42 @@ def test_float_path_equals_array_path_through_a_turn_and_climb() -> None:
             core.on_own(mine)
             core.on_peer_state(front, t)
         a, b = fast.step(t + 0.005), ref.step(t + 0.005)
-        assert (a.role, a.frontal_id, a.mode_wish) == (b.role, b.frontal_id, b.mode_wish)
-        assert (a.setpoint is None) == (b.setpoint is None)
-        if a.setpoint is None or b.setpoint is None:
-            continue
+        assert (a.role, a.frontal_id, a.engaged, a.mode_wish) == (
+            b.role,
+            b.frontal_id,
+            b.engaged,
+            b.mode_wish,
+        )
+        assert a.setpoint is not None and b.setpoint is not None
+        assert a.slot_ned_m is not None and b.slot_ned_m is not None
+        assert a.slot_error_m is not None and b.slot_error_m is not None
         n_checked += 1
-        np.testing.assert_allclose(a.setpoint.q_body_to_ned, b.setpoint.q_body_to_ned, atol=1e-12)
-        assert a.setpoint.thrust == pytest.approx(b.setpoint.thrust, abs=1e-12)
-        assert a.setpoint.airspeed_cmd_mps == pytest.approx(b.setpoint.airspeed_cmd_mps, abs=1e-9)
-        assert a.slot_error_m == pytest.approx(b.slot_error_m, abs=1e-9)
-        np.testing.assert_allclose(a.slot_ned_m, b.slot_ned_m, atol=1e-9)  # type: ignore[arg-type]
-    assert n_checked == 300
+        sa, sb = a.setpoint, b.setpoint
+        assert sa.thrust is not None and sb.thrust is not None
+        # body rates: the coordination command when it is sent, none on either path otherwise
+        assert (sa.body_rates_radps is None) == (sb.body_rates_radps is None)
+        rates_a = (0.0, 0.0, 0.0) if sa.body_rates_radps is None else sa.body_rates_radps
+        rates_b = (0.0, 0.0, 0.0) if sb.body_rates_radps is None else sb.body_rates_radps
+        rates_sent += sa.body_rates_radps is not None
+        for key, x, y in (
+            ("q", sa.q_body_to_ned, sb.q_body_to_ned),
+            (
+                "angles",
+                (sa.roll_rad, sa.pitch_rad, sa.yaw_rad),
+                (sb.roll_rad, sb.pitch_rad, sb.yaw_rad),
+            ),
+            ("thrust", (sa.thrust,), (sb.thrust,)),
+            ("body_rates", rates_a, rates_b),
+            ("airspeed", (sa.airspeed_cmd_mps,), (sb.airspeed_cmd_mps,)),
+            ("slot", a.slot_ned_m, b.slot_ned_m),
+            ("slot_error", (a.slot_error_m,), (b.slot_error_m,)),
+        ):
+            worst[key] = max(worst[key], float(np.max(np.abs(np.subtract(x, y)))))
+    # every one of the 300 decisions was a setpoint, and only the reference took the arrays
+    assert n_checked == guidance_calls == _BatchedController.calls == 300
+    # body rates go out with every setpoint or with none; never without coordination
+    assert rates_sent in (0, 300)
+    if not config.coordination.enabled:
+        assert rates_sent == 0
+    # quaternion, radians, throttle (0..1), m/s and metres: rounding apart, to 1e-9
+    assert all(v <= 1e-9 for v in worst.values()), worst

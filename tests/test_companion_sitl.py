@@ -1,4 +1,4 @@
-"""The companion daemon against real sim-autopilot processes (issue 3's acceptance checks).
+"""The companion daemon against real sim-autopilot processes: join, hold, crash, rejoin.
 
 Two autopilots and two companions on loopback: the follower starts 500 m behind and 200 m to the
 side of a leader flying a straight AUTO mission at 20 m/s, reaches its 30 m x 30 m slot and holds
@@ -9,6 +9,7 @@ Everything is measured from the recorded autopilot telemetry, in simulated time.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -50,11 +51,13 @@ def test_follower_reaches_slot_and_holds_it_within_1_5m_rms(run: SitlRun) -> Non
     assert tracks is not None
     err = slot_errors(tracks, run.sc.formation)[2]
     t = tracks.t_s
-    first_in = t[np.argmax(err < 5.0)]
+    inside = err < 5.0
+    assert inside[t < KILL_AT_S].any(), "never within 5 m of its slot before the kill"
+    first_in = t[np.flatnonzero(inside)[0]]
     veh = {v["id"]: v for v in run.report["vehicles"]}  # type: ignore[attr-defined]
     bound = veh[2]["convergence_bound_s"]
     assert err[0] > 400.0  # it really started ~500 m away
-    assert first_in <= 1.5 * bound
+    assert 0.0 < bound <= first_in <= 1.5 * bound
     hold = (t >= first_in + 10.0) & (t < KILL_AT_S)
     assert hold.sum() > 20 * 40  # at least 40 s of holding
     rms = float(np.sqrt(np.mean(err[hold] ** 2)))
@@ -80,3 +83,16 @@ def test_killed_companion_means_loiter_then_restart_rejoins(run: SitlRun) -> Non
     assert err[t > 190.0].max() < 5.0  # back in its slot before the end
     events = {(e["kind"], e["uav"]) for e in run.report["events"]}  # type: ignore[attr-defined]
     assert ("converged", 2) in events
+    assert ("kill_companion", 2) in events and ("start_companion", 2) in events
+
+
+def test_the_setpoint_instrument_sees_the_outage(run: SitlRun) -> None:
+    """As its autopilot received them: nothing from the kill until the restarted companion's
+    first setpoint (its start-up and a START-free rejoin take a few simulated seconds)."""
+    veh = {v["id"]: v for v in run.report["vehicles"]}  # type: ignore[attr-defined]
+    v = veh[2]
+    assert RESTART_AT_S - KILL_AT_S <= v["setpoint_gap_max_s"] <= RESTART_AT_S - KILL_AT_S + 15.0
+    assert v["setpoint_rate_min_1s_hz"] == 0.0
+    # 50 Hz due for every period of the gap, less the 1.5 periods of slack
+    assert v["setpoint_deadline_misses"] >= math.ceil(v["setpoint_gap_max_s"] * 50.0 - 1.5)
+    assert 40.0 <= v["setpoint_rate_hz"] < 50.0 * (1.0 - 15.0 / 200.0) + 1.0

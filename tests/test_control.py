@@ -212,8 +212,8 @@ def test_controller_batch_equals_single() -> None:
 
 # --------------------------------------------------------------------------- closed loop
 
-ALPHA_RAD = 0.05  # point-mass angle of attack, about the Aerosonde's trim α (aerosonde.md)
-ROLL_LAG_S = 0.4  # first-order bank response, as in guidance-notes' point-mass study
+ALPHA_RAD = 0.05  # point-mass angle of attack, about the Aerosonde's trim α (docs/aerosonde.md)
+ROLL_LAG_S = 0.4  # first-order bank response, as in the point-mass study of docs/guidance.md
 GAMMA_LAG_S = 0.5
 THRUST_ACCEL_MPS2 = 4.0  # dV/dt per unit of throttle above trim: a crude propulsion model
 
@@ -247,7 +247,7 @@ def test_point_mass_converges_and_holds_the_slot_straight_and_in_a_4km_turn() ->
     """From 500 m behind, 200 m aside and 20 m low, join a 30 m x 30 m slot and hold it.
 
     Vehicles 0, 1: carrot 2 s (the default), straight and R = 4 km right turn.
-    Vehicles 2, 3: the same, pursuing the slot itself (lead 0): the weave of guidance-notes.
+    Vehicles 2, 3: the same, pursuing the slot itself (lead 0): the weave of docs/guidance.md.
     """
     dt, t_end = 0.04, 300.0
     radius = np.array([np.inf, 4000.0, np.inf, 4000.0])
@@ -324,9 +324,11 @@ def test_point_mass_converges_and_holds_the_slot_straight_and_in_a_4km_turn() ->
     assert rms[0] < 1.0
     assert rms[1] < 2.0
     assert np.max(err[hold, :2]) < 2.0
-    # converged (last time outside 5 m) between the physical bound 500/(36-20) ≈ 31 s and 90 s
+    # converged (last time outside 5 m) after the lower bound and before 90 s. The bound: a
+    # straight dash at 36 m/s from (-500, 200, -80) to the slot (20 t - 30, 30, -100), within
+    # 5 m: |(470 + 20 t, -170, -20)| - 5 = 36 t, i.e. 896 t² - 18440 t - 250175 = 0, t = 29.9 s
     last_out = np.array([t[np.nonzero(err[:, i] > 5.0)[0][-1]] for i in range(2)])
-    assert np.all((last_out > 31.0) & (last_out < 90.0)), last_out
+    assert np.all((last_out > 29.9) & (last_out < 90.0)), last_out
     # it closed at (nearly) top speed and never beyond the 36 m/s limit by more than the lag
     assert np.all(np.max(airspeed_log[:, :2], axis=0) > 35.0)
     assert np.all(np.max(airspeed_log[:, :2], axis=0) < 36.5)
@@ -335,6 +337,6 @@ def test_point_mass_converges_and_holds_the_slot_straight_and_in_a_4km_turn() ->
     assert np.max(np.abs(np.diff(bank_cmd_log, axis=0))) <= 45 * DEG * dt + 1e-12
     # the join never came close to the leader
     assert np.all(min_sep[:2] > 25.0)
-    # pursuing the slot itself weaves (guidance-notes: 8-10 m): far worse than the carrot
+    # pursuing the slot itself weaves (docs/guidance.md: 8-10 m): far worse than the carrot
     assert np.all(rms[2:] > 3.0)
     assert np.all(np.isfinite(err))

@@ -1,4 +1,4 @@
-"""The 6-DOF model against the book code's published check values (shared/reference/aerosonde.md)."""
+"""The 6-DOF model against the book code's published check values (docs/aerosonde.md)."""
 
 from __future__ import annotations
 

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -481,38 +482,301 @@ def test_every_truncation_of_a_valid_payload_is_rejected() -> None:
     assert rejected == len(wire) == 325  # the compact wire form of the paper's V is 325 bytes
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=400))
-def test_random_bytes_never_raise_anything_else(payload: bytes) -> None:
+SOURCE = "swarm/alpha/formation"
+V5_WIRE = v_formation(5, 30.0, 30.0, "alpha").to_bytes()
+_SWARM_CHARS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-.")
+_CLOSEST_V5_M = 30.0 * math.sqrt(2.0)  # uav 1 to uav 2 (and 1-3, 2-4, 3-5) in the leader frame
+# the V5 wire form's slots: (label, uav, frontal), in the order they are sent
+_V5_SLOTS = [
+    ("slot #1 (uav 2)", 2, 1),
+    ("slot #2 (uav 3)", 3, 1),
+    ("slot #3 (uav 4)", 4, 2),
+    ("slot #4 (uav 5)", 5, 3),
+]
+
+Outcome = Formation | tuple[str, str] | None
+"""What decoding must give: the formation, or (location, a fragment of the reason), or None
+when the test does not predict it (then only the postconditions every outcome has apply)."""
+
+
+def _decode_checked(payload: bytes, expected: Outcome) -> Formation | FormationError:
+    """Decode ``payload``; check the outcome against ``expected`` and the postconditions every
+    outcome has: an error names the source, a location and a reason; a decoded plan is valid
+    and goes through the wire and TOML encoders and back unchanged."""
     try:
-        from_bytes(payload)
-    except FormationError:
-        pass
+        f = from_bytes(payload, SOURCE)
+    except FormationError as err:
+        assert err.source == SOURCE
+        assert err.location and err.reason
+        assert str(err) == f"{SOURCE}: {err.location}: {err.reason}"
+        if expected is not None:
+            assert not isinstance(expected, Formation), f"rejected: {err}"
+            assert err.location == expected[0], str(err)
+            assert expected[1] in err.reason, str(err)
+        return err
+    assert isinstance(f, Formation)
+    if expected is not None:
+        assert expected == f
+    wire = f.to_bytes()
+    assert from_bytes(wire) == f
+    assert from_bytes(wire).to_bytes() == wire
+    assert loads(f.to_toml()) == f
+    return f
+
+
+def _json_outcome(payload: bytes) -> Outcome:
+    """The outcome fixed by the document's outline, checked before its fields: not JSON, not
+    an object, not version 1, an unknown top-level key, no swarm, an unknown tracking mode
+    (None past that)."""
+    try:
+        doc = json.loads(payload.decode("utf-8"), parse_constant=lambda c: float("nan"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return ("payload", "not a JSON formation")
+    if _has_non_finite(doc):  # NaN, Infinity: JSON extensions the decoder refuses
+        return ("payload", "not a JSON formation")
+    if not isinstance(doc, dict):
+        return ("payload", f"must be a JSON object, got {type(doc).__name__}")
+    version = doc.get("version")
+    if isinstance(version, bool) or version != 1:
+        return ("version", f"unsupported wire version {version!r} (expected 1)")
+    if "guidance" in doc:  # a table of its own, checked by its own module: not predicted here
+        return None
+    for key in doc:
+        if key not in ("version", "swarm", "tracking", "min_separation_m", "priority", "slot", "v"):
+            return (key, "unknown key")
+    if "swarm" not in doc:
+        return ("swarm", "missing")
+    if doc.get("tracking", "priority") not in ("priority", "leader"):
+        return ("tracking", "must be 'priority' or 'leader'")
+    return None
+
+
+def _has_non_finite(value: object) -> bool:
+    if isinstance(value, float):
+        return not math.isfinite(value)
+    if isinstance(value, list):
+        return any(_has_non_finite(v) for v in value)
+    if isinstance(value, dict):
+        return any(_has_non_finite(v) for v in value.values())
+    return False
+
+
+def _mutated_wire(wire: bytes, position: int, op: str, byte: int) -> bytes:
+    position %= len(wire)
+    if op == "replace":
+        return wire[:position] + bytes([byte]) + wire[position + 1 :]
+    if op == "delete":
+        return wire[:position] + wire[position + 1 :]
+    return wire[:position] + bytes([byte]) + wire[position:]
+
+
+def _check_decoded_is_the_document_sent(payload: bytes, f: Formation) -> None:
+    """A mutated payload that decodes is the plan its JSON says, field by field."""
+    doc = json.loads(payload)
+    got = json.loads(f.to_bytes())
+    sent = {"tracking": "priority", "min_separation_m": DEFAULT_MIN_SEPARATION_M, **doc}
+    for k in ("slot", "priority"):
+        assert isinstance(sent[k], list)
+    by_uav = sorted(sent["slot"], key=lambda d: d["uav"])
+    assert sorted(got.pop("slot"), key=lambda d: d["uav"]) == by_uav
+    sent.pop("slot")
+    assert got == sent  # JSON numbers compare by value: 30 == 30.0
+
+
+BYTES = st.one_of(
+    st.binary(max_size=400),
+    st.builds(
+        _mutated_wire,
+        st.just(V5_WIRE),
+        st.integers(0, len(V5_WIRE) - 1),
+        st.sampled_from(["replace", "delete", "insert"]),
+        st.one_of(st.integers(0, 255), st.sampled_from(b'0123456789.-,"[]{}')),
+    ),
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(BYTES)
+def test_random_and_mutated_bytes_are_rejected_with_a_reason_or_decode_exactly(
+    payload: bytes,
+) -> None:
+    got = _decode_checked(payload, _json_outcome(payload))
+    if isinstance(got, Formation):
+        _check_decoded_is_the_document_sent(payload, got)
+
+
+def test_every_single_byte_deletion_and_digit_replacement_of_the_v5_wire_form() -> None:
+    outcomes = {"decoded": 0, "rejected": 0}
+    for position in range(len(V5_WIRE)):
+        for op, byte in [("delete", 0), *(("replace", c) for c in b"0123456789")]:
+            payload = _mutated_wire(V5_WIRE, position, op, byte)
+            if payload == V5_WIRE:
+                continue
+            got = _decode_checked(payload, _json_outcome(payload))
+            if isinstance(got, Formation):
+                _check_decoded_is_the_document_sent(payload, got)
+                outcomes["decoded"] += 1
+            else:
+                outcomes["rejected"] += 1
+    # both branches are exercised: offsets, ids and the spacing are digits
+    assert outcomes["decoded"] >= 100 and outcomes["rejected"] >= 100, outcomes
 
 
 JSON_VALUES = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**1100), 2**1100)  # past float's range (2**1024), within int-to-str limits
+    | st.floats()
+    | st.text(max_size=8),
     lambda inner: (
         st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
     ),
     max_leaves=12,
 )
 
+FIELD_VALUES = st.one_of(
+    JSON_VALUES,
+    st.sampled_from([1, 1.0, True, "priority", "leader", 0, -0.0, 42.4, 42.5, 1e308]),
+    st.text(alphabet=sorted(_SWARM_CHARS), min_size=0, max_size=70),
+    st.floats(-100.0, 100.0),
+    st.lists(st.integers(-1, 7), max_size=7),
+    st.permutations([1, 2, 3, 4, 5]),
+    st.permutations([1, 2, 3, 4, 5]).map(lambda p: [*p, 6]),
+)
 
-@settings(max_examples=300, deadline=None)
+
+def _priority_outcome(value: object) -> Outcome:
+    """The V5 plan with ``priority`` replaced, by the loader's documented order of checks."""
+    if not isinstance(value, list):
+        return ("priority", "must be a list of ids")
+    if not value:
+        return ("priority", "must be a non-empty list of ids")
+    rank: dict[int, int] = {}
+    for i, uav in enumerate(value):
+        if isinstance(uav, bool) or not isinstance(uav, int):
+            return (f"priority[{i}]", "a UAV id must be an integer")
+        if not 1 <= uav <= 65535:
+            return (f"priority[{i}]", f"a UAV id must be in 1..65535, got {uav}")
+        if uav in rank:
+            return (f"priority[{i}]", f"duplicate id {uav} (already at [{rank[uav]}])")
+        rank[uav] = i
+    leader = value[0]
+    for label, uav, frontal in _V5_SLOTS:
+        if uav not in rank:
+            return (label, f"uav {uav} is not in priority")
+        if frontal not in rank:
+            return (label, f"frontal {frontal} of uav {uav} is not in priority")
+        if uav == leader:
+            return (label, f"uav {leader} is the leader")
+    for uav in value[1:]:
+        if uav not in (2, 3, 4, 5):
+            return ("slot", f"follower {uav} (in priority) has no slot")
+    frontal_of = {uav: (label, frontal) for label, uav, frontal in _V5_SLOTS}
+    for uav in value[1:]:
+        label, frontal = frontal_of[uav]
+        if rank[frontal] > rank[uav]:
+            return (label, f"frontal {frontal} (rank {rank[frontal]}) has lower priority")
+    v5 = v_formation(5, 30.0, 30.0, "alpha")
+    return Formation("alpha", tuple(value), dict(v5.slots))
+
+
+def _slot_outcome(value: object) -> Outcome:
+    if not isinstance(value, list):
+        return ("slot", "must be an array of tables ([[slot]] entries)")
+    if not value:
+        return ("slot", "follower 2 (in priority) has no slot")
+    for n, entry in enumerate(value, start=1):
+        if not isinstance(entry, dict):
+            return (f"slot #{n}", f"must be a table, got {type(entry).__name__}")
+        for key in entry:
+            if key not in ("uav", "frontal", "offset_frd_m"):
+                return (f"slot #{n} {key}", "unknown key")
+        for key in ("uav", "frontal", "offset_frd_m"):
+            if key not in entry:
+                return (f"slot #{n} {key}", "missing")
+        return None  # a whole slot entry: these keys are out of the strategy's reach
+    return None
+
+
+def _min_separation_outcome(value: object) -> Outcome:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return ("min_separation_m", "must be a number")
+    try:
+        float(value)
+    except OverflowError:  # an integer past float's range
+        return ("min_separation_m", "must be a finite number")
+    if value < 0:
+        return ("min_separation_m", "must not be negative")
+    if value > _CLOSEST_V5_M:
+        return (
+            "slot #1 (uav 2)",
+            "uav 1 and uav 2 are 42.426 m apart in the leader frame, closer than min_separation_m",
+        )
+    return v_formation(5, 30.0, 30.0, "alpha", min_separation_m=float(value))
+
+
+def _field_outcome(key: str, value: object) -> Outcome:
+    """The V5 wire form with ``doc[key] = value``: what decoding must give, worked out from
+    the documented checks."""
+    if _has_non_finite(value):  # json.dumps writes NaN / Infinity, which are not JSON
+        return ("payload", "not a JSON formation")
+    v5 = v_formation(5, 30.0, 30.0, "alpha")
+    if key == "x":
+        return ("x", "unknown key")
+    if key == "v":
+        return ("priority", "give either a [v] generator or priority and [[slot]], not both")
+    if key == "version":
+        ok = not isinstance(value, bool) and value == 1
+        return v5 if ok else ("version", f"unsupported wire version {value!r}")
+    if key == "swarm":
+        ok = isinstance(value, str) and 1 <= len(value) <= 64 and set(value) <= _SWARM_CHARS
+        return v_formation(5, 30.0, 30.0, value) if ok else ("swarm", "Zenoh key chunk")  # type: ignore[arg-type]
+    if key == "tracking":
+        if value == "priority" and isinstance(value, str):
+            return v5
+        if value == "leader" and isinstance(value, str):
+            return ("slot #3 (uav 4)", "tracking 'leader' references every slot to the leader 1")
+        return ("tracking", f"must be 'priority' or 'leader', got {value!r}")
+    if key == "min_separation_m":
+        return _min_separation_outcome(value)
+    if key == "priority":
+        return _priority_outcome(value)
+    assert key == "slot"
+    return _slot_outcome(value)
+
+
+@settings(max_examples=600, deadline=None)
 @given(
     key=st.sampled_from(
         ["version", "swarm", "tracking", "min_separation_m", "priority", "slot", "v", "x"]
     ),
-    value=JSON_VALUES,
+    value=FIELD_VALUES,
 )
-def test_mutated_fields_never_raise_anything_else(key: str, value: object) -> None:
-    doc = json.loads(v_formation(5, 30.0, 30.0, "alpha").to_bytes())
+def test_a_mutated_field_is_rejected_naming_it_or_decodes_to_the_plan_it_says(
+    key: str, value: object
+) -> None:
+    if key == "min_separation_m" and type(value) in (int, float):
+        assume(not 42.0 < value < 43.0 or abs(value - _CLOSEST_V5_M) > 1e-9)  # not on its last bits
+    doc = json.loads(V5_WIRE)
     doc[key] = value
     payload = json.dumps(doc).encode("utf-8")
-    try:
-        f = from_bytes(payload)
-    except FormationError:
-        return
-    assert isinstance(f, Formation)
-    assert len(f.priority) >= 1
+    _decode_checked(payload, _field_outcome(key, value))
+
+
+@settings(max_examples=200, deadline=None)
+@given(order=st.permutations(range(4)), keep=st.sets(st.integers(0, 3), min_size=1))
+def test_slots_in_any_order_decode_to_the_same_plan_and_a_missing_one_is_named(
+    order: list[int], keep: set[int]
+) -> None:
+    doc = json.loads(V5_WIRE)
+    doc["slot"] = [doc["slot"][i] for i in order if i in keep]
+    payload = json.dumps(doc).encode("utf-8")
+    missing = [uav for i, (_, uav, _) in enumerate(_V5_SLOTS) if i not in keep]
+    expected: Outcome = (
+        ("slot", f"follower {missing[0]} (in priority) has no slot")
+        if missing
+        else v_formation(5, 30.0, 30.0, "alpha")
+    )
+    got = _decode_checked(payload, expected)
+    if isinstance(got, Formation):
+        assert got.to_bytes() == V5_WIRE  # sent in priority order, whatever order it came in

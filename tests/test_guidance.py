@@ -343,7 +343,7 @@ def test_speed_loop_rejects_bad_config_and_input() -> None:
 
 def test_coordination_hand_values_and_off_switch() -> None:
     coord = AttitudeCoordination(
-        tau_roll_s=1.0, tau_pitch_s=2.0, tau_yaw_s=4.0, rate_filter_tau_s=0.2
+        tau_roll_s=1.0, tau_pitch_s=2.0, tau_yaw_s=4.0, rate_filter_tau_s=0.2, enabled=True
     )
     own = state([0, 0, 0], [20, 0, 0], roll_deg=0, yaw_deg=-179)
     frontal = state([0, 0, 0], [20, 0, 0], roll_deg=10, pitch_deg=4, yaw_deg=179, omega=[0, 0, 0])
@@ -355,9 +355,11 @@ def test_coordination_hand_values_and_off_switch() -> None:
     level = state([0, 0, 0], [20, 0, 0], omega=[0, 0, 0.1])
     _, st = coord.command(level, level, 0.2, CoordinationState.zeros())
     assert_allclose(st.frontal_euler_rate_radps, [0, 0, 0.1 * (1 - math.exp(-1))], atol=1e-12)
-    off = AttitudeCoordination(enabled=False)
+    off = AttitudeCoordination()  # off by default: no command, the filter still runs
     cmd, st = off.command(own, frontal, 0.02, CoordinationState.zeros())
     assert_allclose(cmd, 0.0)
+    _, st = off.command(level, level, 0.2, CoordinationState.zeros())
+    assert_allclose(st.frontal_euler_rate_radps, [0, 0, 0.1 * (1 - math.exp(-1))], atol=1e-12)
     with pytest.raises(ValueError, match="time constant"):
         AttitudeCoordination(tau_yaw_s=0.0)
 

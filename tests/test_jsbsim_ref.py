@@ -1,13 +1,21 @@
-"""JSBSim reference: the trimmed c172p flies level for 10 s, and the step timer returns a rate."""
+"""JSBSim reference: the trimmed c172p flies level for 10 s; the step rate is steps over the clock."""
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 from numpy.testing import assert_allclose
 
-from sim_autopilot.jsbsim_ref import CRUISE_ALT_MSL_M, CRUISE_VC_KTS, jsbsim_fly, jsbsim_steps_per_s
+from sim_autopilot import jsbsim_ref
+from sim_autopilot.jsbsim_ref import (
+    CRUISE_ALT_MSL_M,
+    CRUISE_VC_KTS,
+    DT_S,
+    jsbsim_fly,
+    jsbsim_steps_per_s,
+)
 
 KT_MPS = 1852.0 / 3600.0
 
@@ -39,10 +47,57 @@ def test_zero_seconds_is_the_trim_point_and_jsbsim_is_silent(
     assert_allclose(s["airspeed_cal_mps"], CRUISE_VC_KTS * KT_MPS, atol=0.05)
 
 
-def test_steps_per_second_is_a_plausible_rate() -> None:
-    rate = jsbsim_steps_per_s(2000)
-    # A c172p step costs microseconds to a millisecond on any machine this runs on.
-    assert 1e3 < rate < 1e7
+class _Clock:
+    """A `time` stand-in whose `perf_counter` reads a value the test sets."""
+
+    def __init__(self, start_s: float) -> None:
+        self.now_s = start_s
+        self.reads = 0
+
+    def perf_counter(self) -> float:
+        self.reads += 1
+        return self.now_s
+
+
+# ticks that are powers of two from a start of 1024 s: every clock value is exact, so is the rate
+@pytest.mark.parametrize(("n_steps", "tick_s", "rate"), [(2000, 2.0**-12, 4096.0), (7, 0.5, 2.0)])
+def test_steps_per_second_is_the_step_count_over_the_clock_interval(
+    monkeypatch: pytest.MonkeyPatch, n_steps: int, tick_s: float, rate: float
+) -> None:
+    """The real c172p steps; the module's clock advances ``tick_s`` per run() call, so the
+    interval the function measures is n_steps * tick_s and the rate must be 1 / tick_s,
+    whatever this machine's speed. A step too many or too few, or a clock read in the wrong
+    place, moves it off."""
+    clock = _Clock(1024.0)
+    made: list[Any] = []
+    trim_end_s: list[float] = []
+    real_trimmed = jsbsim_ref._trimmed_c172p
+
+    class _Timed:
+        def __init__(self, fdm: Any) -> None:
+            self.fdm = fdm
+            self.runs = 0
+
+        def run(self) -> bool:
+            self.runs += 1
+            clock.now_s += tick_s
+            return bool(self.fdm.run())
+
+    def trimmed() -> _Timed:
+        timed = _Timed(real_trimmed())
+        made.append(timed)
+        trim_end_s.append(float(timed.fdm["simulation/sim-time-sec"]))
+        return timed
+
+    monkeypatch.setattr(jsbsim_ref, "time", clock)
+    monkeypatch.setattr(jsbsim_ref, "_trimmed_c172p", trimmed)
+    got = jsbsim_steps_per_s(n_steps)
+    assert len(made) == 1 and made[0].runs == n_steps
+    assert clock.reads == 2  # once before the first step, once after the last
+    assert got == rate
+    # the timed calls were the model's steps: n_steps x dt of simulated time since the trim
+    flown_s = float(made[0].fdm["simulation/sim-time-sec"]) - trim_end_s[0]
+    assert_allclose(flown_s, n_steps * DT_S, rtol=0, atol=1e-9)
 
 
 def test_bad_arguments_are_named() -> None:

@@ -1,10 +1,15 @@
 """SITL integration: five UAVs from the scattered starts of paper Table 4 gather into a V and fly
 each of the paper's maneuvers, with real sim-autopilot and swarm-companion processes.
 
-Bounds (issue 4): every follower within 5 m of its slot within 1.5 x its convergence bound;
-after convergence RMS slot error <= 2 m, max <= 6 m, minimum separation >= 10 m; no collision;
-every follower's setpoint rate >= 45 Hz. The report must agree with the recorded tracks and the
-tlogs (read back with pymavlink's own log reader).
+Bounds: every follower converged (within 5 m of its slot from then on, for at least 10 s before
+the end) within 1.5 x its convergence lower bound; after convergence RMS slot error <= 2 m, max
+<= 6 m, minimum separation >= 10 m; no collision in the whole run; every follower's setpoint
+stream, as its autopilot received it, at >= 45 Hz in every 1 s window once it was in GUIDED.
+
+The report is then checked against the tlogs through an independent path: pymavlink's own log
+reader, positions and headings interpolated on the tlogs' receive clock (not the autopilots'
+stamps), pymap3d, and the slot geometry written out here. The metrics themselves are proven on
+hand-worked cases in tests/test_metrics.py.
 """
 
 from __future__ import annotations
@@ -18,8 +23,7 @@ import pymap3d
 import pytest
 
 from sim_autopilot.mav import mavutil
-from sim_autopilot.swarm.metrics import build_report, pair_distances, slot_errors
-from sim_autopilot.swarm.scenario import load_scenario
+from sim_autopilot.swarm.scenario import Scenario, load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
@@ -66,57 +70,91 @@ def test_formation_bounds(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
     followers = [v for v in report["vehicles"] if v["role"] == "follower"]
     assert len(followers) == 4
     for v in followers:
+        assert 0.0 < v["convergence_bound_s"] <= v["convergence_time_s"], v  # a lower bound
         assert v["convergence_time_s"] <= 1.5 * v["convergence_bound_s"], v
-        assert v["setpoint_rate_hz"] >= 45.0, v
+        assert v["setpoint_rate_min_1s_hz"] >= 45.0, v
         assert v["failsafes"] == 0, v
+    assert f["convergence_ratio"] <= 1.5
     assert f["slot_error_rms_m"] <= 2.0
     assert f["slot_error_max_m"] <= 6.0
-    assert f["min_separation_after_convergence_m"] >= 10.0
+    assert report["holding"]["min_separation_m"] >= 10.0
     assert report["collisions"] == 0
     # there was time to hold the V after it formed
-    assert report["sim_time_s"] - f["convergence_time_s"] >= 60.0
+    assert report["holding"]["duration_s"] >= 60.0
+    assert report["formation"]["guidance"]["law"] == "pp"
 
 
-def test_report_agrees_with_tracks_and_tlogs(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
+def _tlog_track(path: Path, home: tuple[float, float, float]) -> dict[str, np.ndarray]:
+    """Receive time (Unix s), NED position at home and yaw of every position report in a tlog,
+    read with pymavlink's own log reader; the yaw is the last ATTITUDE_QUATERNION's."""
+    log = mavutil.mavlink_connection(str(path))
+    t, lat, lon, alt, yaw = [], [], [], [], []
+    last_yaw = math.nan
+    try:
+        while (
+            m := log.recv_match(type=["GLOBAL_POSITION_INT", "ATTITUDE_QUATERNION"])
+        ) is not None:
+            if m.get_type() == "ATTITUDE_QUATERNION":
+                last_yaw = math.atan2(
+                    2.0 * (m.q1 * m.q4 + m.q2 * m.q3), 1.0 - 2.0 * (m.q3**2 + m.q4**2)
+                )
+            elif math.isfinite(last_yaw):
+                t.append(m._timestamp)
+                lat.append(m.lat * 1e-7)
+                lon.append(m.lon * 1e-7)
+                alt.append(m.relative_alt * 1e-3 + home[2])
+                yaw.append(last_yaw)
+    finally:
+        log.close()
+    n, e, d = pymap3d.geodetic2ned(np.array(lat), np.array(lon), np.array(alt), *home)
+    return {"t": np.array(t), "ned": np.stack([n, e, d], axis=-1), "yaw": np.unwrap(yaw)}
+
+
+def _on_grid(track: dict[str, np.ndarray], grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    pos = np.stack([np.interp(grid, track["t"], track["ned"][:, j]) for j in range(3)], axis=-1)
+    return pos, np.interp(grid, track["t"], track["yaw"])
+
+
+def _slot_errors_from_tlogs(
+    sc: Scenario, tracks: dict[int, dict[str, np.ndarray]], grid: np.ndarray
+) -> dict[int, np.ndarray]:
+    on_grid = {uid: _on_grid(tr, grid) for uid, tr in tracks.items()}
+    out = {}
+    for fid, slot in sc.formation.slots.items():
+        front_pos, front_yaw = on_grid[slot.frontal_id]
+        x, y, z = slot.offset_frd_m  # heading frame: turned by the frontal UAV's yaw only
+        c, s = np.cos(front_yaw), np.sin(front_yaw)
+        slot_ned = front_pos + np.stack([c * x - s * y, s * x + c * y, np.full_like(c, z)], -1)
+        out[fid] = np.linalg.norm(on_grid[fid][0] - slot_ned, axis=-1)
+    return out
+
+
+def test_report_agrees_with_the_tlogs(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
     run, report, tmp = flown
-    tracks = run.tracks
-    assert tracks is not None
-    again = build_report(
-        tracks,
-        run.sc.formation,
-        scenario=report["scenario"],
-        mode="sitl",
-        seed=report["seed"],
-        wall_time_s=report["wall_time_s"],
-        top_speed_mps=36.0,
+    sc = run.sc
+    tlogs = {uid: _tlog_track(tmp / "tlogs" / f"uav{uid}.tlog", sc.home) for uid in sc.ids}
+    for uid, tr in tlogs.items():  # 50 Hz of simulated time for the whole flight
+        assert len(tr["t"]) >= 50 * report["sim_time_s"] * 0.9, uid
+    # the common grid on the tlogs' clock: START + simulated time / speed-up, 20 Hz of sim time
+    t_sim = np.arange(0.0, report["sim_time_s"], 0.05)
+    grid = report["start_unix_s"] + t_sim / report["speedup"]
+    on_grid = {uid: _on_grid(tr, grid)[0] for uid, tr in tlogs.items()}
+    ids = sorted(on_grid)
+    sep = min(
+        float(np.linalg.norm(on_grid[a] - on_grid[b], axis=-1).min())
+        for i, a in enumerate(ids)
+        for b in ids[i + 1 :]
     )
-    assert again["formation"]["slot_error_rms_m"] == pytest.approx(
-        report["formation"]["slot_error_rms_m"], rel=1e-12
-    )
-    assert again["min_separation_m"] == pytest.approx(report["min_separation_m"], rel=1e-12)
-    errs = slot_errors(tracks, run.sc.formation)
+    # the report's separation is exact between its 50 Hz samples, so never above a sampled one;
+    # receive-time jitter (a few ms of wall time, tripled in simulated time) bounds the rest
+    assert report["min_separation_m"] <= sep + 0.5
+    assert report["min_separation_m"] >= sep - 1.5
+    # slot errors after convergence, rms over every follower
     t_conv = report["formation"]["convergence_time_s"]
-    after = np.concatenate([e[tracks.t_s >= t_conv] for e in errs.values()])
-    assert math.sqrt(float(np.mean(after**2))) == pytest.approx(
-        report["formation"]["slot_error_rms_m"], rel=1e-9
-    )
-    _, dist = pair_distances(tracks)
-    assert float(dist.min()) == pytest.approx(report["min_separation_m"], abs=1e-3)
-    # every vehicle's tlog reads back with pymavlink and holds the same flight
-    h = run.sc.home
-    for uid in run.sc.ids:
-        log = mavutil.mavlink_connection(str(tmp / "tlogs" / f"uav{uid}.tlog"))
-        n_pos = 0
-        last = None
-        try:
-            while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
-                n_pos += 1
-                last = m
-        finally:
-            log.close()
-        assert last is not None
-        assert n_pos >= 50 * report["sim_time_s"] * 0.9  # 50 Hz for the whole flight
-        n, e, _ = pymap3d.geodetic2ned(last.lat * 1e-7, last.lon * 1e-7, h[2], *h)
-        # the tlog runs a little past the end of the tracks (the shutdown): within 3 s of flight
-        end = tracks.pos_ned_m[tracks.index(uid), -1]
-        assert math.hypot(n - end[0], e - end[1]) < 3.0 * 36.0
+    errs = _slot_errors_from_tlogs(sc, tlogs, grid)
+    after = t_sim >= t_conv
+    rms = math.sqrt(float(np.mean(np.concatenate([e[after] for e in errs.values()]) ** 2)))
+    assert rms == pytest.approx(report["formation"]["slot_error_rms_m"], abs=0.5, rel=0.5)
+    # every follower is in its slot at the end, by the tlogs too
+    for fid, e in errs.items():
+        assert e[-20:].max() < 6.0, fid

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from dataclasses import fields as dc_fields
 from dataclasses import replace
@@ -300,34 +301,251 @@ def test_seq_newer_serial_arithmetic() -> None:
 # ---- fuzz --------------------------------------------------------------------------------------
 
 
-@settings(max_examples=3000, deadline=None)
-@given(st.binary(max_size=200))
-def test_fuzz_random_bytes_only_raise_payload_error(data: bytes) -> None:
-    for decoder in (decode_state, decode_status):
+_STATE_LAYOUT = "<2sBBHBBIdddf3f4f3ffI"  # the v1 state table of the module docstring
+_STATUS_LAYOUT = "<2sBBHBBIdHHfIIIIHH"  # the v1 status table of the module docstring
+
+Expected = tuple[PayloadReason, str] | None
+"""The reason a decoder must give and a fragment its detail must hold; None: accepted."""
+
+
+def _header_expected(data: bytes, kind: int, size: int) -> Expected:
+    if len(data) < 4:
+        return (PayloadReason.TOO_SHORT, f"{len(data)} bytes, the header alone is 4")
+    if data[:2] != b"SW":
+        return (PayloadReason.BAD_MAGIC, f"magic {data[:2]!r}")
+    if data[2] != 1:
+        return (PayloadReason.WRONG_VERSION, f"schema version {data[2]}")
+    if data[3] != kind:
+        return (PayloadReason.WRONG_KIND, f"kind {data[3]}, expected {kind}")
+    if len(data) != size:
+        return (PayloadReason.BAD_LENGTH, f"{len(data)} bytes, kind {kind} v1 is {size} bytes")
+    return None
+
+
+def _state_expected(data: bytes) -> Expected:
+    """What `decode_state` must do with ``data``, from the documented layout and limits, the
+    fields checked in the documented order (the role as it is read, then the id, finiteness,
+    then the ranges); the fragment names the field."""
+    bad = _header_expected(data, 1, 88)
+    if bad is not None:
+        return bad
+    f = struct.unpack(_STATE_LAYOUT, data)
+    uav, role, t, lat, lon, alt = f[3], f[4], f[7], f[8], f[9], f[10]
+    vel, q, omega, tas = f[11:14], f[14:18], f[18:21], f[21]
+    if role not in (0, 1, 2):
+        return (PayloadReason.BAD_FIELD, f"role {role} is not a Role")
+    if uav == 0:
+        return (PayloadReason.BAD_ID, "uav_id 0 outside 1..65535")
+    for name, values in (
+        ("time_s", (t,)),
+        ("lat_deg/lon_deg/alt_m", (lat, lon, alt)),
+        ("vel_ned_mps", vel),
+        ("q_body_to_ned", q),
+        ("omega_body_radps", omega),
+        ("airspeed_mps", (tas,)),
+    ):
+        if not all(math.isfinite(v) for v in values):
+            return (PayloadReason.NON_FINITE, f"{name} contains")
+    speed = math.sqrt(sum(v * v for v in vel))
+    q_norm = math.sqrt(sum(c * c for c in q))
+    for failed, fragment in (
+        (t < 0.0, "time_s"),
+        (abs(lat) > 90.0, "lat_deg"),
+        (abs(lon) > 180.0, "lon_deg"),
+        (not -500.0 <= alt <= 20000.0, "alt_m"),
+        (speed > 200.0, "ground speed"),
+        (abs(q_norm - 1.0) > 0.01, "quaternion norm"),
+        (any(abs(w) > 35.0 for w in omega), "body rate"),
+        (not 0.0 <= tas <= 200.0, "airspeed_mps"),
+    ):
+        if failed:
+            return (PayloadReason.IMPOSSIBLE, fragment)
+    return None
+
+
+def _status_expected(data: bytes) -> Expected:
+    """What `decode_status` must do with ``data`` (slot error read first, then the role, the
+    ids, the time)."""
+    bad = _header_expected(data, 2, 48)
+    if bad is not None:
+        return bad
+    f = struct.unpack(_STATUS_LAYOUT, data)
+    uav, role, t, frontal, slot = f[3], f[4], f[7], f[8], f[10]
+    if slot != -1.0 and not math.isfinite(slot):
+        return (PayloadReason.NON_FINITE, "slot_error_m")
+    if slot != -1.0 and slot < 0.0:
+        return (PayloadReason.IMPOSSIBLE, "slot_error_m")
+    if role not in (0, 1, 2):
+        return (PayloadReason.BAD_FIELD, f"role {role} is not a Role")
+    if uav == 0:
+        return (PayloadReason.BAD_ID, "uav_id 0 outside 1..65535")
+    if frontal == uav:
+        return (PayloadReason.BAD_ID, f"uav {uav} cannot follow itself")
+    if not math.isfinite(t):
+        return (PayloadReason.NON_FINITE, "time_s")
+    if t < 0.0:
+        return (PayloadReason.IMPOSSIBLE, "time_s")
+    return None
+
+
+def _reserved_cleared(data: bytes, kind: int) -> bytes:
+    """``data`` as the encoder writes it back: reserved bits and bytes zero."""
+    buf = bytearray(data)
+    if kind == 1:
+        buf[7] &= 0x01  # flags: bit 0 armed, bits 1-7 reserved
+    else:
+        buf[7] = 0  # reserved byte
+        buf[46:48] = b"\x00\x00"  # reserved u16
+    return bytes(buf)
+
+
+def _check_decoding(data: bytes) -> dict[str, PayloadReason | None]:
+    """Both decoders on ``data``: each rejects with the reason and field worked out from the
+    layout, or accepts, and then the message re-encodes to the same bytes (reserved bits
+    cleared) and decodes to the same message."""
+    got: dict[str, PayloadReason | None] = {}
+    for name, decode, encode, expected, kind in (
+        ("state", decode_state, encode_state, _state_expected(data), 1),
+        ("status", decode_status, encode_status, _status_expected(data), 2),
+    ):
         try:
-            decoder(data)
-        except PayloadError as exc:
-            assert isinstance(exc.reason, PayloadReason)
+            msg = decode(data)  # type: ignore[operator]
+        except PayloadError as e:
+            assert expected is not None, f"{name}: rejected ({e}), expected accepted"
+            assert e.reason is expected[0], (name, str(e), expected)
+            assert expected[1] in e.detail, (name, str(e), expected)
+            assert str(e) == f"{e.reason.value}: {e.detail}"
+            got[name] = e.reason
+            continue
+        assert expected is None, f"{name}: accepted, expected {expected}"
+        again = encode(msg)  # type: ignore[operator]
+        assert again == _reserved_cleared(data, kind)
+        assert decode(again) == msg  # type: ignore[operator]
+        got[name] = None
+    return got
+
+
+def _field(lo: float, hi: float, width: int = 64) -> st.SearchStrategy[float]:
+    """Mostly in ``lo..hi``, sometimes any value of the width (NaN and infinities too)."""
+    return st.one_of(st.floats(lo, hi, width=width), st.floats(width=width))  # type: ignore[arg-type]
+
+
+def _f32(lo: float, hi: float) -> st.SearchStrategy[float]:
+    return _field(lo, hi, 32)
+
+
+_STATE_FIELDS = st.builds(
+    lambda *f: struct.pack(_STATE_LAYOUT, b"SW", 1, 1, *f),
+    st.one_of(st.integers(0, 3), st.integers(0, 65535)),  # uav_id
+    st.integers(0, 3),  # role
+    st.integers(0, 255),  # flags
+    st.integers(0, 2**32 - 1),  # seq
+    _field(0.0, 1e6),
+    _field(-90.0, 90.0),
+    _field(-180.0, 180.0),
+    _f32(-500.0, 20000.0),
+    *[_f32(-120.0, 120.0)] * 3,
+    *[_f32(-0.5, 0.5)] * 4,
+    *[_f32(-35.0, 35.0)] * 3,
+    _f32(0.0, 200.0),
+    st.integers(0, 2**32 - 1),  # mode
+)
+_STATUS_FIELDS = st.builds(
+    lambda *f: struct.pack(_STATUS_LAYOUT, b"SW", 1, 2, *f),
+    st.integers(0, 3),  # uav_id
+    st.integers(0, 3),  # role
+    st.integers(0, 255),  # reserved
+    st.integers(0, 2**32 - 1),  # seq
+    _field(0.0, 1e6),  # time_s
+    st.integers(0, 3),  # frontal_id
+    st.integers(0, 65535),  # health
+    st.one_of(st.just(-1.0), _f32(0.0, 100.0)),  # slot_error_m
+    *[st.integers(0, 2**32 - 1)] * 4,  # mode, states_rx, states_dropped, setpoints_tx
+    st.integers(0, 65535),  # peers_alive
+    st.integers(0, 65535),  # reserved
+)
+
+_HEADERS = [b"SW\x01\x01", b"SW\x01\x02", b"SW\x02\x01", b"SW\x01\x07", b"SV\x01\x01", b"SW"]
+_PAYLOADS = st.one_of(
+    st.binary(max_size=200),
+    st.builds(operator.add, st.sampled_from(_HEADERS), st.binary(max_size=100)),
+    st.builds(operator.add, st.just(b"SW\x01\x01"), st.binary(min_size=84, max_size=84)),
+    st.builds(operator.add, st.just(b"SW\x01\x02"), st.binary(min_size=44, max_size=44)),
+    _STATE_FIELDS,
+    _STATUS_FIELDS,
+)
+
+
+@settings(max_examples=3000, deadline=None)
+@given(_PAYLOADS)
+def test_fuzz_random_bytes_are_rejected_for_the_reason_the_layout_gives(data: bytes) -> None:
+    _check_decoding(data)
 
 
 @settings(max_examples=3000, deadline=None)
 @given(
+    st.sampled_from(["state", "status"]),
     st.integers(min_value=4, max_value=STATE_SIZE - 1),
     st.binary(min_size=1, max_size=8),
 )
-def test_fuzz_corrupted_valid_state(offset: int, junk: bytes) -> None:
-    buf = bytearray(GOOD)
+def test_fuzz_corrupted_valid_message_names_the_field_or_round_trips(
+    kind: str, offset: int, junk: bytes
+) -> None:
+    buf = bytearray(GOOD if kind == "state" else STATUS_GOOD)
+    offset = 4 + (offset - 4) % (len(buf) - 4)  # anywhere after the header
     end = min(len(buf), offset + len(junk))
     buf[offset:end] = junk[: end - offset]
-    try:
-        d = decode_state(bytes(buf))
-    except PayloadError as exc:
-        assert isinstance(exc.reason, PayloadReason)
-        return
-    # accepted: it must re-encode to the same bytes except the ignored reserved flag bits
-    again = bytearray(encode_state(d))
-    buf[7] &= 0x01
-    assert bytes(again) == bytes(buf)
+    got = _check_decoding(bytes(buf))
+    # the other kind's decoder never gets past the header
+    other = "status" if kind == "state" else "state"
+    assert got[other] is PayloadReason.WRONG_KIND
+
+
+@pytest.mark.parametrize(
+    ("offset", "fmt", "value", "reason", "fragment"),
+    [
+        (4, "<H", 0, PayloadReason.BAD_ID, "uav_id 0"),
+        (6, "<B", 3, PayloadReason.BAD_FIELD, "role 3"),
+        (12, "<d", -0.5, PayloadReason.IMPOSSIBLE, "time_s -0.5 is negative"),
+        (20, "<d", 90.5, PayloadReason.IMPOSSIBLE, "lat_deg 90.5"),
+        (28, "<d", -180.5, PayloadReason.IMPOSSIBLE, "lon_deg -180.5"),
+        (36, "<f", 20001.0, PayloadReason.IMPOSSIBLE, "alt_m 20001.0"),
+        (40, "<f", 201.0, PayloadReason.IMPOSSIBLE, "ground speed 201"),
+        (52, "<f", 1.5, PayloadReason.IMPOSSIBLE, "quaternion norm"),
+        (72, "<f", 40.0, PayloadReason.IMPOSSIBLE, "body rate 40.00"),
+        (80, "<f", 200.5, PayloadReason.IMPOSSIBLE, "airspeed_mps 200.5"),
+        (44, "<f", math.inf, PayloadReason.NON_FINITE, "vel_ned_mps contains inf"),
+    ],
+)
+def test_one_field_out_of_range_is_rejected_naming_that_field(
+    offset: int, fmt: str, value: float, reason: PayloadReason, fragment: str
+) -> None:
+    with pytest.raises(PayloadError) as info:
+        decode_state(_patch(GOOD, offset, fmt, value))
+    assert info.value.reason is reason
+    assert fragment in info.value.detail
+
+
+def test_the_fuzz_oracle_agrees_with_the_documented_examples() -> None:
+    # the oracle itself, on payloads whose answer is known by hand
+    assert _state_expected(GOOD) is None and _status_expected(STATUS_GOOD) is None
+    assert _state_expected(b"SW") == (PayloadReason.TOO_SHORT, "2 bytes, the header alone is 4")
+    assert _state_expected(STATUS_GOOD)[0] is PayloadReason.WRONG_KIND  # type: ignore[index]
+    assert _state_expected(_patch(GOOD, 6, "<B", 9)) == (
+        PayloadReason.BAD_FIELD,
+        "role 9 is not a Role",
+    )
+    assert _state_expected(_patch(GOOD, 80, "<f", -1.0)) == (
+        PayloadReason.IMPOSSIBLE,
+        "airspeed_mps",
+    )
+    assert _status_expected(_patch(STATUS_GOOD, 24, "<f", -1.0)) is None  # the no-slot marker
+    assert _status_expected(_patch(STATUS_GOOD, 24, "<f", -2.0)) == (
+        PayloadReason.IMPOSSIBLE,
+        "slot_error_m",
+    )
+    assert _check_decoding(GOOD) == {"state": None, "status": PayloadReason.WRONG_KIND}
+    assert _check_decoding(STATUS_GOOD) == {"state": PayloadReason.WRONG_KIND, "status": None}
 
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=32)
@@ -420,9 +638,6 @@ def test_one_expression_check_agrees_with_the_field_by_field_check(s: VehicleSta
     except PayloadError:
         passes = False
     assert passes is accepted
-
-
-_STATE_LAYOUT = "<2sBBHBBIdddf3f4f3ffI"  # the v1 state table of the module docstring
 
 
 @settings(max_examples=500, deadline=None)

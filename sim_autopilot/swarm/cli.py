@@ -7,30 +7,40 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ..extras import missing_extra
 
 
-def _summary(report: dict) -> str:  # type: ignore[type-arg]
+def _summary(report: dict[str, Any]) -> str:
     f = report["formation"]
+    g, h = report["gathering"], report["holding"]
     lines = [
-        f"scenario {report['scenario']}: {report['sim_time_s']:.0f} s simulated in {report['wall_time_s']:.0f} s "
-        f"(x{report['realtime_factor']})",
-        f"formation converged: {f['converged']} at {f['convergence_time_s']} s "
-        f"(bound {f['convergence_bound_s']} s); slot error after: rms {_fmt(f['slot_error_rms_m'])} m, "
-        f"p95 {_fmt(f['slot_error_p95_m'])} m, max {_fmt(f['slot_error_max_m'])} m",
-        f"min separation {report['min_separation_m']:.1f} m (after convergence "
-        f"{_fmt(f['min_separation_after_convergence_m'])} m); collisions {report['collisions']}, "
-        f"near misses {report['near_misses']}",
+        f"scenario {report['scenario']}: {report['sim_time_s']:.0f} s simulated in"
+        f" {report['wall_time_s']:.0f} s (x{report['realtime_factor']});"
+        f" guidance {f['guidance']['law'] if f.get('guidance') else '-'}",
+        f"formation converged: {f['converged']} at {_fmt(f['convergence_time_s'])} s"
+        f" (lower bound {_fmt(f['convergence_bound_s'])} s, ratio {_fmt(f['convergence_ratio'])});"
+        f" slot error after: rms {_fmt(f['slot_error_rms_m'])} m, p95 {_fmt(f['slot_error_p95_m'])}"
+        f" m, max {_fmt(f['slot_error_max_m'])} m; shape error rms {_fmt(f['shape_error_rms_m'])}"
+        f" m, max {_fmt(f['shape_error_max_m'])} m",
+        f"separation: min {_fmt(report['min_separation_m'])} m, {report['collisions']} collisions"
+        f" (< {report['collision_radius_m']:g} m), {report['near_misses']} near misses"
+        f" (< {report['near_miss_m']:g} m); gathering min {_fmt(g['min_separation_m'])} m"
+        f" {g['collisions']}/{g['near_misses']}, holding min {_fmt(h['min_separation_m'])} m"
+        f" {h['collisions']}/{h['near_misses']}",
         "",
-        f"{'uav':>4} {'role':<9}{'frontal':>8}{'conv s':>9}{'bound s':>9}{'rms m':>8}{'max m':>8}{'sp Hz':>7}{'deadl.':>8}",
+        f"{'uav':>4} {'role':<9}{'frontal':>8}{'conv s':>8}{'bound s':>8}{'ratio':>7}"
+        f"{'rms m':>7}{'shape m':>8}{'sp Hz':>7}{'min 1s':>7}{'gap s':>7}{'missed':>7}",
     ]
     for v in report["vehicles"]:
         lines.append(
-            f"{v['id']:>4} {v['role']:<9}{_fmt(v.get('frontal_id')):>8}{_fmt(v.get('convergence_time_s')):>9}"
-            f"{_fmt(v.get('convergence_bound_s')):>9}{_fmt(v.get('slot_error_rms_m')):>8}"
-            f"{_fmt(v.get('slot_error_max_m')):>8}{_fmt(v.get('setpoint_rate_hz')):>7}"
-            f"{_fmt(v.get('setpoint_deadlines_met')):>8}"
+            f"{v['id']:>4} {v['role']:<9}{_fmt(v.get('frontal_id')):>8}"
+            f"{_fmt(v.get('convergence_time_s')):>8}{_fmt(v.get('convergence_bound_s')):>8}"
+            f"{_fmt(v.get('convergence_ratio')):>7}{_fmt(v.get('slot_error_rms_m')):>7}"
+            f"{_fmt(v.get('shape_error_rms_m')):>8}{_fmt(v.get('setpoint_rate_hz')):>7}"
+            f"{_fmt(v.get('setpoint_rate_min_1s_hz')):>7}{_fmt(v.get('setpoint_gap_max_s')):>7}"
+            f"{_fmt(v.get('setpoint_deadline_misses')):>7}"
         )
     return "\n".join(lines)
 

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from swarm_companion.formation import Formation
+from swarm_companion.guidance import SlotFrame
 
 from .metrics import Tracks, pair_distances, slot_errors
 
@@ -65,7 +66,8 @@ def plot_run(
     paths.append(p)
 
     tracks = tracks.since(0.0)
-    errs = slot_errors(tracks, formation)
+    frame = SlotFrame(report["formation"].get("slot_frame", SlotFrame.HEADING.value))
+    errs = slot_errors(tracks, formation, frame)
     _pairs, dist = pair_distances(tracks)
     servo = tracks.extra.get("servo_pwm")
     rows = 3 if servo is not None and np.any(servo) else 2
@@ -84,7 +86,8 @@ def plot_run(
     axes[1].axhline(
         report.get("collision_radius_m", 3.0), color="r", ls=":", lw=0.8, label="collision radius"
     )
-    axes[1].axhline(10.0, color="orange", ls=":", lw=0.8, label="near miss")
+    near = float(report.get("near_miss_m", 10.0))
+    axes[1].axhline(near, color="orange", ls=":", lw=0.8, label="near miss")
     axes[1].set_ylabel("min separation (m)")
     axes[1].legend(fontsize=7)
     if rows == 3 and servo is not None:

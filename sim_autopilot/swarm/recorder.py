@@ -20,11 +20,14 @@ from typing import Any, BinaryIO
 import numpy as np
 import pymap3d
 
+from swarm_companion.frames import euler_from_unit_quat, unit_quat
+
 from ..mav import mavlink, mavutil
 from .metrics import Tracks
 from .scenario import Scenario
 
-RESAMPLE_HZ = 20.0
+RESAMPLE_HZ = 50.0
+"""Rate of the common time grid, Hz: the rate of the position stream, so nothing is lost."""
 RECORDED_STREAMS_HZ = {
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
@@ -41,6 +44,8 @@ class _Sample:
     lon: list[float] = field(default_factory=list)
     alt: list[float] = field(default_factory=list)
     vel: list[tuple[float, float, float]] = field(default_factory=list)
+    roll: list[float] = field(default_factory=list)
+    pitch: list[float] = field(default_factory=list)
     yaw: list[float] = field(default_factory=list)
     airspeed: list[float] = field(default_factory=list)
     mode: list[int] = field(default_factory=list)
@@ -64,7 +69,7 @@ class Recorder(threading.Thread):
             self._tlog = tlog.open("wb")
         self.data = _Sample()
         self._halt = threading.Event()
-        self._yaw = 0.0
+        self._euler = (0.0, 0.0, 0.0)  # roll, pitch, yaw of the last ATTITUDE_QUATERNION, rad
         self._airspeed = 0.0
         self._mode = 0
         self._surfaces = (0.0, 0.0, 0.0, 0.0)
@@ -121,9 +126,7 @@ class Recorder(threading.Thread):
     def _on(self, m: Any, wall: float) -> None:
         t = m.get_type()
         if t == "ATTITUDE_QUATERNION":
-            self._yaw = math.atan2(
-                2.0 * (m.q1 * m.q4 + m.q2 * m.q3), 1.0 - 2.0 * (m.q3 * m.q3 + m.q4 * m.q4)
-            )
+            self._euler = euler_from_unit_quat(*unit_quat(m.q1, m.q2, m.q3, m.q4))
         elif t == "VFR_HUD":
             self._airspeed = m.airspeed
         elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
@@ -143,11 +146,34 @@ class Recorder(threading.Thread):
                 d.lon.append(m.lon * 1e-7)
                 d.alt.append(m.relative_alt * 1e-3)
                 d.vel.append((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
-                d.yaw.append(self._yaw)
+                roll, pitch, yaw = self._euler
+                d.roll.append(roll)
+                d.pitch.append(pitch)
+                d.yaw.append(yaw)
                 d.airspeed.append(self._airspeed)
                 d.mode.append(self._mode)
                 d.surfaces.append(self._surfaces)
                 self.last_boot_s = boot
+
+
+@dataclass(frozen=True)
+class BootClock:
+    """One autopilot's clock on the common time base: ``boot = rate·(wall − wall0) + offset``.
+
+    The rate is the speed-up that autopilot really ran at; the offset is the upper envelope of
+    its stamps against their arrival (a stamp is never later than its arrival).
+    """
+
+    rate: float  # autopilot seconds per wall second
+    offset_s: float  # autopilot time at wall0
+    wall0_s: float
+    t_start_wall_s: float  # wall time of START: common time 0
+    speedup: float  # common (simulated) seconds per wall second
+
+    def common_s(self, boot_s: np.ndarray) -> np.ndarray:
+        """Autopilot times (s since its boot) as common simulated time since START, s."""
+        wall = (np.asarray(boot_s, dtype=float) - self.offset_s) / self.rate + self.wall0_s
+        return np.asarray(self.speedup * (wall - self.t_start_wall_s), dtype=float)
 
 
 def align_tracks(
@@ -156,13 +182,14 @@ def align_tracks(
     t_start_wall: float,
     speedup: float,
     duration_s: float,
-) -> Tracks:
+) -> tuple[Tracks, dict[int, BootClock]]:
     """Put every vehicle's samples on one grid of common simulated time since START.
 
     Each autopilot's clock started when its process did; a straight line fitted through
     (receive wall time, time_boot) per vehicle maps its stamps onto the wall clock, and so onto
-    the common time `speedup · (wall − t_start_wall)`. Samples are then interpolated on the
-    grid by their own stamps (not by the jittery receive times).
+    the common time `speedup · (wall − t_start_wall)` (that vehicle's `BootClock`, returned
+    too, for anything else it stamped). Samples are then interpolated on the grid by their own
+    stamps (not by the jittery receive times).
     """
     # the grid starts with the recording (before START, while the V had not begun to gather)
     first = []
@@ -177,10 +204,11 @@ def align_tracks(
     n, tn = len(ids), len(grid)
     pos = np.zeros((n, tn, 3))
     vel = np.zeros((n, tn, 3))
-    yaw = np.zeros((n, tn))
+    euler = np.zeros((3, n, tn))
     va = np.zeros((n, tn))
     mode = np.zeros((n, tn), dtype=int)
     surf = np.zeros((n, tn, 4))
+    clocks: dict[int, BootClock] = {}
     h = sc.home
     for i, uid in enumerate(ids):
         d = recorders[uid].data
@@ -189,32 +217,35 @@ def align_tracks(
             boot = np.array(d.boot)
             lat, lon, alt = np.array(d.lat), np.array(d.lon), np.array(d.alt)
             v = np.array(d.vel)
-            yw = np.unwrap(np.array(d.yaw))
+            angles = [np.unwrap(np.array(a)) for a in (d.roll, d.pitch, d.yaw)]
             a = np.array(d.airspeed)
             md = np.array(d.mode)
             sf = np.array(d.surfaces, dtype=float)
         if len(boot) < 10:
             raise RuntimeError(f"autopilot {uid}: only {len(boot)} position reports recorded")
-        # boot = k·wall + b, robustly: the rate is the speed-up; the offset the lower envelope of
-        # the delays (a stamp is never later than its arrival)
         k = float(np.polyfit(wall - wall[0], boot, 1)[0])
         b = float(np.max(boot - k * (wall - wall[0])))
-        common = speedup * ((boot - b) / k + wall[0] - t_start_wall)
+        clocks[uid] = BootClock(k, b, float(wall[0]), t_start_wall, speedup)
+        common = clocks[uid].common_s(boot)
         n_, e_, d_ = pymap3d.geodetic2ned(lat, lon, alt + h[2], h[0], h[1], h[2])
         pos[i] = np.stack([np.interp(grid, common, c) for c in (n_, e_, d_)], axis=-1)
         vel[i] = np.stack([np.interp(grid, common, v[:, j]) for j in range(3)], axis=-1)
-        yaw[i] = np.interp(grid, common, yw)
+        for j in range(3):
+            euler[j, i] = np.interp(grid, common, angles[j])
         va[i] = np.interp(grid, common, a)
         idx = np.clip(np.searchsorted(common, grid), 0, len(md) - 1)
         mode[i] = md[idx]
         surf[i] = sf[idx]
-    return Tracks(
+    tracks = Tracks(
         ids=ids,
         t_s=grid,
         pos_ned_m=pos,
         vel_ned_mps=vel,
-        yaw_rad=yaw,
+        yaw_rad=euler[2],
         airspeed_mps=va,
         mode=mode,
+        roll_rad=euler[0],
+        pitch_rad=euler[1],
         extra={"servo_pwm": surf},
     )
+    return tracks, clocks

@@ -20,6 +20,9 @@ A scenario is a TOML file (paths inside it are relative to the file)::
     [params]                                  # optional autopilot parameters for every UAV
     CLIMB_RATE_MPS = 0.5
 
+    [guidance]                                # optional: laid over the formation's [guidance]
+    law = "pn"                                # (format: swarm_companion.guidance_config)
+
     [[uav]]                                   # one per aircraft, in priority order
     id = 1
     start_enu_m = [0.0, 0.0, 1025.0]          # East, North, altitude above home (paper Table 4)
@@ -31,6 +34,7 @@ Errors name the file, the key and the reason (`ScenarioError`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -40,6 +44,7 @@ from typing import Any
 from swarm_companion.formation import Formation, FormationError, TrackingMode, v_formation
 from swarm_companion.formation import load as load_formation
 from swarm_companion.gcs.mission_file import Mission, MissionFileError, load_mission
+from swarm_companion.guidance_config import GuidanceSpecError
 
 from ..atmosphere import Turbulence
 from ..params import ParamError, ParamStore
@@ -114,6 +119,7 @@ def load_scenario(path: str | Path) -> Scenario:
         "home",
         "environment",
         "params",
+        "guidance",
         "uav",
     }
     for k in doc:
@@ -188,6 +194,12 @@ def load_scenario(path: str | Path) -> Scenario:
         if isinstance(e, ScenarioError):
             raise
         raise ScenarioError(f"{src}: formation: {e}") from None
+    if "guidance" in doc:
+        try:
+            spec = formation.guidance.merged(doc["guidance"], "guidance")
+        except GuidanceSpecError as e:
+            raise ScenarioError(f"{src}: {e}") from None
+        formation = dataclasses.replace(formation, guidance=spec)
     if set(formation.priority) != set(ids):
         raise ScenarioError(
             f"{src}: formation UAVs {sorted(formation.priority)} differ from the [[uav]] ids {sorted(ids)}"

@@ -19,9 +19,9 @@ What it does, in order:
 from __future__ import annotations
 
 import contextlib
-import itertools
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -45,6 +45,7 @@ from swarm_companion.zenoh_config import make_config
 
 from ..mav import mavutil
 from ..params import ParamStore
+from ..setpoint_log import read_setpoint_log
 from .metrics import Tracks, build_report
 from .recorder import Recorder, align_tracks
 from .scenario import Scenario
@@ -53,6 +54,8 @@ log = logging.getLogger("swarm_sim.sitl")
 
 # Default stream rates for SITL autopilots: only what the companions and the recorder ask for
 # is streamed (they raise their streams with SET_MESSAGE_INTERVAL), to spare the two cores.
+COMPANION_RATE_HZ = 50.0
+"""The companions' setpoint rate (`swarm-companion --rate-hz`'s default)."""
 SITL_STREAM_PARAMS = {"SR_ATTITUDE_HZ": 0.0, "SR_POSITION_HZ": 0.0, "SR_EXTRA_HZ": 2.0}
 
 
@@ -185,6 +188,7 @@ class SitlRun:
             "--turbulence", self.sc.turbulence,
             "--log-level", "WARNING",
             "--params", str(params_file),
+            "--setpoint-log", str(self._setpoint_log(uid)),
         ]  # fmt: skip
         return argv
 
@@ -274,6 +278,7 @@ class SitlRun:
                 u: [] for u in self.sc.ids
             }
             t_start_wall = time.monotonic()
+            start_unix_s = time.time()  # the tlogs' clock (their records' receive stamps)
             leader = self.sc.formation.leader_id
             boot0 = self._recorders[leader].last_boot_s
             pending = send_command(bus, SwarmCommand.START, 20.0, expect=frozenset(self.sc.ids))
@@ -283,8 +288,9 @@ class SitlRun:
             wall_time = time.monotonic() - t_start_wall
             self._stop_all()
             counters = self._daemon_counters()
-            report = self._report(t_start_wall, wall_time, statuses, counters)
+            report = self._report(t_start_wall, wall_time, counters)
             report["setup_wall_s"] = round(t_start_wall - wall0, 2)
+            report["start_unix_s"] = round(start_unix_s, 6)
         if self.opt.report is not None:
             _atomic_write(self.opt.report, json.dumps(report, indent=2))
         if self.opt.plot_dir is not None and self._full_tracks is not None:
@@ -357,47 +363,49 @@ class SitlRun:
         self,
         t_start_wall: float,
         wall_time: float,
-        statuses: dict[int, list[tuple[float, int, float | None]]],
         counters: dict[int, dict[str, Any]],
     ) -> dict[str, Any]:
-        full = align_tracks(self._recorders, self.sc, t_start_wall, self.speedup, self.duration_s)
+        full, clocks = align_tracks(
+            self._recorders, self.sc, t_start_wall, self.speedup, self.duration_s
+        )
         self._full_tracks = full
         tracks = full.since(0.0)  # the metrics start at START
         self._tracks = tracks
         if self.opt.log_dir is not None:
-            np.savez_compressed(
-                self.opt.log_dir / "tracks.npz",
-                ids=np.array(tracks.ids),
-                t_s=tracks.t_s,
-                pos_ned_m=tracks.pos_ned_m,
-                vel_ned_mps=tracks.vel_ned_mps,
-                yaw_rad=tracks.yaw_rad,
-                airspeed_mps=tracks.airspeed_mps,
-                mode=tracks.mode,
-            )
+            arrays = {
+                "ids": np.array(tracks.ids),
+                "t_s": tracks.t_s,
+                "pos_ned_m": tracks.pos_ned_m,
+                "vel_ned_mps": tracks.vel_ned_mps,
+                "roll_rad": tracks.roll_rad,
+                "pitch_rad": tracks.pitch_rad,
+                "yaw_rad": tracks.yaw_rad,
+                "airspeed_mps": tracks.airspeed_mps,
+                "mode": tracks.mode,
+            }
+            kept: dict[str, Any] = {k: v for k, v in arrays.items() if v is not None}
+            np.savez_compressed(self.opt.log_dir / "tracks.npz", **kept)
+        # the setpoint stream as each autopilot received it, on the common time base
+        arrivals = {
+            uid: clocks[uid].common_s(read_setpoint_log(self._setpoint_log(uid)))
+            for uid in self.sc.ids
+        }
         per: dict[int, dict[str, Any]] = {}
         for uid in self.sc.ids:
-            # rate over the status intervals in which setpoints flowed (a restarted companion
-            # counts from zero again, so only increments are summed)
-            sent = span = 0.0
-            for (t0, n0, _), (t1, n1, _) in itertools.pairwise(statuses[uid]):
-                if n1 > n0 and t1 > t0:
-                    sent += n1 - n0
-                    span += t1 - t0
-            entry: dict[str, Any] = {"setpoint_rate_hz": round(sent / span, 2) if span > 0 else 0.0}
-            c = counters.get(uid, {}).get("counters", counters.get(uid, {}))
-            if c:
-                sent = int(c.get("setpoints_sent", 0))
-                miss = int(c.get("deadline_misses", 0))
-                entry["setpoints_sent"] = sent
-                entry["setpoint_deadline_misses"] = miss
-                entry["setpoint_deadlines_met"] = round(1.0 - miss / sent, 5) if sent else None
+            c = counters.get(uid, {})
+            entry: dict[str, Any] = {}
+            if c:  # what the companion says of its own stream (its last run, if restarted)
+                entry["companion_setpoints_sent"] = int(c.get("setpoints_sent", 0))
+                entry["companion_deadline_misses"] = int(c.get("deadline_misses", 0))
+                entry["companion_setpoint_gap_max_s"] = c.get("setpoint_gap_max_s")
+                if "guidance" in c:
+                    entry["guidance"] = c["guidance"]
             per[uid] = entry
-        top = (
-            ParamStore()["ARSPD_MAX"]
-            if "ARSPD_MAX" not in self.sc.params
-            else self.sc.params["ARSPD_MAX"]
-        )
+        # the top ground speed: the top airspeed plus the steady wind (gusts average out over a
+        # join of a minute or more; the report's docs say so)
+        top_airspeed = self.sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
+        top = top_airspeed + math.hypot(*self.sc.wind_ned_mps)
+        spec = self.sc.formation.guidance
         report = build_report(
             tracks,
             self.sc.formation,
@@ -406,10 +414,18 @@ class SitlRun:
             seed=self.sc.seed,
             wall_time_s=wall_time,
             top_speed_mps=top,
+            slot_frame=spec.slot_frame,
+            setpoint_arrivals_s=arrivals,
+            setpoint_period_s=1.0 / COMPANION_RATE_HZ,
+            guidance=spec.describe(),
             per_vehicle=per,
+            events=list(self.action_log),
         )
         report["speedup"] = self.speedup
         return report
+
+    def _setpoint_log(self, uid: int) -> Path:
+        return self._log_dir / f"setpoints-{uid}.log"
 
 
 def _progress(total_s: float, enabled: bool) -> Any:
