@@ -331,6 +331,7 @@ class MavlinkVehicle:
         # called with the simulated time of every accepted SET_ATTITUDE_TARGET (a harness's
         # record of the setpoint stream as the autopilot received it); must not block
         self.on_setpoint: Callable[[float], None] | None = None
+        self._rx_time_s = 0.0  # simulated arrival time of the datagram being handled
 
     # --- time ---------------------------------------------------------------------------------
     @property
@@ -349,8 +350,14 @@ class MavlinkVehicle:
         return buf
 
     # --- input --------------------------------------------------------------------------------
-    def receive(self, data: bytes) -> list[MAVLinkMessage]:
-        """Handle one datagram; bad bytes are counted and dropped, never raised."""
+    def receive(self, data: bytes, rx_time_s: float | None = None) -> list[MAVLinkMessage]:
+        """Handle one datagram; bad bytes are counted and dropped, never raised.
+
+        ``rx_time_s``: the simulated time the datagram arrived, if the adapter knows it more
+        finely than the vehicle's step (it only stamps the setpoint log); default the vehicle's
+        time.
+        """
+        self._rx_time_s = self.now_s if rx_time_s is None else rx_time_s
         c = self.counters
         c.rx_datagrams += 1
         msgs, bad = parse_datagram(self._parser, data)
@@ -862,7 +869,7 @@ class MavlinkVehicle:
             rates = [0.0 if ign else float(r) for r, ign in zip(rate_fields, ignored, strict=True)]
         thrust = None if mask & 64 else float(msg.thrust)
         if self.vehicle.set_attitude_target(q, rates, thrust) and self.on_setpoint is not None:
-            self.on_setpoint(self.now_s)
+            self.on_setpoint(self._rx_time_s)
         return []
 
     def _on_request_data_stream(self, msg: Any) -> list[Any]:
@@ -939,6 +946,7 @@ class MavlinkServer:
         self.tx_errors = 0
         self.overruns = 0
         self._stop = False
+        self._wall0 = self._sim0 = 0.0  # the run loop's clock mapping (set by run)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -997,14 +1005,23 @@ class MavlinkServer:
                 return
             if addr not in self.peers:
                 log.info("new peer %s:%d", *addr)
-            self.peers[addr] = self.clock()
-            self.send(self.core.receive(data))
+            now = self.clock()
+            self.peers[addr] = now
+            self.send(self.core.receive(data, self._arrival_sim_s(now)))
+
+    def _arrival_sim_s(self, wall_s: float) -> float:
+        """The simulated time at wall time ``wall_s`` by the run loop's clock mapping, kept
+        within one step of the vehicle's time (the loop steps up to the mapping, then reads)."""
+        v = self.core.vehicle
+        t = self._sim0 + (wall_s - self._wall0) * self.speedup
+        return min(max(t, v.time_s - v.dt_s), v.time_s + v.dt_s)
 
     def run(self, max_sim_s: float = math.inf) -> None:
         """Serve until stop() or until the vehicle's time reaches max_sim_s."""
         core, v = self.core, self.core.vehicle
         dt = v.dt_s
         wall0, sim0 = self.clock(), v.time_s
+        self._wall0, self._sim0 = wall0, sim0
         busy_s, window_start = 0.0, wall0
         while not self._stop and v.time_s < max_sim_s - 0.5 * dt:
             t_work = self.clock()
@@ -1020,6 +1037,7 @@ class MavlinkServer:
                         self.overruns,
                     )
                 wall0, sim0 = t_work, v.time_s
+                self._wall0, self._sim0 = wall0, sim0
                 due = 1
             for _ in range(min(due, self.steps_per_wakeup)):
                 self.send(core.step())

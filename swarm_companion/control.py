@@ -72,9 +72,10 @@ class ThrustMode(enum.Enum):
 
     ``THROTTLE``: the companion runs a PI from airspeed error to throttle and sends thrust
     (what SET_ATTITUDE_TARGET's thrust field carries to ArduPlane/PX4).
-    ``AIRSPEED``: the autopilot runs its own speed loop (TECS); the setpoint's thrust is None
-    (type_mask bit 64, "ignore thrust") and ``airspeed_cmd_mps`` is for the link adapter to send
-    (e.g. as MAV_CMD_DO_CHANGE_SPEED).
+    ``AIRSPEED``: the autopilot runs its own speed loop (TECS); the setpoint's thrust is None,
+    which the daemon sends as type_mask bit 64, "ignore thrust": the autopilot holds its target
+    airspeed. ``airspeed_cmd_mps`` is still computed, but the daemon does not send it, so in
+    this mode the along-track gap is not closed.
     """
 
     THROTTLE = "throttle"

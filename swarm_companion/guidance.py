@@ -62,6 +62,7 @@ __all__ = [
     "aim_point_ned",
     "along_track_error_m",
     "along_track_rate_mps",
+    "cross_track_distance_m",
     "euler_rates_from_body_rates",
     "follower_guidance_floats",
     "guidance_step",
@@ -218,6 +219,19 @@ def along_track_error_m(
     return np.asarray(np.where(speed > EPS_SPEED_MPS, along, 0.0), dtype=np.float64)
 
 
+def cross_track_distance_m(
+    own_pos_ned_m: ArrayLike, slot_ned_m: ArrayLike, track_vel_ned_mps: ArrayLike
+) -> FloatArray:
+    """Horizontal distance (...) in metres from the follower to its slot's track line: the part
+    of the horizontal slot error perpendicular to ``track_vel_ned_mps`` (all of it when that
+    velocity has no horizontal part). Always >= 0."""
+    own = as_vec3(own_pos_ned_m, "own_pos_ned_m")
+    slot = as_vec3(slot_ned_m, "slot_ned_m")
+    d = (slot - own) * np.array([1.0, 1.0, 0.0])
+    along = along_track_error_m(own, slot, track_vel_ned_mps)
+    return np.asarray(np.sqrt(np.maximum(dot(d, d) - along * along, 0.0)), dtype=np.float64)
+
+
 def along_track_rate_mps(own_vel_ned_mps: ArrayLike, slot_vel_ned_mps: ArrayLike) -> FloatArray:
     """Rate of `along_track_error_m` (...) in m/s: slot minus own ground velocity, along track.
 
@@ -260,6 +274,13 @@ class SpeedLoop:
     when the unclamped command is inside the limits or the error drives it back inside
     (conditional integration), and is clamped to ±``(max - min)/Ki``. Limits 15–36 m/s (the
     Aerosonde's level top speed is about 37 m/s, docs/aerosonde.md).
+
+    Far to the side of its slot the along-track error alone would mislead: a follower level
+    with its slot but a kilometre abeam (the leader turned toward it) would slow to the minimum
+    and crawl across. The cross-track distance c (horizontal, perpendicular to the slot's track)
+    sets a floor, ``V_ff + Kc·(c − c0)`` beyond ``cross_zone_m`` c0 (50 m), with
+    ``cross_gain_per_s`` Kc 0.3 1/s: far abeam the follower crosses at top speed, and within
+    c0 of its track the along-track loop alone governs (holding is not touched).
     """
 
     kp_per_s: float = 0.3
@@ -268,6 +289,8 @@ class SpeedLoop:
     integral_zone_m: float = 10.0
     min_airspeed_mps: float = 15.0
     max_airspeed_mps: float = 36.0
+    cross_gain_per_s: float = 0.3
+    cross_zone_m: float = 50.0
 
     def __post_init__(self) -> None:
         if not (0.0 < self.min_airspeed_mps < self.max_airspeed_mps):
@@ -275,8 +298,12 @@ class SpeedLoop:
                 "SpeedLoop: need 0 < min_airspeed_mps < max_airspeed_mps, got "
                 f"{self.min_airspeed_mps}, {self.max_airspeed_mps}"
             )
-        if min(self.kp_per_s, self.kd, self.ki_per_s2, self.integral_zone_m) < 0.0:
-            raise ValueError("SpeedLoop: kp_per_s, kd, ki_per_s2 and integral_zone_m must be >= 0")
+        gains = (self.kp_per_s, self.kd, self.ki_per_s2, self.integral_zone_m)
+        if min(*gains, self.cross_gain_per_s, self.cross_zone_m) < 0.0:
+            raise ValueError(
+                "SpeedLoop: kp_per_s, kd, ki_per_s2, integral_zone_m, cross_gain_per_s and"
+                " cross_zone_m must be >= 0"
+            )
 
     def command(
         self,
@@ -285,8 +312,10 @@ class SpeedLoop:
         feedforward_airspeed_mps: ArrayLike,
         dt_s: float,
         state: SpeedLoopState,
+        cross_track_m: ArrayLike = 0.0,
     ) -> tuple[FloatArray, SpeedLoopState]:
-        """Commanded airspeed (...) in m/s and the next state, from the along-track error."""
+        """Commanded airspeed (...) in m/s and the next state, from the along-track error and
+        the cross-track distance (m, >= 0)."""
         check_dt(dt_s)
         err = np.asarray(along_error_m, dtype=np.float64)
         rate = np.asarray(along_rate_mps, dtype=np.float64)
@@ -305,7 +334,9 @@ class SpeedLoop:
         if self.ki_per_s2 > 0.0:
             bound = (hi - lo) / self.ki_per_s2
             integral = np.clip(integral, -bound, bound)
-        cmd = np.clip(base + self.ki_per_s2 * integral, lo, hi)
+        cross = np.asarray(cross_track_m, dtype=np.float64)
+        floor = lo + self.cross_gain_per_s * np.maximum(cross - self.cross_zone_m, 0.0)
+        cmd = np.clip(np.maximum(base + self.ki_per_s2 * integral, floor), lo, hi)
         return np.asarray(cmd, dtype=np.float64), SpeedLoopState(
             integral_m_s=np.asarray(integral, dtype=np.float64)
         )
@@ -492,8 +523,11 @@ def guidance_step(
     accel, law_state = config.law.accel_ned(own, aim, frontal, dt_s, state.law)
     along = along_track_error_m(own.pos_ned_m, slot, slot_vel)
     along_rate = along_track_rate_mps(own.vel_ned_mps, slot_vel)
+    cross = cross_track_distance_m(own.pos_ned_m, slot, slot_vel)
     ff = config.speed_loop.feedforward_airspeed_mps(frontal, slot_vel)
-    airspeed_cmd, speed_state = config.speed_loop.command(along, along_rate, ff, dt_s, state.speed)
+    airspeed_cmd, speed_state = config.speed_loop.command(
+        along, along_rate, ff, dt_s, state.speed, cross
+    )
     rate_cmd, coord_state = config.coordination.command(own, frontal, dt_s, state.coordination)
     turn_rate_ff = coord_state.frontal_euler_rate_radps[..., 2]
     out = GuidanceOutput(
@@ -529,7 +563,7 @@ def _wrap_pi_single(angle_rad: float) -> float:
 
 
 def _speed_command_single(
-    loop: SpeedLoop, err: float, rate: float, ff: float, dt_s: float, integral: float
+    loop: SpeedLoop, err: float, rate: float, ff: float, dt_s: float, integral: float, cross: float
 ) -> tuple[float, float]:
     """Scalar `SpeedLoop.command`: (commanded airspeed m/s, next integral m·s)."""
     if not (math.isfinite(err) and math.isfinite(rate) and math.isfinite(ff)):
@@ -545,7 +579,8 @@ def _speed_command_single(
     if loop.ki_per_s2 > 0.0:
         bound = (hi - lo) / loop.ki_per_s2
         integral = min(max(integral, -bound), bound)
-    return min(max(base + loop.ki_per_s2 * integral, lo), hi), integral
+    floor = lo + loop.cross_gain_per_s * max(cross - loop.cross_zone_m, 0.0)
+    return min(max(base + loop.ki_per_s2 * integral, floor, lo), hi), integral
 
 
 class ScalarGuidance(NamedTuple):
@@ -628,14 +663,16 @@ def follower_guidance_floats(
 
     # along-track channel
     sh = math.sqrt(sv[0] * sv[0] + sv[1] * sv[1])
+    dn, de = slot[0] - po[0], slot[1] - po[1]
     if sh > EPS_SPEED_MPS:
-        along = ((slot[0] - po[0]) * sv[0] + (slot[1] - po[1]) * sv[1]) / sh
+        along = (dn * sv[0] + de * sv[1]) / sh
         along_rate = ((sv[0] - vo[0]) * sv[0] + (sv[1] - vo[1]) * sv[1]) / sh
     else:
         along = along_rate = 0.0
+    cross = math.sqrt(max(dn * dn + de * de - along * along, 0.0))
     ff = frontal.airspeed_mps + (norm3(sv) - norm3(vl))
     airspeed_cmd, speed_integral = _speed_command_single(
-        config.speed_loop, along, along_rate, ff, dt_s, speed_integral_m_s
+        config.speed_loop, along, along_rate, ff, dt_s, speed_integral_m_s, cross
     )
 
     # the frontal UAV's filtered Euler rates (the turn feed-forward) and the attitude

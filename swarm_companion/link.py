@@ -34,29 +34,26 @@ other systems or components and messages with non-finite values are dropped and 
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 import os
 import select
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from types import MappingProxyType, TracebackType
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
-from swarm_companion.clock import ClockEstimator, RateMeter
+from swarm_companion.link_state import Engagement, LinkState, PendingCommand
 from swarm_companion.link_types import (
     CommandResult,
     LinkConfig,
     LinkCounters,
     LinkError,
     ModeEvent,
-    ModeEventKind,
     OwnState,
     SetpointError,
     attitude_type_mask,
@@ -72,8 +69,6 @@ from swarm_companion.mavfast import (
 from swarm_companion.modes import (
     AutopilotKind,
     FlightMode,
-    autopilot_kind,
-    decode_mode,
     set_mode_params,
 )
 
@@ -85,28 +80,6 @@ _TIME_BOOT_WRAP_MS = 1 << 32
 # --------------------------------------------------------------------------------------------
 # The adapter
 # --------------------------------------------------------------------------------------------
-
-
-class _Engagement(enum.Enum):
-    IDLE = "idle"  # not asked for GUIDED (or asked to leave it): setpoints flow (PX4 wants
-    # them before it enters OFFBOARD; ArduPlane ignores them outside GUIDED)
-    REQUESTED = "requested"  # asked; waiting for a HEARTBEAT in GUIDED
-    ENGAGED = "engaged"  # the autopilot flies our setpoints
-    RELEASED = "released"  # it left GUIDED after ENGAGED: setpoints suppressed
-
-
-@dataclass
-class _Pending:
-    command: int
-    result: CommandResult | None = None
-    in_progress: bool = False
-
-
-def _finite(*values: float) -> bool:
-    return all(map(math.isfinite, values))
-
-
-_NAN3 = (math.nan, math.nan, math.nan)
 
 
 class AutopilotLink:
@@ -131,8 +104,6 @@ class AutopilotLink:
         self._now = clock
         # (the daemon publishes its state from there without waking its loop)
         self._on_position = on_position
-        self.position_count = 0  # GLOBAL_POSITION_INT reports folded in (read without the lock)
-        self._own_cache: OwnState | None = None  # OwnState of the current fields (under _lock)
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
@@ -143,57 +114,15 @@ class AutopilotLink:
         self._wake_r = -1
         self._wake_w = -1
         self._closed = False
-        # state, guarded by _lock
-        self._kind: AutopilotKind | None = None
-        self._unsupported_autopilot: int | None = None
-        self._clock = ClockEstimator(window_s=config.clock_window_s)
-        self._meters: dict[str, RateMeter] = {}
-        self._engagement = _Engagement.IDLE
-        self._events: deque[ModeEvent] = deque()
-        self._pending: _Pending | None = None
+        self._s = LinkState(config)  # guarded by _lock
         self._stream_results: dict[int, CommandResult] = {}
-        self._f: dict[str, Any] = {
-            "time_boot_s": math.nan,
-            "lat_deg": math.nan,
-            "lon_deg": math.nan,
-            "alt_amsl_m": math.nan,
-            "alt_rel_m": math.nan,
-            "pos_ned_m": _NAN3,
-            "vel_ned_mps": _NAN3,
-            "q_body_to_ned": (math.nan,) * 4,
-            "omega_body_radps": _NAN3,
-            "airspeed_mps": math.nan,
-            "groundspeed_mps": math.nan,
-            "climb_mps": math.nan,
-            "throttle_pct": math.nan,
-            "armed": False,
-            "mode": FlightMode.OTHER,
-            "custom_mode": 0,
-            "attitude_time_boot_s": math.nan,
-            "global_time_boot_s": math.nan,
-            "local_time_boot_s": math.nan,
-            "attitude_rx_s": math.nan,
-            "global_rx_s": math.nan,
-            "local_rx_s": math.nan,
-            "vfr_rx_s": math.nan,
-            "heartbeat_rx_s": math.nan,
-            "received_s": math.nan,
-        }
-        self._last_time_boot_ms: int | None = None
-        self._time_boot_wraps = 0
         # counters, guarded by _lock
-        self._rx_by_type: Counter[str] = Counter()
-        self._rx_bad_frames = 0
-        self._rx_unknown = 0
-        self._rx_other_source = 0
-        self._rx_bad_values = 0
         self._rx_errors = 0
         self._heartbeats_sent = 0
         self._setpoints_sent = 0
         self._setpoints_suppressed = 0
         self._setpoints_rejected = 0
         self._command_results: Counter[str] = Counter()
-        self._events_dropped = 0
 
     # --- lifetime -----------------------------------------------------------------------------
     def __enter__(self) -> AutopilotLink:
@@ -291,19 +220,19 @@ class AutopilotLink:
         with self._cond:
             ok = self._cond.wait_for(
                 lambda: (
-                    self._kind is not None
-                    or self._unsupported_autopilot is not None
+                    self._s.kind is not None
+                    or self._s.unsupported_autopilot is not None
                     or self._stop.is_set()
                 ),
                 timeout=cfg.heartbeat_timeout_s,
             )
-            unsupported = self._unsupported_autopilot
+            unsupported = self._s.unsupported_autopilot
         if unsupported is not None:
             raise LinkError(
                 f"autopilot on {cfg.connection!r} (system {cfg.system_id}) reports"
                 f" MAV_AUTOPILOT {unsupported}; only ArduPilot (3) and PX4 (12) are supported"
             )
-        if not ok or self._kind is None:
+        if not ok or self._s.kind is None:
             raise LinkError(
                 f"no HEARTBEAT from system {cfg.system_id} component"
                 f" {cfg.autopilot_component_id} on {cfg.connection!r}"
@@ -332,9 +261,9 @@ class AutopilotLink:
                 lambda: (
                     self._stop.is_set()
                     or (
-                        self._clock.locked
-                        and not math.isnan(self._f["attitude_rx_s"])
-                        and not math.isnan(self._f["global_rx_s"])
+                        self._s.clock.locked
+                        and not math.isnan(self._s.f["attitude_rx_s"])
+                        and not math.isnan(self._s.f["global_rx_s"])
                     )
                 ),
                 timeout=cfg.ready_timeout_s,
@@ -380,7 +309,7 @@ class AutopilotLink:
             if batch:
                 with self._cond:
                     for msg, rx_s in batch:
-                        self._handle(msg, rx_s)
+                        self._s.handle(msg, rx_s)
                     self._cond.notify_all()
                 if self._on_position is not None and self.position_count != positions:
                     state = self.own_state()
@@ -484,191 +413,16 @@ class AutopilotLink:
             mav.total_bytes_sent += len(frame)
         return True
 
-    # --- message handling (called with _lock held) -----------------------------------------------
-    def _handle(self, msg: Any, rx_s: float) -> None:
-        mtype: str = msg.get_type()
-        if mtype == "BAD_DATA":
-            self._rx_bad_frames += 1
-            return
-        if mtype.startswith("UNKNOWN"):
-            self._rx_unknown += 1
-            return
-        cfg = self.config
-        if (msg.get_srcSystem(), msg.get_srcComponent()) != (
-            cfg.system_id,
-            cfg.autopilot_component_id,
-        ):
-            self._rx_other_source += 1
-            return
-        self._rx_by_type[mtype] += 1
-        self._own_cache = None  # fields may change from here on
-        stamp_ms = getattr(msg, "time_boot_ms", None)
-        stamp_s = math.nan
-        if isinstance(stamp_ms, int):
-            stamp_s = self._unwrap_time_boot(stamp_ms)
-            jumped = self._clock.add(rx_s, stamp_s)
-            if jumped:
-                log.warning("autopilot time jumped to %.3f s: clock estimate restarted", stamp_s)
-            newest = self._f["time_boot_s"]
-            if jumped or math.isnan(newest) or stamp_s > newest:
-                self._f["time_boot_s"] = stamp_s
-        handler = self._HANDLERS.get(mtype)
-        if handler is not None and not handler(self, msg, rx_s, stamp_s):
-            self._rx_bad_values += 1
-            return
-        # messages without a stamp (VFR_HUD) are built in the same autopilot step as the
-        # stamped ones, so the newest stamp seen is their time to within one step
-        t_msg = stamp_s if not math.isnan(stamp_s) else self._f["time_boot_s"]
-        if not math.isnan(t_msg):
-            meter = self._meters.get(mtype)
-            if meter is None:
-                meter = self._meters[mtype] = RateMeter()
-            meter.add(t_msg)
-        self._f["received_s"] = rx_s
-
-    def _unwrap_time_boot(self, ms: int) -> float:
-        last = self._last_time_boot_ms
-        if last is not None and ms < last - (_TIME_BOOT_WRAP_MS >> 1):
-            self._time_boot_wraps += 1  # uint32 milliseconds wrapped (after 49.7 days)
-        elif last is not None and ms > last + (_TIME_BOOT_WRAP_MS >> 1) and self._time_boot_wraps:
-            self._time_boot_wraps -= 1  # a late message from before the wrap
-        self._last_time_boot_ms = ms
-        return (ms + self._time_boot_wraps * _TIME_BOOT_WRAP_MS) * 1e-3
-
-    def _on_heartbeat(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
-        if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
-            return True  # a component-1 heartbeat that is not an autopilot's: ignore it
-        if self._kind is None:
-            kind = autopilot_kind(int(msg.autopilot))
-            if kind is None:
-                self._unsupported_autopilot = int(msg.autopilot)
-                return False
-            self._kind = kind
-            self._f["mode"] = decode_mode(kind, int(msg.custom_mode))
-            self._f["custom_mode"] = int(msg.custom_mode)
-        kind = self._kind
-        custom = int(msg.custom_mode)
-        mode = decode_mode(kind, custom)
-        armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        previous = self._f["mode"]
-        previous_custom = self._f["custom_mode"]
-        self._f.update(armed=armed, mode=mode, custom_mode=custom, heartbeat_rx_s=rx_s)
-        event_kind: ModeEventKind | None = None
-        if self._engagement is _Engagement.REQUESTED and mode is FlightMode.GUIDED:
-            self._engagement = _Engagement.ENGAGED
-            event_kind = ModeEventKind.ENGAGED
-        elif self._engagement is _Engagement.ENGAGED and mode is not FlightMode.GUIDED:
-            self._engagement = _Engagement.RELEASED
-            event_kind = ModeEventKind.TAKEOVER
-            log.warning("autopilot left GUIDED for %s: setpoints suppressed", mode.name)
-        elif custom != previous_custom:
-            event_kind = ModeEventKind.CHANGED
-        if event_kind is not None:
-            self._queue_event(
-                ModeEvent(
-                    event_kind,
-                    mode,
-                    previous,
-                    custom,
-                    armed,
-                    self._clock.estimate(rx_s),
-                    self._f["time_boot_s"],
-                    rx_s,
-                )
-            )
-        return True
-
-    def _queue_event(self, event: ModeEvent) -> None:
-        if len(self._events) >= self.config.event_queue_size:
-            self._events.popleft()
-            self._events_dropped += 1
-        self._events.append(event)
-
-    def _on_attitude_quaternion(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
-        q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
-        w = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
-        q1, q2, q3, q4 = q
-        if not _finite(*q, *w) or not 0.5 < math.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4) < 1.5:
-            return False
-        self._f.update(
-            q_body_to_ned=q, omega_body_radps=w, attitude_time_boot_s=stamp_s, attitude_rx_s=rx_s
-        )
-        return True
-
-    def _on_global_position_int(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
-        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            return False
-        self._f.update(
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_amsl_m=msg.alt * 1e-3,
-            alt_rel_m=msg.relative_alt * 1e-3,
-            global_time_boot_s=stamp_s,
-            global_rx_s=rx_s,
-        )
-        if math.isnan(self._f["local_rx_s"]):  # no LOCAL_POSITION_NED: use the cm/s velocity
-            self._f["vel_ned_mps"] = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
-        self.position_count += 1
-        return True
-
-    def _on_local_position_ned(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
-        pos = (float(msg.x), float(msg.y), float(msg.z))
-        vel = (float(msg.vx), float(msg.vy), float(msg.vz))
-        if not _finite(*pos, *vel):
-            return False
-        self._f.update(pos_ned_m=pos, vel_ned_mps=vel, local_time_boot_s=stamp_s, local_rx_s=rx_s)
-        return True
-
-    def _on_vfr_hud(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
-        vals = (float(msg.airspeed), float(msg.groundspeed), float(msg.climb))
-        if not _finite(*vals):
-            return False
-        self._f.update(
-            airspeed_mps=vals[0],
-            groundspeed_mps=vals[1],
-            climb_mps=vals[2],
-            throttle_pct=float(msg.throttle),
-            vfr_rx_s=rx_s,
-        )
-        return True
-
-    def _on_command_ack(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
-        cfg = self.config
-        if msg.target_system not in (0, cfg.system_id) or msg.target_component not in (
-            0,
-            cfg.component_id,
-        ):
-            return True  # an answer to another component (a ground station): not ours
-        p = self._pending
-        if p is not None and p.command == int(msg.command) and p.result is None:
-            result = CommandResult.from_ack(int(msg.result))
-            if result is CommandResult.IN_PROGRESS:
-                p.in_progress = True
-            else:
-                p.result = result
-        return True
-
-    def _on_statustext(self, msg: Any, rx_s: float, stamp_s: float) -> bool:
-        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
-        log.info("autopilot: %s", text.rstrip("\x00"))
-        return True
-
-    _HANDLERS: ClassVar[dict[str, Callable[[AutopilotLink, Any, float, float], bool]]] = {
-        "HEARTBEAT": _on_heartbeat,
-        "ATTITUDE_QUATERNION": _on_attitude_quaternion,
-        "GLOBAL_POSITION_INT": _on_global_position_int,
-        "LOCAL_POSITION_NED": _on_local_position_ned,
-        "VFR_HUD": _on_vfr_hud,
-        "COMMAND_ACK": _on_command_ack,
-        "STATUSTEXT": _on_statustext,
-    }
-
     # --- reading ----------------------------------------------------------------------------------
+    @property
+    def position_count(self) -> int:
+        """GLOBAL_POSITION_INT reports folded in so far (read without the lock)."""
+        return self._s.position_count
+
     @property
     def autopilot_kind(self) -> AutopilotKind:
         """ArduPilot or PX4, learned from the first HEARTBEAT (LinkError before that)."""
-        kind = self._kind
+        kind = self._s.kind
         if kind is None:
             raise LinkError("the autopilot type is not known yet: no HEARTBEAT received")
         return kind
@@ -676,52 +430,42 @@ class AutopilotLink:
     def own_state(self) -> OwnState | None:
         """The latest state; None until HEARTBEAT, attitude and position have all arrived."""
         with self._lock:
-            return self._own_state_locked()
-
-    def _own_state_locked(self) -> OwnState | None:
-        f = self._f
-        if math.isnan(f["heartbeat_rx_s"]) or math.isnan(f["attitude_rx_s"]):
-            return None
-        if math.isnan(f["global_rx_s"]):
-            return None
-        if self._own_cache is None:  # built once per message: the reader and the loop share it
-            self._own_cache = OwnState(**f)
-        return self._own_cache
+            return self._s.own_state()
 
     def mode(self) -> FlightMode:
         """The autopilot's mode from its latest HEARTBEAT (OTHER before the first)."""
         with self._lock:
-            mode: FlightMode = self._f["mode"]
+            mode: FlightMode = self._s.f["mode"]
             return mode
 
     @property
     def engaged(self) -> bool:
         """True while the autopilot flies our setpoints (GUIDED/OFFBOARD after our request)."""
         with self._lock:
-            return self._engagement is _Engagement.ENGAGED
+            return self._s.engagement is Engagement.ENGAGED
 
     @property
     def taken_over(self) -> bool:
         """True after the autopilot left GUIDED/OFFBOARD; cleared by `request_guided()`."""
         with self._lock:
-            return self._engagement is _Engagement.RELEASED
+            return self._s.engagement is Engagement.RELEASED
 
     def counters(self) -> LinkCounters:
         with self._lock:
             return LinkCounters(
-                rx_by_type=MappingProxyType(dict(self._rx_by_type)),
-                rx_bad_frames=self._rx_bad_frames,
-                rx_unknown=self._rx_unknown,
-                rx_other_source=self._rx_other_source,
-                rx_bad_values=self._rx_bad_values,
+                rx_by_type=MappingProxyType(dict(self._s.rx_by_type)),
+                rx_bad_frames=self._s.rx_bad_frames,
+                rx_unknown=self._s.rx_unknown,
+                rx_other_source=self._s.rx_other_source,
+                rx_bad_values=self._s.rx_bad_values,
                 rx_errors=self._rx_errors,
                 heartbeats_sent=self._heartbeats_sent,
                 setpoints_sent=self._setpoints_sent,
                 setpoints_suppressed=self._setpoints_suppressed,
                 setpoints_rejected=self._setpoints_rejected,
                 command_results=MappingProxyType(dict(self._command_results)),
-                events_dropped=self._events_dropped,
-                clock_resets=self._clock.resets,
+                events_dropped=self._s.events_dropped,
+                clock_resets=self._s.clock.resets,
             )
 
     def stream_results(self) -> Mapping[int, CommandResult]:
@@ -736,23 +480,23 @@ class AutopilotLink:
         receive times are mapped onto the autopilot clock).
         """
         with self._lock:
-            return MappingProxyType({k: m.rate_hz() for k, m in self._meters.items()})
+            return MappingProxyType({k: m.rate_hz() for k, m in self._s.meters.items()})
 
     def drain_events(self) -> list[ModeEvent]:
         """Every queued `ModeEvent`, oldest first; the queue is left empty."""
-        if not self._events:  # the per-cycle case; a deque's length is read atomically
+        if not self._s.events:  # the per-cycle case; a deque's length is read atomically
             return []
         with self._lock:
-            out = list(self._events)
-            self._events.clear()
+            out = list(self._s.events)
+            self._s.events.clear()
             return out
 
     def wait_event(self, timeout_s: float) -> bool:
         """Block until a `ModeEvent` is queued (True) or `timeout_s` wall seconds pass."""
         with self._cond:
             return self._cond.wait_for(
-                lambda: bool(self._events) or self._stop.is_set(), timeout=timeout_s
-            ) and bool(self._events)
+                lambda: bool(self._s.events) or self._stop.is_set(), timeout=timeout_s
+            ) and bool(self._s.events)
 
     def wait_state(
         self, predicate: Callable[[OwnState], bool], timeout_s: float
@@ -766,7 +510,7 @@ class AutopilotLink:
         def check() -> bool:
             if self._stop.is_set():
                 return True
-            st = self._own_state_locked()
+            st = self._s.own_state()
             if st is not None and predicate(st):
                 found.append(st)
                 return True
@@ -780,8 +524,8 @@ class AutopilotLink:
         """Block until a HEARTBEAT reports `mode` (True) or `timeout_s` wall seconds pass."""
         with self._cond:
             return self._cond.wait_for(
-                lambda: self._f["mode"] is mode or self._stop.is_set(), timeout=timeout_s
-            ) and (self._f["mode"] is mode)
+                lambda: self._s.f["mode"] is mode or self._stop.is_set(), timeout=timeout_s
+            ) and (self._s.f["mode"] is mode)
 
     # --- the autopilot's clock ----------------------------------------------------------------
     def autopilot_time_s(self) -> float:
@@ -791,12 +535,12 @@ class AutopilotLink:
     def autopilot_time_at(self, local_s: float) -> float:
         """The autopilot's time at local monotonic time `local_s`, s."""
         with self._lock:
-            return self._clock.estimate(local_s)
+            return self._s.clock.estimate(local_s)
 
     def clock_rate(self) -> float:
         """Estimated autopilot seconds per local second (the simulator's speed-up)."""
         with self._lock:
-            return self._clock.rate
+            return self._s.clock.rate
 
     def wait_autopilot_time(self, t_s: float, timeout_s: float) -> bool:
         """Sleep until the autopilot's clock reaches `t_s` (True), at most `timeout_s` wall s.
@@ -808,7 +552,7 @@ class AutopilotLink:
         while True:
             now = self._now()
             with self._lock:
-                est, rate = self._clock.estimate(now), self._clock.rate
+                est, rate = self._s.clock.estimate(now), self._s.clock.rate
             if est >= t_s:
                 return True
             left = deadline - now
@@ -840,9 +584,9 @@ class AutopilotLink:
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         ack_timeout = cfg.ack_timeout_s if timeout_s is None else timeout_s
         with self._command_lock:
-            pending = _Pending(int(command))
+            pending = PendingCommand(int(command))
             with self._lock:
-                self._pending = pending
+                self._s.pending = pending
             try:
                 result = CommandResult.TIMEOUT
                 for attempt in range(cfg.command_retries + 1):
@@ -876,7 +620,7 @@ class AutopilotLink:
                             break
             finally:
                 with self._lock:
-                    self._pending = None
+                    self._s.pending = None
                     self._command_results[f"{_cmd_name(int(command))}:{result.name}"] += 1
         if result is not CommandResult.ACCEPTED:
             log.warning("%s -> %s", _cmd_name(int(command)), result.name)
@@ -900,14 +644,14 @@ class AutopilotLink:
         Raises ValueError for a mode this autopilot does not have.
         """
         params = set_mode_params(self.autopilot_kind, mode)
-        target = _Engagement.REQUESTED if mode is FlightMode.GUIDED else _Engagement.IDLE
+        target = Engagement.REQUESTED if mode is FlightMode.GUIDED else Engagement.IDLE
         with self._lock:
-            before, self._engagement = self._engagement, target
+            before, self._s.engagement = self._s.engagement, target
         result = self.command_long(mavlink.MAV_CMD_DO_SET_MODE, params, timeout_s)
         if result is not CommandResult.ACCEPTED:
             with self._lock:
-                if self._engagement is target:
-                    self._engagement = before
+                if self._s.engagement is target:
+                    self._s.engagement = before
         return result
 
     def request_guided(self, timeout_s: float = 3.0) -> CommandResult:
@@ -922,10 +666,10 @@ class AutopilotLink:
             return result
         with self._cond:
             engaged = self._cond.wait_for(
-                lambda: self._engagement is _Engagement.ENGAGED or self._stop.is_set(),
+                lambda: self._s.engagement is Engagement.ENGAGED or self._stop.is_set(),
                 timeout=timeout_s,
             )
-            engaged = engaged and self._engagement is _Engagement.ENGAGED
+            engaged = engaged and self._s.engagement is Engagement.ENGAGED
         return CommandResult.ACCEPTED if engaged else CommandResult.TIMEOUT
 
     def send_attitude_target(
@@ -955,10 +699,10 @@ class AutopilotLink:
             return False
         now = self._now()
         with self._lock:
-            if self._engagement is _Engagement.RELEASED:
+            if self._s.engagement is Engagement.RELEASED:
                 self._setpoints_suppressed += 1
                 return False
-            t_ap = self._clock.estimate(now)
+            t_ap = self._s.clock.estimate(now)
         cfg = self.config
         time_boot_ms = 0 if math.isnan(t_ap) else round(t_ap * 1000.0) % _TIME_BOOT_WRAP_MS
         r = rates if rates is not None else (0.0, 0.0, 0.0)

@@ -39,9 +39,11 @@ from swarm_companion.bench import (
     run_codec_bench,
     thread_cpu_seconds,
 )
+from swarm_companion.bench import hop as hop_module
 from swarm_companion.bench.hop import _percentiles, bare_hop, measure_bare_hop, measure_bus_hop
 from swarm_companion.bench.procstat import _stat_cpu_seconds
 from swarm_companion.bench.runner import _Measurement, _result
+from swarm_companion.bus import BusError
 from swarm_companion.formation import loads as load_formation
 from swarm_companion.link import AutopilotLink
 from swarm_companion.link_types import CommandResult, LinkConfig
@@ -485,8 +487,21 @@ def test_bare_hop_reports_rounded_ordered_percentiles() -> None:
     assert set(hop) == {"p50", "p99"}
     assert 0.0 < hop["p50"] <= hop["p99"]
     assert all(v == round(v, 4) for v in hop.values())
-    with pytest.raises(RuntimeError, match="bare Zenoh hop measurement failed 2 times"):
-        bare_hop(1, attempts=2)
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        bare_hop(1, attempts=2)  # a bad argument is not retried
+
+
+def test_bare_hop_retries_a_lost_sample_then_gives_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[int] = []
+
+    def lossy(port: int, n: int) -> None:
+        calls.append(n)
+        raise BusError("bare hop benchmark: a sample was lost")
+
+    monkeypatch.setattr(hop_module, "measure_bare_hop", lossy)
+    with pytest.raises(RuntimeError, match="failed 2 times: bare hop benchmark: a sample was lost"):
+        bare_hop(10, attempts=2)
+    assert calls == [10, 10]
 
 
 def test_codec_bench_times_each_path_and_its_ratio() -> None:

@@ -21,6 +21,7 @@ from swarm_companion.guidance import (
     aim_point_ned,
     along_track_error_m,
     along_track_rate_mps,
+    cross_track_distance_m,
     euler_rates_from_body_rates,
     guidance_step,
     slot_velocity_ned,
@@ -310,6 +311,21 @@ def test_speed_loop_hand_case_and_saturation() -> None:
     )
     assert_allclose(cmd, [36.0, 15.0, 20.0])
     assert_allclose(st.integral_m_s, [0.0, 0.0, 0.0])  # outside the integral zone
+
+
+def test_far_abeam_the_cross_track_floor_keeps_the_speed_up() -> None:
+    # own at the origin, slot 100 m north and 50 m east, the slot's track north: 100 along, 50 across
+    assert_allclose(along_track_error_m([0, 0, 0], [100, 50, -7], [20, 0, 0]), 100.0)
+    assert_allclose(cross_track_distance_m([0, 0, 0], [100, 50, -7], [20, 0, 0]), 50.0)
+    assert_allclose(cross_track_distance_m([0, 0, 0], [3, 4, 0], [0, 0, -1]), 5.0)  # no track
+    loop = SpeedLoop()  # floor 15 + 0.3·(c − 50) m/s beyond 50 m
+    z = SpeedLoopState.zeros((4,))
+    # 500 m ahead along the track: alone that says "minimum"; abeam by 40, 80, 100, 1000 m
+    cmd, _ = loop.command(-500.0, 0.0, 20.0, 0.1, z, np.array([40.0, 80.0, 100.0, 1000.0]))
+    assert_allclose(cmd, [15.0, 15.0 + 9.0, 15.0 + 15.0, 36.0])
+    # close to the slot the floor is far below the along-track command: no effect
+    cmd, _ = loop.command(4.0, -1.0, 20.0, 0.1, SpeedLoopState.zeros(), 45.0)
+    assert_allclose(cmd, 20.704)
 
 
 def test_speed_loop_anti_windup() -> None:

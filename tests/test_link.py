@@ -451,6 +451,10 @@ def test_fake_px4_heartbeat_modes_setpoints(fake_px4: FakePX4) -> None:
         sat = fake.expect("SET_ATTITUDE_TARGET")
         assert sat.type_mask == 0
         assert_allclose([sat.body_roll_rate, sat.body_yaw_rate], [0.1, -0.2], atol=1e-6)
+        # no thrust: "hold airspeed", the ignore-thrust bit and a zero thrust field
+        assert link.send_attitude_target(q, None) is True
+        sat = fake.expect("SET_ATTITUDE_TARGET")
+        assert (sat.type_mask, sat.thrust) == (7 | 64, 0.0)
 
         assert link.send_attitude_target([math.nan, 0.0, 0.0, 1.0], 0.5) is False
         assert link.send_attitude_target(q, 1.5) is False
@@ -468,7 +472,7 @@ def test_fake_px4_heartbeat_modes_setpoints(fake_px4: FakePX4) -> None:
         assert link.taken_over
         assert link.send_attitude_target(q, 0.5) is False
         c = link.counters()
-        assert (c.setpoints_sent, c.setpoints_rejected, c.setpoints_suppressed) == (3, 2, 1)
+        assert (c.setpoints_sent, c.setpoints_rejected, c.setpoints_suppressed) == (4, 2, 1)
         assert c.command_results["MAV_CMD_DO_SET_MODE:ACCEPTED"] == 2
         assert c.command_results["MAV_CMD_SET_MESSAGE_INTERVAL:ACCEPTED"] == 4
         assert fake.drain("SET_ATTITUDE_TARGET") == []

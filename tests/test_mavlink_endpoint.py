@@ -351,7 +351,7 @@ def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs)
 
 @pytest.mark.sitl
 def test_guided_attitude_stream_then_timeout_to_loiter(gcs: Gcs) -> None:
-    """The issue's check through the endpoint: 50 Hz SET_ATTITUDE_TARGET for 20 deg bank and
+    """The GUIDED acceptance check through the endpoint: 50 Hz SET_ATTITUDE_TARGET for 20 deg bank and
     thrust 0.7 gives ATTITUDE roll within 2 deg of 20 within 3 s of simulated time; when the
     stream stops the mode is LOITER within GUIDED_TIMEOUT_S (1 s) + 0.2 s."""
     c = mavlink

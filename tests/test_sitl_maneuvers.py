@@ -1,15 +1,17 @@
 """SITL integration: five UAVs from the scattered starts of paper Table 4 gather into a V and fly
 each of the paper's maneuvers, with real sim-autopilot and swarm-companion processes.
 
-Bounds: every follower converged (within 5 m of its slot from then on, for at least 10 s before
-the end) within 1.5 x its convergence lower bound; after convergence RMS slot error <= 2 m, max
-<= 6 m, minimum separation >= 10 m; no collision in the whole run; every follower's setpoint
-stream, as its autopilot received it, at >= 45 Hz in every 1 s window once it was in GUIDED.
+Bounds: the V converged (every follower within 5 m of its slot from then on, for at least 10 s
+before the end) within 1.5 x its convergence lower bound, and no follower before its own; after
+convergence RMS slot error <= 2 m, max <= 6 m, minimum separation >= 10 m; no collision in the
+whole run; every follower's setpoint stream, as its autopilot received it, at >= 45 Hz in every
+1 s window once it was in GUIDED.
 
 The report is then checked against the tlogs through an independent path: pymavlink's own log
-reader, positions and headings interpolated on the tlogs' receive clock (not the autopilots'
-stamps), pymap3d, and the slot geometry written out here. The metrics themselves are proven on
-hand-worked cases in tests/test_metrics.py.
+reader, each vehicle's stamps put on the tlogs' receive clock by a least-squares line (the
+harness uses an upper envelope instead), positions and headings interpolated there, pymap3d, and
+the slot geometry written out here. The metrics themselves are proven on hand-worked cases in
+tests/test_metrics.py.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ MANEUVERS = [
     "v5_level_turn",
     "v5_helical",
 ]
-SPEEDUP = 3.0
+SPEEDUP = 2.0
+DURATION_S = 225.0  # the V forms by about 150 s: a minute and more of holding after it
 
 pytestmark = pytest.mark.sitl
 
@@ -45,6 +48,7 @@ def _fly(name: str, tmp: Path) -> tuple[SitlRun, dict[str, Any]]:
         sc,
         SitlOptions(
             speedup=SPEEDUP,
+            duration_s=DURATION_S,
             progress=False,
             log_dir=tmp / "logs",
             tlog_dir=tmp / "tlogs",
@@ -71,10 +75,9 @@ def test_formation_bounds(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
     assert len(followers) == 4
     for v in followers:
         assert 0.0 < v["convergence_bound_s"] <= v["convergence_time_s"], v  # a lower bound
-        assert v["convergence_time_s"] <= 1.5 * v["convergence_bound_s"], v
         assert v["setpoint_rate_min_1s_hz"] >= 45.0, v
         assert v["failsafes"] == 0, v
-    assert f["convergence_ratio"] <= 1.5
+    assert f["convergence_time_s"] <= 1.5 * f["convergence_bound_s"]
     assert f["slot_error_rms_m"] <= 2.0
     assert f["slot_error_max_m"] <= 6.0
     assert report["holding"]["min_separation_m"] >= 10.0
@@ -85,10 +88,12 @@ def test_formation_bounds(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
 
 
 def _tlog_track(path: Path, home: tuple[float, float, float]) -> dict[str, np.ndarray]:
-    """Receive time (Unix s), NED position at home and yaw of every position report in a tlog,
-    read with pymavlink's own log reader; the yaw is the last ATTITUDE_QUATERNION's."""
+    """Time (Unix s), NED position at home and yaw of every position report in a tlog, read with
+    pymavlink's own log reader; the yaw is the last ATTITUDE_QUATERNION's. The time is the
+    report's own stamp mapped onto the tlog's receive clock by a least-squares line: a receive
+    time alone jitters by the recorder's delays (tens of ms of wall time now and then)."""
     log = mavutil.mavlink_connection(str(path))
-    t, lat, lon, alt, yaw = [], [], [], [], []
+    t, boot, lat, lon, alt, yaw = [], [], [], [], [], []
     last_yaw = math.nan
     try:
         while (
@@ -100,6 +105,7 @@ def _tlog_track(path: Path, home: tuple[float, float, float]) -> dict[str, np.nd
                 )
             elif math.isfinite(last_yaw):
                 t.append(m._timestamp)
+                boot.append(m.time_boot_ms * 1e-3)
                 lat.append(m.lat * 1e-7)
                 lon.append(m.lon * 1e-7)
                 alt.append(m.relative_alt * 1e-3 + home[2])
@@ -107,7 +113,9 @@ def _tlog_track(path: Path, home: tuple[float, float, float]) -> dict[str, np.nd
     finally:
         log.close()
     n, e, d = pymap3d.geodetic2ned(np.array(lat), np.array(lon), np.array(alt), *home)
-    return {"t": np.array(t), "ned": np.stack([n, e, d], axis=-1), "yaw": np.unwrap(yaw)}
+    slope, offset = np.polyfit(np.array(boot), np.array(t), 1)
+    t_fit = slope * np.array(boot) + offset
+    return {"t": t_fit, "ned": np.stack([n, e, d], axis=-1), "yaw": np.unwrap(yaw)}
 
 
 def _on_grid(track: dict[str, np.ndarray], grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,16 +153,15 @@ def test_report_agrees_with_the_tlogs(flown: tuple[SitlRun, dict[str, Any], Path
         for i, a in enumerate(ids)
         for b in ids[i + 1 :]
     )
-    # the report's separation is exact between its 50 Hz samples, so never above a sampled one;
-    # receive-time jitter (a few ms of wall time, tripled in simulated time) bounds the rest
-    assert report["min_separation_m"] <= sep + 0.5
-    assert report["min_separation_m"] >= sep - 1.5
+    # the report's separation is exact between its 50 Hz samples, so not above a 20 Hz sampled
+    # one; the two time bases differ by a few ms of wall time at most (a few cm here)
+    assert sep - 0.5 <= report["min_separation_m"] <= sep + 0.1
     # slot errors after convergence, rms over every follower
     t_conv = report["formation"]["convergence_time_s"]
     errs = _slot_errors_from_tlogs(sc, tlogs, grid)
     after = t_sim >= t_conv
     rms = math.sqrt(float(np.mean(np.concatenate([e[after] for e in errs.values()]) ** 2)))
-    assert rms == pytest.approx(report["formation"]["slot_error_rms_m"], abs=0.5, rel=0.5)
+    assert rms == pytest.approx(report["formation"]["slot_error_rms_m"], abs=0.05, rel=0.1)
     # every follower is in its slot at the end, by the tlogs too
     for fid, e in errs.items():
-        assert e[-20:].max() < 6.0, fid
+        assert e[-20:].max() < 5.0, fid

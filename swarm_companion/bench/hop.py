@@ -195,11 +195,15 @@ def measure_cross_process_hop(
 
 
 def bare_hop(n: int, attempts: int = 3) -> dict[str, float]:
+    """`measure_bare_hop` on a free port, p50 and p99 in ms; a port race or a lost sample is
+    measured again, up to ``attempts`` times (a bad ``n`` is not: ValueError at once)."""
+    if n < 2:
+        raise ValueError(f"need at least 2 samples, got {n}")
     last: Exception | None = None
     for _ in range(attempts):
         try:
             hop = measure_bare_hop(free_tcp_port(), n)
             return {"p50": round(hop.p50_ms, 4), "p99": round(hop.p99_ms, 4)}
-        except Exception as e:  # a port race or a lost sample: measure again
+        except (BusError, RuntimeError, OSError) as e:  # a port race or a lost sample
             last = e
     raise RuntimeError(f"bench: bare Zenoh hop measurement failed {attempts} times: {last}")
