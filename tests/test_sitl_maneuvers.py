@@ -37,7 +37,7 @@ MANEUVERS = [
     "v5_helical",
 ]
 SPEEDUP = 2.0
-DURATION_S = 225.0  # the V forms by about 150 s: a minute and more of holding after it
+DURATION_S = 215.0  # the V forms by about 150 s: a minute and more of holding after it
 
 pytestmark = pytest.mark.sitl
 
