@@ -1020,12 +1020,11 @@ class MavlinkServer:
         """Serve until stop() or until the vehicle's time reaches max_sim_s."""
         core, v = self.core, self.core.vehicle
         dt = v.dt_s
-        wall0, sim0 = self.clock(), v.time_s
-        self._wall0, self._sim0 = wall0, sim0
-        busy_s, window_start = 0.0, wall0
+        self._wall0, self._sim0 = self.clock(), v.time_s
+        busy_s, window_start = 0.0, self._wall0
         while not self._stop and v.time_s < max_sim_s - 0.5 * dt:
             t_work = self.clock()
-            target = sim0 + (t_work - wall0) * self.speedup
+            target = self._sim0 + (t_work - self._wall0) * self.speedup
             due = math.floor((target - v.time_s) / dt + 1e-6)
             lag_wall_s = due * dt / self.speedup
             if lag_wall_s > 0.5:  # cannot keep up with this speed-up: resynchronise
@@ -1036,8 +1035,7 @@ class MavlinkServer:
                         lag_wall_s,
                         self.overruns,
                     )
-                wall0, sim0 = t_work, v.time_s
-                self._wall0, self._sim0 = wall0, sim0
+                self._wall0, self._sim0 = t_work, v.time_s
                 due = 1
             for _ in range(min(due, self.steps_per_wakeup)):
                 self.send(core.step())
@@ -1051,7 +1049,7 @@ class MavlinkServer:
                 busy_s, window_start = 0.0, t_done
             if due > self.steps_per_wakeup:
                 continue  # still behind: no waiting
-            next_step_wall = wall0 + (v.time_s + dt - sim0) / self.speedup
+            next_step_wall = self._wall0 + (v.time_s + dt - self._sim0) / self.speedup
             wait = min(max(next_step_wall - self.clock(), 0.0), 0.05)
             if wait > 0:
                 try:

@@ -334,8 +334,6 @@ class CompanionDaemon:
                     deadlines.sent(now_ap)
                 else:
                     self.counters.setpoints_not_sent += 1
-            self.counters.deadline_misses = deadlines.misses
-            self.counters.setpoint_gap_max_s = round(deadlines.gap_max_s, 4)
             next_deadline = now_ap + (1.5 if frontal_updated else 1.0) * period
             if now_ap >= next_status:
                 next_status = now_ap + STATUS_PERIOD_S

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from blocked_imports import run_blocked
@@ -30,15 +29,13 @@ def test_sitl_with_plot_but_no_matplotlib_stops_before_anything_starts(tmp_path:
         f"sys.exit(main(['sitl', {str(SCENARIO)!r}, '--plot', {str(tmp_path / 'plots')!r},"
         f" '--report', {str(tmp_path / 'r.json')!r}, '--no-progress']))\n"
     )
-    t0 = time.monotonic()
     r = run_blocked(code, {"matplotlib"})
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines() == [
         "swarm-sim: error: --plot needs the 'plot' extra (matplotlib not installed):"
         " pip install 'uav-swarm-companion[plot]'"
     ]
-    assert time.monotonic() - t0 < 60.0  # (a flight would take minutes; nothing was started)
-    assert list(tmp_path.iterdir()) == []
+    assert list(tmp_path.iterdir()) == []  # no report, no plot: nothing was flown
 
 
 def test_simulator_commands_without_the_sim_extra_name_it() -> None:

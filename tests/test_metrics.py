@@ -20,7 +20,6 @@ from sim_autopilot.swarm.metrics import (
     convergence_time,
     guided_start_s,
     pair_distances,
-    segment_min_distances,
     separation_summary,
     setpoint_stats,
     shape_errors,
@@ -104,8 +103,6 @@ def test_pass_at_2m_between_samples_10m_apart_counts_as_2m() -> None:
     _, d = pair_distances(tracks)
     assert float(d.min()) == pytest.approx(math.sqrt(104.0), abs=1e-12)
     # the straight line between them passes at 2 m (at t = 5.5 s)
-    _, seg = segment_min_distances(tracks)
-    assert float(seg.min()) == pytest.approx(2.0, abs=1e-12)
     s = separation_summary(tracks, None)
     assert s["min_separation_m"] == pytest.approx(2.0, abs=1e-12)
     assert (s["collisions"], s["near_misses"]) == (1, 1)

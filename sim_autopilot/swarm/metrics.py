@@ -289,25 +289,6 @@ def _closest_on_segments(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.norm(r0 + s[:, None] * d, axis=-1), s
 
 
-def segment_min_distances(
-    tracks: Tracks,
-) -> tuple[list[tuple[int, int]], np.ndarray]:
-    """All vehicle pairs and the minimum distance (P, S) on each interval between samples, m.
-
-    Exact for straight-line motion between samples; S = T − 1 (one zero-length interval at the
-    only sample when T == 1).
-    """
-    n = len(tracks.ids)
-    pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
-    s_count = max(len(tracks.t_s) - 1, 1)
-    if not pairs:
-        return [], np.zeros((0, s_count))
-    mins = np.stack(
-        [_closest_on_segments(tracks.pos_ned_m[a] - tracks.pos_ned_m[b])[0] for a, b in pairs]
-    )
-    return [(tracks.ids[a], tracks.ids[b]) for a, b in pairs], mins
-
-
 def _first_below(r0: np.ndarray, d: np.ndarray, radius: float) -> float:
     """Smallest s in [0, 1] with |r0 + s d| <= radius (called when the segment dips below)."""
     c = float(r0 @ r0) - radius * radius
