@@ -3,7 +3,8 @@
     sim-autopilot [--instance I] [--sysid N] [--mavlink udpin:HOST:PORT] [--out udp:HOST:PORT ...]
                   [--home LAT,LON,ALT_M] [--start EAST_M,NORTH_M,ALT_M] [--heading-deg H]
                   [--airspeed-mps V] [--speedup K] [--seed S] [--wind-ned-mps N,E,D]
-                  [--turbulence none|light|moderate|severe] [--params FILE]
+                  [--turbulence none|light|moderate|severe] [--gusts field|streams]
+                  [--turbulence-ref-alt-m H] [--params FILE]
     sim-autopilot trim --airspeed-mps V [--turn-radius-m R] [--climb-angle-deg G] [--json]
     sim-autopilot bench [--json] [--quick]
 
@@ -12,6 +13,12 @@ multi-instance SITL numbers its instances; an explicit --sysid or --mavlink wins
 is East, North and altitude above home in metres (the order of the paper's Table 4); inside
 the simulation that is NED (north, east, -altitude) at the home position. Bad arguments give
 one message and exit status 2; SIGINT/SIGTERM end the server with status 0.
+
+Turbulence: `--gusts field` (the default) samples one frozen Dryden field that is a function
+of (--seed, position relative to --home, time) only, so separate processes given the same
+--seed, --home and --turbulence-ref-alt-m fly through the same air; `--gusts streams` gives
+this aircraft its own Dryden filters, independent of the others only if every aircraft has
+its own --seed.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from .extras import missing_extra
 BASE_PORT = 14560
 PORT_STRIDE = 10
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+GUST_MODELS = ("field", "streams")  # = vehicle.GUST_MODELS (not imported: --help stays light)
 
 log = logging.getLogger("sim_autopilot")
 
@@ -88,6 +96,26 @@ def _finite(text: str) -> float:
         v = math.nan
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"seed must be an integer >= 0, got {text!r}")
+    return v
+
+
+def _height(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected a height >= 0 m, got {text!r}")
     return v
 
 
@@ -159,7 +187,13 @@ def serve_parser() -> argparse.ArgumentParser:
     p.add_argument("--heading-deg", type=_finite, default=90.0, help="start heading, deg")
     p.add_argument("--airspeed-mps", type=_positive, default=20.0, help="start airspeed, m/s")
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated s per wall s")
-    p.add_argument("--seed", type=int, default=0, help="seed of the turbulence generator")
+    p.add_argument(
+        "--seed",
+        type=_seed,
+        default=0,
+        help="seed of the turbulence (default 0); with --gusts field give every aircraft of a "
+        "run the same seed so they share one field, with --gusts streams a different one each",
+    )
     p.add_argument(
         "--wind-ned-mps",
         type=_floats(3, "N,E,D"),
@@ -168,6 +202,22 @@ def serve_parser() -> argparse.ArgumentParser:
         help="steady wind velocity, NED, m/s",
     )
     p.add_argument("--turbulence", choices=TURBULENCE_LEVELS, default="none")
+    p.add_argument(
+        "--gusts",
+        choices=GUST_MODELS,
+        default="field",
+        help="field (default): one frozen Dryden field, shared by every aircraft of a run that "
+        "gets the same --seed (and --home, --turbulence-ref-alt-m); streams: independent "
+        "Dryden filters per aircraft, which need a different --seed per aircraft",
+    )
+    p.add_argument(
+        "--turbulence-ref-alt-m",
+        type=_height,
+        metavar="H",
+        help="with --gusts field: height above home (m) whose MIL-F-8785C scale length the "
+        "field uses (default this aircraft's start altitude; give all aircraft the same, "
+        "e.g. the leader's)",
+    )
     p.add_argument("--params", type=Path, metavar="FILE", help="TOML file of NAME = value")
     p.add_argument(
         "--setpoint-log",
@@ -266,6 +316,8 @@ def vehicle_config(args: argparse.Namespace) -> Any:
         wind_ned_mps=args.wind_ned_mps,
         turbulence=args.turbulence,
         seed=args.seed,
+        gusts=args.gusts,
+        field_ref_alt_m=args.turbulence_ref_alt_m,
     )
 
 

@@ -46,11 +46,27 @@ from .modes import FlightMode
 from .params import ParamStore
 from .rotation import euler_to_quat, quat_to_euler
 from .trim import compute_trim
+from .turbulence_field import TurbulenceField
+
+GUST_MODELS = ("field", "streams")
+"""`VehicleConfig.gusts`: one shared `TurbulenceField`, or independent Dryden filter streams."""
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """Initial conditions and environment of one aircraft (paper Table 4 style)."""
+    """Initial conditions and environment of one aircraft (paper Table 4 style).
+
+    Turbulence (when ``turbulence`` is not "none") comes from one of two models, ``gusts``:
+
+    - "field" (default): the shared frozen Dryden field of `turbulence_field`, a function of
+      (``seed``, position relative to home, time) only, so every aircraft of a run given the
+      same seed, home and ``field_ref_alt_m`` flies through the same air. Its scale length
+      is L_u at ``field_ref_alt_m`` m above ground (None: this aircraft's start height, which
+      differs between aircraft of a run; give the leader's start height to share the field).
+    - "streams": independent Dryden filters per aircraft (`atmosphere.Atmosphere`) seeded by
+      ``seed``; give each aircraft its own seed. Stronger on the controller (no correlation
+      between neighbours) and with the altitude-dependent L_w of the spec.
+    """
 
     home_lat_deg: float = -35.363262
     home_lon_deg: float = 149.165237
@@ -65,6 +81,22 @@ class VehicleConfig:
     isa_density: bool = False
     seed: int = 0
     dt_s: float = 0.01
+    gusts: str = "field"
+    field_ref_alt_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.gusts not in GUST_MODELS:
+            raise ValueError(
+                f"VehicleConfig.gusts must be one of {', '.join(GUST_MODELS)}, got {self.gusts!r}"
+            )
+        ref = self.field_ref_alt_m
+        if ref is not None and not (
+            isinstance(ref, int | float) and math.isfinite(ref) and ref >= 0.0
+        ):
+            raise ValueError(
+                f"VehicleConfig.field_ref_alt_m must be None or a height >= 0 m above ground, "
+                f"got {ref!r}"
+            )
 
 
 class EventKind(Enum):
@@ -218,6 +250,12 @@ class SimVehicle:
             np.random.default_rng(config.seed),
             self.dt_s,
         )
+        self.turbulence_field: TurbulenceField | None = None
+        if turb is not Turbulence.NONE and config.gusts == "field":
+            ref = -x[PD] if config.field_ref_alt_m is None else config.field_ref_alt_m
+            self.turbulence_field = TurbulenceField(
+                turb, config.seed, float(max(ref, 0.0)), config.wind_ned_mps
+            )
         self._wind = self.atmosphere.steady_wind_ned(np.array([-x[PD]]))
         self._gust = np.zeros((1, 3))
         self._rho = self.atmosphere.density(np.array([config.home_alt_m - x[PD]]))
@@ -375,7 +413,11 @@ class SimVehicle:
                 self._airspeed[0] = self._aux[0, AUX_VA]
                 self._alt_amsl[0] = self.config.home_alt_m - x[PD]
                 self._wind = self.atmosphere.steady_wind_ned(self._alt_above_ground)
-                self._gust = self.atmosphere.step_gusts(self._alt_above_ground, self._airspeed)
+                if self.turbulence_field is not None:
+                    g = self.turbulence_field.gust_ned(x[PN : PD + 1], -x[PD], self.time_s)
+                    _ned_to_body_into(x[E0 : E3 + 1], g, self._gust[0])
+                else:
+                    self._gust = self.atmosphere.step_gusts(self._alt_above_ground, self._airspeed)
                 self._rho = self.atmosphere.density(self._alt_amsl)
             ap.fleet_step(
                 self._x,
@@ -430,6 +472,11 @@ class SimVehicle:
             rudder_rad=float(self._act[0, 2]),
             wind_ned_mps=np.asarray(self._wind[0], dtype=float).copy(),
         )
+
+    @property
+    def gust_body_mps(self) -> np.ndarray:
+        """The gust of the last step along body x, y, z, m/s (a copy; zeros before any step)."""
+        return np.asarray(self._gust[0], dtype=float).copy()
 
     @property
     def course_command_rad(self) -> float:
@@ -668,4 +715,25 @@ def _body_to_ned(q: np.ndarray, v_body: np.ndarray) -> np.ndarray:
             + 2 * (e2 * e3 + e1 * e0) * v
             + (e3 * e3 + e0 * e0 - e1 * e1 - e2 * e2) * w,
         ]
+    )
+
+
+def _ned_to_body_into(q: np.ndarray, v_ned: np.ndarray, out: np.ndarray) -> None:
+    """out = Rᵀ v_ned, R the body-to-NED rotation of q (the transpose of `_body_to_ned`)."""
+    e0, e1, e2, e3 = (float(c) for c in q)
+    n, e, d = (float(c) for c in v_ned)
+    out[0] = (
+        (e1 * e1 + e0 * e0 - e2 * e2 - e3 * e3) * n
+        + 2 * (e1 * e2 + e3 * e0) * e
+        + 2 * (e1 * e3 - e2 * e0) * d
+    )
+    out[1] = (
+        2 * (e1 * e2 - e3 * e0) * n
+        + (e2 * e2 + e0 * e0 - e1 * e1 - e3 * e3) * e
+        + 2 * (e2 * e3 + e1 * e0) * d
+    )
+    out[2] = (
+        2 * (e1 * e3 + e2 * e0) * n
+        + 2 * (e2 * e3 - e1 * e0) * e
+        + (e3 * e3 + e0 * e0 - e1 * e1 - e2 * e2) * d
     )

@@ -44,6 +44,7 @@ from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
 from swarm_companion.kinematics import KinematicState, ScalarKinematics, scalar_kinematics
 from swarm_companion.laws import PurePursuit
 from swarm_companion.modes import FLYING_LEADER_MODES, ModeWish, SwarmCommand, wish_mode_number
+from swarm_companion.reference import ReferenceState, reference_step
 from swarm_companion.state import Role, VehicleState
 
 
@@ -130,6 +131,7 @@ class CompanionCore:
         # the float path's memory (memoryless PurePursuit law): speed-loop integral, filtered
         # frontal Euler rates, control state
         self._fstate: tuple[float, tuple[float, float, float], ScalarControlState] | None = None
+        self._rstate: ReferenceState | None = None  # the frontal UAV's smoothed motion
         self._last_step_s: float | None = None
         self._engaged = False
         self._start_pending = autostart
@@ -151,6 +153,7 @@ class CompanionCore:
                 self.guidance = spec.config()
                 self._gstate = None  # a new law: restart its memory and the filters
                 self._fstate = None
+                self._rstate = None
 
     def on_own(self, s: OwnSample) -> None:
         self._own = s
@@ -210,6 +213,7 @@ class CompanionCore:
         if role != self._last_role:
             self._gstate = None  # a new frontal UAV or role: restart the filters
             self._fstate = None
+            self._rstate = None
             self._last_role = role
         if not self._engaged or role is not Role.FOLLOWER:
             return Decision(t_s, role, frontal_id, self._engaged, wish, None, None)
@@ -227,6 +231,9 @@ class CompanionCore:
             )
         offset = own_a.offset_frd_m if own_a is not None else (0.0, 0.0, 0.0)
         own_k, frontal_k = self._scalar_kinematics(own, frontal, rx_s, t_s)
+        frontal_k, self._rstate = reference_step(
+            frontal_k, self._rstate, self.guidance.reference, dt
+        )
         if type(self.guidance.law) is PurePursuit and type(self.controller) is SetpointController:
             cmd, slot_error, slot = self._follow_floats(own_k, frontal_k, offset, dt)
         else:

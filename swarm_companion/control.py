@@ -88,7 +88,7 @@ class ControlLimits:
 
     Defaults: bank ±35° (the point-mass study of docs/guidance.md; inside ArduPlane's 45° ROLL_LIMIT
     and the sim autopilot's LIM_ROLL_DEG 45), bank rate 45°/s, pitch −20°..+20° (inside the
-    book autopilot's ±30°), pitch rate 15°/s, thrust 0..1 at up to 0.5 per second.
+    book autopilot's ±30°), pitch rate 15°/s, thrust 0..1 at up to 2 per second.
     """
 
     bank_max_rad: float = math.radians(35.0)
@@ -98,7 +98,7 @@ class ControlLimits:
     pitch_rate_max_radps: float = math.radians(15.0)
     thrust_min: float = 0.0
     thrust_max: float = 1.0
-    thrust_rate_max_per_s: float = 0.5
+    thrust_rate_max_per_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.bank_max_rad < math.pi / 2:
@@ -116,18 +116,37 @@ class ControlLimits:
 
 @dataclass(frozen=True)
 class ThrottleGains:
-    """Airspeed -> throttle PI and the pitch-channel horizon.
+    """Airspeed -> throttle PI, its energy terms, and the pitch-channel horizon.
 
-    ``kp_per_mps`` throttle per m/s of airspeed error (default 0.1: 2 m/s short → +0.2, the sim autopilot's THR_KP),
-    ``ki_per_m`` throttle per m of integrated error (default 0.02), integral limited so it alone
-    never moves throttle by more than ``integral_authority`` (0.3). ``flight_path_tau_s``: the
-    pitch loop's time constant used to turn a vertical acceleration into a flight-path change,
+    ``kp_per_mps`` throttle per m/s of airspeed error (default 0.8, about the sim autopilot's
+    own THR_KP: 1 m/s short → +0.8, so the airspeed follows the command within about 0.3 s
+    until the throttle saturates), ``ki_per_m`` throttle per m of integrated error (0.3),
+    integral limited so it alone never moves throttle by more than ``integral_authority``
+    (0.3). The follower's along-track error is a ground-speed error: a soft airspeed loop
+    (0.1 throttle per m/s, this project's first default) let it lag its frontal UAV's gust
+    response by seconds, metres of along-track error in light turbulence.
+
+    ``climb_ff_per_rad`` (2.2): throttle per radian of commanded flight-path angle, the
+    weight's share of the thrust, ``m·g/(∂T/∂δ)`` for the Aerosonde (13.5 kg, about 60 N per
+    unit throttle at 20 m/s): a commanded climb gets its thrust at once instead of after the
+    airspeed has dropped.
+
+    ``energy_trade_rad_per_mps`` (0.05 rad, 2.9° per m/s) and ``energy_trade_margin_mps``
+    (0.5): when the throttle is at its minimum and the aircraft is still faster than commanded
+    by more than the margin (an updraft, or a follower that overshot its slot), the pitch
+    rises by this much per m/s of the excess: thrust can take no more energy out, so height
+    takes it, and the guidance brings the height back when the speed is down (the way TECS
+    gives speed priority when the throttle saturates). ``flight_path_tau_s``: the pitch
+    loop's time constant used to turn a vertical acceleration into a flight-path change,
     ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
     """
 
-    kp_per_mps: float = 0.1
-    ki_per_m: float = 0.02
+    kp_per_mps: float = 0.8
+    ki_per_m: float = 0.3
     integral_authority: float = 0.3
+    climb_ff_per_rad: float = 2.2
+    energy_trade_rad_per_mps: float = 0.05
+    energy_trade_margin_mps: float = 0.5
     flight_path_tau_s: float = 1.0
     g_mps2: float = G_MPS2
 
@@ -360,23 +379,20 @@ class SetpointController:
         gamma_own = flight_path_angle_rad(vel)
         gamma_ref = gamma_own if gamma_ref_rad is None else np.asarray(gamma_ref_rad)
         alpha = np.clip(pitch - gamma_own, _ALPHA_MIN_RAD, _ALPHA_MAX_RAD)
-        pitch_target = np.clip(
-            pitch_from_vertical_accel(accel, vel, gamma_ref, alpha, gains.flight_path_tau_s),
-            lim.pitch_min_rad,
-            lim.pitch_max_rad,
-        )
-        pitch_cmd = np.clip(
-            rate_limit(state.pitch_rad, pitch_target, lim.pitch_rate_max_radps, dt_s),
-            lim.pitch_min_rad,
-            lim.pitch_max_rad,
-        )
+        pitch_raw = pitch_from_vertical_accel(accel, vel, gamma_ref, alpha, gains.flight_path_tau_s)
+        gamma_cmd = pitch_raw - alpha  # the commanded flight path
 
         integral = state.airspeed_integral_m
+        trade = np.zeros(np.shape(pitch_raw))
         thrust_out: FloatArray | None
         if self.thrust_mode is ThrustMode.THROTTLE:
             err = v_cmd - own.airspeed_mps
-            base = trim_throttle(v_cmd) + gains.kp_per_mps * err
+            base = (
+                trim_throttle(v_cmd) + gains.kp_per_mps * err + gains.climb_ff_per_rad * gamma_cmd
+            )
             raw = base + gains.ki_per_m * integral
+            excess = np.maximum(-err - gains.energy_trade_margin_mps, 0.0)
+            trade = np.where(raw <= lim.thrust_min, gains.energy_trade_rad_per_mps * excess, 0.0)
             pushing_out = ((raw >= lim.thrust_max) & (err > 0.0)) | (
                 (raw <= lim.thrust_min) & (err < 0.0)
             )
@@ -396,6 +412,13 @@ class SetpointController:
         else:
             thrust = state.thrust
             thrust_out = None
+
+        pitch_target = np.clip(pitch_raw + trade, lim.pitch_min_rad, lim.pitch_max_rad)
+        pitch_cmd = np.clip(
+            rate_limit(state.pitch_rad, pitch_target, lim.pitch_rate_max_radps, dt_s),
+            lim.pitch_min_rad,
+            lim.pitch_max_rad,
+        )
 
         rates_out: FloatArray | None = None
         if euler_rate_cmd_radps is not None:
@@ -503,27 +526,31 @@ class SetpointController:
         bank = _rate_limit_single(state.bank_rad, bank_target, lim.bank_rate_max_radps, dt_s)
         bank = min(max(bank, -b_max), b_max)
 
-        # pitch: reference flight path + angle of attack + the vertical acceleration's share
+        # the commanded flight path: the reference's plus the vertical acceleration's share
         gamma_own = math.atan2(-v_d, v_h)
         gamma_r = gamma_own if gamma_ref_rad is None else gamma_ref_rad
         alpha = min(max(pitch - gamma_own, _ALPHA_MIN_RAD), _ALPHA_MAX_RAD)
         speed = math.sqrt(v_n * v_n + v_e * v_e + v_d * v_d)
         dgamma = -a_d * gains.flight_path_tau_s / speed if speed > _EPS_SPEED_MPS else 0.0
-        p_min, p_max = lim.pitch_min_rad, lim.pitch_max_rad
-        pitch_target = min(max(gamma_r + alpha + dgamma, p_min), p_max)
-        pitch_cmd = _rate_limit_single(
-            state.pitch_rad, pitch_target, lim.pitch_rate_max_radps, dt_s
-        )
-        pitch_cmd = min(max(pitch_cmd, p_min), p_max)
+        gamma_cmd = gamma_r + dgamma
 
-        # thrust: PI on airspeed around the trim throttle, anti-windup, rate limit
+        # thrust: PI on airspeed around the trim throttle plus the climb's share, anti-windup,
+        # rate limit; at minimum throttle and too fast, the excess goes to pitch (energy trade)
         integral = state.airspeed_integral_m
         thrust = state.thrust
         thrust_out: float | None = None
+        trade = 0.0
         if self.thrust_mode is ThrustMode.THROTTLE:
             err = v_cmd - own.airspeed_mps
-            base = _trim_throttle_single(v_cmd) + gains.kp_per_mps * err
+            base = (
+                _trim_throttle_single(v_cmd)
+                + gains.kp_per_mps * err
+                + gains.climb_ff_per_rad * gamma_cmd
+            )
             raw = base + gains.ki_per_m * integral
+            if raw <= lim.thrust_min:
+                excess = max(-err - gains.energy_trade_margin_mps, 0.0)
+                trade = gains.energy_trade_rad_per_mps * excess
             pushing_out = (raw >= lim.thrust_max and err > 0.0) or (
                 raw <= lim.thrust_min and err < 0.0
             )
@@ -537,6 +564,14 @@ class SetpointController:
             thrust = _rate_limit_single(thrust, thrust_target, lim.thrust_rate_max_per_s, dt_s)
             thrust = min(max(thrust, t_min), t_max)
             thrust_out = thrust
+
+        # pitch: reference flight path + angle of attack + the vertical acceleration's share
+        p_min, p_max = lim.pitch_min_rad, lim.pitch_max_rad
+        pitch_target = min(max(gamma_cmd + alpha + trade, p_min), p_max)
+        pitch_cmd = _rate_limit_single(
+            state.pitch_rad, pitch_target, lim.pitch_rate_max_radps, dt_s
+        )
+        pitch_cmd = min(max(pitch_cmd, p_min), p_max)
 
         rates_out: Vec3 | None = None
         if euler_rate_cmd_radps is not None:

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from swarm_companion.frames import FloatArray, heading_dcm, unit_quat_to_dcm_rows
+from swarm_companion.frames import FloatArray, heading_dcm, quat_to_dcm, unit_quat_to_dcm_rows
 from swarm_companion.kinematics import (
     EPS_SPEED_MPS,
     MIN_COURSE_SPEED_MPS,
@@ -48,6 +48,7 @@ from swarm_companion.kinematics import (
     scalar_of,
 )
 from swarm_companion.laws import GuidanceLaw, LawState, PurePursuit, pure_pursuit_floats
+from swarm_companion.reference import ReferenceFilter
 
 __all__ = [
     "AttitudeCoordination",
@@ -263,13 +264,20 @@ class SpeedLoop:
     ``V_c = V_ff + Kp·e + Kd·ė + Ki·∫e dt``, clamped to ``[min_airspeed_mps, max_airspeed_mps]``,
     with e the along-track error (m, + when behind the slot), ė its rate (m/s, the slot's
     along-track ground speed minus the follower's, `along_track_rate_mps`) and the
-    feed-forward V_ff the frontal UAV's airspeed plus the extra ground speed the slot needs in
-    a turn (outside wingman ``V·(R+y)/R``). Far behind, the command sits at the maximum so the
-    follower closes as fast as the airframe allows; at the slot it matches the frontal UAV.
+    feed-forward V_ff the airspeed that moves the follower at the slot's ground velocity in its
+    own wind (``wind_feedforward``, default; `feedforward_airspeed_mps`), or, with it off, the
+    frontal UAV's airspeed plus the extra ground speed the slot needs in a turn (outside
+    wingman ``V·(R+y)/R``). Far behind, the command sits at the maximum so the follower closes
+    as fast as the airframe allows; at the slot it matches the slot's ground speed.
+
+    The wind feed-forward matters in gusts: the slot moves at the frontal UAV's *ground*
+    speed, and the follower's own gusts change its ground speed at a held airspeed; with the
+    frontal's airspeed as feed-forward, both reached the along-track error only through Kp.
 
     With the airspeed following V_c through a lag τ the error obeys
-    ``τ·ë + (1 + Kd)·ė + Kp·e = 0``: the defaults Kp 0.3 1/s (10 m behind → +3 m/s) and
-    Kd 0.5 give ζ ≈ 1 for τ = 2 s. Ki 0.01 1/s² removes steady offsets (e.g. in turns).
+    ``τ·ë + (1 + Kd)·ė + Kp·e = 0``: the defaults Kp 0.6 1/s (10 m behind → +6 m/s) and
+    Kd 1.2 give ζ ≈ 1 for τ = 2 s (and more damping for the 0.3 s of the default throttle
+    loop). Ki 0.01 1/s² removes steady offsets (e.g. in turns).
     Anti-windup: the integral only runs within ``integral_zone_m`` (10 m) of the slot, only
     when the unclamped command is inside the limits or the error drives it back inside
     (conditional integration), and is clamped to ±``(max - min)/Ki``. Limits 15–36 m/s (the
@@ -283,14 +291,15 @@ class SpeedLoop:
     c0 of its track the along-track loop alone governs (holding is not touched).
     """
 
-    kp_per_s: float = 0.3
-    kd: float = 0.5
+    kp_per_s: float = 0.6
+    kd: float = 1.2
     ki_per_s2: float = 0.01
     integral_zone_m: float = 10.0
     min_airspeed_mps: float = 15.0
     max_airspeed_mps: float = 36.0
     cross_gain_per_s: float = 0.3
     cross_zone_m: float = 50.0
+    wind_feedforward: bool = True
 
     def __post_init__(self) -> None:
         if not (0.0 < self.min_airspeed_mps < self.max_airspeed_mps):
@@ -342,12 +351,44 @@ class SpeedLoop:
         )
 
     def feedforward_airspeed_mps(
-        self, frontal: KinematicState, slot_vel_ned_mps: ArrayLike
+        self,
+        frontal: KinematicState,
+        slot_vel_ned_mps: ArrayLike,
+        own: KinematicState | None = None,
     ) -> FloatArray:
-        """Frontal airspeed plus the slot's extra ground speed over the frontal's (m/s)."""
+        """The airspeed that would move the follower with its slot (m/s).
+
+        With ``wind_feedforward`` (and ``own`` given): ``|v_slot − w|``, the air velocity the
+        slot's ground velocity needs in the follower's own wind ``w`` (horizontal, estimated as
+        its ground velocity minus its airspeed along its heading, gusts included). Otherwise
+        the frontal UAV's airspeed plus the slot's extra ground speed over the frontal's.
+        """
         v_slot = as_vec3(slot_vel_ned_mps, "slot_vel_ned_mps")
+        if self.wind_feedforward and own is not None:
+            w = own_wind_ned(own)
+            return norm(v_slot - w)
         extra = norm(v_slot) - norm(frontal.vel_ned_mps)
         return np.asarray(frontal.airspeed_mps + extra, dtype=np.float64)
+
+
+def own_wind_ned(own: KinematicState) -> FloatArray:
+    """Horizontal wind (..., 3), NED m/s, down 0: ground velocity minus airspeed along the heading
+    (``Va·cos θ·(cos ψ, sin ψ)``; sideslip and angle of attack neglected)."""
+    dcm = quat_to_dcm(own.q_body_to_ned)
+    x_body = dcm[..., :, 0]  # the body x axis in NED
+    h = np.hypot(x_body[..., 0], x_body[..., 1])
+    cos_psi = np.where(h > 0.0, x_body[..., 0] / np.where(h > 0.0, h, 1.0), 1.0)
+    sin_psi = np.where(h > 0.0, x_body[..., 1] / np.where(h > 0.0, h, 1.0), 0.0)
+    va_h = own.airspeed_mps * h
+    w = np.stack(
+        [
+            own.vel_ned_mps[..., 0] - va_h * cos_psi,
+            own.vel_ned_mps[..., 1] - va_h * sin_psi,
+            np.zeros_like(va_h),
+        ],
+        axis=-1,
+    )
+    return np.asarray(w, dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- coordination
@@ -447,10 +488,11 @@ class GuidanceConfig:
     """
 
     law: GuidanceLaw = field(default_factory=PurePursuit)
-    slot_frame: SlotFrame = SlotFrame.HEADING
+    slot_frame: SlotFrame = SlotFrame.COURSE
     lead_time_s: float = 2.0
     speed_loop: SpeedLoop = field(default_factory=SpeedLoop)
     coordination: AttitudeCoordination = field(default_factory=AttitudeCoordination)
+    reference: ReferenceFilter = field(default_factory=ReferenceFilter)
 
 
 @dataclass(frozen=True)
@@ -524,7 +566,7 @@ def guidance_step(
     along = along_track_error_m(own.pos_ned_m, slot, slot_vel)
     along_rate = along_track_rate_mps(own.vel_ned_mps, slot_vel)
     cross = cross_track_distance_m(own.pos_ned_m, slot, slot_vel)
-    ff = config.speed_loop.feedforward_airspeed_mps(frontal, slot_vel)
+    ff = config.speed_loop.feedforward_airspeed_mps(frontal, slot_vel, own)
     airspeed_cmd, speed_state = config.speed_loop.command(
         along, along_rate, ff, dt_s, state.speed, cross
     )
@@ -650,16 +692,8 @@ def follower_guidance_floats(
     sv = (vl[0] - yaw_rate * off_e, vl[1] + yaw_rate * off_n, vl[2])
     aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
 
-    # lateral law
     po = own.pos_ned_m
     vo = own.vel_ned_mps
-    if law_accel is None:
-        law = config.law
-        if type(law) is not PurePursuit:
-            raise TypeError(f"follower_guidance_floats: {type(law).__name__} needs law_accel")
-        accel = pure_pursuit_floats(po, vo, aim, law.gain_per_s)
-    else:
-        accel = law_accel(aim)
 
     # along-track channel
     sh = math.sqrt(sv[0] * sv[0] + sv[1] * sv[1])
@@ -670,10 +704,25 @@ def follower_guidance_floats(
     else:
         along = along_rate = 0.0
     cross = math.sqrt(max(dn * dn + de * de - along * along, 0.0))
-    ff = frontal.airspeed_mps + (norm3(sv) - norm3(vl))
+    if config.speed_loop.wind_feedforward:
+        _, pitch_o, yaw_o = own.euler_rad
+        va_h = own.airspeed_mps * math.cos(pitch_o)
+        wn, we = vo[0] - va_h * math.cos(yaw_o), vo[1] - va_h * math.sin(yaw_o)
+        ff = math.sqrt((sv[0] - wn) ** 2 + (sv[1] - we) ** 2 + sv[2] * sv[2])
+    else:
+        ff = frontal.airspeed_mps + (norm3(sv) - norm3(vl))
     airspeed_cmd, speed_integral = _speed_command_single(
         config.speed_loop, along, along_rate, ff, dt_s, speed_integral_m_s, cross
     )
+
+    # lateral law
+    if law_accel is None:
+        law = config.law
+        if type(law) is not PurePursuit:
+            raise TypeError(f"follower_guidance_floats: {type(law).__name__} needs law_accel")
+        accel = pure_pursuit_floats(po, vo, aim, law.gain_per_s)
+    else:
+        accel = law_accel(aim)
 
     # the frontal UAV's filtered Euler rates (the turn feed-forward) and the attitude
     # coordination of Eq. 17-22 when it is on

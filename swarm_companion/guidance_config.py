@@ -42,6 +42,7 @@ from typing import Any
 
 from swarm_companion.guidance import AttitudeCoordination, GuidanceConfig, SlotFrame, SpeedLoop
 from swarm_companion.laws import NonlinearGuidance, ProportionalNavigation, PurePursuit, SlotPid
+from swarm_companion.reference import ReferenceFilter
 
 LAWS: Mapping[str, type] = {
     "pp": PurePursuit,
@@ -51,7 +52,12 @@ LAWS: Mapping[str, type] = {
 }
 """Law names as the ``law`` key takes them, and the classes they build."""
 
-_COMPONENTS: Mapping[str, type] = {**LAWS, "speed": SpeedLoop, "coordination": AttitudeCoordination}
+_COMPONENTS: Mapping[str, type] = {
+    **LAWS,
+    "speed": SpeedLoop,
+    "coordination": AttitudeCoordination,
+    "reference": ReferenceFilter,
+}
 _TOP_KEYS = ("law", "lead_time_s", "slot_frame", *_COMPONENTS)
 
 Params = tuple[tuple[str, tuple[tuple[str, float | bool], ...]], ...]
@@ -64,6 +70,10 @@ class GuidanceSpecError(ValueError):
 def _fields(cls: type) -> dict[str, Any]:
     """The configurable fields of a component class and their defaults (not its label)."""
     return {f.name: f.default for f in dataclasses.fields(cls) if f.name != "name"}
+
+
+def _fields_of(obj: Any) -> dict[str, Any]:
+    return {k: getattr(obj, k) for k in _fields(type(obj))}
 
 
 def _number(where: str, key: str, value: object, minimum: float = 0.0) -> float:
@@ -84,7 +94,7 @@ class GuidanceSpec:
 
     law: str = "pp"
     lead_time_s: float = 2.0
-    slot_frame: SlotFrame = SlotFrame.HEADING
+    slot_frame: SlotFrame = SlotFrame.COURSE
     params: Params = field(default=())
 
     @staticmethod
@@ -157,6 +167,7 @@ class GuidanceSpec:
             lead_time_s=self.lead_time_s,
             speed_loop=self._component("speed"),
             coordination=self._component("coordination"),
+            reference=self._component("reference"),
         )
 
     def to_table(self) -> dict[str, Any]:
@@ -180,6 +191,7 @@ class GuidanceSpec:
             "slot_frame": self.slot_frame.value,
             "speed": dataclasses.asdict(self._component("speed")),
             "coordination": dataclasses.asdict(self._component("coordination")),
+            "reference": _fields_of(self._component("reference")),
         }
 
     def toml_lines(self) -> list[str]:

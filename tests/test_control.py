@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 from swarm_companion.control import (
     ControlLimits,
     ControlState,
+    ScalarControlState,
     SetpointController,
     ThrottleGains,
     ThrustMode,
@@ -124,7 +125,10 @@ def test_pitch_target_limit_and_rate() -> None:
 
 
 def test_thrust_pi_feedforward_rate_limit_and_anti_windup() -> None:
-    ctrl = SetpointController(gains=ThrottleGains(kp_per_mps=0.1, ki_per_m=0.02))
+    ctrl = SetpointController(
+        limits=ControlLimits(thrust_rate_max_per_s=0.5),
+        gains=ThrottleGains(kp_per_mps=0.1, ki_per_m=0.02),
+    )
     own = own_state([25, 0, 0], airspeed=25.0)
     st = ControlState.initial(own)
     assert_allclose(st.thrust, 0.6768)
@@ -340,3 +344,40 @@ def test_point_mass_converges_and_holds_the_slot_straight_and_in_a_4km_turn() ->
     # pursuing the slot itself weaves (docs/guidance.md: 8-10 m): far worse than the carrot
     assert np.all(rms[2:] > 3.0)
     assert np.all(np.isfinite(err))
+
+
+@pytest.mark.parametrize("scalar", [True, False])
+def test_climb_feedforward_and_energy_trade_hand_values(scalar: bool) -> None:
+    """Hand-worked: the weight's share of thrust in a commanded climb, and the pitch-up that
+    takes an overspeed once the throttle is at its minimum (no rate limits in the way)."""
+    lim = ControlLimits(thrust_rate_max_per_s=100.0, pitch_rate_max_radps=100.0)
+    gains = ThrottleGains(kp_per_mps=0.8, ki_per_m=0.0, climb_ff_per_rad=2.2)
+    ctrl = SetpointController(limits=lim, gains=gains)
+
+    def step(
+        vel: list[float], airspeed: float, v_cmd: float, accel: list[float]
+    ) -> tuple[float, float]:
+        own = own_state(vel, airspeed=airspeed)
+        st = ControlState.initial(own)
+        if scalar:
+            sp, _ = ctrl.step_floats(
+                tuple(accel), own.scalar(), v_cmd, 0.02, ScalarControlState.initial(own.scalar())
+            )
+            return float(sp.thrust), float(sp.pitch_rad)  # type: ignore[arg-type]
+        spa, _ = ctrl.step(accel, own, v_cmd, 0.02, st)
+        return float(spa.thrust), float(spa.pitch_rad)  # type: ignore[arg-type]
+
+    # level at 20 m/s, on speed, 1 m/s² up commanded: Δγ = a·τ/V = 1·1/20 = 0.05 rad,
+    # thrust = trim(20) 0.555 + 2.2·0.05 = 0.665; pitch = γ 0.05 (alpha 0 in this state)
+    thrust, pitch = step([20, 0, 0], 20.0, 20.0, [0, 0, -1.0])
+    assert_allclose(thrust, 0.555 + 2.2 * 0.05, atol=1e-9)
+    assert_allclose(pitch, 0.05, atol=1e-9)
+    # 3 m/s too fast, level: raw thrust 0.555 − 0.8·3 < 0 → minimum; the excess beyond the
+    # 0.5 m/s margin, 2.5 m/s, raises the pitch by 0.05·2.5 = 0.125 rad
+    thrust, pitch = step([23, 0, 0], 23.0, 20.0, [0, 0, 0])
+    assert thrust == 0.0
+    assert_allclose(pitch, 0.05 * 2.5, atol=1e-9)
+    # 0.4 m/s too fast: throttle still above its minimum (0.555 − 0.32) → no trade
+    thrust, pitch = step([20.4, 0, 0], 20.4, 20.0, [0, 0, 0])
+    assert_allclose(thrust, 0.555 - 0.8 * 0.4, atol=1e-9)
+    assert_allclose(pitch, 0.0, atol=1e-12)

@@ -325,7 +325,7 @@ def test_far_abeam_the_cross_track_floor_keeps_the_speed_up() -> None:
     assert_allclose(cmd, [15.0, 15.0 + 9.0, 15.0 + 15.0, 36.0])
     # close to the slot the floor is far below the along-track command: no effect
     cmd, _ = loop.command(4.0, -1.0, 20.0, 0.1, SpeedLoopState.zeros(), 45.0)
-    assert_allclose(cmd, 20.704)
+    assert_allclose(cmd, 20.0 + 0.6 * 4.0 - 1.2 * 1.0 + 0.01 * 4.0 * 0.1)
 
 
 def test_speed_loop_anti_windup() -> None:
@@ -338,12 +338,12 @@ def test_speed_loop_anti_windup() -> None:
     assert float(st.integral_m_s) == 0.0
     # the error reverses: the command leaves saturation at once (no stored windup)
     cmd, st = loop.command(-1.0, 0.0, 35.0, 0.1, st)
-    assert_allclose(cmd, 35.0 - 0.3 - 0.001)
-    # a steady 5 m error integrates only until the command saturates (21.5 + 0.01·I = 36)
+    assert_allclose(cmd, 35.0 - 0.6 - 0.001)
+    # a steady 5 m error integrates only until the command saturates (23 + 0.01·I = 36)
     st = SpeedLoopState.zeros()
     for _ in range(3000):
         cmd, st = loop.command(5.0, 0.0, 20.0, 0.5, st)
-    assert 1450.0 <= float(st.integral_m_s) <= 1452.5
+    assert 1300.0 <= float(st.integral_m_s) <= 1302.5
     assert float(cmd) == 36.0
 
 
@@ -393,7 +393,8 @@ def test_guidance_step_hand_case_and_batch_equals_single() -> None:
     assert_allclose(out.aim_ned_m, [1010, 30, -100])
     assert_allclose(out.along_error_m, 10.0)
     assert_allclose(out.slot_error_m, 10.0)
-    assert_allclose(out.airspeed_cmd_mps, 20.0 + 0.3 * 10.0 + 0.01 * 10.0 * 0.02)
+    # own wind 0 (ground velocity = airspeed along the heading): feed-forward |v_slot| = 20
+    assert_allclose(out.airspeed_cmd_mps, 20.0 + 0.6 * 10.0 + 0.01 * 10.0 * 0.02)
     assert_allclose(out.accel_ned_mps2, 0.0, atol=1e-12)  # aim dead ahead
     assert_allclose(st.speed.integral_m_s, 10.0 * 0.02)
     # a batch of three followers equals three single calls
@@ -433,3 +434,20 @@ def test_kinematic_state_validation_names_the_field() -> None:
         KinematicState(
             np.zeros((2, 3)), np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (2, 1)), np.zeros(2)
         )
+
+
+def test_wind_feedforward_hand_values() -> None:
+    loop = SpeedLoop()
+    # heading east at 18 m/s airspeed over the ground at 20 m/s east: a 2 m/s tailwind; the slot
+    # moves east at 20 m/s, so 18 m/s of airspeed keeps the follower with it
+    own = state([0, 0, -100], [0, 20, 0], airspeed=18.0, yaw_deg=90.0)
+    frontal = state([30, 30, -100], [0, 20, 0], airspeed=25.0, yaw_deg=90.0)
+    assert_allclose(loop.feedforward_airspeed_mps(frontal, [0, 20, 0], own), 18.0)
+    # crabbing: heading east at 20 m/s, drifting north at 3 m/s (a 3 m/s wind from the south);
+    # to move east at 20 m/s it needs the air velocity (-3, 20): 20.224 m/s
+    own = state([0, 0, -100], [3, 20, 0], airspeed=20.0, yaw_deg=90.0)
+    assert_allclose(loop.feedforward_airspeed_mps(frontal, [0, 20, 0], own), math.hypot(3, 20))
+    # off (or no own state): the frontal's airspeed plus the slot's extra ground speed
+    off = SpeedLoop(wind_feedforward=False)
+    assert_allclose(off.feedforward_airspeed_mps(frontal, [0, 21, 0], own), 26.0)
+    assert_allclose(loop.feedforward_airspeed_mps(frontal, [0, 21, 0]), 26.0)

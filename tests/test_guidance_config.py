@@ -14,7 +14,7 @@ from sim_autopilot.swarm.scenario import ScenarioError, load_scenario
 from swarm_companion import cli
 from swarm_companion.companion import CompanionCore, OwnSample
 from swarm_companion.formation import FormationError, from_bytes, loads, v_formation
-from swarm_companion.frames import GeoOrigin
+from swarm_companion.frames import GeoOrigin, euler_to_unit_quat
 from swarm_companion.guidance import AttitudeCoordination, SlotFrame, SpeedLoop
 from swarm_companion.guidance_config import DEFAULT_GUIDANCE, GuidanceSpec, GuidanceSpecError
 from swarm_companion.laws import NonlinearGuidance, ProportionalNavigation, PurePursuit, SlotPid
@@ -32,10 +32,10 @@ offset_frd_m = [-30.0, 30.0, 0.0]
 """
 
 
-def test_defaults_are_pure_pursuit_at_a_2_s_carrot_in_the_heading_frame() -> None:
+def test_defaults_are_pure_pursuit_at_a_2_s_carrot_in_the_course_frame() -> None:
     cfg = DEFAULT_GUIDANCE.config()
     assert cfg.law == PurePursuit(gain_per_s=1.5)
-    assert (cfg.lead_time_s, cfg.slot_frame) == (2.0, SlotFrame.HEADING)
+    assert (cfg.lead_time_s, cfg.slot_frame) == (2.0, SlotFrame.COURSE)
     assert cfg.speed_loop == SpeedLoop()
     assert cfg.coordination == AttitudeCoordination() and not cfg.coordination.enabled
     assert GuidanceSpec.from_table({}) == DEFAULT_GUIDANCE
@@ -67,18 +67,18 @@ def test_the_other_laws_tables_are_kept_so_one_key_switches_the_law() -> None:
 
 def test_merging_lays_keys_over_keys_and_sub_tables_over_sub_tables() -> None:
     base = GuidanceSpec.from_table({"law": "pn", "lead_time_s": 1.5, "pn": {"nav_gain": 4}})
-    over = base.merged({"slot_frame": "course", "pn": {"pursuit_gain_per_s": 0.25}})
+    over = base.merged({"slot_frame": "heading", "pn": {"pursuit_gain_per_s": 0.25}})
     cfg = over.config()
-    assert (over.law, cfg.lead_time_s, cfg.slot_frame) == ("pn", 1.5, SlotFrame.COURSE)
+    assert (over.law, cfg.lead_time_s, cfg.slot_frame) == ("pn", 1.5, SlotFrame.HEADING)
     assert cfg.law == ProportionalNavigation(nav_gain=4.0, pursuit_gain_per_s=0.25)
-    assert base.config().slot_frame is SlotFrame.HEADING  # the base is unchanged
+    assert base.config().slot_frame is SlotFrame.COURSE  # the base is unchanged
 
 
 def test_describe_gives_every_parameter_flown_defaults_included() -> None:
     d = GuidanceSpec.from_table({"law": "pn", "coordination": {"enabled": True}}).describe()
     assert d["law"] == "pn"
     assert d["law_params"] == {"nav_gain": 3.0, "pursuit_gain_per_s": 0.5}
-    assert (d["lead_time_s"], d["slot_frame"]) == (2.0, "heading")
+    assert (d["lead_time_s"], d["slot_frame"]) == (2.0, "course")
     assert d["speed"]["max_airspeed_mps"] == 36.0
     assert d["coordination"]["enabled"] is True and d["coordination"]["tau_roll_s"] == 1.0
 
@@ -160,9 +160,11 @@ def _geo(n: float, e: float) -> tuple[float, float, float]:
     return float(lat), float(lon), float(h)
 
 
-def _fly_one_step(core: CompanionCore, t: float = 0.02) -> object:
+def _fly_one_step(
+    core: CompanionCore, t: float = 0.02, q_own: tuple[float, float, float, float] = Q_EAST
+) -> object:
     lat, lon, h = _geo(10.0, -60.0)  # the follower off its slot, so every law has work to do
-    core.on_own(OwnSample(0.0, lat, lon, h, (0.0, 20.0, 0.0), Q_EAST, (0, 0, 0), 20.0, True, 15))
+    core.on_own(OwnSample(0.0, lat, lon, h, (0.0, 20.0, 0.0), q_own, (0, 0, 0), 20.0, True, 15))
     lat, lon, h = _geo(0.0, 0.0)
     front = VehicleState(1, 1, 0.0, lat, lon, h, (0.0, 20.0, 0.0), Q_EAST, (0, 0, 0.05), 20.0)
     core.on_peer_state(front, 0.0)
@@ -195,9 +197,13 @@ def test_the_companions_overrides_win_over_the_formation() -> None:
 
 def test_coordination_reaches_the_autopilot_as_body_rates_only_when_on() -> None:
     f = v_formation(2, 30.0, 30.0, "a")
-    off = _fly_one_step(CompanionCore(2, f, autostart=True))
+    # the follower rolled 0.1 rad, its frontal level: the coordination has a roll error to null
+    # (its rate feed-forward is the frontal's course rate, 0 here)
+    rolled = euler_to_unit_quat(0.1, 0.0, math.pi / 2)
+    off = _fly_one_step(CompanionCore(2, f, autostart=True), q_own=rolled)
     on = _fly_one_step(
-        CompanionCore(2, f, autostart=True, guidance_overrides={"coordination": {"enabled": True}})
+        CompanionCore(2, f, autostart=True, guidance_overrides={"coordination": {"enabled": True}}),
+        q_own=rolled,
     )
     assert off.setpoint.body_rates_radps is None  # type: ignore[attr-defined]
     rates = on.setpoint.body_rates_radps  # type: ignore[attr-defined]

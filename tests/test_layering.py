@@ -36,6 +36,7 @@ PURE_CORE = {
     "formation",
     "hierarchy",
     "guidance",
+    "reference",
     "guidance_config",
     "laws",
     "control",

@@ -1,9 +1,16 @@
-"""`swarm-sim`: swarm simulation. `sitl SCENARIO` flies a formation with real processes."""
+"""`swarm-sim`: swarm simulation.
+
+`sitl SCENARIO` flies a formation with real processes (sim-autopilot + swarm-companion per UAV,
+MAVLink and Zenoh between them); `run SCENARIO` flies it in one process on the same decision
+and autopilot code (`engine.py`), tens of times faster than real time, for studies. Both print
+the same summary and write the same JSON report.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -119,16 +126,122 @@ def run_sitl(argv: Sequence[str]) -> int:
     return 0
 
 
+def _environment_overrides(p: argparse.ArgumentParser, a: argparse.Namespace) -> dict[str, Any]:
+    """`--turbulence/--gusts/--wind-ned-mps/--seed` as `Scenario` fields (checked)."""
+    out: dict[str, Any] = {}
+    if a.turbulence is not None:
+        out["turbulence"] = a.turbulence
+    if a.gusts is not None:
+        out["gusts"] = a.gusts
+    if a.seed is not None:
+        if a.seed < 0:
+            p.error(f"--seed must be >= 0, got {a.seed}")
+        out["seed"] = a.seed
+    if a.wind_ned_mps is not None:
+        parts = a.wind_ned_mps.split(",")
+        try:
+            wind = tuple(float(x) for x in parts)
+        except ValueError:
+            wind = ()
+        if len(wind) != 3 or not all(math.isfinite(w) and abs(w) <= 40.0 for w in wind):
+            p.error(
+                f"--wind-ned-mps must be three numbers N,E,D within ±40 m/s, got {a.wind_ned_mps!r}"
+            )
+        out["wind_ned_mps"] = wind
+    return out
+
+
+def run_inprocess(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim run",
+        description="Fly a scenario in one process on the companions' and autopilots' own code.",
+    )
+    p.add_argument("scenario", type=Path)
+    p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
+    p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default=None)
+    p.add_argument(
+        "--gusts",
+        choices=("field", "streams"),
+        default=None,
+        help="one turbulence field for the swarm (default) or independent streams (stress)",
+    )
+    p.add_argument("--wind-ned-mps", default=None, metavar="N,E,D", help="steady wind, m/s")
+    p.add_argument("--seed", type=int, default=None, help="turbulence seed")
+    p.add_argument(
+        "--converge-radius-m",
+        type=float,
+        default=None,
+        help="the report's convergence radius (default 5 m; 10 m suits moderate turbulence)",
+    )
+    p.add_argument("--report", type=Path, help="write the JSON run report here")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write plots into DIR")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(list(argv))
+    if a.duration_s is not None and not a.duration_s > 0:
+        p.error(f"--duration-s must be positive, got {a.duration_s}")
+    if a.converge_radius_m is not None and not a.converge_radius_m > 0:
+        p.error(f"--converge-radius-m must be positive, got {a.converge_radius_m}")
+    overrides = _environment_overrides(p, a)
+    for extra, what, needed in (
+        ("sim", "swarm-sim run", True),
+        ("plot", "--plot", a.plot is not None),
+    ):
+        message = missing_extra(extra, what) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    import dataclasses
+
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        sc = dataclasses.replace(load_scenario(a.scenario), **overrides)
+    except ScenarioError as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return 2
+    from .engine import EngineOptions, InProcessRun
+    from .sitl import _atomic_write
+
+    run = InProcessRun(
+        sc,
+        EngineOptions(
+            duration_s=a.duration_s,
+            converge_radius_m=a.converge_radius_m,
+            progress=not a.no_progress and sys.stderr.isatty(),
+        ),
+    )
+    try:
+        report = run.run()
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted", file=sys.stderr)
+        return 130
+    print(_summary(report))
+    if a.report:
+        import json
+
+        _atomic_write(a.report, json.dumps(report, indent=2))
+        print(f"report: {a.report}")
+    if a.plot is not None and run.tracks is not None:
+        from .plots import plot_run
+
+        plot_run(run.tracks, sc.formation, report, a.plot, sc.name)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
         print(
-            "usage: swarm-sim sitl SCENARIO [--speedup K] [--duration-s S] [--report FILE] [--plot DIR] [--tlog DIR]"
+            "usage: swarm-sim sitl SCENARIO [--speedup K] [--duration-s S] [--report FILE] [--plot DIR] [--tlog DIR]\n"
+            "       swarm-sim run SCENARIO [--duration-s S] [--turbulence L] [--gusts field|streams]\n"
+            "                 [--wind-ned-mps N,E,D] [--seed S] [--report FILE] [--plot DIR]"
         )
         return 0 if args else 2
     if args[0] == "sitl":
         return run_sitl(args[1:])
-    print(f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl)", file=sys.stderr)
+    if args[0] == "run":
+        return run_inprocess(args[1:])
+    print(f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run)", file=sys.stderr)
     return 2
 
 

@@ -15,6 +15,9 @@ A scenario is a TOML file (paths inside it are relative to the file)::
     [environment]                             # optional
     wind_ned_mps = [0.0, 0.0, 0.0]
     turbulence = "none"                       # none | light | moderate | severe
+    gusts = "field"                           # field: one Dryden field the swarm flies through
+                                              # (every UAV gets `seed`); streams: independent
+                                              # filters per UAV (seed·1000 + id)
     seed = 1
 
     [params]                                  # optional autopilot parameters for every UAV
@@ -77,6 +80,7 @@ class Scenario:
     home: tuple[float, float, float]
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: str = "none"
+    gusts: str = "field"
     seed: int = 1
     params: dict[str, float] = field(default_factory=dict)
     description: str = ""
@@ -216,7 +220,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if not isinstance(env, dict):
         raise ScenarioError(f"{src}: [environment] must be a table")
     for k in env:
-        if k not in ("wind_ned_mps", "turbulence", "seed"):
+        if k not in ("wind_ned_mps", "turbulence", "gusts", "seed"):
             raise ScenarioError(f"{src}: environment: unknown key {k!r}")
     wind = _vec(src, "environment.wind_ned_mps", env.get("wind_ned_mps", [0.0, 0.0, 0.0]), 3)
     turb = env.get("turbulence", "none")
@@ -226,9 +230,12 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(
             f"{src}: environment.turbulence must be none/light/moderate/severe, got {turb!r}"
         ) from None
+    gusts = env.get("gusts", "field")
+    if gusts not in ("field", "streams"):
+        raise ScenarioError(f"{src}: environment.gusts must be field/streams, got {gusts!r}")
     seed = env.get("seed", 1)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ScenarioError(f"{src}: environment.seed must be an integer")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"{src}: environment.seed must be an integer >= 0, got {seed!r}")
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ScenarioError(f"{src}: [params] must be a table")
@@ -248,6 +255,7 @@ def load_scenario(path: str | Path) -> Scenario:
         home=(home[0], home[1], home[2]),
         wind_ned_mps=(wind[0], wind[1], wind[2]),
         turbulence=str(turb),
+        gusts=str(gusts),
         seed=seed,
         params={k: float(v) for k, v in params.items()},
         description=str(doc.get("description", "")),

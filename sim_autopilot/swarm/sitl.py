@@ -183,13 +183,19 @@ class SitlRun:
             "--heading-deg", str(u.heading_deg),
             "--airspeed-mps", str(u.airspeed_mps),
             "--speedup", str(self.speedup),
-            "--seed", str(self.sc.seed * 1000 + uid),
             f"--wind-ned-mps={','.join(str(w) for w in self.sc.wind_ned_mps)}",
             "--turbulence", self.sc.turbulence,
+            "--gusts", self.sc.gusts,
             "--log-level", "WARNING",
             "--params", str(params_file),
             "--setpoint-log", str(self._setpoint_log(uid)),
         ]  # fmt: skip
+        if self.sc.gusts == "field":
+            # one field for the run: the same seed everywhere, L from the leader's start height
+            ref_alt = self.sc.uavs[0].start_enu_m[2]
+            argv += ["--seed", str(self.sc.seed), "--turbulence-ref-alt-m", str(ref_alt)]
+        else:
+            argv += ["--seed", str(self.sc.seed * 1000 + uid)]
         return argv
 
     def _companion_argv(self, uid: int) -> list[str]:

@@ -1,0 +1,297 @@
+"""`swarm-sim run`: a formation flight in one process, on the companions' own decision code.
+
+The SITL harness (`sitl.py`) proves the product: real processes, MAVLink and Zenoh. This engine
+answers the questions that need many flights (a guidance change judged in turbulence, a map of
+the wind and turbulence in which the V holds): the same `SimVehicle` (6-DOF model, atmosphere,
+autopilot and its mode logic) and the same `CompanionCore` (hierarchy, guidance, control) that
+`sim-autopilot` and `swarm-companion` run, joined by function calls instead of sockets.
+
+What stands in for the wire, per companion cycle (``rate_hz``, 50 Hz as the daemons):
+- every autopilot's state becomes the `VehicleState` its companion would publish (lat/lon at
+  the 1e-7 degree and the velocity at the cm/s of GLOBAL_POSITION_INT), delivered to every
+  core ``latency_cycles`` cycles later (one cycle by default: the daemons' state is at least
+  one stream period old when it is used);
+- each core's `Decision` acts at once: a mode wish becomes arm + mode change (what the
+  daemon's mode worker asks over MAVLink), a setpoint becomes the SET_ATTITUDE_TARGET fields
+  handed to `SimVehicle.set_attitude_target`.
+The autopilots step at their own 100 Hz between cycles. START is given at t = 0 (the SITL run
+flies a few seconds in CRUISE before it; the report's clock starts at START in both).
+
+The report is the SITL report (`metrics.build_report`), ``mode`` "inprocess".
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarm_companion.companion import CompanionCore, Decision, OwnSample
+from swarm_companion.modes import WISH_TO_MODE
+from swarm_companion.state import Role, VehicleState
+
+from ..mission import MissionItem
+from ..modes import FlightMode
+from ..params import ParamStore
+from ..vehicle import SimVehicle, VehicleConfig, VehicleSnapshot
+from .metrics import Tracks, build_report
+from .scenario import Scenario
+
+DEFAULT_RATE_HZ = 50.0
+"""The companions' cycle rate (the daemon's default `--rate-hz`)."""
+
+
+@dataclass(frozen=True)
+class EngineOptions:
+    duration_s: float | None = None  # default: the scenario's
+    rate_hz: float = DEFAULT_RATE_HZ
+    latency_cycles: int = 1  # state delivery delay, companion cycles
+    converge_radius_m: float | None = None  # default: the report's (5 m)
+    progress: bool = False
+
+
+@dataclass
+class _Log:
+    t: list[float] = field(default_factory=list)
+    pos: list[np.ndarray] = field(default_factory=list)
+    vel: list[np.ndarray] = field(default_factory=list)
+    euler: list[np.ndarray] = field(default_factory=list)
+    va: list[np.ndarray] = field(default_factory=list)
+    mode: list[np.ndarray] = field(default_factory=list)
+
+
+def _mission_items(sc: Scenario) -> list[MissionItem]:
+    return [
+        MissionItem(
+            seq=it.seq,
+            frame=it.frame,
+            command=it.command,
+            current=it.current,
+            autocontinue=it.autocontinue,
+            param1=it.param1,
+            param2=it.param2,
+            param3=it.param3,
+            param4=it.param4,
+            x=it.lat_dege7,
+            y=it.lon_dege7,
+            z=it.alt_m,
+        )
+        for it in sc.mission.items
+    ]
+
+
+def vehicle_config(sc: Scenario, uid: int) -> VehicleConfig:
+    """The `VehicleConfig` `swarm-sim sitl` gives autopilot `uid` (by its command line)."""
+    u = sc.start_of(uid)
+    east, north, alt = u.start_enu_m
+    return VehicleConfig(
+        home_lat_deg=sc.home[0],
+        home_lon_deg=sc.home[1],
+        home_alt_m=sc.home[2],
+        start_ned_m=(north, east, -alt),
+        heading_deg=u.heading_deg,
+        airspeed_mps=u.airspeed_mps,
+        wind_ned_mps=sc.wind_ned_mps,
+        turbulence=sc.turbulence,
+        **_gust_options(sc, uid),
+    )
+
+
+def _gust_options(sc: Scenario, uid: int) -> dict[str, Any]:
+    """The gust model and seed `swarm-sim sitl` passes (`sitl.SitlRun._sim_argv`): one shared
+    field (the scenario's seed, the leader's start height as the field's reference) or
+    independent streams (seed·1000 + id)."""
+    if sc.gusts == "field":
+        return {"seed": sc.seed, "gusts": "field", "field_ref_alt_m": sc.uavs[0].start_enu_m[2]}
+    return {"seed": sc.seed * 1000 + uid, "gusts": "streams"}
+
+
+def _own_sample(s: VehicleSnapshot, armed: bool, mode: int) -> OwnSample:
+    q = s.q_body_to_ned
+    w = s.omega_body_radps
+    v = s.vel_ned_mps
+    return OwnSample(
+        time_s=s.time_s,
+        lat_deg=round(s.lat_deg * 1e7) * 1e-7,
+        lon_deg=round(s.lon_deg * 1e7) * 1e-7,
+        alt_m=round(s.alt_amsl_m * 1e3) * 1e-3,
+        vel_ned_mps=(round(v[0] * 100) / 100, round(v[1] * 100) / 100, round(v[2] * 100) / 100),
+        q_body_to_ned=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+        omega_body_radps=(float(w[0]), float(w[1]), float(w[2])),
+        airspeed_mps=s.airspeed_mps,
+        armed=armed,
+        mode=mode,
+    )
+
+
+def _state(uid: int, seq: int, o: OwnSample, role: Role) -> VehicleState:
+    return VehicleState(
+        uav_id=uid,
+        seq=seq,
+        time_s=o.time_s,
+        lat_deg=o.lat_deg,
+        lon_deg=o.lon_deg,
+        alt_m=o.alt_m,
+        vel_ned_mps=o.vel_ned_mps,
+        q_body_to_ned=o.q_body_to_ned,
+        omega_body_radps=o.omega_body_radps,
+        airspeed_mps=o.airspeed_mps,
+        armed=o.armed,
+        mode=o.mode,
+        role=role,
+    )
+
+
+class InProcessRun:
+    """One formation flight of a scenario in this process; `run()` returns the report dict."""
+
+    def __init__(self, scenario: Scenario, options: EngineOptions | None = None) -> None:
+        self.sc = scenario
+        self.opt = options or EngineOptions()
+        if not (math.isfinite(self.opt.rate_hz) and 1.0 <= self.opt.rate_hz <= 100.0):
+            raise ValueError(f"rate_hz must be within 1..100, got {self.opt.rate_hz}")
+        if self.opt.latency_cycles < 0:
+            raise ValueError(f"latency_cycles must be >= 0, got {self.opt.latency_cycles}")
+        self.duration_s = float(self.opt.duration_s or scenario.duration_s)
+        items = _mission_items(scenario)
+        self.vehicles: dict[int, SimVehicle] = {}
+        self.cores: dict[int, CompanionCore] = {}
+        for uid in scenario.ids:
+            p = ParamStore()
+            p.update(dict(scenario.params))
+            v = SimVehicle(vehicle_config(scenario, uid), params=p)
+            v.set_mission(items)
+            self.vehicles[uid] = v
+            self.cores[uid] = CompanionCore(uid, scenario.formation, autostart=True)
+        dt = next(iter(self.vehicles.values())).dt_s
+        steps = (1.0 / self.opt.rate_hz) / dt
+        if abs(steps - round(steps)) > 1e-6:
+            raise ValueError(
+                f"rate_hz {self.opt.rate_hz} must divide the autopilot rate {1.0 / dt:g} Hz"
+            )
+        self._steps_per_cycle = round(steps)
+        self.tracks: Tracks | None = None
+        self.decisions: dict[int, Decision | None] = {u: None for u in scenario.ids}
+
+    def _apply_wish(self, v: SimVehicle, d: Decision) -> None:
+        target = WISH_TO_MODE.get(d.mode_wish)
+        if target is None:
+            return
+        mode = FlightMode[target.name]
+        if v.mode == mode:
+            return
+        if mode in (FlightMode.GUIDED, FlightMode.AUTO) and not v.armed:
+            v.arm(True)
+        if not v.set_mode(mode) and mode is FlightMode.AUTO:
+            v.set_mode(FlightMode.CRUISE)  # no mission: hold course (as the daemon does)
+
+    def run(self) -> dict[str, Any]:
+        sc = self.sc
+        ids = sc.ids
+        n_cycles = math.floor(self.duration_s * self.opt.rate_hz + 1e-9) + 1
+        log = _Log()
+        arrivals: dict[int, list[float]] = {u: [] for u in ids}
+        queue: deque[list[VehicleState]] = deque()
+        seq = 0
+        wall0 = time.perf_counter()
+        bar = _progress(self.duration_s, self.opt.progress)
+        try:
+            for cycle in range(n_cycles):
+                if cycle:
+                    for v in self.vehicles.values():
+                        v.step(self._steps_per_cycle)
+                t = cycle / self.opt.rate_hz
+                snaps = {u: self.vehicles[u].snapshot() for u in ids}
+                owns = {
+                    u: _own_sample(snaps[u], self.vehicles[u].armed, int(self.vehicles[u].mode))
+                    for u in ids
+                }
+                seq += 1
+                states = []
+                for u in ids:
+                    a = self.cores[u].monitor.own()
+                    states.append(_state(u, seq, owns[u], a.role if a else Role.UNKNOWN))
+                queue.append(states)
+                delivered = queue.popleft() if len(queue) > self.opt.latency_cycles else []
+                for u in ids:
+                    core = self.cores[u]
+                    core.on_own(owns[u])
+                    for s in delivered:
+                        core.on_peer_state(s, t)
+                    d = core.step(t)
+                    self.decisions[u] = d
+                    v = self.vehicles[u]
+                    self._apply_wish(v, d)
+                    if d.setpoint is not None:
+                        sp = d.setpoint
+                        if v.set_attitude_target(sp.q_body_to_ned, sp.body_rates_radps, sp.thrust):
+                            arrivals[u].append(t)
+                log.t.append(t)
+                log.pos.append(np.array([snaps[u].pos_ned_m for u in ids]))
+                log.vel.append(np.array([snaps[u].vel_ned_mps for u in ids]))
+                log.euler.append(
+                    np.array(
+                        [(snaps[u].roll_rad, snaps[u].pitch_rad, snaps[u].yaw_rad) for u in ids]
+                    )
+                )
+                log.va.append(np.array([snaps[u].airspeed_mps for u in ids]))
+                log.mode.append(np.array([int(self.vehicles[u].mode) for u in ids]))
+                if bar is not None and cycle % int(self.opt.rate_hz) == 0:
+                    bar.update(1.0 if cycle else 0.0)
+        finally:
+            if bar is not None:
+                bar.close()
+        wall = time.perf_counter() - wall0
+        euler = np.unwrap(np.stack(log.euler, axis=1), axis=1)  # (N, T, 3)
+        tracks = Tracks(
+            ids=ids,
+            t_s=np.array(log.t),
+            pos_ned_m=np.stack(log.pos, axis=1),
+            vel_ned_mps=np.stack(log.vel, axis=1),
+            yaw_rad=euler[:, :, 2],
+            airspeed_mps=np.stack(log.va, axis=1),
+            mode=np.stack(log.mode, axis=1),
+            roll_rad=euler[:, :, 0],
+            pitch_rad=euler[:, :, 1],
+        )
+        self.tracks = tracks
+        top_airspeed = sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
+        spec = sc.formation.guidance
+        kw: dict[str, Any] = {}
+        if self.opt.converge_radius_m is not None:
+            kw["converge_radius_m"] = self.opt.converge_radius_m
+        report = build_report(
+            tracks,
+            sc.formation,
+            scenario=sc.name,
+            mode="inprocess",
+            seed=sc.seed,
+            wall_time_s=wall,
+            top_speed_mps=top_airspeed + math.hypot(*sc.wind_ned_mps),
+            slot_frame=spec.slot_frame,
+            setpoint_arrivals_s={u: np.array(a) for u, a in arrivals.items()},
+            setpoint_period_s=1.0 / self.opt.rate_hz,
+            guidance=spec.describe(),
+            per_vehicle={u: {"guidance": self.cores[u].guidance_spec.describe()} for u in ids},
+            **kw,
+        )
+        report["environment"] = {
+            "wind_ned_mps": list(sc.wind_ned_mps),
+            "turbulence": sc.turbulence,
+            "gusts": sc.gusts,
+        }
+        return report
+
+
+def _progress(total_s: float, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total_s, unit="sim s", desc="in-process flight", mininterval=0.5)

@@ -1,0 +1,106 @@
+"""The in-process engine (sim_autopilot.swarm.engine): the daemons' decision code and the
+simulated autopilots joined by function calls, judged on the run report."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_autopilot.swarm.engine import EngineOptions, InProcessRun
+from sim_autopilot.swarm.scenario import load_scenario
+
+SCEN = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
+
+
+def fly(name: str, duration_s: float, **env: object) -> tuple[dict, InProcessRun]:  # type: ignore[type-arg]
+    sc = dataclasses.replace(load_scenario(SCEN / f"{name}.toml"), **env)  # type: ignore[arg-type]
+    run = InProcessRun(sc, EngineOptions(duration_s=duration_s))
+    return run.run(), run
+
+
+def test_calm_air_straight_east_forms_the_v_near_its_lower_bound() -> None:
+    rep, _ = fly("v5_straight_east", 200.0)
+    f = rep["formation"]
+    assert rep["mode"] == "inprocess"
+    assert f["converged"] is True
+    assert f["convergence_time_s"] <= 1.5 * f["convergence_bound_s"]
+    assert f["slot_error_rms_m"] <= 0.8
+    assert (rep["collisions"], rep["near_misses"]) == (0, 0)
+    assert rep["min_separation_m"] >= 30.0
+    for v in rep["vehicles"]:
+        if v["role"] == "follower":
+            assert v["setpoint_rate_hz"] == pytest.approx(50.0, abs=0.5)
+            assert v["setpoint_deadline_misses"] == 0
+
+
+def test_light_turbulence_in_the_shared_field_holds_the_v() -> None:
+    rep, _ = fly("v5_straight_east", 240.0, turbulence="light", seed=3)
+    f = rep["formation"]
+    assert rep["environment"] == {
+        "wind_ned_mps": [0.0, 0.0, 0.0],
+        "turbulence": "light",
+        "gusts": "field",
+    }
+    assert f["converged"] is True
+    assert f["convergence_time_s"] <= 1.5 * f["convergence_bound_s"] + 60.0
+    assert f["slot_error_rms_m"] <= 1.5
+    assert rep["collisions"] == 0 and rep["min_separation_m"] >= 10.0
+
+
+def test_a_run_repeats_exactly() -> None:
+    _, a = fly("v5_straight_east", 30.0, turbulence="light", seed=5)
+    _, b = fly("v5_straight_east", 30.0, turbulence="light", seed=5)
+    assert a.tracks is not None and b.tracks is not None
+    assert np.array_equal(a.tracks.pos_ned_m, b.tracks.pos_ned_m)
+    _, c = fly("v5_straight_east", 30.0, turbulence="light", seed=6)
+    assert c.tracks is not None
+    assert not np.array_equal(a.tracks.pos_ned_m, c.tracks.pos_ned_m)
+
+
+def test_bad_options_are_refused_with_the_reason() -> None:
+    sc = load_scenario(SCEN / "v5_straight_east.toml")
+    with pytest.raises(ValueError, match=r"rate_hz must be within 1\.\.100"):
+        InProcessRun(sc, EngineOptions(rate_hz=0.0))
+    with pytest.raises(ValueError, match="must divide the autopilot rate 100 Hz"):
+        InProcessRun(sc, EngineOptions(rate_hz=30.0))
+    with pytest.raises(ValueError, match="latency_cycles must be >= 0"):
+        InProcessRun(sc, EngineOptions(latency_cycles=-1))
+
+
+def test_swarm_sim_run_refuses_bad_arguments_naming_them(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    from sim_autopilot.swarm.cli import main
+
+    scen = str(SCEN / "v5_straight_east.toml")
+    for argv, message in (
+        (["run", scen, "--wind-ned-mps=0,x,0"], "--wind-ned-mps must be three numbers"),
+        (["run", scen, "--seed", "-1"], "--seed must be >= 0"),
+        (["run", scen, "--duration-s", "0"], "--duration-s must be positive"),
+        (["run", scen, "--gusts", "eddies"], "invalid choice: 'eddies'"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2
+        assert message in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "missing.toml")]) == 2
+    assert "missing.toml: cannot read" in capsys.readouterr().err
+
+
+def test_swarm_sim_run_prints_the_summary_and_writes_the_report(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    import json
+
+    from sim_autopilot.swarm.cli import main
+
+    out = tmp_path / "r.json"
+    scen = str(SCEN / "v5_straight_east.toml")
+    assert main(["run", scen, "--duration-s", "20", "--report", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "scenario v5_straight_east: 20 s simulated" in text
+    rep = json.loads(out.read_text())
+    assert rep["mode"] == "inprocess" and rep["sim_time_s"] == pytest.approx(20.0, abs=0.05)
