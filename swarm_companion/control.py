@@ -131,12 +131,14 @@ class ThrottleGains:
     unit throttle at 20 m/s): a commanded climb gets its thrust at once instead of after the
     airspeed has dropped.
 
-    ``energy_trade_rad_per_mps`` (0.05 rad, 2.9° per m/s) and ``energy_trade_margin_mps``
-    (0.5): when the throttle is at its minimum and the aircraft is still faster than commanded
-    by more than the margin (an updraft, or a follower that overshot its slot), the pitch
-    rises by this much per m/s of the excess: thrust can take no more energy out, so height
-    takes it, and the guidance brings the height back when the speed is down (the way TECS
-    gives speed priority when the throttle saturates). ``flight_path_tau_s``: the pitch
+    ``energy_trade_rad_per_mps`` (0.05 rad, 2.9° per m/s), ``energy_trade_margin_mps``
+    (0.5) and ``energy_trade_max_rad`` (0.15, 8.6°): when the throttle is at its minimum and
+    the aircraft is still faster than commanded by more than the margin (an updraft, or a
+    follower that overshot its slot), the pitch rises by this much per m/s of the excess, at
+    most the maximum: thrust can take no more energy out, so height takes it, and the
+    guidance brings the height back when the speed is down (the way TECS gives speed priority
+    when the throttle saturates). Unbounded, it pitched a follower 20° up in moderate
+    turbulence. ``flight_path_tau_s``: the pitch
     loop's time constant used to turn a vertical acceleration into a flight-path change,
     ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
     """
@@ -147,6 +149,7 @@ class ThrottleGains:
     climb_ff_per_rad: float = 2.2
     energy_trade_rad_per_mps: float = 0.05
     energy_trade_margin_mps: float = 0.5
+    energy_trade_max_rad: float = 0.15
     flight_path_tau_s: float = 1.0
     g_mps2: float = G_MPS2
 
@@ -326,7 +329,7 @@ class SetpointController:
         """One control step of ``dt_s`` seconds.
 
         ``turn_rate_ff_radps``: feed-forward turn rate (rad/s, + right), normally the frontal
-        UAV's filtered yaw rate; ``gamma_ref_rad``: reference flight-path angle (default the
+        UAV's filtered course rate; ``gamma_ref_rad``: reference flight-path angle (default the
         own one); ``euler_rate_cmd_radps``: attitude-coordination rate command (guidance
         `AttitudeCoordination`), sent as body rates when given.
         """
@@ -392,7 +395,12 @@ class SetpointController:
             )
             raw = base + gains.ki_per_m * integral
             excess = np.maximum(-err - gains.energy_trade_margin_mps, 0.0)
-            trade = np.where(raw <= lim.thrust_min, gains.energy_trade_rad_per_mps * excess, 0.0)
+            trading = (raw <= lim.thrust_min) & (excess > 0.0)
+            trade = np.where(
+                trading,
+                np.minimum(gains.energy_trade_rad_per_mps * excess, gains.energy_trade_max_rad),
+                0.0,
+            )
             pushing_out = ((raw >= lim.thrust_max) & (err > 0.0)) | (
                 (raw <= lim.thrust_min) & (err < 0.0)
             )
@@ -548,9 +556,9 @@ class SetpointController:
                 + gains.climb_ff_per_rad * gamma_cmd
             )
             raw = base + gains.ki_per_m * integral
-            if raw <= lim.thrust_min:
-                excess = max(-err - gains.energy_trade_margin_mps, 0.0)
-                trade = gains.energy_trade_rad_per_mps * excess
+            excess = -err - gains.energy_trade_margin_mps
+            if raw <= lim.thrust_min and excess > 0.0:
+                trade = min(gains.energy_trade_rad_per_mps * excess, gains.energy_trade_max_rad)
             pushing_out = (raw >= lim.thrust_max and err > 0.0) or (
                 raw <= lim.thrust_min and err < 0.0
             )

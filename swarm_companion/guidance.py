@@ -478,6 +478,75 @@ def _wrap_pi(angle_rad: FloatArray) -> FloatArray:
 
 
 @dataclass(frozen=True)
+class JoinRules:
+    """How a follower far from its slot comes back to it without passing through the others.
+
+    *From the side* (off by default). Pure pursuit of a carrot ``lead_time_s`` ahead of a slot
+    that is far abeam points the follower almost straight at the slot's track; at the top
+    airspeed its turn circle (35²/(g·tan 35°) ≈ 180 m) can carry it across the track and
+    through the far wing of the V. ``intercept_ratio`` r > 0 puts the carrot at least r times
+    the cross-track distance ahead of the slot, so that the follower closes the track at an
+    intercept angle of at most atan(1/r) and turns onto it, as a path-following autopilot
+    captures a track (near the track, less than ``lead_time_s``·V/r off it, the carrot is
+    unchanged). Measured in the simulator it does not pay its way yet: r = 1.5 helped two of
+    three follower returns in moderate turbulence with independent gust streams, but it made
+    the joins of the straight-north scenario weave (minimum separation 23 m in calm air,
+    6.8 m in light turbulence, against 42 m and 40 m without it), so it is 0.
+
+    *From ahead.* A follower that overshoots its slot (an updraft it could not shed at idle,
+    a join that arrived too fast) is beside or ahead of the UAVs its slot is referenced to;
+    slowing down alone lets the formation slide past it, and pure pursuit of a slot now
+    *behind* it would turn it round through the row behind. So, once it is more than
+    ``ahead_margin_m`` (5 m) ahead of its slot along the frontal UAV's track, its slot is moved
+    outward, away from the formation's axis, by ``widen_per_m`` (1) metre per metre beyond the
+    margin, at most ``widen_max_m`` (30 m): it passes outside the others while the speed loop
+    (at its minimum airspeed) lets the slot catch up, and slides back in as the overshoot
+    shrinks (`widened_offset`). ``widen_per_m = 0`` turns this rule off.
+
+    *From behind* it joins as before: the speed loop at the top airspeed, the carrot ahead.
+    """
+
+    ahead_margin_m: float = 5.0
+    widen_per_m: float = 1.0
+    widen_max_m: float = 30.0
+    intercept_ratio: float = 0.0
+    name: str = "join"
+
+    def __post_init__(self) -> None:
+        values = (self.ahead_margin_m, self.widen_per_m, self.widen_max_m, self.intercept_ratio)
+        if min(values) < 0.0 or not all(math.isfinite(v) for v in values):
+            raise ValueError(
+                "JoinRules: ahead_margin_m, widen_per_m, widen_max_m and intercept_ratio must"
+                " be finite and >= 0"
+            )
+
+
+def widened_offset(
+    own_pos_ned_m: Vec3,
+    frontal_pos_ned_m: Vec3,
+    course_rad: float,
+    offset_frd_m: Vec3,
+    rule: JoinRules,
+) -> Vec3:
+    """The slot offset with `JoinRules` applied (x forward, y right, z down, m).
+
+    The follower's place in its frontal UAV's course frame gives how far it is ahead of its
+    slot, ``ahead = x_own − x_slot``; beyond the margin, ``|y|`` grows by
+    ``min(widen_max, widen_per_m·(ahead − margin))`` (to the right for a slot on the axis).
+    """
+    ox, oy, oz = offset_frd_m
+    if rule.widen_per_m <= 0.0:
+        return offset_frd_m
+    dn = own_pos_ned_m[0] - frontal_pos_ned_m[0]
+    de = own_pos_ned_m[1] - frontal_pos_ned_m[1]
+    ahead = dn * math.cos(course_rad) + de * math.sin(course_rad) - ox
+    extra = min(rule.widen_max_m, rule.widen_per_m * (ahead - rule.ahead_margin_m))
+    if extra <= 0.0:
+        return offset_frd_m
+    return (ox, oy + extra if oy >= 0.0 else oy - extra, oz)
+
+
+@dataclass(frozen=True)
 class GuidanceConfig:
     """Everything one follower's guidance step needs besides the states.
 
@@ -493,6 +562,7 @@ class GuidanceConfig:
     speed_loop: SpeedLoop = field(default_factory=SpeedLoop)
     coordination: AttitudeCoordination = field(default_factory=AttitudeCoordination)
     reference: ReferenceFilter = field(default_factory=ReferenceFilter)
+    join: JoinRules = field(default_factory=JoinRules)
 
 
 @dataclass(frozen=True)
@@ -561,11 +631,20 @@ def guidance_step(
         return _guidance_step_single(own, frontal, offset_arr, config, state, dt_s)
     slot = virtual_leader_ned(frontal, slot_offset_m, config.slot_frame)
     slot_vel = slot_velocity_ned(frontal, slot_offset_m, config.slot_frame)
-    aim = aim_point_ned(slot, slot_vel, config.lead_time_s)
-    accel, law_state = config.law.accel_ned(own, aim, frontal, dt_s, state.law)
     along = along_track_error_m(own.pos_ned_m, slot, slot_vel)
     along_rate = along_track_rate_mps(own.vel_ned_mps, slot_vel)
     cross = cross_track_distance_m(own.pos_ned_m, slot, slot_vel)
+    sh = np.hypot(slot_vel[..., 0], slot_vel[..., 1])
+    lead = np.full(np.shape(sh), config.lead_time_s)
+    if config.join.intercept_ratio > 0.0:
+        moving = sh > EPS_SPEED_MPS
+        lead = np.where(
+            moving,
+            np.maximum(lead, config.join.intercept_ratio * cross / np.where(moving, sh, 1.0)),
+            lead,
+        )
+    aim = slot + lead[..., None] * slot_vel
+    accel, law_state = config.law.accel_ned(own, aim, frontal, dt_s, state.law)
     ff = config.speed_loop.feedforward_airspeed_mps(frontal, slot_vel, own)
     airspeed_cmd, speed_state = config.speed_loop.command(
         along, along_rate, ff, dt_s, state.speed, cross
@@ -690,12 +769,9 @@ def follower_guidance_floats(
     rate_l = (0.0, 0.0, 0.0) if omega_l is None else _euler_rates_single(roll_l, pitch_l, omega_l)
     yaw_rate = rate_l[2]
     sv = (vl[0] - yaw_rate * off_e, vl[1] + yaw_rate * off_n, vl[2])
-    aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
-
     po = own.pos_ned_m
     vo = own.vel_ned_mps
-
-    # along-track channel
+    # the carrot: lead_time_s ahead, and at least intercept_ratio x the cross-track distance
     sh = math.sqrt(sv[0] * sv[0] + sv[1] * sv[1])
     dn, de = slot[0] - po[0], slot[1] - po[1]
     if sh > EPS_SPEED_MPS:
@@ -704,6 +780,12 @@ def follower_guidance_floats(
     else:
         along = along_rate = 0.0
     cross = math.sqrt(max(dn * dn + de * de - along * along, 0.0))
+    ratio = config.join.intercept_ratio
+    if ratio > 0.0 and sh > EPS_SPEED_MPS:
+        lead = max(lead, ratio * cross / sh)
+    aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
+
+    # along-track channel
     if config.speed_loop.wind_feedforward:
         _, pitch_o, yaw_o = own.euler_rad
         va_h = own.airspeed_mps * math.cos(pitch_o)

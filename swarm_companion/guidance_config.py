@@ -40,7 +40,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from swarm_companion.guidance import AttitudeCoordination, GuidanceConfig, SlotFrame, SpeedLoop
+from swarm_companion.guidance import (
+    AttitudeCoordination,
+    GuidanceConfig,
+    JoinRules,
+    SlotFrame,
+    SpeedLoop,
+)
 from swarm_companion.laws import NonlinearGuidance, ProportionalNavigation, PurePursuit, SlotPid
 from swarm_companion.reference import ReferenceFilter
 
@@ -57,6 +63,7 @@ _COMPONENTS: Mapping[str, type] = {
     "speed": SpeedLoop,
     "coordination": AttitudeCoordination,
     "reference": ReferenceFilter,
+    "join": JoinRules,
 }
 _TOP_KEYS = ("law", "lead_time_s", "slot_frame", *_COMPONENTS)
 
@@ -168,6 +175,7 @@ class GuidanceSpec:
             speed_loop=self._component("speed"),
             coordination=self._component("coordination"),
             reference=self._component("reference"),
+            join=self._component("join"),
         )
 
     def to_table(self) -> dict[str, Any]:
@@ -192,6 +200,7 @@ class GuidanceSpec:
             "speed": dataclasses.asdict(self._component("speed")),
             "coordination": dataclasses.asdict(self._component("coordination")),
             "reference": _fields_of(self._component("reference")),
+            "join": _fields_of(self._component("join")),
         }
 
     def toml_lines(self) -> list[str]:

@@ -451,3 +451,61 @@ def test_wind_feedforward_hand_values() -> None:
     off = SpeedLoop(wind_feedforward=False)
     assert_allclose(off.feedforward_airspeed_mps(frontal, [0, 21, 0], own), 26.0)
     assert_allclose(loop.feedforward_airspeed_mps(frontal, [0, 21, 0]), 26.0)
+
+
+def test_join_rules_hand_values() -> None:
+    from swarm_companion.guidance import JoinRules, widened_offset
+
+    rules = JoinRules()
+    # frontal at the origin flying north; slot 30 m behind and 30 m left
+    # 12 m ahead of the slot (x = -18): 7 m past the 5 m margin -> 7 m further out, to the left
+    assert widened_offset(
+        (-18.0, -30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, -30.0, 0.0), rules
+    ) == (
+        -30.0,
+        -37.0,
+        0.0,
+    )
+    # a right-hand slot moves right; far ahead the widening stops at 30 m
+    assert (
+        widened_offset((100.0, 30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, 30.0, 0.0), rules)[1]
+        == 60.0
+    )
+    # behind or within the margin: unchanged; flying east the along axis is east
+    assert (
+        widened_offset((-40.0, 30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, 30.0, 0.0), rules)[1]
+        == 30.0
+    )
+    # flying east: the follower 12 m east of its slot's x (x = -18 along east) -> 7 m out
+    assert (
+        widened_offset((30.0, -18.0, 0.0), (0.0, 0.0, 0.0), math.pi / 2, (-30.0, 30.0, 0.0), rules)[
+            1
+        ]
+        == 37.0
+    )
+    off = JoinRules(widen_per_m=0.0)
+    assert widened_offset((100.0, 30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, 30.0, 0.0), off) == (
+        -30.0,
+        30.0,
+        0.0,
+    )
+    # the intercept carrot: 100 m abeam of a slot moving north at 20 m/s -> the carrot
+    # 1.5 * 100 = 150 m ahead of the slot (7.5 s), not 40 m (2 s): intercept atan(100/150)
+    frontal = state([1000, 0, -100], [20, 0, 0], airspeed=20.0, omega=[0, 0, 0])
+    cfg = GuidanceConfig(join=JoinRules(intercept_ratio=1.5))
+    zero = GuidanceState.zeros()
+    out, _ = guidance_step(
+        state([970, -130, -100], [20, 0, 0]), frontal, [-30, -30, 0], cfg, zero, 0.02
+    )
+    assert_allclose(out.slot_ned_m, [970, -30, -100])
+    assert_allclose(out.aim_ned_m, [970 + 150, -30, -100])
+    # 20 m abeam: 1.5 * 20 = 30 m < 40 m, the 2 s carrot stands
+    out, _ = guidance_step(
+        state([970, -50, -100], [20, 0, 0]), frontal, [-30, -30, 0], cfg, zero, 0.02
+    )
+    assert_allclose(out.aim_ned_m, [970 + 40, -30, -100])
+    # off by default: 100 m abeam, the carrot stays 2 s ahead
+    out, _ = guidance_step(
+        state([970, -130, -100], [20, 0, 0]), frontal, [-30, -30, 0], GuidanceConfig(), zero, 0.02
+    )
+    assert_allclose(out.aim_ned_m, [970 + 40, -30, -100])

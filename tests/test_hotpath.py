@@ -32,6 +32,7 @@ from swarm_companion.guidance import (
     GuidanceConfig,
     GuidanceOutput,
     GuidanceState,
+    JoinRules,
     SlotFrame,
     guidance_step,
 )
@@ -173,7 +174,7 @@ def test_guidance_singular_cases_single_equals_batch(
 ) -> None:
     frontal = _fixed([0.0, 0.0, -100.0], [20.0, 0.0, 0.0])
     offset = np.array([0.0, -30.0, 0.0])  # slot (0, -30, -100), carrot 40 m north of it
-    config = GuidanceConfig()
+    config = GuidanceConfig(join=JoinRules(intercept_ratio=0.0))  # the carrot fixed at 2 s
     out_s, _ = guidance_step(own, frontal, offset, config, GuidanceState.zeros(), 0.02)
     out_b, _ = guidance_step(
         _as_batch(own), _as_batch(frontal), offset[None], config, GuidanceState.zeros((1,)), 0.02

@@ -88,8 +88,9 @@ def test_formation_bounds(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
 
 
 def _tlog_track(path: Path, home: tuple[float, float, float]) -> dict[str, np.ndarray]:
-    """Time (Unix s), NED position at home and yaw of every position report in a tlog, read with
-    pymavlink's own log reader; the yaw is the last ATTITUDE_QUATERNION's. The time is the
+    """Time (Unix s), NED position at home and course of every position report in a tlog, read
+    with pymavlink's own log reader; the course is that of the report's own velocity (vx, vy),
+    the yaw of the last ATTITUDE_QUATERNION below 1 m/s. The time is the
     report's own stamp mapped onto the tlog's receive clock by a least-squares line: a receive
     time alone jitters by the recorder's delays (tens of ms of wall time now and then)."""
     log = mavutil.mavlink_connection(str(path))
@@ -109,7 +110,8 @@ def _tlog_track(path: Path, home: tuple[float, float, float]) -> dict[str, np.nd
                 lat.append(m.lat * 1e-7)
                 lon.append(m.lon * 1e-7)
                 alt.append(m.relative_alt * 1e-3 + home[2])
-                yaw.append(last_yaw)
+                moving = math.hypot(m.vx, m.vy) >= 100.0  # cm/s
+                yaw.append(math.atan2(m.vy, m.vx) if moving else last_yaw)
     finally:
         log.close()
     n, e, d = pymap3d.geodetic2ned(np.array(lat), np.array(lon), np.array(alt), *home)
@@ -130,7 +132,7 @@ def _slot_errors_from_tlogs(
     out = {}
     for fid, slot in sc.formation.slots.items():
         front_pos, front_yaw = on_grid[slot.frontal_id]
-        x, y, z = slot.offset_frd_m  # heading frame: turned by the frontal UAV's yaw only
+        x, y, z = slot.offset_frd_m  # course frame: turned by the frontal UAV's ground track
         c, s = np.cos(front_yaw), np.sin(front_yaw)
         slot_ned = front_pos + np.stack([c * x - s * y, s * x + c * y, np.full_like(c, z)], -1)
         out[fid] = np.linalg.norm(on_grid[fid][0] - slot_ned, axis=-1)
@@ -140,6 +142,7 @@ def _slot_errors_from_tlogs(
 def test_report_agrees_with_the_tlogs(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
     run, report, tmp = flown
     sc = run.sc
+    assert report["formation"]["slot_frame"] == "course"  # the frame written out below
     tlogs = {uid: _tlog_track(tmp / "tlogs" / f"uav{uid}.tlog", sc.home) for uid in sc.ids}
     for uid, tr in tlogs.items():  # 50 Hz of simulated time for the whole flight
         assert len(tr["t"]) >= 50 * report["sim_time_s"] * 0.9, uid
@@ -165,3 +168,22 @@ def test_report_agrees_with_the_tlogs(flown: tuple[SitlRun, dict[str, Any], Path
     # every follower is in its slot at the end, by the tlogs too
     for fid, e in errs.items():
         assert e[-20:].max() < 5.0, fid
+
+
+def test_light_turbulence_with_real_processes(tmp_path: Path) -> None:
+    """The level turn in light turbulence, the shared field evaluated by every sim-autopilot
+    process by itself: the V forms within 1.5 x its lower bound + 60 s and holds at <= 1.5 m rms,
+    with no collision and >= 10 m between any two UAVs over the whole run."""
+    sc = load_scenario(SCENARIOS / "v5_level_turn_light.toml")
+    # (speed-up 1.5: the two cores also run the ten processes' turbulence and guidance work)
+    run = SitlRun(sc, SitlOptions(speedup=1.5, duration_s=260.0, progress=False))
+    report = run.run()
+    f = report["formation"]
+    assert f["converged"], report["vehicles"]
+    assert f["convergence_time_s"] <= 1.5 * f["convergence_bound_s"] + 60.0
+    assert f["slot_error_rms_m"] <= 1.5
+    assert report["collisions"] == 0 and report["min_separation_m"] >= 10.0
+    for v in report["vehicles"]:
+        if v["role"] == "follower":
+            assert v["setpoint_rate_min_1s_hz"] >= 45.0, v
+            assert v["failsafes"] == 0, v

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -228,20 +229,115 @@ def run_inprocess(argv: Sequence[str]) -> int:
     return 0
 
 
+def _number_list(
+    p: argparse.ArgumentParser, flag: str, text: str, lo: float, hi: float
+) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        values = []
+    if not values or not all(math.isfinite(v) and lo <= v <= hi for v in values):
+        p.error(
+            f"{flag} must be a comma-separated list of numbers within {lo:g}..{hi:g}, got {text!r}"
+        )
+    return values
+
+
+def run_envelope(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim envelope",
+        description="Fly a scenario over wind speed x direction x turbulence (in-process) and "
+        "print where the V forms and holds.",
+    )
+    p.add_argument("scenario", type=Path)
+    p.add_argument("--wind-mps", default="0,5,10", help="wind speeds, m/s (default 0,5,10)")
+    p.add_argument(
+        "--wind-from-deg",
+        default="0,90,180,270",
+        help="directions the wind blows from, deg (0 north, 90 east; default 0,90,180,270)",
+    )
+    p.add_argument(
+        "--turbulence", default="none,light,moderate", help="levels (default none,light,moderate)"
+    )
+    p.add_argument("--seeds", default="1", help="turbulence seeds per cell (default 1)")
+    p.add_argument("--duration-s", type=float, default=300.0, help="simulated s per flight")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    p.add_argument("--out", type=Path, metavar="DIR", help="write envelope.json and envelope.png")
+    a = p.parse_args(list(argv))
+    winds = _number_list(p, "--wind-mps", a.wind_mps, 0.0, 30.0)
+    dirs = _number_list(p, "--wind-from-deg", a.wind_from_deg, 0.0, 360.0)
+    seeds = [int(x) for x in _number_list(p, "--seeds", a.seeds, 0, 2**31 - 1)]
+    if any(float(x) != int(float(x)) for x in a.seeds.split(",") if x.strip()):
+        p.error(f"--seeds must be whole numbers, got {a.seeds!r}")
+    turbs = [t.strip() for t in a.turbulence.split(",") if t.strip()]
+    known = ("none", "light", "moderate", "severe")
+    if not turbs or any(t not in known for t in turbs):
+        p.error(
+            f"--turbulence must be a comma-separated list of {', '.join(known)}, got {a.turbulence!r}"
+        )
+    if not a.duration_s > 0:
+        p.error(f"--duration-s must be positive, got {a.duration_s}")
+    if a.workers < 1:
+        p.error(f"--workers must be >= 1, got {a.workers}")
+    for extra, what, needed in (
+        ("sim", "swarm-sim envelope", True),
+        ("plot", "--out", a.out is not None),
+    ):
+        message = missing_extra(extra, what) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(a.scenario)
+    except ScenarioError as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return 2
+    from . import envelope
+
+    try:
+        flights = envelope.run_grid(sc, winds, dirs, turbs, seeds, a.duration_s, a.workers)
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted", file=sys.stderr)
+        return 130
+    rows = envelope.summarise(flights)
+    print(f"envelope of {sc.name}: {len(flights)} flights of {a.duration_s:g} s")
+    print(envelope.table(rows))
+    if a.out is not None:
+        import json
+
+        from .sitl import _atomic_write
+
+        _atomic_write(
+            a.out / "envelope.json", json.dumps({"cells": rows, "flights": flights}, indent=2)
+        )
+        envelope.plot(rows, a.out / "envelope.png", sc.name)
+        print(f"wrote {a.out / 'envelope.json'} and {a.out / 'envelope.png'}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
         print(
             "usage: swarm-sim sitl SCENARIO [--speedup K] [--duration-s S] [--report FILE] [--plot DIR] [--tlog DIR]\n"
             "       swarm-sim run SCENARIO [--duration-s S] [--turbulence L] [--gusts field|streams]\n"
-            "                 [--wind-ned-mps N,E,D] [--seed S] [--report FILE] [--plot DIR]"
+            "                 [--wind-ned-mps N,E,D] [--seed S] [--report FILE] [--plot DIR]\n"
+            "       swarm-sim envelope SCENARIO [--wind-mps 0,5,10] [--wind-from-deg 0,90,180,270]\n"
+            "                 [--turbulence none,light,moderate] [--seeds 1] [--out DIR]"
         )
         return 0 if args else 2
     if args[0] == "sitl":
         return run_sitl(args[1:])
     if args[0] == "run":
         return run_inprocess(args[1:])
-    print(f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run)", file=sys.stderr)
+    if args[0] == "envelope":
+        return run_envelope(args[1:])
+    print(
+        f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope)",
+        file=sys.stderr,
+    )
     return 2
 
 
