@@ -45,7 +45,7 @@ GUST_MODELS = ("field", "streams")  # = vehicle.GUST_MODELS (not imported: --hel
 log = logging.getLogger("sim_autopilot")
 
 
-def _floats(n: int, what: str) -> Callable[[str], tuple[float, ...]]:
+def number_list_arg(n: int, what: str) -> Callable[[str], tuple[float, ...]]:
     """An argparse type: `n` comma-separated finite numbers."""
 
     def parse(text: str) -> tuple[float, ...]:
@@ -99,7 +99,7 @@ def _finite(text: str) -> float:
     return v
 
 
-def _seed(text: str) -> int:
+def seed_arg(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
@@ -173,13 +173,13 @@ def serve_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--home",
-        type=_floats(3, "LAT,LON,ALT_M"),
+        type=number_list_arg(3, "LAT,LON,ALT_M"),
         metavar="LAT,LON,ALT_M",
         help="home position: WGS-84 degrees and metres AMSL",
     )
     p.add_argument(
         "--start",
-        type=_floats(3, "EAST_M,NORTH_M,ALT_M"),
+        type=number_list_arg(3, "EAST_M,NORTH_M,ALT_M"),
         default=(0.0, 0.0, 1000.0),
         metavar="EAST_M,NORTH_M,ALT_M",
         help="start position relative to home: east, north, altitude (m); default 0,0,1000",
@@ -189,14 +189,14 @@ def serve_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated s per wall s")
     p.add_argument(
         "--seed",
-        type=_seed,
+        type=seed_arg,
         default=0,
         help="seed of the turbulence (default 0); with --gusts field give every aircraft of a "
         "run the same seed so they share one field, with --gusts streams a different one each",
     )
     p.add_argument(
         "--wind-ned-mps",
-        type=_floats(3, "N,E,D"),
+        type=number_list_arg(3, "N,E,D"),
         default=(0.0, 0.0, 0.0),
         metavar="N,E,D",
         help="steady wind velocity, NED, m/s",

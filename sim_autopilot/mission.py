@@ -8,8 +8,10 @@ altitude in metres in the item's frame (relative to home for the *_RELATIVE_ALT 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 
 class MavCmd(IntEnum):
@@ -165,3 +167,25 @@ def nav_item(
         y=round(lon_deg * 1e7),
         z=alt_rel_m,
     )
+
+
+def items_from_plan(items: Iterable[Any]) -> list[MissionItem]:
+    """The autopilot's items from a mission file's (`swarm_companion.gcs.mission_file`
+    ``MissionItem``: lat/lon degE7 and altitude m in x, y, z), as an upload would store them."""
+    return [
+        MissionItem(
+            seq=it.seq,
+            frame=it.frame,
+            command=it.command,
+            current=it.current,
+            autocontinue=it.autocontinue,
+            param1=it.param1,
+            param2=it.param2,
+            param3=it.param3,
+            param4=it.param4,
+            x=it.lat_dege7,
+            y=it.lon_dege7,
+            z=it.alt_m,
+        )
+        for it in items
+    ]

@@ -235,12 +235,8 @@ class CompanionCore:
         frontal_k, self._rstate = reference_step(
             frontal_k, self._rstate, self.guidance.reference, dt
         )
-        vf = frontal_k.vel_ned_mps
-        course = (
-            math.atan2(vf[1], vf[0]) if math.hypot(vf[0], vf[1]) > 1.0 else frontal_k.euler_rad[2]
-        )
         offset = widened_offset(
-            own_k.pos_ned_m, frontal_k.pos_ned_m, course, offset, self.guidance.join
+            own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, self.guidance.join
         )
         if type(self.guidance.law) is PurePursuit and type(self.controller) is SetpointController:
             cmd, slot_error, slot = self._follow_floats(own_k, frontal_k, offset, dt)

@@ -521,25 +521,35 @@ class JoinRules:
             )
 
 
+def slot_frame_yaw_rad(frontal: ScalarKinematics, frame: SlotFrame) -> float:
+    """The yaw of the frontal UAV's level slot frame, rad: its course for `SlotFrame.COURSE`
+    (its yaw below `MIN_COURSE_SPEED_MPS`), its yaw otherwise (`SlotFrame.BODY`: its level part)."""
+    vl = frontal.vel_ned_mps
+    if frame is SlotFrame.COURSE and math.hypot(vl[0], vl[1]) >= MIN_COURSE_SPEED_MPS:
+        return math.atan2(vl[1], vl[0])
+    return frontal.euler_rad[2]
+
+
 def widened_offset(
     own_pos_ned_m: Vec3,
-    frontal_pos_ned_m: Vec3,
-    course_rad: float,
+    frontal: ScalarKinematics,
+    frame: SlotFrame,
     offset_frd_m: Vec3,
     rule: JoinRules,
 ) -> Vec3:
     """The slot offset with `JoinRules` applied (x forward, y right, z down, m).
 
-    The follower's place in its frontal UAV's course frame gives how far it is ahead of its
-    slot, ``ahead = x_own − x_slot``; beyond the margin, ``|y|`` grows by
+    The follower's place along the frontal UAV's slot frame (`slot_frame_yaw_rad`) gives how
+    far it is ahead of its slot, ``ahead = x_own − x_slot``; beyond the margin, ``|y|`` grows by
     ``min(widen_max, widen_per_m·(ahead − margin))`` (to the right for a slot on the axis).
     """
     ox, oy, oz = offset_frd_m
     if rule.widen_per_m <= 0.0:
         return offset_frd_m
-    dn = own_pos_ned_m[0] - frontal_pos_ned_m[0]
-    de = own_pos_ned_m[1] - frontal_pos_ned_m[1]
-    ahead = dn * math.cos(course_rad) + de * math.sin(course_rad) - ox
+    yaw = slot_frame_yaw_rad(frontal, frame)
+    dn = own_pos_ned_m[0] - frontal.pos_ned_m[0]
+    de = own_pos_ned_m[1] - frontal.pos_ned_m[1]
+    ahead = dn * math.cos(yaw) + de * math.sin(yaw) - ox
     extra = min(rule.widen_max_m, rule.widen_per_m * (ahead - rule.ahead_margin_m))
     if extra <= 0.0:
         return offset_frd_m
@@ -760,9 +770,7 @@ def follower_guidance_floats(
         off_e = r1[0] * ox + r1[1] * oy + r1[2] * oz
         off_d = r2[0] * ox + r2[1] * oy + r2[2] * oz
     else:
-        yaw = yaw_l
-        if frame is SlotFrame.COURSE and math.hypot(vl[0], vl[1]) >= MIN_COURSE_SPEED_MPS:
-            yaw = math.atan2(vl[1], vl[0])
+        yaw = slot_frame_yaw_rad(frontal, frame)
         c, s_ = math.cos(yaw), math.sin(yaw)
         off_n, off_e, off_d = c * ox - s_ * oy, s_ * ox + c * oy, oz
     slot = (pl[0] + off_n, pl[1] + off_e, pl[2] + off_d)

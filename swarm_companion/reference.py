@@ -44,11 +44,15 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from swarm_companion.kinematics import ScalarKinematics, Vec3, scalar_kinematics
+from swarm_companion.kinematics import (
+    MIN_COURSE_SPEED_MPS,
+    ScalarKinematics,
+    Vec3,
+    scalar_kinematics,
+)
 
 MAX_SUBSTEP_S = 0.01
 """The filter is integrated in steps of at most this, s (forward Euler; ω·dt ≤ 0.03 at 3 rad/s)."""
-_MIN_COURSE_SPEED_MPS = 1.0
 
 
 @dataclass(frozen=True)
@@ -117,7 +121,7 @@ def reference_step(
             a2 += h * k2 * r2
         v, a = (v0, v1, v2), (a0, a1, a2)
     vh2 = v[0] * v[0] + v[1] * v[1]
-    course_rate = (v[0] * a[1] - v[1] * a[0]) / vh2 if vh2 > _MIN_COURSE_SPEED_MPS**2 else 0.0
+    course_rate = (v[0] * a[1] - v[1] * a[0]) / vh2 if vh2 > MIN_COURSE_SPEED_MPS**2 else 0.0
     roll, pitch, _ = frontal.euler_rad
     cp = math.cos(pitch)
     omega = (

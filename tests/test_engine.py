@@ -77,8 +77,8 @@ def test_swarm_sim_run_refuses_bad_arguments_naming_them(
 
     scen = str(SCEN / "v5_straight_east.toml")
     for argv, message in (
-        (["run", scen, "--wind-ned-mps=0,x,0"], "--wind-ned-mps must be three numbers"),
-        (["run", scen, "--seed", "-1"], "--seed must be >= 0"),
+        (["run", scen, "--wind-ned-mps=0,x,0"], "--wind-ned-mps: expected N,E,D, got '0,x,0'"),
+        (["run", scen, "--seed", "-1"], "--seed: seed must be an integer >= 0, got '-1'"),
         (["run", scen, "--duration-s", "0"], "--duration-s must be positive"),
         (["run", scen, "--gusts", "eddies"], "invalid choice: 'eddies'"),
     ):
@@ -104,3 +104,18 @@ def test_swarm_sim_run_prints_the_summary_and_writes_the_report(
     assert "scenario v5_straight_east: 20 s simulated" in text
     rep = json.loads(out.read_text())
     assert rep["mode"] == "inprocess" and rep["sim_time_s"] == pytest.approx(20.0, abs=0.05)
+
+
+def test_a_study_can_give_every_companion_its_controller() -> None:
+    from sim_autopilot.swarm.ablation import OLD_CONTROLLER, ROWS
+
+    sc = load_scenario(SCEN / "v5_straight_east.toml")
+    run = InProcessRun(sc, EngineOptions(controller=OLD_CONTROLLER))
+    assert all(core.controller is OLD_CONTROLLER for core in run.cores.values())
+    assert OLD_CONTROLLER.gains.kp_per_mps == 0.1 and OLD_CONTROLLER.gains.climb_ff_per_rad == 0.0
+    default = InProcessRun(sc)
+    assert default.cores[2].controller.gains.kp_per_mps == 0.8
+    # the first row of the side-by-side takes every real-air measure back
+    before = sc.formation.guidance.merged(ROWS[0][1]).config()
+    assert before.slot_frame.value == "heading" and before.reference.bandwidth_radps == 0.0
+    assert before.speed_loop.wind_feedforward is False and before.join.widen_per_m == 0.0

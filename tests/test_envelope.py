@@ -97,7 +97,7 @@ def test_the_command_prints_the_table_and_writes_json_and_png(
         ),
         (["--wind-from-deg", "400"], "--wind-from-deg must be a comma-separated list"),
         (["--turbulence", "gale"], "--turbulence must be a comma-separated list of none, light"),
-        (["--seeds", "1.5"], "--seeds must be whole numbers"),
+        (["--seeds", "1.5"], "--seeds must be a comma-separated list of whole numbers"),
         (["--workers", "0"], "--workers must be >= 1"),
     ],
 )

@@ -454,13 +454,21 @@ def test_wind_feedforward_hand_values() -> None:
 
 
 def test_join_rules_hand_values() -> None:
+    from swarm_companion.frames import euler_to_unit_quat
     from swarm_companion.guidance import JoinRules, widened_offset
+    from swarm_companion.kinematics import scalar_kinematics
 
+    def frontal_at_origin(vel: tuple[float, float, float], yaw_rad: float):  # type: ignore[no-untyped-def]
+        q = euler_to_unit_quat(0.0, 0.0, yaw_rad)
+        return scalar_kinematics((0.0, 0.0, 0.0), vel, q, 20.0, None)
+
+    north = frontal_at_origin((20.0, 0.0, 0.0), 0.0)
+    east = frontal_at_origin((0.0, 20.0, 0.0), math.pi / 2)
     rules = JoinRules()
     # frontal at the origin flying north; slot 30 m behind and 30 m left
     # 12 m ahead of the slot (x = -18): 7 m past the 5 m margin -> 7 m further out, to the left
     assert widened_offset(
-        (-18.0, -30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, -30.0, 0.0), rules
+        (-18.0, -30.0, 0.0), north, SlotFrame.COURSE, (-30.0, -30.0, 0.0), rules
     ) == (
         -30.0,
         -37.0,
@@ -468,23 +476,31 @@ def test_join_rules_hand_values() -> None:
     )
     # a right-hand slot moves right; far ahead the widening stops at 30 m
     assert (
-        widened_offset((100.0, 30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, 30.0, 0.0), rules)[1]
+        widened_offset((100.0, 30.0, 0.0), north, SlotFrame.COURSE, (-30.0, 30.0, 0.0), rules)[1]
         == 60.0
     )
     # behind or within the margin: unchanged; flying east the along axis is east
     assert (
-        widened_offset((-40.0, 30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, 30.0, 0.0), rules)[1]
+        widened_offset((-40.0, 30.0, 0.0), north, SlotFrame.COURSE, (-30.0, 30.0, 0.0), rules)[1]
         == 30.0
     )
     # flying east: the follower 12 m east of its slot's x (x = -18 along east) -> 7 m out
     assert (
-        widened_offset((30.0, -18.0, 0.0), (0.0, 0.0, 0.0), math.pi / 2, (-30.0, 30.0, 0.0), rules)[
-            1
-        ]
+        widened_offset((30.0, -18.0, 0.0), east, SlotFrame.COURSE, (-30.0, 30.0, 0.0), rules)[1]
         == 37.0
     )
+    # the heading frame takes the yaw: crabbing east with the nose north, the axis is north
+    crab = frontal_at_origin((0.0, 20.0, 0.0), 0.0)
+    assert (
+        widened_offset((-18.0, -30.0, 0.0), crab, SlotFrame.HEADING, (-30.0, -30.0, 0.0), rules)[1]
+        == -37.0
+    )
+    assert (
+        widened_offset((-18.0, -30.0, 0.0), crab, SlotFrame.COURSE, (-30.0, -30.0, 0.0), rules)[1]
+        == -30.0
+    )
     off = JoinRules(widen_per_m=0.0)
-    assert widened_offset((100.0, 30.0, 0.0), (0.0, 0.0, 0.0), 0.0, (-30.0, 30.0, 0.0), off) == (
+    assert widened_offset((100.0, 30.0, 0.0), north, SlotFrame.COURSE, (-30.0, 30.0, 0.0), off) == (
         -30.0,
         30.0,
         0.0,

@@ -428,7 +428,7 @@ def test_differences_at_float32_precision() -> None:
 def fly(name: str, duration_s: float, climb_rate_mps: float | None = None) -> np.ndarray:
     """Fly paper_mission(name) in AUTO from the leader's Table 4 start; rows of
     (t_s, north_m, east_m, alt_rel_m) every 10 s."""
-    from sim_autopilot.mission import MissionItem as SimItem
+    from sim_autopilot.mission import items_from_plan
     from sim_autopilot.modes import FlightMode
     from sim_autopilot.params import ParamStore
     from sim_autopilot.vehicle import SimVehicle, VehicleConfig
@@ -437,23 +437,7 @@ def fly(name: str, duration_s: float, climb_rate_mps: float | None = None) -> np
     if climb_rate_mps is not None:
         params.set("CLIMB_RATE_MPS", climb_rate_mps)
     v = SimVehicle(VehicleConfig(start_ned_m=(0.0, 0.0, -1025.0), heading_deg=90.0), params)
-    v.set_mission(
-        [
-            SimItem(
-                seq=i.seq,
-                frame=i.frame,
-                command=i.command,
-                param1=i.param1,
-                param2=i.param2,
-                param3=i.param3,
-                param4=i.param4,
-                x=i.lat_dege7,
-                y=i.lon_dege7,
-                z=i.alt_m,
-            )
-            for i in paper_mission(name).items
-        ]
-    )
+    v.set_mission(items_from_plan(paper_mission(name).items))
     v.arm(True)
     assert v.set_mode(FlightMode.AUTO)
     rows = []

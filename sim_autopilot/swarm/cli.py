@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ..cli import join_negative_lists, number_list_arg, seed_arg
 from ..extras import missing_extra
 
 
@@ -61,6 +62,28 @@ def _fmt(v: object) -> str:
     return str(v)
 
 
+def _load_checked(
+    path: Path, what: str, plot_flag: str, want_plot: bool, overrides: dict[str, Any] | None = None
+) -> Any:
+    """The scenario at ``path`` (with ``overrides`` of its fields), or the exit code 2 after a
+    one-line message: the sim extra (and the plot extra when ``want_plot``) missing, or a bad
+    scenario file."""
+    for extra, needing, needed in (("sim", what, True), ("plot", plot_flag, want_plot)):
+        message = missing_extra(extra, needing) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    import dataclasses
+
+    from .scenario import ScenarioError, load_scenario  # needs the simulator (checked above)
+
+    try:
+        return dataclasses.replace(load_scenario(path), **(overrides or {}))
+    except ScenarioError as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return 2
+
+
 def run_sitl(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(
         prog="swarm-sim sitl",
@@ -86,21 +109,9 @@ def run_sitl(argv: Sequence[str]) -> int:
         p.error(f"--speedup must be within 0.1..50, got {a.speedup}")
     if a.duration_s is not None and not a.duration_s > 0:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
-    for extra, what, needed in (
-        ("sim", "swarm-sim sitl", True),
-        ("plot", "--plot", a.plot is not None),
-    ):
-        message = missing_extra(extra, what) if needed else None
-        if message is not None:
-            print(f"swarm-sim: error: {message}", file=sys.stderr)
-            return 2
-    from .scenario import ScenarioError, load_scenario  # needs the simulator (checked above)
-
-    try:
-        sc = load_scenario(a.scenario)
-    except ScenarioError as e:
-        print(f"swarm-sim: error: {e}", file=sys.stderr)
-        return 2
+    sc = _load_checked(a.scenario, "swarm-sim sitl", "--plot", a.plot is not None)
+    if isinstance(sc, int):
+        return sc
     from .sitl import SitlOptions, SitlRun
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -127,29 +138,15 @@ def run_sitl(argv: Sequence[str]) -> int:
     return 0
 
 
-def _environment_overrides(p: argparse.ArgumentParser, a: argparse.Namespace) -> dict[str, Any]:
-    """`--turbulence/--gusts/--wind-ned-mps/--seed` as `Scenario` fields (checked)."""
-    out: dict[str, Any] = {}
-    if a.turbulence is not None:
-        out["turbulence"] = a.turbulence
-    if a.gusts is not None:
-        out["gusts"] = a.gusts
-    if a.seed is not None:
-        if a.seed < 0:
-            p.error(f"--seed must be >= 0, got {a.seed}")
-        out["seed"] = a.seed
-    if a.wind_ned_mps is not None:
-        parts = a.wind_ned_mps.split(",")
-        try:
-            wind = tuple(float(x) for x in parts)
-        except ValueError:
-            wind = ()
-        if len(wind) != 3 or not all(math.isfinite(w) and abs(w) <= 40.0 for w in wind):
-            p.error(
-                f"--wind-ned-mps must be three numbers N,E,D within ±40 m/s, got {a.wind_ned_mps!r}"
-            )
-        out["wind_ned_mps"] = wind
-    return out
+def _environment_overrides(a: argparse.Namespace) -> dict[str, Any]:
+    """`--turbulence/--gusts/--wind-ned-mps/--seed` as `Scenario` fields (None: not given)."""
+    given = {
+        "turbulence": a.turbulence,
+        "gusts": a.gusts,
+        "seed": a.seed,
+        "wind_ned_mps": a.wind_ned_mps,
+    }
+    return {k: v for k, v in given.items() if v is not None}
 
 
 def run_inprocess(argv: Sequence[str]) -> int:
@@ -166,8 +163,14 @@ def run_inprocess(argv: Sequence[str]) -> int:
         default=None,
         help="one turbulence field for the swarm (default) or independent streams (stress)",
     )
-    p.add_argument("--wind-ned-mps", default=None, metavar="N,E,D", help="steady wind, m/s")
-    p.add_argument("--seed", type=int, default=None, help="turbulence seed")
+    p.add_argument(
+        "--wind-ned-mps",
+        type=number_list_arg(3, "N,E,D"),
+        default=None,
+        metavar="N,E,D",
+        help="steady wind velocity, NED, m/s",
+    )
+    p.add_argument("--seed", type=seed_arg, default=None, help="turbulence seed")
     p.add_argument(
         "--converge-radius-m",
         type=float,
@@ -177,38 +180,25 @@ def run_inprocess(argv: Sequence[str]) -> int:
     p.add_argument("--report", type=Path, help="write the JSON run report here")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write plots into DIR")
     p.add_argument("--no-progress", action="store_true")
-    a = p.parse_args(list(argv))
+    a = p.parse_args(join_negative_lists(argv))
     if a.duration_s is not None and not a.duration_s > 0:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
     if a.converge_radius_m is not None and not a.converge_radius_m > 0:
         p.error(f"--converge-radius-m must be positive, got {a.converge_radius_m}")
-    overrides = _environment_overrides(p, a)
-    for extra, what, needed in (
-        ("sim", "swarm-sim run", True),
-        ("plot", "--plot", a.plot is not None),
-    ):
-        message = missing_extra(extra, what) if needed else None
-        if message is not None:
-            print(f"swarm-sim: error: {message}", file=sys.stderr)
-            return 2
-    import dataclasses
-
-    from .scenario import ScenarioError, load_scenario
-
-    try:
-        sc = dataclasses.replace(load_scenario(a.scenario), **overrides)
-    except ScenarioError as e:
-        print(f"swarm-sim: error: {e}", file=sys.stderr)
-        return 2
+    sc = _load_checked(
+        a.scenario, "swarm-sim run", "--plot", a.plot is not None, _environment_overrides(a)
+    )
+    if isinstance(sc, int):
+        return sc
     from .engine import EngineOptions, InProcessRun
-    from .sitl import _atomic_write
+    from .sitl import atomic_write
 
     run = InProcessRun(
         sc,
         EngineOptions(
             duration_s=a.duration_s,
             converge_radius_m=a.converge_radius_m,
-            progress=not a.no_progress and sys.stderr.isatty(),
+            progress=not a.no_progress,
         ),
     )
     try:
@@ -220,7 +210,7 @@ def run_inprocess(argv: Sequence[str]) -> int:
     if a.report:
         import json
 
-        _atomic_write(a.report, json.dumps(report, indent=2))
+        atomic_write(a.report, json.dumps(report, indent=2))
         print(f"report: {a.report}")
     if a.plot is not None and run.tracks is not None:
         from .plots import plot_run
@@ -230,15 +220,20 @@ def run_inprocess(argv: Sequence[str]) -> int:
 
 
 def _number_list(
-    p: argparse.ArgumentParser, flag: str, text: str, lo: float, hi: float
+    p: argparse.ArgumentParser, flag: str, text: str, lo: float, hi: float, whole: bool = False
 ) -> list[float]:
+    """``text`` as comma-separated numbers within ``lo..hi`` (whole numbers when ``whole``), or
+    exit 2 naming ``flag``."""
     try:
         values = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
         values = []
-    if not values or not all(math.isfinite(v) and lo <= v <= hi for v in values):
+    kind = "whole numbers" if whole else "numbers"
+    if not values or not all(
+        math.isfinite(v) and lo <= v <= hi and (not whole or v == int(v)) for v in values
+    ):
         p.error(
-            f"{flag} must be a comma-separated list of numbers within {lo:g}..{hi:g}, got {text!r}"
+            f"{flag} must be a comma-separated list of {kind} within {lo:g}..{hi:g}, got {text!r}"
         )
     return values
 
@@ -266,9 +261,7 @@ def run_envelope(argv: Sequence[str]) -> int:
     a = p.parse_args(list(argv))
     winds = _number_list(p, "--wind-mps", a.wind_mps, 0.0, 30.0)
     dirs = _number_list(p, "--wind-from-deg", a.wind_from_deg, 0.0, 360.0)
-    seeds = [int(x) for x in _number_list(p, "--seeds", a.seeds, 0, 2**31 - 1)]
-    if any(float(x) != int(float(x)) for x in a.seeds.split(",") if x.strip()):
-        p.error(f"--seeds must be whole numbers, got {a.seeds!r}")
+    seeds = [int(x) for x in _number_list(p, "--seeds", a.seeds, 0, 2**31 - 1, whole=True)]
     turbs = [t.strip() for t in a.turbulence.split(",") if t.strip()]
     known = ("none", "light", "moderate", "severe")
     if not turbs or any(t not in known for t in turbs):
@@ -279,21 +272,9 @@ def run_envelope(argv: Sequence[str]) -> int:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
     if a.workers < 1:
         p.error(f"--workers must be >= 1, got {a.workers}")
-    for extra, what, needed in (
-        ("sim", "swarm-sim envelope", True),
-        ("plot", "--out", a.out is not None),
-    ):
-        message = missing_extra(extra, what) if needed else None
-        if message is not None:
-            print(f"swarm-sim: error: {message}", file=sys.stderr)
-            return 2
-    from .scenario import ScenarioError, load_scenario
-
-    try:
-        sc = load_scenario(a.scenario)
-    except ScenarioError as e:
-        print(f"swarm-sim: error: {e}", file=sys.stderr)
-        return 2
+    sc = _load_checked(a.scenario, "swarm-sim envelope", "--out", a.out is not None)
+    if isinstance(sc, int):
+        return sc
     from . import envelope
 
     try:
@@ -307,9 +288,9 @@ def run_envelope(argv: Sequence[str]) -> int:
     if a.out is not None:
         import json
 
-        from .sitl import _atomic_write
+        from .sitl import atomic_write
 
-        _atomic_write(
+        atomic_write(
             a.out / "envelope.json", json.dumps({"cells": rows, "flights": flights}, indent=2)
         )
         envelope.plot(rows, a.out / "envelope.png", sc.name)

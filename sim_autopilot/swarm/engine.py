@@ -31,15 +31,17 @@ from typing import Any
 import numpy as np
 
 from swarm_companion.companion import CompanionCore, Decision, OwnSample
+from swarm_companion.control import SetpointController
 from swarm_companion.modes import WISH_TO_MODE
 from swarm_companion.state import Role, VehicleState
 
-from ..mission import MissionItem
+from ..mission import items_from_plan
 from ..modes import FlightMode
 from ..params import ParamStore
 from ..vehicle import SimVehicle, VehicleConfig, VehicleSnapshot
 from .metrics import Tracks, build_report
 from .scenario import Scenario
+from .sitl import progress_bar
 
 DEFAULT_RATE_HZ = 50.0
 """The companions' cycle rate (the daemon's default `--rate-hz`)."""
@@ -52,6 +54,8 @@ class EngineOptions:
     latency_cycles: int = 1  # state delivery delay, companion cycles
     converge_radius_m: float | None = None  # default: the report's (5 m)
     progress: bool = False
+    # every companion's setpoint controller (None: the daemon's default), for studies
+    controller: SetpointController | None = None
 
 
 @dataclass
@@ -62,26 +66,6 @@ class _Log:
     euler: list[np.ndarray] = field(default_factory=list)
     va: list[np.ndarray] = field(default_factory=list)
     mode: list[np.ndarray] = field(default_factory=list)
-
-
-def _mission_items(sc: Scenario) -> list[MissionItem]:
-    return [
-        MissionItem(
-            seq=it.seq,
-            frame=it.frame,
-            command=it.command,
-            current=it.current,
-            autocontinue=it.autocontinue,
-            param1=it.param1,
-            param2=it.param2,
-            param3=it.param3,
-            param4=it.param4,
-            x=it.lat_dege7,
-            y=it.lon_dege7,
-            z=it.alt_m,
-        )
-        for it in sc.mission.items
-    ]
 
 
 def vehicle_config(sc: Scenario, uid: int) -> VehicleConfig:
@@ -97,17 +81,10 @@ def vehicle_config(sc: Scenario, uid: int) -> VehicleConfig:
         airspeed_mps=u.airspeed_mps,
         wind_ned_mps=sc.wind_ned_mps,
         turbulence=sc.turbulence,
-        **_gust_options(sc, uid),
+        gusts=sc.gusts,
+        seed=sc.turbulence_seed(uid),
+        field_ref_alt_m=sc.field_ref_alt_m if sc.gusts == "field" else None,
     )
-
-
-def _gust_options(sc: Scenario, uid: int) -> dict[str, Any]:
-    """The gust model and seed `swarm-sim sitl` passes (`sitl.SitlRun._sim_argv`): one shared
-    field (the scenario's seed, the leader's start height as the field's reference) or
-    independent streams (seed·1000 + id)."""
-    if sc.gusts == "field":
-        return {"seed": sc.seed, "gusts": "field", "field_ref_alt_m": sc.uavs[0].start_enu_m[2]}
-    return {"seed": sc.seed * 1000 + uid, "gusts": "streams"}
 
 
 def _own_sample(s: VehicleSnapshot, armed: bool, mode: int) -> OwnSample:
@@ -157,7 +134,7 @@ class InProcessRun:
         if self.opt.latency_cycles < 0:
             raise ValueError(f"latency_cycles must be >= 0, got {self.opt.latency_cycles}")
         self.duration_s = float(self.opt.duration_s or scenario.duration_s)
-        items = _mission_items(scenario)
+        items = items_from_plan(scenario.mission.items)
         self.vehicles: dict[int, SimVehicle] = {}
         self.cores: dict[int, CompanionCore] = {}
         for uid in scenario.ids:
@@ -166,7 +143,9 @@ class InProcessRun:
             v = SimVehicle(vehicle_config(scenario, uid), params=p)
             v.set_mission(items)
             self.vehicles[uid] = v
-            self.cores[uid] = CompanionCore(uid, scenario.formation, autostart=True)
+            self.cores[uid] = CompanionCore(
+                uid, scenario.formation, controller=self.opt.controller, autostart=True
+            )
         dt = next(iter(self.vehicles.values())).dt_s
         steps = (1.0 / self.opt.rate_hz) / dt
         if abs(steps - round(steps)) > 1e-6:
@@ -175,7 +154,6 @@ class InProcessRun:
             )
         self._steps_per_cycle = round(steps)
         self.tracks: Tracks | None = None
-        self.decisions: dict[int, Decision | None] = {u: None for u in scenario.ids}
 
     def _apply_wish(self, v: SimVehicle, d: Decision) -> None:
         target = WISH_TO_MODE.get(d.mode_wish)
@@ -198,7 +176,7 @@ class InProcessRun:
         queue: deque[list[VehicleState]] = deque()
         seq = 0
         wall0 = time.perf_counter()
-        bar = _progress(self.duration_s, self.opt.progress)
+        bar = progress_bar(self.duration_s, self.opt.progress, "in-process flight")
         try:
             for cycle in range(n_cycles):
                 if cycle:
@@ -223,7 +201,6 @@ class InProcessRun:
                     for s in delivered:
                         core.on_peer_state(s, t)
                     d = core.step(t)
-                    self.decisions[u] = d
                     v = self.vehicles[u]
                     self._apply_wish(v, d)
                     if d.setpoint is not None:
@@ -285,13 +262,3 @@ class InProcessRun:
             "gusts": sc.gusts,
         }
         return report
-
-
-def _progress(total_s: float, enabled: bool) -> Any:
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total_s, unit="sim s", desc="in-process flight", mininterval=0.5)

@@ -92,6 +92,17 @@ class Scenario:
     def start_of(self, uav_id: int) -> UavStart:
         return next(u for u in self.uavs if u.uav_id == uav_id)
 
+    def turbulence_seed(self, uav_id: int) -> int:
+        """The seed UAV ``uav_id``'s simulator is given: the scenario's seed for one shared
+        field (``gusts = "field"``), ``seed·1000 + id`` for independent streams."""
+        return self.seed if self.gusts == "field" else self.seed * 1000 + uav_id
+
+    @property
+    def field_ref_alt_m(self) -> float:
+        """The height whose length scale the shared field takes: the leader's start height
+        above home, m (the same for every aircraft, so that they share the field)."""
+        return self.uavs[0].start_enu_m[2]
+
 
 def _num(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)

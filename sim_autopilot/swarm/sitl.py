@@ -190,12 +190,9 @@ class SitlRun:
             "--params", str(params_file),
             "--setpoint-log", str(self._setpoint_log(uid)),
         ]  # fmt: skip
-        if self.sc.gusts == "field":
-            # one field for the run: the same seed everywhere, L from the leader's start height
-            ref_alt = self.sc.uavs[0].start_enu_m[2]
-            argv += ["--seed", str(self.sc.seed), "--turbulence-ref-alt-m", str(ref_alt)]
-        else:
-            argv += ["--seed", str(self.sc.seed * 1000 + uid)]
+        argv += ["--seed", str(self.sc.turbulence_seed(uid))]
+        if self.sc.gusts == "field":  # one field for the run: L from one reference height
+            argv += ["--turbulence-ref-alt-m", str(self.sc.field_ref_alt_m)]
         return argv
 
     def _companion_argv(self, uid: int) -> list[str]:
@@ -298,7 +295,7 @@ class SitlRun:
             report["setup_wall_s"] = round(t_start_wall - wall0, 2)
             report["start_unix_s"] = round(start_unix_s, 6)
         if self.opt.report is not None:
-            _atomic_write(self.opt.report, json.dumps(report, indent=2))
+            atomic_write(self.opt.report, json.dumps(report, indent=2))
         if self.opt.plot_dir is not None and self._full_tracks is not None:
             from .plots import plot_run
 
@@ -312,7 +309,7 @@ class SitlRun:
         statuses: dict[int, list[tuple[float, int, float | None]]],
     ) -> None:
         leader_rec = self._recorders[self.sc.formation.leader_id]
-        bar = _progress(self.duration_s, self.opt.progress)
+        bar = progress_bar(self.duration_s, self.opt.progress)
         seen_seq: dict[int, int] = {}
         last_shown = 0.0
         actions = sorted(self.opt.actions)
@@ -434,32 +431,33 @@ class SitlRun:
         return self._log_dir / f"setpoints-{uid}.log"
 
 
-def _progress(total_s: float, enabled: bool) -> Any:
+def progress_bar(total_s: float, enabled: bool, desc: str = "formation flight") -> Any:
+    """A tqdm bar in simulated seconds on a terminal's stderr; None when disabled, without
+    tqdm, or when stderr is not a terminal (a log file gets plain lines instead)."""
     if not enabled:
         return None
     try:
         from tqdm import tqdm
     except ImportError:
         return None
-    if not sys.stderr.isatty():  # a log file gets plain progress lines instead (see _fly)
+    if not sys.stderr.isatty():
         return None
     return tqdm(
         total=total_s,
         unit="sim s",
-        desc="formation flight",
+        desc=desc,
         file=sys.stderr,
         mininterval=0.5,
         bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}{postfix}]",
     )
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def atomic_write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (a temp file renamed over it), mode 0644."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)  # as open() would have made it, not mkstemp's 0600
+        os.fchmod(fd, 0o644)  # a report others read, not mkstemp's 0600
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, path)

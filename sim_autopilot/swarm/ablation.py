@@ -1,0 +1,152 @@
+"""The guidance's real-air measures side by side: the guidance before them, then each added in turn.
+
+    python -m sim_autopilot.swarm.ablation [SCENARIO] [--turbulence light] [--seeds 1,2,3]
+        [--duration-s 330] [--after-s 200] [--workers 2]
+
+Each row flies the scenario in-process (`engine.InProcessRun`) in the shared turbulence field
+with some of today's defaults taken back: the ``[guidance]`` tables of the row are laid over
+the formation's, and the two rows before the throttle change fly the controller's old gains.
+It prints, per row and seed, the slot error of every follower in its frontal UAV's course frame
+after ``--after-s`` (rms and max), the closest approach of any two UAVs over the whole run, and
+for the first row the leader's heading and course spread (what made the course frame the
+default). docs/guidance.md keeps the table this prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from swarm_companion.control import ControlLimits, SetpointController, ThrottleGains
+from swarm_companion.guidance import SlotFrame
+
+from . import metrics
+from .engine import EngineOptions, InProcessRun
+from .scenario import load_scenario
+
+OLD_CONTROLLER = SetpointController(
+    limits=ControlLimits(thrust_rate_max_per_s=0.5),
+    gains=ThrottleGains(
+        kp_per_mps=0.1, ki_per_m=0.02, climb_ff_per_rad=0.0, energy_trade_rad_per_mps=0.0
+    ),
+)
+"""The throttle loop before the real-air work: 0.1 per m/s, no climb share, no energy trade."""
+
+_OLD_SPEED = {"wind_feedforward": False, "kp_per_s": 0.3, "kd": 0.5}
+_NO_WIDEN = {"widen_per_m": 0.0}
+ROWS: tuple[tuple[str, dict[str, Any], bool], ...] = (
+    (
+        "before: heading frame, yaw rate, frontal airspeed, throttle 0.1",
+        {
+            "slot_frame": "heading",
+            "reference": {"bandwidth_radps": 0.0},
+            "speed": _OLD_SPEED,
+            "join": _NO_WIDEN,
+        },
+        True,
+    ),
+    (
+        "+ course frame",
+        {"reference": {"bandwidth_radps": 0.0}, "speed": _OLD_SPEED, "join": _NO_WIDEN},
+        True,
+    ),
+    ("+ course rate (reference filter)", {"speed": _OLD_SPEED, "join": _NO_WIDEN}, True),
+    ("+ wind feed-forward, Kp 0.6, Kd 1.2", {"join": _NO_WIDEN}, True),
+    ("+ throttle 0.8, climb share, energy trade", {"join": _NO_WIDEN}, False),
+    ("+ overshoot rule (the defaults)", {}, False),
+)
+"""(label, [guidance] laid over the formation's, fly the old throttle loop)."""
+
+
+def fly_row(
+    scenario: str, row: int, turbulence: str, seed: int, duration_s: float, after_s: float
+) -> dict[str, Any]:
+    label, table, old_controller = ROWS[row]
+    sc = load_scenario(scenario)
+    sc = dataclasses.replace(
+        sc,
+        turbulence=turbulence,
+        seed=seed,
+        gusts="field",
+        formation=dataclasses.replace(
+            sc.formation, guidance=sc.formation.guidance.merged(table, f"row {row}")
+        ),
+    )
+    opts = EngineOptions(
+        duration_s=duration_s, controller=OLD_CONTROLLER if old_controller else None
+    )
+    run = InProcessRun(sc, opts)
+    report = run.run()
+    tracks = run.tracks
+    assert tracks is not None
+    errors = metrics.slot_errors(tracks, sc.formation, SlotFrame.COURSE)
+    late = tracks.t_s >= after_s
+    err = np.concatenate([e[late] for e in errors.values()])
+    leader = tracks.index(sc.formation.leader_id)
+    v = tracks.vel_ned_mps[leader, late]
+    course = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
+    return {
+        "row": row,
+        "label": label,
+        "seed": seed,
+        "slot_rms_m": float(np.sqrt(np.mean(err**2))),
+        "slot_max_m": float(err.max()),
+        "min_separation_m": report["min_separation_m"],
+        "leader_heading_std_deg": float(np.degrees(np.std(tracks.yaw_rad[leader, late]))),
+        "leader_course_std_deg": float(np.degrees(np.std(course))),
+    }
+
+
+def _fly(args: tuple[str, int, str, int, float, float]) -> dict[str, Any]:
+    return fly_row(*args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sim_autopilot.swarm.ablation")
+    p.add_argument("scenario", nargs="?", default="mission_files/scenarios/v5_straight_east.toml")
+    p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
+    p.add_argument("--seeds", default="1,2,3")
+    p.add_argument("--duration-s", type=float, default=330.0)
+    p.add_argument("--after-s", type=float, default=200.0)
+    p.add_argument("--workers", type=int, default=2)
+    a = p.parse_args(argv)
+    try:
+        seeds = [int(x) for x in a.seeds.split(",")]
+    except ValueError:
+        p.error(f"--seeds must be comma-separated whole numbers, got {a.seeds!r}")
+    if not a.duration_s > 0.0:
+        p.error(f"--duration-s must be positive, got {a.duration_s}")
+    if not 0.0 <= a.after_s < a.duration_s:
+        p.error(f"--after-s must be within 0..--duration-s, got {a.after_s}")
+    if a.workers < 1:
+        p.error(f"--workers must be >= 1, got {a.workers}")
+    tasks = [
+        (a.scenario, r, a.turbulence, s, a.duration_s, a.after_s)
+        for r in range(len(ROWS))
+        for s in seeds
+    ]
+    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+        for out in pool.map(_fly, tasks):
+            extra = ""
+            if out["row"] == 0:
+                extra = (
+                    f"  leader heading std {out['leader_heading_std_deg']:.2f} deg,"
+                    f" course std {out['leader_course_std_deg']:.2f} deg"
+                )
+            print(
+                f"{out['label']:<64} seed {out['seed']}: slot rms {out['slot_rms_m']:5.2f} m,"
+                f" max {out['slot_max_m']:5.1f} m, min separation"
+                f" {out['min_separation_m']:5.1f} m{extra}",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
