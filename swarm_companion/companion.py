@@ -37,6 +37,8 @@ from swarm_companion.frames import GeoOrigin
 from swarm_companion.guidance import (
     GuidanceConfig,
     GuidanceState,
+    SlotFrame,
+    euler_yaw_rate_radps,
     follower_guidance_floats,
     guidance_step,
     widened_offset,
@@ -45,7 +47,7 @@ from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
 from swarm_companion.kinematics import KinematicState, ScalarKinematics, scalar_kinematics
 from swarm_companion.laws import PurePursuit
 from swarm_companion.modes import FLYING_LEADER_MODES, ModeWish, SwarmCommand, wish_mode_number
-from swarm_companion.reference import ReferenceState, reference_step
+from swarm_companion.reference import ReferenceState, on_leader_course, reference_step
 from swarm_companion.state import Role, VehicleState
 
 
@@ -133,6 +135,8 @@ class CompanionCore:
         # frontal Euler rates, control state
         self._fstate: tuple[float, tuple[float, float, float], ScalarControlState] | None = None
         self._rstate: ReferenceState | None = None  # the frontal UAV's smoothed motion
+        # the acting leader's smoothed motion (the FORMATION slot frame), and whose it is
+        self._lstate: tuple[int, ReferenceState] | None = None
         self._last_step_s: float | None = None
         self._engaged = False
         self._start_pending = autostart
@@ -155,6 +159,7 @@ class CompanionCore:
                 self._gstate = None  # a new law: restart its memory and the filters
                 self._fstate = None
                 self._rstate = None
+                self._lstate = None
 
     def on_own(self, s: OwnSample) -> None:
         self._own = s
@@ -235,6 +240,8 @@ class CompanionCore:
         frontal_k, self._rstate = reference_step(
             frontal_k, self._rstate, self.guidance.reference, dt
         )
+        if self.guidance.slot_frame is SlotFrame.FORMATION:
+            frontal_k = self._in_formation_frame(own, frontal_k, frontal_id, t_s, dt)
         offset = widened_offset(
             own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, self.guidance.join
         )
@@ -244,6 +251,39 @@ class CompanionCore:
             cmd, slot_error, slot = self._follow_arrays(own_k, frontal_k, offset, dt)
         self.counters.setpoints += 1
         return Decision(t_s, role, frontal_id, True, wish, cmd, slot_error, slot_ned_m=slot)
+
+    def _in_formation_frame(
+        self,
+        own: OwnSample,
+        frontal_k: ScalarKinematics,
+        frontal_id: int | None,
+        t_s: float,
+        dt: float,
+    ) -> ScalarKinematics:
+        """The frontal UAV carried onto the acting leader's filtered course (`SlotFrame.
+        FORMATION`); unchanged when it is the leader, or while the leader's state is missing
+        or stale (the frontal's own course then)."""
+        leader_id = self.monitor.assignment.leader_id
+        if leader_id is None or leader_id == frontal_id or leader_id == self.uav_id:
+            self._lstate = None
+            return frontal_k
+        got = self._peers.get(leader_id)
+        if got is None or t_s - got[1] > self.state_timeout_s:
+            self._lstate = None
+            return frontal_k
+        leader, rx_s = got
+        _, leader_k = self._scalar_kinematics(own, leader, rx_s, t_s)
+        previous = self._lstate[1] if self._lstate and self._lstate[0] == leader_id else None
+        ref = self.guidance.reference
+        if ref.enabled:
+            _, state = reference_step(leader_k, previous, ref, dt)
+            assert state is not None
+        else:  # raw velocity, and the turn from the leader's yaw rate (a = r x v)
+            v, w = leader_k.vel_ned_mps, leader_k.omega_body_radps
+            r = 0.0 if w is None else euler_yaw_rate_radps(leader_k.euler_rad, w)
+            state = ReferenceState(v, (-r * v[1], r * v[0], 0.0))
+        self._lstate = (leader_id, state)
+        return on_leader_course(frontal_k, state)
 
     def _follow_floats(
         self,

@@ -87,14 +87,18 @@ class ControlLimits:
     """Setpoint limits. Angles in rad, rates in rad/s, thrust 0..1 and 1/s.
 
     Defaults: bank ±35° (the point-mass study of docs/guidance.md; inside ArduPlane's 45° ROLL_LIMIT
-    and the sim autopilot's LIM_ROLL_DEG 45), bank rate 45°/s, pitch −20°..+20° (inside the
-    book autopilot's ±30°), pitch rate 15°/s, thrust 0..1 at up to 2 per second.
+    and the sim autopilot's LIM_ROLL_DEG 45), bank rate 45°/s, pitch −25°..+25° (the sim
+    autopilot's LIM_PITCH_MIN/MAX; a follower needs the pitch its frontal UAV's autopilot may
+    use: in the 4–6 m/s vertical gusts of moderate turbulence the leader held its height at
+    +25° while followers capped at 20° sank 20–28 m below their slots), pitch rate 15°/s,
+    thrust 0..1 at up to 2 per second. On a real autopilot keep them inside its own pitch
+    limits (ArduPlane PTCH_LIM_MAX_DEG / PTCH_LIM_MIN_DEG, PX4 FW_P_LIM_MAX / FW_P_LIM_MIN).
     """
 
     bank_max_rad: float = math.radians(35.0)
     bank_rate_max_radps: float = math.radians(45.0)
-    pitch_min_rad: float = math.radians(-20.0)
-    pitch_max_rad: float = math.radians(20.0)
+    pitch_min_rad: float = math.radians(-25.0)
+    pitch_max_rad: float = math.radians(25.0)
     pitch_rate_max_radps: float = math.radians(15.0)
     thrust_min: float = 0.0
     thrust_max: float = 1.0

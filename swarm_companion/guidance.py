@@ -87,11 +87,24 @@ class SlotFrame(enum.Enum):
     ``COURSE``: a level frame along the frontal UAV's ground track (falls back to the heading
     below 1 m/s of horizontal ground speed); in a crosswind it keeps the slot behind along
     the track instead of behind the crabbed nose.
+    ``FORMATION``: a level frame along the acting *leader's* ground track, placed at the
+    frontal UAV's position: the V's orientation comes from the head of the formation, its
+    spacing from the UAV in front. For a follower of the leader it is ``COURSE``. A second-row
+    follower in ``COURSE`` turns its slot with every correction of its frontal UAV (a row-1
+    wingman weaving ±40° to shed speed swings a 42 m offset by 30 m); in ``FORMATION`` it
+    only follows where that UAV *is*. The companion builds this frame (`reference.
+    on_leader_course`) and the guidance then reads it as ``COURSE``; it falls back to the
+    frontal UAV's course while the leader's state is missing.
     """
 
     BODY = "body"
     HEADING = "heading"
     COURSE = "course"
+    FORMATION = "formation"
+
+
+_COURSE_FRAMES = (SlotFrame.COURSE, SlotFrame.FORMATION)
+"""Frames turned by a ground track (the frontal's own, or the leader's carried into its state)."""
 
 
 def slot_frame_dcm(frontal: KinematicState, frame: SlotFrame = SlotFrame.HEADING) -> FloatArray:
@@ -99,7 +112,7 @@ def slot_frame_dcm(frontal: KinematicState, frame: SlotFrame = SlotFrame.HEADING
     if frame is SlotFrame.BODY:
         return frontal.dcm_body_to_ned
     yaw = frontal.euler_rad[..., 2]
-    if frame is SlotFrame.COURSE:
+    if frame in _COURSE_FRAMES:
         v = frontal.vel_ned_mps
         course = np.arctan2(v[..., 1], v[..., 0])
         moving = np.hypot(v[..., 0], v[..., 1]) >= MIN_COURSE_SPEED_MPS
@@ -300,6 +313,7 @@ class SpeedLoop:
     cross_gain_per_s: float = 0.3
     cross_zone_m: float = 50.0
     wind_feedforward: bool = True
+    brake_mps2: float = 0.5
 
     def __post_init__(self) -> None:
         if not (0.0 < self.min_airspeed_mps < self.max_airspeed_mps):
@@ -308,10 +322,10 @@ class SpeedLoop:
                 f"{self.min_airspeed_mps}, {self.max_airspeed_mps}"
             )
         gains = (self.kp_per_s, self.kd, self.ki_per_s2, self.integral_zone_m)
-        if min(*gains, self.cross_gain_per_s, self.cross_zone_m) < 0.0:
+        if min(*gains, self.cross_gain_per_s, self.cross_zone_m, self.brake_mps2) < 0.0:
             raise ValueError(
-                "SpeedLoop: kp_per_s, kd, ki_per_s2, integral_zone_m, cross_gain_per_s and"
-                " cross_zone_m must be >= 0"
+                "SpeedLoop: kp_per_s, kd, ki_per_s2, integral_zone_m, cross_gain_per_s,"
+                " cross_zone_m and brake_mps2 must be >= 0"
             )
 
     def command(
@@ -335,6 +349,11 @@ class SpeedLoop:
             )
         lo, hi = self.min_airspeed_mps, self.max_airspeed_mps
         base = ff + self.kp_per_s * err + self.kd * rate
+        if self.brake_mps2 > 0.0:
+            # behind and closing faster than drag can stop in the distance left: brake now
+            c_max = np.sqrt(2.0 * self.brake_mps2 * np.maximum(err, 0.0))
+            cap = ff + c_max + self.kd * (c_max + rate)
+            base = np.where(err > 0.0, np.minimum(base, cap), base)
         raw = base + self.ki_per_s2 * state.integral_m_s
         # Conditional integration: freeze while saturated and the error pushes further out.
         pushing_out = ((raw >= hi) & (err > 0.0)) | ((raw <= lo) & (err < 0.0))
@@ -510,6 +529,7 @@ class JoinRules:
     widen_per_m: float = 1.0
     widen_max_m: float = 30.0
     intercept_ratio: float = 0.0
+    carrot_ahead: bool = True
     name: str = "join"
 
     def __post_init__(self) -> None:
@@ -525,7 +545,7 @@ def slot_frame_yaw_rad(frontal: ScalarKinematics, frame: SlotFrame) -> float:
     """The yaw of the frontal UAV's level slot frame, rad: its course for `SlotFrame.COURSE`
     (its yaw below `MIN_COURSE_SPEED_MPS`), its yaw otherwise (`SlotFrame.BODY`: its level part)."""
     vl = frontal.vel_ned_mps
-    if frame is SlotFrame.COURSE and math.hypot(vl[0], vl[1]) >= MIN_COURSE_SPEED_MPS:
+    if frame in _COURSE_FRAMES and math.hypot(vl[0], vl[1]) >= MIN_COURSE_SPEED_MPS:
         return math.atan2(vl[1], vl[0])
     return frontal.euler_rad[2]
 
@@ -567,7 +587,7 @@ class GuidanceConfig:
     """
 
     law: GuidanceLaw = field(default_factory=PurePursuit)
-    slot_frame: SlotFrame = SlotFrame.COURSE
+    slot_frame: SlotFrame = SlotFrame.FORMATION
     lead_time_s: float = 2.0
     speed_loop: SpeedLoop = field(default_factory=SpeedLoop)
     coordination: AttitudeCoordination = field(default_factory=AttitudeCoordination)
@@ -653,6 +673,10 @@ def guidance_step(
             np.maximum(lead, config.join.intercept_ratio * cross / np.where(moving, sh, 1.0)),
             lead,
         )
+    if config.join.carrot_ahead:
+        moving = sh > EPS_SPEED_MPS
+        ahead = np.where(moving & (along < 0.0), -along, 0.0)
+        lead = lead + ahead / np.where(moving, sh, 1.0)
     aim = slot + lead[..., None] * slot_vel
     accel, law_state = config.law.accel_ned(own, aim, frontal, dt_s, state.law)
     ff = config.speed_loop.feedforward_airspeed_mps(frontal, slot_vel, own)
@@ -680,6 +704,12 @@ def guidance_step(
 # module, step for step (same formulas, same thresholds, same order of the branches).
 
 
+def euler_yaw_rate_radps(euler_rad: Vec3, omega_body_radps: Vec3) -> float:
+    """The Euler yaw rate (rad/s) of attitude ``euler_rad`` (roll, pitch, yaw) turning at body
+    rates ``omega_body_radps`` (Eq. 19)."""
+    return _euler_rates_single(euler_rad[0], euler_rad[1], omega_body_radps)[2]
+
+
 def _euler_rates_single(roll_rad: float, pitch_rad: float, omega: Vec3) -> Vec3:
     """Scalar `euler_rates_from_body_rates`."""
     theta = min(max(pitch_rad, -1.5690509), 1.5690509)
@@ -703,6 +733,9 @@ def _speed_command_single(
         )
     lo, hi = loop.min_airspeed_mps, loop.max_airspeed_mps
     base = ff + loop.kp_per_s * err + loop.kd * rate
+    if loop.brake_mps2 > 0.0 and err > 0.0:
+        c_max = math.sqrt(2.0 * loop.brake_mps2 * err)
+        base = min(base, ff + c_max + loop.kd * (c_max + rate))
     raw = base + loop.ki_per_s2 * integral
     pushing_out = (raw >= hi and err > 0.0) or (raw <= lo and err < 0.0)
     if not (pushing_out or abs(err) > loop.integral_zone_m):
@@ -791,6 +824,8 @@ def follower_guidance_floats(
     ratio = config.join.intercept_ratio
     if ratio > 0.0 and sh > EPS_SPEED_MPS:
         lead = max(lead, ratio * cross / sh)
+    if config.join.carrot_ahead and along < 0.0 and sh > EPS_SPEED_MPS:
+        lead -= along / sh  # ahead of its slot: the carrot stays ahead of the follower
     aim = (slot[0] + lead * sv[0], slot[1] + lead * sv[1], slot[2] + lead * sv[2])
 
     # along-track channel

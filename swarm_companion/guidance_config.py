@@ -7,7 +7,7 @@ over the formation's, for that vehicle only)::
     [guidance]
     law = "pp"               # pp (pure pursuit, paper Eq. 15) | pn | ngl | pid
     lead_time_s = 2.0        # the carrot: the slot moved this far ahead (0: the slot itself)
-    slot_frame = "heading"   # heading | course | body (the paper's Eq. 12: the full attitude)
+    slot_frame = "formation" # formation | course | heading | body (Eq. 12: the full attitude)
 
     [guidance.pp]            # the parameters of each law; only the chosen one is flown
     gain_per_s = 1.5
@@ -101,7 +101,7 @@ class GuidanceSpec:
 
     law: str = "pp"
     lead_time_s: float = 2.0
-    slot_frame: SlotFrame = SlotFrame.COURSE
+    slot_frame: SlotFrame = SlotFrame.FORMATION
     params: Params = field(default=())
 
     @staticmethod

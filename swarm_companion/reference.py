@@ -120,16 +120,57 @@ def reference_step(
             a1 += h * k2 * r1
             a2 += h * k2 * r2
         v, a = (v0, v1, v2), (a0, a1, a2)
+    new = ReferenceState(v, a)
+    out = scalar_kinematics(
+        frontal.pos_ned_m,
+        v,
+        frontal.q_body_to_ned,
+        frontal.airspeed_mps,
+        _turn_body_rates(frontal, course_rate_radps(new)),
+    )
+    return out, new
+
+
+def course_rate_radps(state: ReferenceState) -> float:
+    """The filtered course rate ``(v̂ × â)_down / |v̂_h|²``, rad/s (+ right); 0 below
+    `MIN_COURSE_SPEED_MPS` of horizontal speed."""
+    v, a = state
     vh2 = v[0] * v[0] + v[1] * v[1]
-    course_rate = (v[0] * a[1] - v[1] * a[0]) / vh2 if vh2 > MIN_COURSE_SPEED_MPS**2 else 0.0
-    roll, pitch, _ = frontal.euler_rad
+    return (v[0] * a[1] - v[1] * a[0]) / vh2 if vh2 > MIN_COURSE_SPEED_MPS**2 else 0.0
+
+
+def _turn_body_rates(k: ScalarKinematics, course_rate: float) -> Vec3:
+    """Body rates of a pure turn at ``course_rate`` for the attitude of ``k`` (Euler yaw rate =
+    course rate, roll and pitch rates 0)."""
+    roll, pitch, _ = k.euler_rad
     cp = math.cos(pitch)
-    omega = (
+    return (
         -math.sin(pitch) * course_rate,
         math.sin(roll) * cp * course_rate,
         math.cos(roll) * cp * course_rate,
     )
-    out = scalar_kinematics(
-        frontal.pos_ned_m, v, frontal.q_body_to_ned, frontal.airspeed_mps, omega
+
+
+def on_leader_course(frontal: ScalarKinematics, leader: ReferenceState) -> ScalarKinematics:
+    """The frontal UAV in the formation's frame (`SlotFrame.FORMATION`): its position,
+    attitude and airspeed, its horizontal velocity projected on the leader's filtered course
+    (what it makes good along the formation's track; its weaving across it dropped) with its
+    vertical velocity kept, and the body rates of a turn at the leader's filtered course rate.
+
+    The guidance reads the result as `SlotFrame.COURSE`. With the leader slower than
+    `MIN_COURSE_SPEED_MPS` (no course) the frontal is returned unchanged.
+    """
+    vl = leader.vel_ned_mps
+    vh = math.hypot(vl[0], vl[1])
+    if vh < MIN_COURSE_SPEED_MPS:
+        return frontal
+    un, ue = vl[0] / vh, vl[1] / vh
+    vf = frontal.vel_ned_mps
+    along = vf[0] * un + vf[1] * ue
+    return scalar_kinematics(
+        frontal.pos_ned_m,
+        (along * un, along * ue, vf[2]),
+        frontal.q_body_to_ned,
+        frontal.airspeed_mps,
+        _turn_body_rates(frontal, course_rate_radps(leader)),
     )
-    return out, ReferenceState(v, a)

@@ -377,3 +377,35 @@ def test_float_path_equals_array_path_through_a_turn_and_climb(
         assert rates_sent == 0
     # quaternion, radians, throttle (0..1), m/s and metres: rounding apart, to 1e-9
     assert all(v <= 1e-9 for v in worst.values()), worst
+
+
+def test_formation_frame_turns_a_second_row_slot_with_the_leader_not_the_frontal() -> None:
+    """UAV 4 follows UAV 2 at (-30, -30, 0). The leader flies east; UAV 2 weaves north-east
+    (14.14, 14.14) m/s. In the default FORMATION frame the slot is turned by the leader's
+    course: 30 m north and 30 m west of UAV 2, (60, -60) for UAV 2 at (30, -30). In COURSE it
+    turns with UAV 2's course (45°): -30·(r, r) - 30·(-r, r) = (0, -42.43) from UAV 2. Without
+    the leader's state the FORMATION frame falls back to the frontal's course."""
+    r = math.sqrt(0.5)
+    lat, lon, h = _geo(30.0, -30.0, 1000.0)
+    weave = VehicleState(
+        2, 1, 0.0, lat, lon, h, (20.0 * r, 20.0 * r, 0.0), Q_EAST, (0.0, 0.0, 0.0), 20.0, False, 7
+    )
+
+    def slot(core: CompanionCore, with_leader: bool = True) -> np.ndarray:
+        core.on_own(own(0.0, 0.0, -200.0))
+        if with_leader:
+            core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+        core.on_peer_state(weave, 0.0)
+        d = core.step(0.02)
+        assert d.frontal_id == 2 and d.slot_ned_m is not None
+        # the core's frame is centred at its own first position (0, -200); the states are
+        # 0.02 s old and moved on along their velocity (0.28 m); the local frame of the
+        # geodetic states agrees to a few mm
+        return np.array(d.slot_ned_m[:2]) - [0.02 * 20 * r, 0.02 * 20 * r + 200.0]
+
+    np.testing.assert_allclose(slot(CompanionCore(4, V5, autostart=True)), [60.0, -60.0], atol=0.01)
+    course = CompanionCore(4, V5, autostart=True, guidance_overrides={"slot_frame": "course"})
+    np.testing.assert_allclose(slot(course), [30.0, -30.0 - 60.0 * r], atol=0.01)
+    alone = CompanionCore(4, V5, autostart=True)
+    alone.on_own(own(0.0, 0.0, -200.0))
+    np.testing.assert_allclose(slot(alone, with_leader=False), [30.0, -30.0 - 60.0 * r], atol=0.01)

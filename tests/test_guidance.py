@@ -15,6 +15,7 @@ from swarm_companion.guidance import (
     CoordinationState,
     GuidanceConfig,
     GuidanceState,
+    JoinRules,
     SlotFrame,
     SpeedLoop,
     SpeedLoopState,
@@ -525,3 +526,66 @@ def test_join_rules_hand_values() -> None:
         state([970, -130, -100], [20, 0, 0]), frontal, [-30, -30, 0], GuidanceConfig(), zero, 0.02
     )
     assert_allclose(out.aim_ned_m, [970 + 40, -30, -100])
+
+
+def test_braking_curve_hand_values() -> None:
+    """Behind and closing, the command never asks for a closing speed that drag cannot stop.
+
+    Kp 0.6, Kd 1.2, brake 0.5 m/s², feed-forward 20 m/s. 50 m behind closing at 12 m/s
+    (rate −12): the linear law says 20 + 30 − 14.4 = 35.6 m/s; the curve allows a closing
+    speed of √(2·0.5·50) = 7.07 m/s, so the cap is 20 + 7.07 + 1.2·(7.07 − 12) = 21.16 m/s.
+    """
+    loop = SpeedLoop(ki_per_s2=0.0)
+    z = SpeedLoopState.zeros()
+    cmd, _ = loop.command(50.0, -12.0, 20.0, 0.1, z)
+    c = math.sqrt(50.0)
+    assert_allclose(cmd, 20.0 + c + 1.2 * (c - 12.0))
+    # closing at 5 m/s, slower than the curve: it may speed up to the curve's 7.07 m/s, no
+    # further (20 + 7.07 + 1.2·2.07 = 29.56, below the linear 20 + 30 − 6 = 44)
+    cmd, _ = loop.command(50.0, -5.0, 20.0, 0.1, z)
+    assert_allclose(cmd, 20.0 + c + 1.2 * (c - 5.0))
+    # 500 m behind the curve allows 22.4 m/s of closing: the top speed, as before
+    cmd, _ = loop.command(500.0, -5.0, 20.0, 0.1, z)
+    assert_allclose(cmd, 36.0)
+    # near the slot the curve (√(2·0.5·4) = 2 m/s) is above the linear law: no effect
+    cmd, _ = loop.command(4.0, -1.0, 20.0, 0.1, z)
+    assert_allclose(cmd, 20.0 + 0.6 * 4.0 - 1.2)
+    # ahead of the slot the curve does not apply; 0 turns it off
+    cmd, _ = loop.command(-10.0, 3.0, 20.0, 0.1, z)
+    assert_allclose(cmd, 20.0 - 6.0 + 3.6)
+    cmd, _ = SpeedLoop(ki_per_s2=0.0, brake_mps2=0.0).command(50.0, -12.0, 20.0, 0.1, z)
+    assert_allclose(cmd, 35.6)
+    with pytest.raises(ValueError, match="brake_mps2"):
+        SpeedLoop(brake_mps2=-1.0)
+
+
+def test_the_carrot_stays_ahead_of_a_follower_past_its_slot() -> None:
+    """Frontal at (1000, 0) flying north at 20 m/s, slot 30 m behind and 30 m left, so at
+    (970, −30); the 2 s carrot is 40 m ahead of it. A follower 60 m past its slot (x = 1030,
+    on the slot's line) would see that carrot 20 m *behind* it and turn round: with
+    ``carrot_ahead`` the carrot moves 60 m further, 40 m ahead of the follower."""
+    frontal = state([1000, 0, -100], [20, 0, 0], airspeed=20.0, omega=[0, 0, 0])
+    own = state([1030, -30, -100], [20, 0, 0])
+    zero = GuidanceState.zeros()
+    for frame in (SlotFrame.COURSE, SlotFrame.FORMATION):
+        out, _ = guidance_step(own, frontal, [-30, -30, 0], GuidanceConfig(slot_frame=frame),
+                               zero, 0.02)  # fmt: skip
+        assert_allclose(out.slot_ned_m, [970, -30, -100])
+        assert_allclose(out.aim_ned_m, [970 + 40 + 60, -30, -100])
+        assert_allclose(out.accel_ned_mps2, [0, 0, 0], atol=1e-9)  # straight on, not round
+    off = GuidanceConfig(join=JoinRules(carrot_ahead=False))
+    out, _ = guidance_step(own, frontal, [-30, -30, 0], off, zero, 0.02)
+    assert_allclose(out.aim_ned_m, [1010, -30, -100])
+    # behind its slot the carrot is the 2 s one
+    out, _ = guidance_step(state([900, -30, -100], [20, 0, 0]), frontal, [-30, -30, 0],
+                           GuidanceConfig(), zero, 0.02)  # fmt: skip
+    assert_allclose(out.aim_ned_m, [1010, -30, -100])
+    # the float path (the daemon's) agrees with the array path
+    from swarm_companion.guidance import follower_guidance_floats
+    from swarm_companion.kinematics import scalar_of
+
+    g = follower_guidance_floats(
+        scalar_of(own), scalar_of(frontal), (-30.0, -30.0, 0.0), GuidanceConfig(), 0.0,
+        (0.0, 0.0, 0.0), 0.02,
+    )  # fmt: skip
+    assert_allclose(g.aim_ned_m, [1070, -30, -100])

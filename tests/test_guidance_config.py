@@ -32,10 +32,10 @@ offset_frd_m = [-30.0, 30.0, 0.0]
 """
 
 
-def test_defaults_are_pure_pursuit_at_a_2_s_carrot_in_the_course_frame() -> None:
+def test_defaults_are_pure_pursuit_at_a_2_s_carrot_in_the_formation_frame() -> None:
     cfg = DEFAULT_GUIDANCE.config()
     assert cfg.law == PurePursuit(gain_per_s=1.5)
-    assert (cfg.lead_time_s, cfg.slot_frame) == (2.0, SlotFrame.COURSE)
+    assert (cfg.lead_time_s, cfg.slot_frame) == (2.0, SlotFrame.FORMATION)
     assert cfg.speed_loop == SpeedLoop()
     assert cfg.coordination == AttitudeCoordination() and not cfg.coordination.enabled
     assert GuidanceSpec.from_table({}) == DEFAULT_GUIDANCE
@@ -71,14 +71,14 @@ def test_merging_lays_keys_over_keys_and_sub_tables_over_sub_tables() -> None:
     cfg = over.config()
     assert (over.law, cfg.lead_time_s, cfg.slot_frame) == ("pn", 1.5, SlotFrame.HEADING)
     assert cfg.law == ProportionalNavigation(nav_gain=4.0, pursuit_gain_per_s=0.25)
-    assert base.config().slot_frame is SlotFrame.COURSE  # the base is unchanged
+    assert base.config().slot_frame is SlotFrame.FORMATION  # the base is unchanged
 
 
 def test_describe_gives_every_parameter_flown_defaults_included() -> None:
     d = GuidanceSpec.from_table({"law": "pn", "coordination": {"enabled": True}}).describe()
     assert d["law"] == "pn"
     assert d["law_params"] == {"nav_gain": 3.0, "pursuit_gain_per_s": 0.5}
-    assert (d["lead_time_s"], d["slot_frame"]) == (2.0, "course")
+    assert (d["lead_time_s"], d["slot_frame"]) == (2.0, "formation")
     assert d["speed"]["max_airspeed_mps"] == 36.0
     assert d["coordination"]["enabled"] is True and d["coordination"]["tau_roll_s"] == 1.0
 
@@ -90,7 +90,10 @@ def test_describe_gives_every_parameter_flown_defaults_included() -> None:
         ({"gain": 1}, "[guidance]: unknown key 'gain'"),
         ({"lead_time_s": -1}, "[guidance]: lead_time_s must be >= 0, got -1"),
         ({"lead_time_s": math.inf}, "[guidance]: lead_time_s must be a finite number"),
-        ({"slot_frame": "nose"}, "slot_frame must be one of body, heading, course, got 'nose'"),
+        (
+            {"slot_frame": "nose"},
+            "slot_frame must be one of body, heading, course, formation, got 'nose'",
+        ),
         ({"pn": {"navgain": 3}}, "[guidance].pn: unknown key 'navgain' (known: nav_gain,"),
         ({"pn": {"nav_gain": "3"}}, "[guidance].pn: nav_gain must be a finite number, got '3'"),
         ({"pp": {"gain_per_s": True}}, "[guidance].pp: gain_per_s must be a finite number"),

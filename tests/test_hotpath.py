@@ -174,7 +174,8 @@ def test_guidance_singular_cases_single_equals_batch(
 ) -> None:
     frontal = _fixed([0.0, 0.0, -100.0], [20.0, 0.0, 0.0])
     offset = np.array([0.0, -30.0, 0.0])  # slot (0, -30, -100), carrot 40 m north of it
-    config = GuidanceConfig(join=JoinRules(intercept_ratio=0.0))  # the carrot fixed at 2 s
+    # the carrot fixed at 2 s (no intercept, and not moved ahead of a follower past its slot)
+    config = GuidanceConfig(join=JoinRules(intercept_ratio=0.0, carrot_ahead=False))
     out_s, _ = guidance_step(own, frontal, offset, config, GuidanceState.zeros(), 0.02)
     out_b, _ = guidance_step(
         _as_batch(own), _as_batch(frontal), offset[None], config, GuidanceState.zeros((1,)), 0.02

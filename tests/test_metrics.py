@@ -734,3 +734,27 @@ def test_per_vehicle_extras_may_not_replace_computed_fields() -> None:
             _flight(), ECHELON, scenario="x", mode="unit", seed=0, wall_time_s=1.0,
             top_speed_mps=36.0, per_vehicle={2: {"setpoint_rate_hz": 50.0}},
         )  # fmt: skip
+
+
+def test_formation_frame_turns_every_slot_by_the_leader_course() -> None:
+    """A 1-2-3 chain: 2 follows 1, 3 follows 2 (offset (-30, 30, 0)). The leader flies east;
+    UAV 2 weaves, its ground velocity north-east. COURSE turns 3's slot by 2's course (45°);
+    FORMATION by the leader's (90°): n = −30·0 − 30·1 = −30, e = −30·1 + 30·0 = −30 from 2."""
+    t = np.array([0.0, 1.0])
+    p1 = np.array([[0.0, 100.0, -80.0], [0.0, 120.0, -80.0]])
+    p2 = np.array([[30.0, 70.0, -80.0], [44.0, 84.0, -80.0]])
+    vel = {1: np.array([[0.0, 20.0, 0.0]] * 2), 2: np.array([[14.0, 14.0, 0.0]] * 2)}
+    tracks = make_tracks(t, {1: p1, 2: p2, 3: p2 - 30.0}, vel=vel)
+    f = Formation(
+        "chain", (1, 2, 3), {2: Slot(2, 1, (-30.0, -30.0, 0.0)), 3: Slot(3, 2, (-30.0, 30.0, 0.0))}
+    )
+    formation = slot_positions(tracks, f, SlotFrame.FORMATION)
+    np.testing.assert_allclose(formation[3] - p2, [[-30.0, -30.0, 0.0]] * 2, atol=1e-9)
+    r = math.sqrt(0.5)
+    course = slot_positions(tracks, f, SlotFrame.COURSE)
+    np.testing.assert_allclose(
+        course[3] - p2, [[r * (-30.0) - r * 30.0, r * (-30.0) + r * 30.0, 0.0]] * 2, atol=1e-9
+    )
+    # for a follower of the leader both frames are the leader's course: n = 30, e = −30
+    np.testing.assert_allclose(formation[2] - p1, [[30.0, -30.0, 0.0]] * 2, atol=1e-9)
+    np.testing.assert_allclose(course[2], formation[2], atol=1e-9)

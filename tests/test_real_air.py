@@ -3,14 +3,15 @@ simulated autopilots): the scenarios of mission_files/scenarios/ in wind, in the
 turbulence field and from start headings round the compass, judged on the run report.
 
 Each assertion is a floor of the issue on formation flight in real air, or, where that floor
-is not reached yet, the figure reached today (named as such): the V forms within 1.5 x the
-true lower bound + 60 s and holds (slot rms <= 0.8 m in steady wind, <= 1.5 m in light
-turbulence), with no collision and at least 10 m between any two UAVs over the whole run,
-gathering included. Runs are seeded and repeat exactly.
+is not reached yet, what is (named as such): the V forms within 1.5 x the true lower
+bound + 60 s and holds (slot rms <= 0.8 m in steady wind, <= 1.5 m in light turbulence,
+<= 3 m in moderate), with no collision and at least 10 m between any two UAVs over the whole
+run, gathering included. Runs are seeded and repeat exactly.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -72,17 +73,39 @@ def test_the_paper_maneuvers_in_light_turbulence(name: str) -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "min_sep_m"),
+    "name",
     [
-        ("v5_straight_east_moderate", 10.0),
-        ("v5_climb_east_moderate", 3.0),  # today's figure, short of the 10 m floor (open)
-        ("v5_straight_north_moderate", 10.0),
-        ("v5_level_turn_moderate", 10.0),
-        ("v5_helical_moderate", 10.0),
+        "v5_straight_east_moderate",
+        "v5_climb_east_moderate",
+        "v5_straight_north_moderate",
+        "v5_level_turn_moderate",
+        "v5_helical_moderate",
     ],
 )
-def test_the_paper_maneuvers_in_moderate_turbulence_stay_apart(name: str, min_sep_m: float) -> None:
+def test_the_paper_maneuvers_in_moderate_turbulence_stay_apart(name: str) -> None:
+    # the V is not held within 10 m in every moderate scenario yet (open); what holds in all
+    # five is the separation floor of the whole run, gathering included (27-38 m today)
     rep = fly(name, radius_m=10.0)
     assert rep["formation"]["converge_radius_m"] == 10.0
     assert rep["collisions"] == 0
-    assert rep["min_separation_m"] >= min_sep_m
+    assert rep["min_separation_m"] >= 10.0
+    assert rep["gathering"]["min_separation_m"] >= 10.0
+
+
+def test_the_level_turn_in_moderate_turbulence_forms_and_holds() -> None:
+    # the one moderate scenario that meets every floor today: formed (10 m) within
+    # 1.5 x bound + 60 s, slot rms <= 3 m (1.8 m), no collision, 10 m apart
+    assert_formed_and_safe(fly("v5_level_turn_moderate", radius_m=10.0), rms_max_m=3.0)
+
+
+@pytest.mark.parametrize("name", ["v5_straight_east_moderate", "v5_helical_moderate"])
+def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -> None:
+    # the stress option: every UAV in its own gust stream (the differential gust between
+    # neighbours about 2.5 x the shared field's). Floors met: no collision, >= 10 m apart
+    # (35-36 m today). Not met yet: a second-row follower whose stream pushes it at its
+    # minimum airspeed faster than its frontal UAV drifts up to 190 m ahead of its slot
+    sc = dataclasses.replace(load_scenario(SCEN / f"{name}.toml"), gusts="streams")
+    rep = InProcessRun(sc, EngineOptions(duration_s=DURATION_S, converge_radius_m=10.0)).run()
+    assert rep["environment"]["gusts"] == "streams"
+    assert rep["collisions"] == 0
+    assert rep["min_separation_m"] >= 10.0

@@ -82,3 +82,25 @@ def test_off_returns_the_frontal_as_measured_and_bad_settings_are_refused() -> N
         ReferenceFilter(bandwidth_radps=math.nan)
     with pytest.raises(ValueError, match="dt_s must be finite and > 0"):
         reference_step(f, None, ReferenceFilter(), 0.0)
+
+
+def test_on_leader_course_projects_the_frontal_onto_the_formation_track() -> None:
+    """Leader flying east (filtered v̂ = (0, 20, 0)) and turning right at 0.01 rad/s (â =
+    (−0.2, 0, 0): (v × a)_down / |v|² = (0·0 − 20·(−0.2))/400 = 0.01). A frontal UAV weaving
+    30° left of that track at 20 m/s, climbing 1 m/s: it makes good 20·cos 30° = 17.32 m/s
+    east; its 10 m/s across the track is dropped, its climb kept; its rates are a turn at the
+    leader's course rate (for its own level attitude: r = 0.01)."""
+    from swarm_companion.reference import on_leader_course
+
+    c30, s30 = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    weaving = scalar_kinematics(
+        (5.0, 6.0, -1000.0), (20.0 * s30, 20.0 * c30, -1.0), Q_EAST, 21.0, (0.3, -0.2, 0.4)
+    )
+    leader = ReferenceState((0.0, 20.0, 0.0), (-0.2, 0.0, 0.0))
+    out = on_leader_course(weaving, leader)
+    assert out.vel_ned_mps == pytest.approx((0.0, 20.0 * c30, -1.0), abs=1e-12)
+    assert out.pos_ned_m == (5.0, 6.0, -1000.0)
+    assert out.airspeed_mps == 21.0 and out.q_body_to_ned == weaving.q_body_to_ned
+    assert out.omega_body_radps == pytest.approx((0.0, 0.0, 0.01), abs=1e-12)
+    # a leader without a course (hovering in a headwind, < 1 m/s): the frontal unchanged
+    assert on_leader_course(weaving, ReferenceState((0.3, 0.4, 0.0), (0.0, 0.0, 0.0))) == weaving

@@ -130,10 +130,12 @@ def _slot_errors_from_tlogs(
 ) -> dict[int, np.ndarray]:
     on_grid = {uid: _on_grid(tr, grid) for uid, tr in tracks.items()}
     out = {}
+    _, leader_yaw = on_grid[sc.formation.leader_id]
     for fid, slot in sc.formation.slots.items():
-        front_pos, front_yaw = on_grid[slot.frontal_id]
-        x, y, z = slot.offset_frd_m  # course frame: turned by the frontal UAV's ground track
-        c, s = np.cos(front_yaw), np.sin(front_yaw)
+        front_pos, _ = on_grid[slot.frontal_id]
+        # formation frame: at the frontal UAV, turned by the leader's ground track
+        x, y, z = slot.offset_frd_m
+        c, s = np.cos(leader_yaw), np.sin(leader_yaw)
         slot_ned = front_pos + np.stack([c * x - s * y, s * x + c * y, np.full_like(c, z)], -1)
         out[fid] = np.linalg.norm(on_grid[fid][0] - slot_ned, axis=-1)
     return out
@@ -142,7 +144,7 @@ def _slot_errors_from_tlogs(
 def test_report_agrees_with_the_tlogs(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
     run, report, tmp = flown
     sc = run.sc
-    assert report["formation"]["slot_frame"] == "course"  # the frame written out below
+    assert report["formation"]["slot_frame"] == "formation"  # the frame written out below
     tlogs = {uid: _tlog_track(tmp / "tlogs" / f"uav{uid}.tlog", sc.home) for uid in sc.ids}
     for uid, tr in tlogs.items():  # 50 Hz of simulated time for the whole flight
         assert len(tr["t"]) >= 50 * report["sim_time_s"] * 0.9, uid

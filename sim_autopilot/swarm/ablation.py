@@ -5,17 +5,20 @@
 
 Each row flies the scenario in-process (`engine.InProcessRun`) in the shared turbulence field
 with some of today's defaults taken back: the ``[guidance]`` tables of the row are laid over
-the formation's, and the two rows before the throttle change fly the controller's old gains.
-It prints, per row and seed, the slot error of every follower in its frontal UAV's course frame
-after ``--after-s`` (rms and max), the closest approach of any two UAVs over the whole run, and
-for the first row the leader's heading and course spread (what made the course frame the
-default). docs/guidance.md keeps the table this prints.
+the formation's, the rows before the throttle change fly the controller's old gains, and the
+rows before the pitch change its old ±20° limits. It prints, per row and seed, the slot error
+of every follower after ``--after-s`` (rms and max; the slot at its frontal UAV's position,
+turned by the leader's course, `SlotFrame.FORMATION`, the same yardstick for every row), the
+closest approach of any two UAVs over the whole run, and for the first row the leader's
+heading and course spread (what made the course frames the default). docs/guidance.md keeps
+the tables this prints, in light and in moderate turbulence.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -30,17 +33,24 @@ from . import metrics
 from .engine import EngineOptions, InProcessRun
 from .scenario import load_scenario
 
+_PITCH_20 = ControlLimits(pitch_min_rad=math.radians(-20.0), pitch_max_rad=math.radians(20.0))
 OLD_CONTROLLER = SetpointController(
-    limits=ControlLimits(thrust_rate_max_per_s=0.5),
+    limits=dataclasses.replace(_PITCH_20, thrust_rate_max_per_s=0.5),
     gains=ThrottleGains(
         kp_per_mps=0.1, ki_per_m=0.02, climb_ff_per_rad=0.0, energy_trade_rad_per_mps=0.0
     ),
 )
-"""The throttle loop before the real-air work: 0.1 per m/s, no climb share, no energy trade."""
+"""The throttle loop before the real-air work: 0.1 per m/s, no climb share, no energy trade,
+and pitch within ±20°."""
+PITCH_20_CONTROLLER = SetpointController(limits=_PITCH_20)
+"""Today's throttle loop with the pitch limits of before (±20°)."""
 
-_OLD_SPEED = {"wind_feedforward": False, "kp_per_s": 0.3, "kd": 0.5}
-_NO_WIDEN = {"widen_per_m": 0.0}
-ROWS: tuple[tuple[str, dict[str, Any], bool], ...] = (
+_OLD_SPEED = {"wind_feedforward": False, "kp_per_s": 0.3, "kd": 0.5, "brake_mps2": 0.0}
+_NO_BRAKE = {"brake_mps2": 0.0}
+_NO_WIDEN = {"widen_per_m": 0.0, "carrot_ahead": False}
+_NO_CARROT = {"carrot_ahead": False}
+_COURSE = {"slot_frame": "course"}
+ROWS: tuple[tuple[str, dict[str, Any], SetpointController | None], ...] = (
     (
         "before: heading frame, yaw rate, frontal airspeed, throttle 0.1",
         {
@@ -49,25 +59,46 @@ ROWS: tuple[tuple[str, dict[str, Any], bool], ...] = (
             "speed": _OLD_SPEED,
             "join": _NO_WIDEN,
         },
-        True,
+        OLD_CONTROLLER,
     ),
     (
         "+ course frame",
-        {"reference": {"bandwidth_radps": 0.0}, "speed": _OLD_SPEED, "join": _NO_WIDEN},
-        True,
+        {**_COURSE, "reference": {"bandwidth_radps": 0.0}, "speed": _OLD_SPEED, "join": _NO_WIDEN},
+        OLD_CONTROLLER,
     ),
-    ("+ course rate (reference filter)", {"speed": _OLD_SPEED, "join": _NO_WIDEN}, True),
-    ("+ wind feed-forward, Kp 0.6, Kd 1.2", {"join": _NO_WIDEN}, True),
-    ("+ throttle 0.8, climb share, energy trade", {"join": _NO_WIDEN}, False),
-    ("+ overshoot rule (the defaults)", {}, False),
+    (
+        "+ course rate (reference filter)",
+        {**_COURSE, "speed": _OLD_SPEED, "join": _NO_WIDEN},
+        OLD_CONTROLLER,
+    ),
+    (
+        "+ wind feed-forward, Kp 0.6, Kd 1.2",
+        {**_COURSE, "speed": _NO_BRAKE, "join": _NO_WIDEN},
+        OLD_CONTROLLER,
+    ),
+    (
+        "+ throttle 0.8, climb share, energy trade",
+        {**_COURSE, "speed": _NO_BRAKE, "join": _NO_WIDEN},
+        PITCH_20_CONTROLLER,
+    ),
+    (
+        "+ overshoot rule (widen)",
+        {**_COURSE, "speed": _NO_BRAKE, "join": _NO_CARROT},
+        PITCH_20_CONTROLLER,
+    ),
+    ("+ pitch limits 25 deg", {**_COURSE, "speed": _NO_BRAKE, "join": _NO_CARROT}, None),
+    ("+ braking curve", {**_COURSE, "join": _NO_CARROT}, None),
+    ("+ carrot ahead of a follower past its slot", _COURSE, None),
+    ("+ formation frame (the defaults)", {}, None),
 )
-"""(label, [guidance] laid over the formation's, fly the old throttle loop)."""
+"""(label, [guidance] laid over the formation's, every companion's controller (None: the
+default one))."""
 
 
 def fly_row(
     scenario: str, row: int, turbulence: str, seed: int, duration_s: float, after_s: float
 ) -> dict[str, Any]:
-    label, table, old_controller = ROWS[row]
+    label, table, controller = ROWS[row]
     sc = load_scenario(scenario)
     sc = dataclasses.replace(
         sc,
@@ -78,14 +109,12 @@ def fly_row(
             sc.formation, guidance=sc.formation.guidance.merged(table, f"row {row}")
         ),
     )
-    opts = EngineOptions(
-        duration_s=duration_s, controller=OLD_CONTROLLER if old_controller else None
-    )
+    opts = EngineOptions(duration_s=duration_s, controller=controller)
     run = InProcessRun(sc, opts)
     report = run.run()
     tracks = run.tracks
     assert tracks is not None
-    errors = metrics.slot_errors(tracks, sc.formation, SlotFrame.COURSE)
+    errors = metrics.slot_errors(tracks, sc.formation, SlotFrame.FORMATION)
     late = tracks.t_s >= after_s
     err = np.concatenate([e[late] for e in errors.values()])
     leader = tracks.index(sc.formation.leader_id)

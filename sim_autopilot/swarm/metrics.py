@@ -11,11 +11,13 @@ Definitions
 Slot frame (`SlotFrame`, as the companion flies it): the rotation that turns a slot offset
 (x forward, y right, z down, m) into NED. HEADING: yaw only, z unchanged. COURSE: yaw replaced
 by the ground course atan2(v_east, v_north) when the horizontal ground speed is at least
-`MIN_COURSE_SPEED_MPS` (1 m/s), else the yaw. BODY: the full 3-2-1 rotation of roll, pitch and
-yaw (needs `Tracks.roll_rad` and `Tracks.pitch_rad`).
+`MIN_COURSE_SPEED_MPS` (1 m/s), else the yaw. FORMATION: COURSE, of the planned leader for
+every follower. BODY: the full 3-2-1 rotation of roll, pitch and yaw (needs `Tracks.roll_rad`
+and `Tracks.pitch_rad`).
 
 Slot of a follower at t (`slot_positions`): its frontal UAV's position plus its slot offset
-rotated by the frontal UAV's slot frame; this is the point the companion steers to.
+rotated by the frontal UAV's slot frame (the leader's in FORMATION); this is the point the
+companion steers to (the companion's leader course is filtered, the report's raw).
 `slot_error_*`: the follower's distance to it.
 
 Shape slot of a follower at t (`shape_slot_positions`): the leader's position plus the
@@ -180,7 +182,7 @@ def slot_frame_dcm(
                 f"pitch_rad is {'set' if tracks.pitch_rad is not None else 'None'})"
             )
         return euler_to_dcm(tracks.roll_rad[j], tracks.pitch_rad[j], yaw)
-    if slot_frame is SlotFrame.COURSE:
+    if slot_frame in (SlotFrame.COURSE, SlotFrame.FORMATION):
         v = np.asarray(tracks.vel_ned_mps[j], dtype=np.float64)
         moving = np.hypot(v[:, 0], v[:, 1]) >= MIN_COURSE_SPEED_MPS
         yaw = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), yaw)
@@ -201,18 +203,24 @@ def _rotate(dcm: np.ndarray, offset: tuple[float, float, float]) -> np.ndarray:
 def slot_positions(
     tracks: Tracks, formation: Formation, slot_frame: SlotFrame = SlotFrame.HEADING
 ) -> dict[int, np.ndarray]:
-    """Each follower's slot (T, 3) in NED: frontal position + offset in the frontal's slot frame.
+    """Each follower's slot (T, 3) in NED: frontal position + offset in the frontal's slot frame
+    (for `SlotFrame.FORMATION`, the planned leader's course frame).
 
-    Raises ValueError naming the follower and its frontal UAV when the frontal has no track.
+    Raises ValueError naming the follower and its frontal UAV (or the leader) when it has no
+    track.
     """
     out: dict[int, np.ndarray] = {}
     frames: dict[int, np.ndarray] = {}
     for fid, slot in formation.slots.items():
         _require_tracked(tracks, fid, slot.frontal_id, "frontal")
-        if slot.frontal_id not in frames:
-            frames[slot.frontal_id] = slot_frame_dcm(tracks, slot.frontal_id, slot_frame)
+        turner = slot.frontal_id
+        if slot_frame is SlotFrame.FORMATION:
+            turner = formation.leader_id
+            _require_tracked(tracks, fid, turner, "leader")
+        if turner not in frames:
+            frames[turner] = slot_frame_dcm(tracks, turner, slot_frame)
         j = tracks.index(slot.frontal_id)
-        out[fid] = tracks.pos_ned_m[j] + _rotate(frames[slot.frontal_id], slot.offset_frd_m)
+        out[fid] = tracks.pos_ned_m[j] + _rotate(frames[turner], slot.offset_frd_m)
     return out
 
 
