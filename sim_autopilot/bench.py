@@ -1,9 +1,10 @@
 """`sim-autopilot bench`: simulator speed, measured side by side with JSBSim in one run.
 
 Figures: the single-aircraft real-time factor (SimVehicle: mode logic, autopilot, actuators,
-RK4 at 100 Hz, no I/O), aircraft-steps per second for fleets of N = 1, 10, 100, 1000 (the
-array kernels the Monte Carlo engine uses), and JSBSim's c172p steps per second as the
-reference. Compilation is warmed up before timing; each figure is the best of a few repeats,
+RK4 at 100 Hz, no I/O), the same in moderate turbulence from the shared field and from
+independent Dryden streams (and each as a share of the calm-air figure, measured in the same
+run), aircraft-steps per second for fleets of N = 1, 10, 100, 1000 (the array kernels the
+Monte Carlo engine uses), and JSBSim's c172p steps per second as the reference. Compilation is warmed up before timing; each figure is the best of a few repeats,
 since this 2-core machine is shared and noisy.
 """
 
@@ -28,8 +29,10 @@ def _best_rate(fn: Any, work_units: float, repeats: int) -> float:
     return best
 
 
-def single_realtime_factor(sim_seconds: float = 60.0, repeats: int = 3) -> float:
-    v = SimVehicle(VehicleConfig())
+def single_realtime_factor(
+    sim_seconds: float = 60.0, repeats: int = 3, config: VehicleConfig | None = None
+) -> float:
+    v = SimVehicle(config or VehicleConfig())
     v.step(10)  # compile / warm caches
     steps = round(sim_seconds / v.dt_s)
     return _best_rate(lambda: v.step(steps), sim_seconds, repeats)
@@ -46,8 +49,17 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     """The `bench --json` object; `quick` shortens every measurement (for smoke runs)."""
     scale = 0.1 if quick else 1.0
     repeats = 1 if quick else 3
+    calm = single_realtime_factor(60.0 * scale, repeats)
+    gusty = {
+        gusts: single_realtime_factor(
+            60.0 * scale, repeats, VehicleConfig(turbulence="moderate", gusts=gusts, seed=1)
+        )
+        for gusts in ("field", "streams")
+    }
     out: dict[str, Any] = {
-        "single_realtime_factor": round(single_realtime_factor(60.0 * scale, repeats), 1),
+        "single_realtime_factor": round(calm, 1),
+        "single_realtime_factor_moderate": {g: round(x, 1) for g, x in gusty.items()},
+        "moderate_over_calm": {g: round(x / calm, 2) for g, x in gusty.items()},
         "batch_steps_per_s": {
             str(n): round(batch_steps_per_s(n, int(400_000 * scale), repeats)) for n in FLEET_SIZES
         },

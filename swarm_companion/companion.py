@@ -220,6 +220,7 @@ class CompanionCore:
             self._gstate = None  # a new frontal UAV or role: restart the filters
             self._fstate = None
             self._rstate = None
+            self._lstate = None
             self._last_role = role
         if not self._engaged or role is not Role.FOLLOWER:
             return Decision(t_s, role, frontal_id, self._engaged, wish, None, None)

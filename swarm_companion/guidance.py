@@ -302,6 +302,15 @@ class SpeedLoop:
     sets a floor, ``V_ff + Kc·(c − c0)`` beyond ``cross_zone_m`` c0 (50 m), with
     ``cross_gain_per_s`` Kc 0.3 1/s: far abeam the follower crosses at top speed, and within
     c0 of its track the along-track loop alone governs (holding is not touched).
+
+    Behind its slot and closing, the follower must be able to stop: at idle the Aerosonde
+    sheds airspeed by drag alone, about 1 m/s² at 20 m/s (more when faster, as V²). So the
+    command is capped where the closing speed c = −ė exceeds ``√(2·a·e)``, ``a`` =
+    ``brake_mps2`` (1 m/s²): ``V_c ≤ V_ff + c_max + Kd·(c_max − c)``, which holds the closing
+    speed at c_max. Within about 27 m of the slot the linear law asks for less and governs;
+    500 m behind the cap is 32 m/s of closing, above what the airframe has. Without it a
+    follower joining at 36 m/s in moderate turbulence flew 40–70 m through its slot.
+    ``brake_mps2 = 0`` turns the cap off.
     """
 
     kp_per_s: float = 0.6
@@ -313,7 +322,7 @@ class SpeedLoop:
     cross_gain_per_s: float = 0.3
     cross_zone_m: float = 50.0
     wind_feedforward: bool = True
-    brake_mps2: float = 0.5
+    brake_mps2: float = 1.0
 
     def __post_init__(self) -> None:
         if not (0.0 < self.min_airspeed_mps < self.max_airspeed_mps):

@@ -535,7 +535,8 @@ def test_braking_curve_hand_values() -> None:
     (rate −12): the linear law says 20 + 30 − 14.4 = 35.6 m/s; the curve allows a closing
     speed of √(2·0.5·50) = 7.07 m/s, so the cap is 20 + 7.07 + 1.2·(7.07 − 12) = 21.16 m/s.
     """
-    loop = SpeedLoop(ki_per_s2=0.0)
+    loop = SpeedLoop(ki_per_s2=0.0, brake_mps2=0.5)
+    assert SpeedLoop().brake_mps2 == 1.0  # the default: the idle deceleration at 20 m/s
     z = SpeedLoopState.zeros()
     cmd, _ = loop.command(50.0, -12.0, 20.0, 0.1, z)
     c = math.sqrt(50.0)
