@@ -242,7 +242,7 @@ class CompanionCore:
             frontal_k, self._rstate, self.guidance.reference, dt
         )
         if self.guidance.slot_frame is SlotFrame.FORMATION:
-            frontal_k = self._in_formation_frame(own, frontal_k, frontal_id, t_s, dt)
+            frontal_k = self._in_formation_frame(frontal_k, frontal_id, t_s, dt)
         offset = widened_offset(
             own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, self.guidance.join
         )
@@ -255,7 +255,6 @@ class CompanionCore:
 
     def _in_formation_frame(
         self,
-        own: OwnSample,
         frontal_k: ScalarKinematics,
         frontal_id: int | None,
         t_s: float,
@@ -273,7 +272,7 @@ class CompanionCore:
             self._lstate = None
             return frontal_k
         leader, rx_s = got
-        _, leader_k = self._scalar_kinematics(own, leader, rx_s, t_s)
+        leader_k = self._peer_kinematics(leader, rx_s, t_s)
         previous = self._lstate[1] if self._lstate and self._lstate[0] == leader_id else None
         ref = self.guidance.reference
         if ref.enabled:
@@ -397,14 +396,10 @@ class CompanionCore:
         self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float
     ) -> tuple[ScalarKinematics, ScalarKinematics]:
         """Own and frontal state in local NED at `t_s`: each extrapolated along its velocity from
-        its time (the frontal UAV's by its receive age, at most the state timeout); checked."""
+        its time (the frontal UAV's by its receive age, `_peer_kinematics`); checked."""
         assert self._origin is not None
-        o = self._origin
-        pn, pe, pd = o.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
-        fn, fe, fd = o.point_to_ned(frontal.lat_deg, frontal.lon_deg, frontal.alt_m)
+        pn, pe, pd = self._origin.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
         vo = own.vel_ned_mps
-        vl = frontal.vel_ned_mps
-        age_s = min(max(t_s - rx_s, 0.0), self.state_timeout_s)
         own_dt = max(0.0, t_s - own.time_s)
         own_k = scalar_kinematics(
             (pn + vo[0] * own_dt, pe + vo[1] * own_dt, pd + vo[2] * own_dt),
@@ -413,11 +408,19 @@ class CompanionCore:
             own.airspeed_mps,
             own.omega_body_radps,
         )
-        frontal_k = scalar_kinematics(
+        return own_k, self._peer_kinematics(frontal, rx_s, t_s)
+
+    def _peer_kinematics(self, peer: VehicleState, rx_s: float, t_s: float) -> ScalarKinematics:
+        """A peer's state in local NED at `t_s`, extrapolated along its velocity by its receive
+        age (at most the state timeout); checked."""
+        assert self._origin is not None
+        fn, fe, fd = self._origin.point_to_ned(peer.lat_deg, peer.lon_deg, peer.alt_m)
+        vl = peer.vel_ned_mps
+        age_s = min(max(t_s - rx_s, 0.0), self.state_timeout_s)
+        return scalar_kinematics(
             (fn + vl[0] * age_s, fe + vl[1] * age_s, fd + vl[2] * age_s),
             vl,
-            frontal.q_body_to_ned,
-            frontal.airspeed_mps,
-            frontal.omega_body_radps,
+            peer.q_body_to_ned,
+            peer.airspeed_mps,
+            peer.omega_body_radps,
         )
-        return own_k, frontal_k

@@ -109,3 +109,28 @@ def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0
     assert rep["min_separation_m"] >= 10.0
+
+
+def test_the_braking_curve_asks_no_more_than_drag_gives_at_idle() -> None:
+    # the speed loop's default brake_mps2 must not exceed what the Aerosonde sheds at zero
+    # throttle, held about level (pitch on the vertical speed): measured over the first 2 s,
+    # 22 -> 19.7 m/s (1.16 m/s^2) and 36 -> 29.3 m/s (3.4 m/s^2: drag grows as V^2)
+    from sim_autopilot.modes import FlightMode
+    from sim_autopilot.vehicle import SimVehicle, VehicleConfig
+    from swarm_companion.frames import euler_to_unit_quat
+    from swarm_companion.guidance import SpeedLoop
+
+    def mean_decel(v0: float) -> float:
+        v = SimVehicle(VehicleConfig(airspeed_mps=v0))
+        v.arm(True)
+        assert v.set_mode(FlightMode.GUIDED)
+        for _ in range(100):  # 2 s in 20 ms setpoints
+            s = v.snapshot()
+            pitch = max(-0.3, min(0.4, 0.02 + 0.05 * s.vel_ned_mps[2]))
+            v.set_attitude_target(euler_to_unit_quat(0.0, pitch, s.yaw_rad), None, 0.0)
+            v.step(2)
+        return (v0 - v.snapshot().airspeed_mps) / 2.0
+
+    brake = SpeedLoop().brake_mps2
+    assert brake <= mean_decel(22.0) <= 1.4
+    assert 3.0 <= mean_decel(36.0) <= 3.8
