@@ -298,6 +298,146 @@ def run_envelope(argv: Sequence[str]) -> int:
     return 0
 
 
+def _name_list(p: argparse.ArgumentParser, flag: str, text: str, known: Sequence[str]) -> list[str]:
+    """``text`` as a comma-separated list of distinct names from ``known``, or exit 2."""
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    if not names or any(n not in known for n in names) or len(set(names)) != len(names):
+        p.error(
+            f"{flag} must be a comma-separated list of distinct names from {', '.join(known)},"
+            f" got {text!r}"
+        )
+    return names
+
+
+def run_montecarlo(argv: Sequence[str]) -> int:
+    from .montecarlo import MANEUVERS, VARIANTS
+
+    p = argparse.ArgumentParser(
+        prog="swarm-sim montecarlo",
+        description="The paper's Table 5: collisions under prioritized and leader tracking, over "
+        "runs with dispersed initial conditions (in-process flights, paired by run).",
+    )
+    p.add_argument("--runs", type=int, default=100, help="runs per cell (default 100)")
+    p.add_argument("--seed", type=seed_arg, default=1, help="study seed (default 1)")
+    p.add_argument("--maneuvers", default=",".join(MANEUVERS), help="default: all four")
+    p.add_argument("--variants", default=",".join(VARIANTS), help="default: priority,leader")
+    p.add_argument("--duration-s", type=float, default=240.0, help="simulated s per run")
+    p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
+    p.add_argument("--collision-m", type=float, default=3.0, help="collision distance, m")
+    p.add_argument("--near-miss-m", type=float, default=10.0, help="near-miss distance, m")
+    p.add_argument("--along-sd-m", type=float, default=150.0, help="start dispersion along, m")
+    p.add_argument("--cross-sd-m", type=float, default=150.0, help="start dispersion across, m")
+    p.add_argument("--alt-sd-m", type=float, default=10.0, help="start dispersion in height, m")
+    p.add_argument(
+        "--heading-spread-deg", type=float, default=60.0, help="start heading +- spread, deg"
+    )
+    p.add_argument(
+        "--no-permute", action="store_true", help="keep each follower on its Table 4 start"
+    )
+    p.add_argument(
+        "--scenarios",
+        type=Path,
+        default=Path("mission_files/scenarios"),
+        metavar="DIR",
+        help="where the maneuvers' scenarios are (default mission_files/scenarios)",
+    )
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the study's JSON here")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write the separation plot into DIR")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(list(argv))
+    from .montecarlo import Dispersion, Settings
+
+    try:
+        settings = Settings(
+            runs=a.runs,
+            seed=a.seed,
+            maneuvers=tuple(_name_list(p, "--maneuvers", a.maneuvers, tuple(MANEUVERS))),
+            variants=tuple(_name_list(p, "--variants", a.variants, VARIANTS)),
+            duration_s=a.duration_s,
+            turbulence=a.turbulence,
+            collision_m=a.collision_m,
+            near_miss_m=a.near_miss_m,
+            dispersion=Dispersion(
+                a.along_sd_m, a.cross_sd_m, a.alt_sd_m, a.heading_spread_deg, not a.no_permute
+            ),
+        )
+        settings.check()
+    except ValueError as e:
+        p.error(str(e))
+    if a.workers < 1:
+        p.error(f"--workers must be >= 1, got {a.workers}")
+    for extra, needing, needed in (
+        ("sim", "swarm-sim montecarlo", True),
+        ("plot", "--plot", a.plot is not None),
+    ):
+        message = missing_extra(extra, needing) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    missing = [
+        str(a.scenarios / f"{MANEUVERS[m]}.toml")
+        for m in settings.maneuvers
+        if not (a.scenarios / f"{MANEUVERS[m]}.toml").is_file()
+    ]
+    if missing:
+        print(
+            f"swarm-sim: error: --scenarios {a.scenarios}: no scenario file {', '.join(missing)}",
+            file=sys.stderr,
+        )
+        return 2
+    import json
+    import time
+
+    from . import montecarlo
+    from .scenario import ScenarioError
+    from .sitl import atomic_write
+
+    n = len(settings.maneuvers) * len(settings.variants) * settings.runs
+    bar = None
+    if not a.no_progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="run", desc="montecarlo", file=sys.stderr, mininterval=0.5)
+    t0 = time.perf_counter()
+    try:
+        results = montecarlo.run_study(
+            settings, a.scenarios, a.workers, (lambda r: bar.update(1)) if bar else None
+        )
+    except ScenarioError as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    cells, tests = montecarlo.summarise(results, settings.collision_m, settings.near_miss_m)
+    print(montecarlo.table(cells, tests, settings))
+    rate = montecarlo.aircraft_steps_per_s(results, settings, wall)
+    print(
+        f"{len(results)} runs in {wall:.0f} s on {a.workers} workers ({rate:.0f} aircraft steps/s)"
+    )
+    if a.json is not None:
+        doc = {
+            "cells": cells,
+            "paired_tests": tests,
+            "settings": montecarlo.settings_dict(settings),
+            "wall_time_s": wall,
+            "aircraft_steps_per_s": rate,
+            "runs": results,
+        }
+        atomic_write(a.json, json.dumps(doc, indent=2))
+        print(f"wrote {a.json}")
+    if a.plot is not None:
+        out = a.plot / "montecarlo_min_separation.png"
+        montecarlo.plot(results, settings, out)
+        print(f"wrote {out}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
@@ -306,7 +446,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "       swarm-sim run SCENARIO [--duration-s S] [--turbulence L] [--gusts field|streams]\n"
             "                 [--wind-ned-mps N,E,D] [--seed S] [--report FILE] [--plot DIR]\n"
             "       swarm-sim envelope SCENARIO [--wind-mps 0,5,10] [--wind-from-deg 0,90,180,270]\n"
-            "                 [--turbulence none,light,moderate] [--seeds 1] [--out DIR]"
+            "                 [--turbulence none,light,moderate] [--seeds 1] [--out DIR]\n"
+            "       swarm-sim montecarlo [--runs 100] [--maneuvers cruise,climb,turn,helical]\n"
+            "                 [--variants priority,leader] [--seed S] [--json FILE] [--plot DIR]"
         )
         return 0 if args else 2
     if args[0] == "sitl":
@@ -315,8 +457,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_inprocess(args[1:])
     if args[0] == "envelope":
         return run_envelope(args[1:])
+    if args[0] == "montecarlo":
+        return run_montecarlo(args[1:])
     print(
-        f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope)",
+        f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope, montecarlo)",
         file=sys.stderr,
     )
     return 2

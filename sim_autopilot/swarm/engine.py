@@ -53,6 +53,8 @@ class EngineOptions:
     rate_hz: float = DEFAULT_RATE_HZ
     latency_cycles: int = 1  # state delivery delay, companion cycles
     converge_radius_m: float | None = None  # default: the report's (5 m)
+    collision_radius_m: float | None = None  # default: the report's (3 m)
+    near_miss_m: float | None = None  # default: the report's (10 m)
     progress: bool = False
     # every companion's setpoint controller (None: the daemon's default), for studies
     controller: SetpointController | None = None
@@ -239,8 +241,10 @@ class InProcessRun:
         top_airspeed = sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
         spec = sc.formation.guidance
         kw: dict[str, Any] = {}
-        if self.opt.converge_radius_m is not None:
-            kw["converge_radius_m"] = self.opt.converge_radius_m
+        for name in ("converge_radius_m", "collision_radius_m", "near_miss_m"):
+            value = getattr(self.opt, name)
+            if value is not None:
+                kw[name] = value
         report = build_report(
             tracks,
             sc.formation,
