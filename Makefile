@@ -13,7 +13,7 @@ MAVPROXY := mavproxy==1.8.75 pynmeagps defusedxml
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[sim,test,bench,plot]'
+	$(BIN)/python -m pip install --quiet -e '.[sim,test,bench,plot,cluster]'
 	$(BIN)/python -m pip install --quiet --no-deps $(MAVPROXY)
 	touch $(STAMP)
 

@@ -17,6 +17,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "sim": ("numba", "scipy", "tqdm"),
     "plot": ("matplotlib",),
     "bench": ("jsbsim",),
+    "cluster": ("distributed",),
 }
 """Each extra and the modules it provides."""
 

@@ -41,6 +41,7 @@ from swarm_companion.guidance import (
     euler_yaw_rate_radps,
     follower_guidance_floats,
     guidance_step,
+    layered_offset,
     widened_offset,
 )
 from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
@@ -243,9 +244,13 @@ class CompanionCore:
         )
         if self.guidance.slot_frame is SlotFrame.FORMATION:
             frontal_k = self._in_formation_frame(frontal_k, frontal_id, t_s, dt)
-        offset = widened_offset(
-            own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, self.guidance.join
-        )
+        join = self.guidance.join
+        offset = widened_offset(own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join)
+        if join.layer_m > 0.0:
+            rank = list(self.monitor.assignment.uavs).index(self.uav_id)
+            offset = layered_offset(
+                own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join, rank
+            )
         if type(self.guidance.law) is PurePursuit and type(self.controller) is SetpointController:
             cmd, slot_error, slot = self._follow_floats(own_k, frontal_k, offset, dt)
         else:

@@ -532,6 +532,13 @@ class JoinRules:
     shrinks (`widened_offset`). ``widen_per_m = 0`` turns this rule off.
 
     *From behind* it joins as before: the speed loop at the top airspeed, the carrot ahead.
+
+    *In layers.* While far from its slot, a follower flies ``layer_m`` per priority rank
+    above it (rank 1 for the first follower after the leader, 2 for the next...): two
+    followers whose joining paths cross are then at least ``layer_m`` apart in height, and a
+    follower racing in from behind passes above the ones already near their slots. The layer
+    is whole beyond ``layer_far_m`` from the slot (horizontally) and fades linearly to nothing
+    at ``layer_near_m`` (`layered_offset`); ``layer_m = 0`` turns this rule off.
     """
 
     ahead_margin_m: float = 5.0
@@ -539,14 +546,29 @@ class JoinRules:
     widen_max_m: float = 30.0
     intercept_ratio: float = 0.0
     carrot_ahead: bool = True
+    layer_m: float = 10.0
+    layer_far_m: float = 300.0
+    layer_near_m: float = 60.0
     name: str = "join"
 
     def __post_init__(self) -> None:
-        values = (self.ahead_margin_m, self.widen_per_m, self.widen_max_m, self.intercept_ratio)
-        if min(values) < 0.0 or not all(math.isfinite(v) for v in values):
+        values = (
+            self.ahead_margin_m,
+            self.widen_per_m,
+            self.widen_max_m,
+            self.intercept_ratio,
+            self.layer_m,
+            self.layer_near_m,
+        )
+        if min(values) < 0.0 or not all(math.isfinite(v) for v in (*values, self.layer_far_m)):
             raise ValueError(
-                "JoinRules: ahead_margin_m, widen_per_m, widen_max_m and intercept_ratio must"
-                " be finite and >= 0"
+                "JoinRules: ahead_margin_m, widen_per_m, widen_max_m, intercept_ratio, layer_m"
+                " and layer_near_m must be finite and >= 0"
+            )
+        if not self.layer_far_m > self.layer_near_m:
+            raise ValueError(
+                f"JoinRules: layer_far_m ({self.layer_far_m}) must exceed layer_near_m"
+                f" ({self.layer_near_m})"
             )
 
 
@@ -583,6 +605,29 @@ def widened_offset(
     if extra <= 0.0:
         return offset_frd_m
     return (ox, oy + extra if oy >= 0.0 else oy - extra, oz)
+
+
+def layered_offset(
+    own_pos_ned_m: Vec3,
+    frontal: ScalarKinematics,
+    frame: SlotFrame,
+    offset_frd_m: Vec3,
+    rule: JoinRules,
+    rank: int,
+) -> Vec3:
+    """The slot offset raised by the join layer of priority ``rank`` (`JoinRules`): ``z``
+    less ``rank·layer_m·w``, where ``w`` is 1 at ``layer_far_m`` or more from the slot
+    (horizontally), 0 within ``layer_near_m``, linear between."""
+    ox, oy, oz = offset_frd_m
+    if rule.layer_m <= 0.0 or rank <= 0:
+        return offset_frd_m
+    yaw = slot_frame_yaw_rad(frontal, frame)
+    c, s = math.cos(yaw), math.sin(yaw)
+    slot_n = frontal.pos_ned_m[0] + ox * c - oy * s
+    slot_e = frontal.pos_ned_m[1] + ox * s + oy * c
+    d = math.hypot(own_pos_ned_m[0] - slot_n, own_pos_ned_m[1] - slot_e)
+    w = min(1.0, max(0.0, (d - rule.layer_near_m) / (rule.layer_far_m - rule.layer_near_m)))
+    return (ox, oy, oz - rank * rule.layer_m * w)
 
 
 @dataclass(frozen=True)

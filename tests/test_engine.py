@@ -120,6 +120,7 @@ def test_a_study_can_give_every_companion_its_controller() -> None:
     assert before.slot_frame.value == "heading" and before.reference.bandwidth_radps == 0.0
     assert before.speed_loop.wind_feedforward is False and before.join.widen_per_m == 0.0
     assert before.speed_loop.brake_mps2 == 0.0 and before.join.carrot_ahead is False
+    assert before.join.layer_m == 0.0
     assert ROWS[0][2] is OLD_CONTROLLER and OLD_CONTROLLER.limits.pitch_max_rad < 0.35
     # the last row is today's defaults
     assert ROWS[-1][1] == {} and ROWS[-1][2] is None

@@ -590,3 +590,33 @@ def test_the_carrot_stays_ahead_of_a_follower_past_its_slot() -> None:
         (0.0, 0.0, 0.0), 0.02,
     )  # fmt: skip
     assert_allclose(g.aim_ned_m, [1070, -30, -100])
+
+
+def test_join_layers_hand_values() -> None:
+    from swarm_companion.frames import euler_to_unit_quat
+    from swarm_companion.guidance import JoinRules, layered_offset
+    from swarm_companion.kinematics import scalar_kinematics
+
+    q = euler_to_unit_quat(0.0, 0.0, math.pi / 2)
+    east = scalar_kinematics((0.0, 0.0, -1000.0), (0.0, 20.0, 0.0), q, 20.0, None)
+    rules = JoinRules(layer_m=10.0, layer_far_m=300.0, layer_near_m=60.0)
+    slot = (-30.0, 30.0, 25.0)  # frontal flying east: the slot 30 m west, 30 m south, 25 m below
+    # the slot is at north -30, east -30; the follower 400 m west of it: the whole layer
+    assert layered_offset((-30.0, -430.0, 0.0), east, SlotFrame.COURSE, slot, rules, 3) == (
+        -30.0,
+        30.0,
+        25.0 - 30.0,
+    )
+    # 180 m from the slot (north 150, east 90: a 3-4-5 triangle from it): half the layer
+    assert layered_offset(
+        (-30.0 + 108.0, -30.0 + 144.0, 0.0), east, SlotFrame.COURSE, slot, rules, 2
+    ) == pytest.approx((-30.0, 30.0, 25.0 - 10.0))
+    # within the near distance, and the leader (rank 0), and the rule off: unchanged
+    assert layered_offset((-30.0, -80.0, 0.0), east, SlotFrame.COURSE, slot, rules, 4) == slot
+    assert layered_offset((-30.0, -430.0, 0.0), east, SlotFrame.COURSE, slot, rules, 0) == slot
+    off = JoinRules(layer_m=0.0)
+    assert layered_offset((-30.0, -430.0, 0.0), east, SlotFrame.COURSE, slot, off, 3) == slot
+    with pytest.raises(ValueError, match="layer_far_m"):
+        JoinRules(layer_m=10.0, layer_far_m=50.0, layer_near_m=60.0)
+    with pytest.raises(ValueError, match="layer_m"):
+        JoinRules(layer_m=-1.0)

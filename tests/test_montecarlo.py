@@ -200,3 +200,73 @@ def test_a_missing_scenario_directory_is_named(
     assert rc == 2
     err = capsys.readouterr().err
     assert str(tmp_path / "v5_level_turn.toml") in err
+
+
+def test_guidance_items_become_a_guidance_table(capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+
+    from sim_autopilot.swarm.cli import _guidance_overlay
+
+    p = argparse.ArgumentParser()
+    table = _guidance_overlay(
+        p, ["law=pn", "join.layer_m=10", "join.carrot_ahead=false", "lead_time_s=1.5"]
+    )
+    assert table == {
+        "law": "pn",
+        "join": {"layer_m": 10, "carrot_ahead": False},
+        "lead_time_s": 1.5,
+    }
+    sc = load_scenario(SCEN / "v5_straight_east.toml")
+    d = mc.draw(sc, 1, 0, mc.Dispersion())
+    flown = mc.run_scenario(sc, "leader", d, "light", table).formation.guidance.config()
+    assert flown.join.layer_m == 10.0 and flown.join.carrot_ahead is False
+    assert flown.lead_time_s == 1.5
+    for bad in (["join"], ["a.b.c=1"], ["join=1", "join.layer_m=2"]):
+        with pytest.raises(SystemExit):
+            _guidance_overlay(p, bad)
+    rc = main(["montecarlo", "--scenarios", str(SCEN), "--guidance", "join.layer_x=3"])
+    assert rc == 2 and "unknown key 'layer_x'" in capsys.readouterr().err
+
+
+def test_a_dask_cluster_flies_the_same_runs(tmp_path: Path) -> None:
+    from distributed import LocalCluster
+
+    common = ["montecarlo", "--runs", "1", "--maneuvers", "turn", "--duration-s", "30"]
+    common += ["--scenarios", str(SCEN), "--no-progress"]
+    here, there = tmp_path / "local.json", tmp_path / "dask.json"
+    assert main([*common, "--workers", "1", "--json", str(here)]) == 0
+    with LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        scheduler_port=0,
+        dashboard_address=None,
+    ) as cluster:
+        assert main([*common, "--scheduler", cluster.scheduler_address, "--json", str(there)]) == 0
+    a, b = json.loads(here.read_text()), json.loads(there.read_text())
+    assert a["cells"] == b["cells"]
+    strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in a["runs"]]
+    assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in b["runs"]]
+
+
+def test_an_unreachable_scheduler_is_named(capsys: pytest.CaptureFixture[str]) -> None:
+    import socket
+
+    with socket.socket() as s:  # a free port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc = main(
+        [
+            "montecarlo",
+            "--runs",
+            "1",
+            "--scenarios",
+            str(SCEN),
+            "--no-progress",
+            "--scheduler",
+            f"tcp://127.0.0.1:{port}",
+        ]
+    )
+    assert rc == 1
+    assert f"--scheduler tcp://127.0.0.1:{port}" in capsys.readouterr().err

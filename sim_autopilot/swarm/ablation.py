@@ -47,8 +47,9 @@ PITCH_20_CONTROLLER = SetpointController(limits=_PITCH_20)
 
 _OLD_SPEED = {"wind_feedforward": False, "kp_per_s": 0.3, "kd": 0.5, "brake_mps2": 0.0}
 _NO_BRAKE = {"brake_mps2": 0.0}
-_NO_WIDEN = {"widen_per_m": 0.0, "carrot_ahead": False}
-_NO_CARROT = {"carrot_ahead": False}
+_NO_LAYER = {"layer_m": 0.0}
+_NO_WIDEN = {"widen_per_m": 0.0, "carrot_ahead": False, **_NO_LAYER}
+_NO_CARROT = {"carrot_ahead": False, **_NO_LAYER}
 _COURSE = {"slot_frame": "course"}
 ROWS: tuple[tuple[str, dict[str, Any], SetpointController | None], ...] = (
     (
@@ -88,8 +89,9 @@ ROWS: tuple[tuple[str, dict[str, Any], SetpointController | None], ...] = (
     ),
     ("+ pitch limits 25 deg", {**_COURSE, "speed": _NO_BRAKE, "join": _NO_CARROT}, None),
     ("+ braking curve", {**_COURSE, "join": _NO_CARROT}, None),
-    ("+ carrot ahead of a follower past its slot", _COURSE, None),
-    ("+ formation frame (the defaults)", {}, None),
+    ("+ carrot ahead of a follower past its slot", {**_COURSE, "join": _NO_LAYER}, None),
+    ("+ formation frame", {"join": _NO_LAYER}, None),
+    ("+ join layers (the defaults)", {}, None),
 )
 """(label, [guidance] laid over the formation's, every companion's controller (None: the
 default one))."""

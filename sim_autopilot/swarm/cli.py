@@ -309,6 +309,33 @@ def _name_list(p: argparse.ArgumentParser, flag: str, text: str, known: Sequence
     return names
 
 
+def _guidance_overlay(p: argparse.ArgumentParser, items: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` items as a nested [guidance] table (``join.layer_m=10`` ->
+    ``{"join": {"layer_m": 10}}``); a value is read as TOML (a number, true/false, a quoted
+    string), else taken as a bare string. Exit 2 on an item without ``=`` or a key clash."""
+    import tomllib
+
+    table: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        parts = [k.strip() for k in key.split(".")]
+        if not sep or not all(parts) or len(parts) > 2:
+            p.error(f"--guidance must be KEY=VALUE or TABLE.KEY=VALUE, got {item!r}")
+        try:
+            value: Any = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        node = table
+        for k in parts[:-1]:
+            node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                p.error(f"--guidance {item!r}: {k!r} is already a value, not a table")
+        if isinstance(node.get(parts[-1]), dict):
+            p.error(f"--guidance {item!r}: {parts[-1]!r} is a table, not a value")
+        node[parts[-1]] = value
+    return table
+
+
 def run_montecarlo(argv: Sequence[str]) -> int:
     from .montecarlo import MANEUVERS, VARIANTS
 
@@ -341,7 +368,19 @@ def run_montecarlo(argv: Sequence[str]) -> int:
         metavar="DIR",
         help="where the maneuvers' scenarios are (default mission_files/scenarios)",
     )
+    p.add_argument(
+        "--guidance",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="laid over the formation's guidance, e.g. law=pn or join.layer_m=10 (repeatable)",
+    )
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="fly the runs on a Dask distributed cluster (tcp://host:8786; the cluster extra)",
+    )
     p.add_argument("--json", type=Path, metavar="FILE", help="write the study's JSON here")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write the separation plot into DIR")
     p.add_argument("--no-progress", action="store_true")
@@ -361,6 +400,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
             dispersion=Dispersion(
                 a.along_sd_m, a.cross_sd_m, a.alt_sd_m, a.heading_spread_deg, not a.no_permute
             ),
+            guidance=_guidance_overlay(p, a.guidance),
         )
         settings.check()
     except ValueError as e:
@@ -370,6 +410,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     for extra, needing, needed in (
         ("sim", "swarm-sim montecarlo", True),
         ("plot", "--plot", a.plot is not None),
+        ("cluster", "--scheduler", a.scheduler is not None),
     ):
         message = missing_extra(extra, needing) if needed else None
         if message is not None:
@@ -389,9 +430,19 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     import json
     import time
 
+    from swarm_companion.guidance_config import GuidanceSpecError
+
     from . import montecarlo
-    from .scenario import ScenarioError
+    from .scenario import ScenarioError, load_scenario
     from .sitl import atomic_write
+
+    if settings.guidance:
+        try:  # checked on the first maneuver's formation before any flight
+            first = load_scenario(a.scenarios / f"{MANEUVERS[settings.maneuvers[0]]}.toml")
+            first.formation.guidance.merged(settings.guidance, "--guidance")
+        except (ScenarioError, GuidanceSpecError) as e:
+            print(f"swarm-sim: error: {e}", file=sys.stderr)
+            return 2
 
     n = len(settings.maneuvers) * len(settings.variants) * settings.runs
     bar = None
@@ -402,11 +453,18 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     t0 = time.perf_counter()
     try:
         results = montecarlo.run_study(
-            settings, a.scenarios, a.workers, (lambda r: bar.update(1)) if bar else None
+            settings,
+            a.scenarios,
+            a.workers,
+            (lambda r: bar.update(1)) if bar else None,
+            scheduler=a.scheduler,
         )
     except ScenarioError as e:
         print(f"swarm-sim: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # the scheduler cannot be reached (distributed raises OSError)
+        print(f"swarm-sim: error: --scheduler {a.scheduler}: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("swarm-sim: interrupted", file=sys.stderr)
         return 130
@@ -417,9 +475,8 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     cells, tests = montecarlo.summarise(results, settings.collision_m, settings.near_miss_m)
     print(montecarlo.table(cells, tests, settings))
     rate = montecarlo.aircraft_steps_per_s(results, settings, wall)
-    print(
-        f"{len(results)} runs in {wall:.0f} s on {a.workers} workers ({rate:.0f} aircraft steps/s)"
-    )
+    where = f"the cluster at {a.scheduler}" if a.scheduler else f"{a.workers} workers"
+    print(f"{len(results)} runs in {wall:.0f} s on {where} ({rate:.0f} aircraft steps/s)")
     if a.json is not None:
         doc = {
             "cells": cells,

@@ -34,9 +34,9 @@ import functools
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -63,6 +63,9 @@ PAPER_TABLE5_PCT: dict[str, dict[str, float]] = {
     "helical": {"priority": 5.94, "leader": 21.84},
 }
 """Collision probability, %, Haghighi et al. 2019, Table 5."""
+
+CONNECT_TIMEOUT_S = 10.0
+"""How long to try to reach a Dask scheduler before giving up."""
 
 PHYSICS_HZ = 100.0
 """The autopilot's rate (for the aircraft-steps figure)."""
@@ -100,6 +103,8 @@ class Settings:
     collision_m: float = 3.0
     near_miss_m: float = 10.0
     dispersion: Dispersion = Dispersion()
+    # laid over every scenario's guidance (the format of a scenario's [guidance] table)
+    guidance: Mapping[str, Any] = field(default_factory=dict)
 
     def check(self) -> None:
         if self.runs < 1:
@@ -177,9 +182,19 @@ def draw(sc: Scenario, seed: int, k: int, disp: Dispersion) -> Draw:
     return Draw(tuple(starts), int(turb_ss.generate_state(1)[0] & 0x7FFFFFFF))
 
 
-def run_scenario(sc: Scenario, variant: str, d: Draw, turbulence: str) -> Scenario:
-    """The scenario run k flies: its starts, its air and the variant's tracking mode."""
+def run_scenario(
+    sc: Scenario,
+    variant: str,
+    d: Draw,
+    turbulence: str,
+    guidance: Mapping[str, Any] | None = None,
+) -> Scenario:
+    """The scenario run k flies: its starts, its air, the variant's tracking mode and the
+    ``guidance`` table laid over the formation's (`GuidanceSpec.merged`)."""
     formation = sc.formation
+    if guidance:
+        spec = formation.guidance.merged(guidance, "--guidance")
+        formation = dataclasses.replace(formation, guidance=spec)
     if variant == "leader":
         formation = formation.to_leader_tracking()
     return dataclasses.replace(
@@ -201,13 +216,14 @@ class Task:
     scenario_path: str
 
 
-def fly(task: Task, settings: Settings) -> dict[str, Any]:
-    """One run: its figures as a JSON-ready dict."""
+def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dict[str, Any]:
+    """One run: its figures as a JSON-ready dict. ``scenario`` is the task's, already read
+    (a Dask worker need not see the scenario files); None reads it from its path."""
     from .engine import EngineOptions, InProcessRun
 
-    sc = _load(task.scenario_path)
+    sc = scenario if scenario is not None else _load(task.scenario_path)
     d = draw(sc, settings.seed, task.run, settings.dispersion)
-    run_sc = run_scenario(sc, task.variant, d, settings.turbulence)
+    run_sc = run_scenario(sc, task.variant, d, settings.turbulence, settings.guidance)
     opts = EngineOptions(
         duration_s=settings.duration_s,
         collision_radius_m=settings.collision_m,
@@ -257,19 +273,46 @@ def run_study(
     scenarios_dir: Path,
     workers: int = 1,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    scheduler: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Fly every run (in ``workers`` processes); the results in the order of `tasks`."""
+    """Fly every run, in ``workers`` local processes or, with ``scheduler`` (a Dask
+    distributed scheduler's address, ``tcp://host:8786``), on that cluster's workers; the
+    results in the order of `tasks` either way."""
     settings.check()
     todo = tasks(settings, scenarios_dir)
-    for path in sorted({t.scenario_path for t in todo}):
-        _load(path)  # a missing or bad scenario fails here, before any flight
+    scenarios = {path: _load(path) for path in sorted({t.scenario_path for t in todo})}
+    # (a missing or bad scenario fails here, before any flight)
     results: Iterable[dict[str, Any]]
+    if scheduler is not None:
+        return _run_on_dask(scheduler, todo, settings, scenarios, on_result)
     if workers <= 1:
         results = (fly(t, settings) for t in todo)
         return _collect(results, on_result)
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = pool.map(_fly_packed, [(t, settings) for t in todo])
         return _collect(results, on_result)
+
+
+def _run_on_dask(
+    address: str,
+    todo: Sequence[Task],
+    settings: Settings,
+    scenarios: Mapping[str, Scenario],
+    on_result: Callable[[dict[str, Any]], None] | None,
+) -> list[dict[str, Any]]:
+    """The runs as Dask tasks on the scheduler at ``address`` (each worker needs this package
+    and its ``sim`` extra, not the scenario files: the scenarios travel with the tasks)."""
+    from distributed import Client
+
+    with Client(address, set_as_default=False, timeout=CONNECT_TIMEOUT_S) as client:
+        shipped = {p: client.scatter(sc, broadcast=True) for p, sc in scenarios.items()}
+        futures = [
+            client.submit(fly, t, settings, shipped[t.scenario_path], pure=False) for t in todo
+        ]
+        try:
+            return _collect((f.result() for f in futures), on_result)
+        finally:
+            client.cancel(futures)
 
 
 def _collect(
@@ -391,6 +434,7 @@ def settings_dict(s: Settings) -> dict[str, Any]:
     d = dataclasses.asdict(s)
     d["maneuvers"] = list(s.maneuvers)
     d["variants"] = list(s.variants)
+    d["guidance"] = dict(s.guidance)
     d["scenarios"] = {m: MANEUVERS[m] for m in s.maneuvers}
     return d
 
@@ -410,8 +454,11 @@ def plot(results: Sequence[dict[str, Any]], s: Settings, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     ms = list(dict.fromkeys(r["maneuver"] for r in results))
-    fig, axes = plt.subplots(1, len(ms), figsize=(4.0 * len(ms), 3.4), squeeze=False)
-    for ax, m in zip(axes[0], ms, strict=True):
+    cols = min(2, len(ms))
+    rows = math.ceil(len(ms) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.0 * cols, 3.3 * rows), squeeze=False)
+    top = max(r["min_separation_m"] for r in results) * 1.05
+    for ax, m in zip(axes.flat, ms, strict=False):
         for v in s.variants:
             seps = np.sort(
                 [r["min_separation_m"] for r in results if r["maneuver"] == m and r["variant"] == v]
@@ -419,13 +466,16 @@ def plot(results: Sequence[dict[str, Any]], s: Settings, path: Path) -> None:
             if len(seps) == 0:
                 continue
             ax.step(seps, np.arange(1, len(seps) + 1) / len(seps), where="post", label=v)
-        for x, ls in ((s.collision_m, "-"), (s.near_miss_m, "--")):
-            ax.axvline(x, color="0.4", lw=0.8, ls=ls)
-        ax.set_xscale("log")
-        ax.set_xlabel("minimum separation over the run, m")
-        ax.set_ylabel("share of runs")
+        for x, ls, what in ((s.collision_m, "-", "collision"), (s.near_miss_m, "--", "near miss")):
+            ax.axvline(x, color="0.4", lw=0.8, ls=ls, label=f"{what} {x:g} m")
+        ax.set_xlim(0.0, max(top, 2.0 * s.near_miss_m))
+        ax.set_ylim(0.0, 1.02)
+        ax.set_xlabel("closest approach of any two UAVs in the run, m")
+        ax.set_ylabel("share of runs at or below")
         ax.set_title(m)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7, loc="upper left")
+    for ax in list(axes.flat)[len(ms) :]:
+        ax.set_visible(False)
     fig.suptitle(f"Minimum separation per run ({s.runs} runs per cell, seed {s.seed})")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
