@@ -245,6 +245,8 @@ def test_a_dask_cluster_flies_the_same_runs(tmp_path: Path) -> None:
     ) as cluster:
         assert main([*common, "--scheduler", cluster.scheduler_address, "--json", str(there)]) == 0
     a, b = json.loads(here.read_text()), json.loads(there.read_text())
+    assert a["settings"]["scheduler"] is None
+    assert b["settings"]["scheduler"] == cluster.scheduler_address
     assert a["cells"] == b["cells"]
     strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in a["runs"]]
     assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in b["runs"]]

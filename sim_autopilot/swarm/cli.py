@@ -481,7 +481,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
         doc = {
             "cells": cells,
             "paired_tests": tests,
-            "settings": montecarlo.settings_dict(settings),
+            "settings": {**montecarlo.settings_dict(settings), "scheduler": a.scheduler},
             "wall_time_s": wall,
             "aircraft_steps_per_s": rate,
             "runs": results,
