@@ -124,3 +124,22 @@ def test_a_study_can_give_every_companion_its_controller() -> None:
     assert ROWS[0][2] is OLD_CONTROLLER and OLD_CONTROLLER.limits.pitch_max_rad < 0.35
     # the last row is today's defaults
     assert ROWS[-1][1] == {} and ROWS[-1][2] is None
+
+
+def test_swarm_sim_run_lays_guidance_over_the_scenario(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from sim_autopilot.swarm.cli import main
+
+    scen = str(SCEN / "v2_join.toml")
+    flown = []
+    for extra in (["--guidance", "join.layer_m=0"], []):
+        out = tmp_path / f"r{len(flown)}.json"
+        argv = ["run", scen, "--duration-s", "5", "--no-progress", "--report", str(out), *extra]
+        assert main(argv) == 0
+        flown.append(json.loads(out.read_text())["formation"]["guidance"]["join"]["layer_m"])
+    assert flown == [0.0, 10.0]
+    assert main(["run", scen, "--guidance", "join.layer_x=1"]) == 2
+    assert "unknown key 'layer_x'" in capsys.readouterr().err

@@ -63,7 +63,12 @@ def _fmt(v: object) -> str:
 
 
 def _load_checked(
-    path: Path, what: str, plot_flag: str, want_plot: bool, overrides: dict[str, Any] | None = None
+    path: Path,
+    what: str,
+    plot_flag: str,
+    want_plot: bool,
+    overrides: dict[str, Any] | None = None,
+    guidance: dict[str, Any] | None = None,
 ) -> Any:
     """The scenario at ``path`` (with ``overrides`` of its fields), or the exit code 2 after a
     one-line message: the sim extra (and the plot extra when ``want_plot``) missing, or a bad
@@ -75,11 +80,17 @@ def _load_checked(
             return 2
     import dataclasses
 
+    from swarm_companion.guidance_config import GuidanceSpecError
+
     from .scenario import ScenarioError, load_scenario  # needs the simulator (checked above)
 
     try:
-        return dataclasses.replace(load_scenario(path), **(overrides or {}))
-    except ScenarioError as e:
+        sc = dataclasses.replace(load_scenario(path), **(overrides or {}))
+        if guidance:  # --guidance: laid over the scenario's, as a [guidance] table
+            spec = sc.formation.guidance.merged(guidance, "--guidance")
+            sc = dataclasses.replace(sc, formation=dataclasses.replace(sc.formation, guidance=spec))
+        return sc
+    except (ScenarioError, GuidanceSpecError) as e:
         print(f"swarm-sim: error: {e}", file=sys.stderr)
         return 2
 
@@ -103,13 +114,20 @@ def run_sitl(argv: Sequence[str]) -> int:
         "--tlog", type=Path, metavar="DIR", help="write a MAVLink tlog per vehicle into DIR"
     )
     p.add_argument("--logs", type=Path, metavar="DIR", help="keep the processes' logs in DIR")
+    _add_guidance_option(p)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     if a.speedup is not None and not 0.1 <= a.speedup <= 50:
         p.error(f"--speedup must be within 0.1..50, got {a.speedup}")
     if a.duration_s is not None and not a.duration_s > 0:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
-    sc = _load_checked(a.scenario, "swarm-sim sitl", "--plot", a.plot is not None)
+    sc = _load_checked(
+        a.scenario,
+        "swarm-sim sitl",
+        "--plot",
+        a.plot is not None,
+        guidance=_guidance_overlay(p, a.guidance),
+    )
     if isinstance(sc, int):
         return sc
     from .sitl import SitlOptions, SitlRun
@@ -179,6 +197,7 @@ def run_inprocess(argv: Sequence[str]) -> int:
     )
     p.add_argument("--report", type=Path, help="write the JSON run report here")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write plots into DIR")
+    _add_guidance_option(p)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(join_negative_lists(argv))
     if a.duration_s is not None and not a.duration_s > 0:
@@ -186,7 +205,12 @@ def run_inprocess(argv: Sequence[str]) -> int:
     if a.converge_radius_m is not None and not a.converge_radius_m > 0:
         p.error(f"--converge-radius-m must be positive, got {a.converge_radius_m}")
     sc = _load_checked(
-        a.scenario, "swarm-sim run", "--plot", a.plot is not None, _environment_overrides(a)
+        a.scenario,
+        "swarm-sim run",
+        "--plot",
+        a.plot is not None,
+        _environment_overrides(a),
+        _guidance_overlay(p, a.guidance),
     )
     if isinstance(sc, int):
         return sc
@@ -309,6 +333,17 @@ def _name_list(p: argparse.ArgumentParser, flag: str, text: str, known: Sequence
     return names
 
 
+def _add_guidance_option(p: argparse.ArgumentParser) -> None:
+    """`--guidance KEY=VALUE` (repeatable), read by `_guidance_overlay`."""
+    p.add_argument(
+        "--guidance",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="laid over the formation's guidance, e.g. law=pn or join.layer_m=10 (repeatable)",
+    )
+
+
 def _guidance_overlay(p: argparse.ArgumentParser, items: Sequence[str]) -> dict[str, Any]:
     """``KEY=VALUE`` items as a nested [guidance] table (``join.layer_m=10`` ->
     ``{"join": {"layer_m": 10}}``); a value is read as TOML (a number, true/false, a quoted
@@ -368,13 +403,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
         metavar="DIR",
         help="where the maneuvers' scenarios are (default mission_files/scenarios)",
     )
-    p.add_argument(
-        "--guidance",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="laid over the formation's guidance, e.g. law=pn or join.layer_m=10 (repeatable)",
-    )
+    _add_guidance_option(p)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     p.add_argument(
         "--scheduler",
@@ -416,40 +445,17 @@ def run_montecarlo(argv: Sequence[str]) -> int:
         if message is not None:
             print(f"swarm-sim: error: {message}", file=sys.stderr)
             return 2
-    missing = [
-        str(a.scenarios / f"{MANEUVERS[m]}.toml")
-        for m in settings.maneuvers
-        if not (a.scenarios / f"{MANEUVERS[m]}.toml").is_file()
-    ]
-    if missing:
-        print(
-            f"swarm-sim: error: --scenarios {a.scenarios}: no scenario file {', '.join(missing)}",
-            file=sys.stderr,
-        )
-        return 2
     import json
     import time
 
     from swarm_companion.guidance_config import GuidanceSpecError
 
     from . import montecarlo
-    from .scenario import ScenarioError, load_scenario
-    from .sitl import atomic_write
-
-    if settings.guidance:
-        try:  # checked on the first maneuver's formation before any flight
-            first = load_scenario(a.scenarios / f"{MANEUVERS[settings.maneuvers[0]]}.toml")
-            first.formation.guidance.merged(settings.guidance, "--guidance")
-        except (ScenarioError, GuidanceSpecError) as e:
-            print(f"swarm-sim: error: {e}", file=sys.stderr)
-            return 2
+    from .scenario import ScenarioError
+    from .sitl import atomic_write, progress_bar
 
     n = len(settings.maneuvers) * len(settings.variants) * settings.runs
-    bar = None
-    if not a.no_progress and sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, unit="run", desc="montecarlo", file=sys.stderr, mininterval=0.5)
+    bar = progress_bar(n, not a.no_progress, "montecarlo", unit="runs")
     t0 = time.perf_counter()
     try:
         results = montecarlo.run_study(
@@ -459,7 +465,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
             (lambda r: bar.update(1)) if bar else None,
             scheduler=a.scheduler,
         )
-    except ScenarioError as e:
+    except (ScenarioError, GuidanceSpecError) as e:
         print(f"swarm-sim: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # the scheduler cannot be reached (distributed raises OSError)

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -155,10 +154,9 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 def plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
     """One panel per turbulence level: slot rms by wind speed (rows) and direction (columns)."""
-    import matplotlib
+    from .plots import pyplot, save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     import numpy as np
 
     turbs = list(dict.fromkeys(r["turbulence"] for r in rows))
@@ -191,11 +189,4 @@ def plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
         fig.colorbar(im, ax=ax, label="slot rms, m (blank: no V)")
     fig.suptitle(f"{title}: slot rms (colour) and closest approach (text)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.png")
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        tmp.unlink(missing_ok=True)
+    save_png(fig, path)

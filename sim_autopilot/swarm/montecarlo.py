@@ -32,7 +32,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -280,8 +279,11 @@ def run_study(
     results in the order of `tasks` either way."""
     settings.check()
     todo = tasks(settings, scenarios_dir)
+    # a missing or bad scenario, or a --guidance key its formation refuses, fails here,
+    # before any flight (ScenarioError, GuidanceSpecError)
     scenarios = {path: _load(path) for path in sorted({t.scenario_path for t in todo})}
-    # (a missing or bad scenario fails here, before any flight)
+    for sc in scenarios.values():
+        sc.formation.guidance.merged(settings.guidance, "--guidance")
     results: Iterable[dict[str, Any]]
     if scheduler is not None:
         return _run_on_dask(scheduler, todo, settings, scenarios, on_result)
@@ -448,10 +450,9 @@ def aircraft_steps_per_s(results: Sequence[dict[str, Any]], s: Settings, wall_s:
 def plot(results: Sequence[dict[str, Any]], s: Settings, path: Path) -> None:
     """One panel per maneuver: the distribution (ECDF) of the runs' minimum separation, one
     line per variant, the collision and near-miss distances marked."""
-    import matplotlib
+    from .plots import pyplot, save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ms = list(dict.fromkeys(r["maneuver"] for r in results))
     cols = min(2, len(ms))
@@ -478,11 +479,4 @@ def plot(results: Sequence[dict[str, Any]], s: Settings, path: Path) -> None:
         ax.set_visible(False)
     fig.suptitle(f"Minimum separation per run ({s.runs} runs per cell, seed {s.seed})")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.png")
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        tmp.unlink(missing_ok=True)
+    save_png(fig, path)

@@ -3,6 +3,7 @@ slot error and separation over time, and the control surfaces (Fig. 12)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,23 @@ from swarm_companion.guidance import SlotFrame
 from .metrics import Tracks, pair_distances, slot_errors
 
 
-def _pyplot() -> Any:
+def save_png(fig: Any, path: Path) -> None:
+    """Write matplotlib figure ``fig`` to ``path`` whole or not at all (a temp file renamed
+    over it) and close the figure."""
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.png")
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+
+
+def pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (files only, no display)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -27,7 +44,7 @@ def plot_run(
     tracks: Tracks, formation: Formation, report: dict[str, Any], out_dir: Path, name: str
 ) -> list[Path]:
     """Write `<name>_tracks.png` and `<name>_errors.png` into out_dir; returns the paths."""
-    plt = _pyplot()
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     east = tracks.pos_ned_m[..., 1]
@@ -61,8 +78,7 @@ def plot_run(
     fig.suptitle(f"{name}: {len(tracks.ids)} UAVs, SITL")
     fig.tight_layout()
     p = out_dir / f"{name}_tracks.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_png(fig, p)
     paths.append(p)
 
     tracks = tracks.since(0.0)
@@ -99,7 +115,6 @@ def plot_run(
     axes[-1].set_xlabel("time since START (simulated s)")
     fig.tight_layout()
     p = out_dir / f"{name}_errors.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_png(fig, p)
     paths.append(p)
     return paths

@@ -431,7 +431,9 @@ class SitlRun:
         return self._log_dir / f"setpoints-{uid}.log"
 
 
-def progress_bar(total_s: float, enabled: bool, desc: str = "formation flight") -> Any:
+def progress_bar(
+    total_s: float, enabled: bool, desc: str = "formation flight", unit: str = "sim s"
+) -> Any:
     """A tqdm bar in simulated seconds on a terminal's stderr; None when disabled, without
     tqdm, or when stderr is not a terminal (a log file gets plain lines instead)."""
     if not enabled:
@@ -444,11 +446,13 @@ def progress_bar(total_s: float, enabled: bool, desc: str = "formation flight") 
         return None
     return tqdm(
         total=total_s,
-        unit="sim s",
+        unit=unit,
         desc=desc,
         file=sys.stderr,
         mininterval=0.5,
-        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}{postfix}]",
+        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} "
+        + unit
+        + " [{elapsed}<{remaining}{postfix}]",
     )
 
 
