@@ -13,7 +13,7 @@ import logging
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -371,6 +371,64 @@ def _guidance_overlay(p: argparse.ArgumentParser, items: Sequence[str]) -> dict[
     return table
 
 
+def _add_study_options(p: argparse.ArgumentParser) -> None:
+    """--workers, --scheduler, --json, --no-progress: how a study of many flights is flown."""
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="fly the runs on a Dask distributed cluster (tcp://host:8786; the cluster extra)",
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the study's JSON here")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _fly_study(
+    p: argparse.ArgumentParser,
+    a: argparse.Namespace,
+    name: str,
+    n: int,
+    fly: Callable[[Callable[[dict[str, Any]], None] | None], list[dict[str, Any]]],
+) -> tuple[list[dict[str, Any]], float] | int:
+    """Fly a study's ``n`` runs with a progress bar: (results, wall s), or an exit code with
+    the reason printed (a missing extra, a bad scenario or guidance key, no scheduler)."""
+    if a.workers < 1:
+        p.error(f"--workers must be >= 1, got {a.workers}")
+    for extra, needing, needed in (
+        ("sim", f"swarm-sim {name}", True),
+        ("plot", "--plot", getattr(a, "plot", None) is not None),
+        ("cluster", "--scheduler", a.scheduler is not None),
+    ):
+        message = missing_extra(extra, needing) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    import time
+
+    from swarm_companion.guidance_config import GuidanceSpecError
+
+    from .scenario import ScenarioError
+    from .sitl import progress_bar
+
+    bar = progress_bar(n, not a.no_progress, name, unit="runs")
+    t0 = time.perf_counter()
+    try:
+        results = fly((lambda r: bar.update(1)) if bar else None)
+    except (ScenarioError, GuidanceSpecError) as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the scheduler cannot be reached (distributed raises OSError)
+        print(f"swarm-sim: error: --scheduler {a.scheduler}: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    return results, time.perf_counter() - t0
+
+
 def run_montecarlo(argv: Sequence[str]) -> int:
     from .montecarlo import MANEUVERS, VARIANTS
 
@@ -404,15 +462,8 @@ def run_montecarlo(argv: Sequence[str]) -> int:
         help="where the maneuvers' scenarios are (default mission_files/scenarios)",
     )
     _add_guidance_option(p)
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="fly the runs on a Dask distributed cluster (tcp://host:8786; the cluster extra)",
-    )
-    p.add_argument("--json", type=Path, metavar="FILE", help="write the study's JSON here")
+    _add_study_options(p)
     p.add_argument("--plot", type=Path, metavar="DIR", help="write the separation plot into DIR")
-    p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(list(argv))
     from .montecarlo import Dispersion, Settings
 
@@ -434,50 +485,25 @@ def run_montecarlo(argv: Sequence[str]) -> int:
         settings.check()
     except ValueError as e:
         p.error(str(e))
-    if a.workers < 1:
-        p.error(f"--workers must be >= 1, got {a.workers}")
-    for extra, needing, needed in (
-        ("sim", "swarm-sim montecarlo", True),
-        ("plot", "--plot", a.plot is not None),
-        ("cluster", "--scheduler", a.scheduler is not None),
-    ):
-        message = missing_extra(extra, needing) if needed else None
-        if message is not None:
-            print(f"swarm-sim: error: {message}", file=sys.stderr)
-            return 2
-    import json
-    import time
-
-    from swarm_companion.guidance_config import GuidanceSpecError
-
     from . import montecarlo
-    from .scenario import ScenarioError
-    from .sitl import atomic_write, progress_bar
 
     n = len(settings.maneuvers) * len(settings.variants) * settings.runs
-    bar = progress_bar(n, not a.no_progress, "montecarlo", unit="runs")
-    t0 = time.perf_counter()
-    try:
-        results = montecarlo.run_study(
-            settings,
-            a.scenarios,
-            a.workers,
-            (lambda r: bar.update(1)) if bar else None,
-            scheduler=a.scheduler,
-        )
-    except (ScenarioError, GuidanceSpecError) as e:
-        print(f"swarm-sim: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # the scheduler cannot be reached (distributed raises OSError)
-        print(f"swarm-sim: error: --scheduler {a.scheduler}: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("swarm-sim: interrupted", file=sys.stderr)
-        return 130
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
+    flown = _fly_study(
+        p,
+        a,
+        "montecarlo",
+        n,
+        lambda on_result: montecarlo.run_study(
+            settings, a.scenarios, a.workers, on_result, scheduler=a.scheduler
+        ),
+    )
+    if isinstance(flown, int):
+        return flown
+    results, wall = flown
+    import json
+
+    from .sitl import atomic_write
+
     cells, tests = montecarlo.summarise(results, settings.collision_m, settings.near_miss_m)
     print(montecarlo.table(cells, tests, settings))
     rate = montecarlo.aircraft_steps_per_s(results, settings, wall)
@@ -501,6 +527,149 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     return 0
 
 
+def run_sensitivity(argv: Sequence[str]) -> int:
+    from .sensitivity import LAWS, TABLES
+
+    p = argparse.ArgumentParser(
+        prog="swarm-sim sensitivity",
+        description="The paper's Tables 1-3: PID, NGL, PN and PP with noise on their "
+        "coefficients, on the measured distance and on the measured position of the frontal "
+        "UAV (in-process flights of the v2_formed pair, paired by run).",
+    )
+    p.add_argument("--runs", type=int, default=100, help="runs per cell (default 100)")
+    p.add_argument("--seed", type=seed_arg, default=1, help="study seed (default 1)")
+    p.add_argument("--laws", default=",".join(LAWS), help="default: pid,ngl,pn,pp")
+    p.add_argument("--tables", default=",".join(TABLES), help="default: all three")
+    p.add_argument("--noise-pct", default="5,10,20,30", help="noise SDs, %% (default 5,10,20,30)")
+    p.add_argument("--duration-s", type=float, default=60.0, help="simulated s per run")
+    p.add_argument("--settle-s", type=float, default=20.0, help="figures from this time on, s")
+    p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
+    p.add_argument("--fov-h-deg", type=float, default=120.0, help="camera width, deg")
+    p.add_argument("--fov-v-deg", type=float, default=70.0, help="camera height, deg")
+    p.add_argument(
+        "--scenarios",
+        type=Path,
+        default=Path("mission_files/scenarios"),
+        metavar="DIR",
+        help="where v2_formed.toml is (default mission_files/scenarios)",
+    )
+    _add_guidance_option(p)
+    _add_study_options(p)
+    a = p.parse_args(list(argv))
+    from . import sensitivity
+
+    try:
+        settings = sensitivity.Settings(
+            runs=a.runs,
+            seed=a.seed,
+            laws=tuple(_name_list(p, "--laws", a.laws, LAWS)),
+            tables=tuple(_name_list(p, "--tables", a.tables, TABLES)),
+            noise_pct=tuple(_number_list(p, "--noise-pct", a.noise_pct, 0.0, 100.0)),
+            duration_s=a.duration_s,
+            settle_s=a.settle_s,
+            turbulence=a.turbulence,
+            fov_h_deg=a.fov_h_deg,
+            fov_v_deg=a.fov_v_deg,
+            guidance=_guidance_overlay(p, a.guidance),
+        )
+        settings.check()
+    except ValueError as e:
+        p.error(str(e))
+    n = len(sensitivity.tasks(settings, ""))
+    flown = _fly_study(
+        p,
+        a,
+        "sensitivity",
+        n,
+        lambda on_result: sensitivity.run_study(
+            settings, a.scenarios, a.workers, on_result, scheduler=a.scheduler
+        ),
+    )
+    if isinstance(flown, int):
+        return flown
+    results, wall = flown
+    import json
+
+    from .sitl import atomic_write
+    from .studies import aircraft_steps_per_s
+
+    tables = sensitivity.summarise(results, settings)
+    print(sensitivity.table_text(tables, settings))
+    rate = aircraft_steps_per_s(results, settings.duration_s, wall)
+    where = f"the cluster at {a.scheduler}" if a.scheduler else f"{a.workers} workers"
+    print(f"{len(results)} runs in {wall:.0f} s on {where} ({rate:.0f} aircraft steps/s)")
+    if a.json is not None:
+        doc = {
+            "tables": tables,
+            "settings": {**sensitivity.settings_dict(settings), "scheduler": a.scheduler},
+            "wall_time_s": wall,
+            "aircraft_steps_per_s": rate,
+            "runs": results,
+        }
+        atomic_write(a.json, json.dumps(doc, indent=2))
+        print(f"wrote {a.json}")
+    return 0
+
+
+def run_tracking(argv: Sequence[str]) -> int:
+    from .tracking import LAWS, SHAPES
+
+    p = argparse.ArgumentParser(
+        prog="swarm-sim tracking",
+        description="The paper's Figs. 7-8: each guidance law's answer to a cross-track step "
+        "while following a virtual target along a straight line or a circle (in-process).",
+    )
+    p.add_argument("shape", choices=SHAPES)
+    p.add_argument("--laws", default=",".join(LAWS), help="default: pid,ngl,pn,pp")
+    p.add_argument("--speed-mps", type=float, default=20.0, help="the target's speed, m/s")
+    p.add_argument("--radius-m", type=float, default=500.0, help="the circle's radius, m")
+    p.add_argument("--step-m", type=float, default=10.0, help="start offset, m, + to the right")
+    p.add_argument("--trail-m", type=float, default=30.0, help="slot distance behind, m")
+    p.add_argument("--band-m", type=float, default=1.0, help="settled within this, m")
+    p.add_argument("--duration-s", type=float, default=60.0, help="simulated s per law")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the figures here")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write tracking_<shape>.png here")
+    a = p.parse_args(list(argv))
+    from . import tracking
+
+    try:
+        settings = tracking.TrackSettings(
+            shape=a.shape,
+            laws=tuple(_name_list(p, "--laws", a.laws, LAWS)),
+            speed_mps=a.speed_mps,
+            radius_m=a.radius_m,
+            step_m=a.step_m,
+            trail_m=a.trail_m,
+            band_m=a.band_m,
+            duration_s=a.duration_s,
+        )
+        settings.check()
+    except ValueError as e:
+        p.error(str(e))
+    for extra, needing, needed in (
+        ("sim", "swarm-sim tracking", True),
+        ("plot", "--plot", a.plot is not None),
+    ):
+        message = missing_extra(extra, needing) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    import json
+
+    from .sitl import atomic_write
+
+    results = tracking.run(settings)
+    print(tracking.summary(results, settings))
+    if a.json is not None:
+        atomic_write(a.json, json.dumps(tracking.to_json(results, settings), indent=2))
+        print(f"wrote {a.json}")
+    if a.plot is not None:
+        out = a.plot / f"tracking_{a.shape}.png"
+        tracking.plot(results, settings, out)
+        print(f"wrote {out}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
@@ -511,7 +680,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             "       swarm-sim envelope SCENARIO [--wind-mps 0,5,10] [--wind-from-deg 0,90,180,270]\n"
             "                 [--turbulence none,light,moderate] [--seeds 1] [--out DIR]\n"
             "       swarm-sim montecarlo [--runs 100] [--maneuvers cruise,climb,turn,helical]\n"
-            "                 [--variants priority,leader] [--seed S] [--json FILE] [--plot DIR]"
+            "                 [--variants priority,leader] [--seed S] [--json FILE] [--plot DIR]\n"
+            "       swarm-sim sensitivity [--runs 100] [--laws pid,ngl,pn,pp]\n"
+            "                 [--tables control_parameter,distance,leader_location] [--json FILE]\n"
+            "       swarm-sim tracking line|circle [--laws pid,ngl,pn,pp] [--json FILE] [--plot DIR]"
         )
         return 0 if args else 2
     if args[0] == "sitl":
@@ -522,8 +694,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_envelope(args[1:])
     if args[0] == "montecarlo":
         return run_montecarlo(args[1:])
+    if args[0] == "sensitivity":
+        return run_sensitivity(args[1:])
+    if args[0] == "tracking":
+        return run_tracking(args[1:])
     print(
-        f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope, montecarlo)",
+        f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope, "
+        "montecarlo, sensitivity, tracking)",
         file=sys.stderr,
     )
     return 2

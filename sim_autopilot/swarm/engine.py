@@ -25,13 +25,15 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from swarm_companion.companion import CompanionCore, Decision, OwnSample
 from swarm_companion.control import SetpointController
+from swarm_companion.frames import GeoOrigin
 from swarm_companion.modes import WISH_TO_MODE
 from swarm_companion.state import Role, VehicleState
 
@@ -58,6 +60,48 @@ class EngineOptions:
     progress: bool = False
     # every companion's setpoint controller (None: the daemon's default), for studies
     controller: SetpointController | None = None
+    # per UAV, a [guidance] table laid over the formation's (the companion's own overrides)
+    guidance_per_uav: Mapping[int, Mapping[str, Any]] = field(default_factory=dict)
+    # what the followers measure of their peers (None: the states as sent)
+    peer_noise: PeerNoise | None = None
+
+
+@dataclass(frozen=True)
+class PeerNoise:
+    """Measurement errors on the peer states a follower receives, drawn per delivered state.
+
+    The paper's Tables 2 and 3 put noise on what a follower senses of its frontal UAV (a
+    camera's range and bearing). Here the error is laid on each peer state as it reaches a
+    follower, relative to the follower's own reported position, so every law meets the same
+    error: the measured line of sight is R·(1 + ``distance_sd``·z₀) + ``position_sd_m``·(z₁,
+    z₂, z₃) with R the true one (NED, m) and z ~ N(0, 1) drawn from ``default_rng(seed)``;
+    four variates per state and receiver whatever the SDs, so one option does not reshuffle
+    the other. `perturbed_los` is the formula.
+    """
+
+    distance_sd: float = 0.0  # relative SD of the measured range (0.1: 10 %)
+    position_sd_m: float = 0.0  # SD of the error on each NED axis of the position, m
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("distance_sd", "position_sd_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"PeerNoise.{name} must be finite and >= 0, got {v!r}")
+
+
+def perturbed_los(
+    los_ned_m: tuple[float, float, float], z: np.ndarray, noise: PeerNoise
+) -> tuple[float, float, float]:
+    """The measured line of sight (NED, m) for the true one and four N(0, 1) variates ``z``:
+    the range scaled by 1 + distance_sd·z[0], then position_sd_m·z[1:4] added."""
+    k = 1.0 + noise.distance_sd * float(z[0])
+    s = noise.position_sd_m
+    return (
+        los_ned_m[0] * k + s * float(z[1]),
+        los_ned_m[1] * k + s * float(z[2]),
+        los_ned_m[2] * k + s * float(z[3]),
+    )
 
 
 @dataclass
@@ -125,6 +169,20 @@ def _state(uid: int, seq: int, o: OwnSample, role: Role) -> VehicleState:
     )
 
 
+def apply_wish(v: SimVehicle, d: Decision) -> None:
+    """A decision's mode wish as the daemon's mode worker acts on it: arm, then the mode."""
+    target = WISH_TO_MODE.get(d.mode_wish)
+    if target is None:
+        return
+    mode = FlightMode[target.name]
+    if v.mode == mode:
+        return
+    if mode in (FlightMode.GUIDED, FlightMode.AUTO) and not v.armed:
+        v.arm(True)
+    if not v.set_mode(mode) and mode is FlightMode.AUTO:
+        v.set_mode(FlightMode.CRUISE)  # no mission: hold course (as the daemon does)
+
+
 class InProcessRun:
     """One formation flight of a scenario in this process; `run()` returns the report dict."""
 
@@ -146,7 +204,11 @@ class InProcessRun:
             v.set_mission(items)
             self.vehicles[uid] = v
             self.cores[uid] = CompanionCore(
-                uid, scenario.formation, controller=self.opt.controller, autostart=True
+                uid,
+                scenario.formation,
+                controller=self.opt.controller,
+                autostart=True,
+                guidance_overrides=self.opt.guidance_per_uav.get(uid),
             )
         dt = next(iter(self.vehicles.values())).dt_s
         steps = (1.0 / self.opt.rate_hz) / dt
@@ -156,18 +218,22 @@ class InProcessRun:
             )
         self._steps_per_cycle = round(steps)
         self.tracks: Tracks | None = None
+        noise = self.opt.peer_noise
+        self._noise_rng = np.random.default_rng(noise.seed) if noise is not None else None
+        self._origin = GeoOrigin(*scenario.home)
+        self._followers = frozenset(scenario.formation.slots)
 
-    def _apply_wish(self, v: SimVehicle, d: Decision) -> None:
-        target = WISH_TO_MODE.get(d.mode_wish)
-        if target is None:
-            return
-        mode = FlightMode[target.name]
-        if v.mode == mode:
-            return
-        if mode in (FlightMode.GUIDED, FlightMode.AUTO) and not v.armed:
-            v.arm(True)
-        if not v.set_mode(mode) and mode is FlightMode.AUTO:
-            v.set_mode(FlightMode.CRUISE)  # no mission: hold course (as the daemon does)
+    def _measured(self, s: VehicleState, receiver: OwnSample) -> VehicleState:
+        """Peer state ``s`` as a follower measures it (`PeerNoise`), relative to its own fix."""
+        noise, rng = self.opt.peer_noise, self._noise_rng
+        assert noise is not None and rng is not None
+        z = rng.standard_normal(4)
+        o = self._origin
+        own = o.point_to_ned(receiver.lat_deg, receiver.lon_deg, receiver.alt_m)
+        peer = o.point_to_ned(s.lat_deg, s.lon_deg, s.alt_m)
+        los = perturbed_los((peer[0] - own[0], peer[1] - own[1], peer[2] - own[2]), z, noise)
+        lat, lon, alt = o.point_to_geodetic(own[0] + los[0], own[1] + los[1], own[2] + los[2])
+        return replace(s, lat_deg=lat, lon_deg=lon, alt_m=alt)
 
     def run(self) -> dict[str, Any]:
         sc = self.sc
@@ -200,11 +266,14 @@ class InProcessRun:
                 for u in ids:
                     core = self.cores[u]
                     core.on_own(owns[u])
+                    noisy = self._noise_rng is not None and u in self._followers
                     for s in delivered:
+                        if noisy and s.uav_id != u:
+                            s = self._measured(s, owns[u])
                         core.on_peer_state(s, t)
                     d = core.step(t)
                     v = self.vehicles[u]
-                    self._apply_wish(v, d)
+                    apply_wish(v, d)
                     if d.setpoint is not None:
                         sp = d.setpoint
                         if v.set_attitude_target(sp.q_body_to_ned, sp.body_rates_radps, sp.thrust):

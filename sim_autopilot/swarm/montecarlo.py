@@ -30,16 +30,17 @@ on the runs where exactly one of them collided.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from . import studies
+from .studies import load, run_tasks
 
 if TYPE_CHECKING:  # the simulator is imported where a flight needs it (the sim extra)
     from .scenario import Scenario, UavStart
@@ -62,12 +63,6 @@ PAPER_TABLE5_PCT: dict[str, dict[str, float]] = {
     "helical": {"priority": 5.94, "leader": 21.84},
 }
 """Collision probability, %, Haghighi et al. 2019, Table 5."""
-
-CONNECT_TIMEOUT_S = 10.0
-"""How long to try to reach a Dask scheduler before giving up."""
-
-PHYSICS_HZ = 100.0
-"""The autopilot's rate (for the aircraft-steps figure)."""
 
 
 @dataclass(frozen=True)
@@ -220,7 +215,7 @@ def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dic
     (a Dask worker need not see the scenario files); None reads it from its path."""
     from .engine import EngineOptions, InProcessRun
 
-    sc = scenario if scenario is not None else _load(task.scenario_path)
+    sc = scenario if scenario is not None else load(task.scenario_path)
     d = draw(sc, settings.seed, task.run, settings.dispersion)
     run_sc = run_scenario(sc, task.variant, d, settings.turbulence, settings.guidance)
     opts = EngineOptions(
@@ -246,17 +241,6 @@ def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dic
     }
 
 
-@functools.lru_cache(maxsize=8)
-def _load(path: str) -> Scenario:
-    from .scenario import load_scenario
-
-    return load_scenario(path)
-
-
-def _fly_packed(args: tuple[Task, Settings]) -> dict[str, Any]:
-    return fly(*args)
-
-
 def tasks(settings: Settings, scenarios_dir: Path) -> list[Task]:
     """Every run of the study in a stable order (maneuver, run, variant: pairs side by side)."""
     out: list[Task] = []
@@ -274,58 +258,16 @@ def run_study(
     on_result: Callable[[dict[str, Any]], None] | None = None,
     scheduler: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Fly every run, in ``workers`` local processes or, with ``scheduler`` (a Dask
-    distributed scheduler's address, ``tcp://host:8786``), on that cluster's workers; the
-    results in the order of `tasks` either way."""
+    """Fly every run (`studies.run_tasks`: here, in ``workers`` local processes or on the Dask
+    cluster at ``scheduler``); the results in the order of `tasks`."""
     settings.check()
     todo = tasks(settings, scenarios_dir)
     # a missing or bad scenario, or a --guidance key its formation refuses, fails here,
     # before any flight (ScenarioError, GuidanceSpecError)
-    scenarios = {path: _load(path) for path in sorted({t.scenario_path for t in todo})}
+    scenarios = {path: load(path) for path in sorted({t.scenario_path for t in todo})}
     for sc in scenarios.values():
         sc.formation.guidance.merged(settings.guidance, "--guidance")
-    results: Iterable[dict[str, Any]]
-    if scheduler is not None:
-        return _run_on_dask(scheduler, todo, settings, scenarios, on_result)
-    if workers <= 1:
-        results = (fly(t, settings) for t in todo)
-        return _collect(results, on_result)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        results = pool.map(_fly_packed, [(t, settings) for t in todo])
-        return _collect(results, on_result)
-
-
-def _run_on_dask(
-    address: str,
-    todo: Sequence[Task],
-    settings: Settings,
-    scenarios: Mapping[str, Scenario],
-    on_result: Callable[[dict[str, Any]], None] | None,
-) -> list[dict[str, Any]]:
-    """The runs as Dask tasks on the scheduler at ``address`` (each worker needs this package
-    and its ``sim`` extra, not the scenario files: the scenarios travel with the tasks)."""
-    from distributed import Client
-
-    with Client(address, set_as_default=False, timeout=CONNECT_TIMEOUT_S) as client:
-        shipped = {p: client.scatter(sc, broadcast=True) for p, sc in scenarios.items()}
-        futures = [
-            client.submit(fly, t, settings, shipped[t.scenario_path], pure=False) for t in todo
-        ]
-        try:
-            return _collect((f.result() for f in futures), on_result)
-        finally:
-            client.cancel(futures)
-
-
-def _collect(
-    results: Iterable[dict[str, Any]], on_result: Callable[[dict[str, Any]], None] | None
-) -> list[dict[str, Any]]:
-    out: list[dict[str, Any]] = []
-    for r in results:
-        out.append(r)
-        if on_result is not None:
-            on_result(r)
-    return out
+    return run_tasks(fly, todo, settings, scenarios, workers, on_result, scheduler)
 
 
 def wilson_pct(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -443,8 +385,7 @@ def settings_dict(s: Settings) -> dict[str, Any]:
 
 def aircraft_steps_per_s(results: Sequence[dict[str, Any]], s: Settings, wall_s: float) -> float:
     """Autopilot steps (one aircraft, one 100 Hz physics step) per wall second of the study."""
-    steps = sum(r["aircraft"] for r in results) * s.duration_s * PHYSICS_HZ
-    return steps / wall_s if wall_s > 0 else math.inf
+    return studies.aircraft_steps_per_s(results, s.duration_s, wall_s)
 
 
 def plot(results: Sequence[dict[str, Any]], s: Settings, path: Path) -> None:
