@@ -61,7 +61,7 @@ def number_list_arg(n: int, what: str) -> Callable[[str], tuple[float, ...]]:
     return parse
 
 
-def _endpoint(schemes: tuple[str, ...]) -> Callable[[str], tuple[str, int]]:
+def endpoint_arg(schemes: tuple[str, ...]) -> Callable[[str], tuple[str, int]]:
     """An argparse type: SCHEME:HOST:PORT with SCHEME in `schemes`, port 1..65535."""
 
     def parse(text: str) -> tuple[str, int]:
@@ -159,13 +159,13 @@ def serve_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=_sysid, help="MAVLink system id (default 1, or instance+1)")
     p.add_argument(
         "--mavlink",
-        type=_endpoint(("udpin",)),
+        type=endpoint_arg(("udpin",)),
         metavar="udpin:HOST:PORT",
         help="address to listen on (default udpin:127.0.0.1:14560+10*instance)",
     )
     p.add_argument(
         "--out",
-        type=_endpoint(("udp", "udpout")),
+        type=endpoint_arg(("udp", "udpout")),
         action="append",
         default=[],
         metavar="udp:HOST:PORT",

@@ -10,11 +10,16 @@ Everything is measured from the recorded autopilot telemetry, in simulated time.
 from __future__ import annotations
 
 import math
+import threading
+from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from mavlink_helpers import GCS_COMPID, GCS_SYSID, free_udp_port
 
+from sim_autopilot.mav import mavutil
 from sim_autopilot.swarm.metrics import slot_errors
 from sim_autopilot.swarm.scenario import load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
@@ -29,9 +34,48 @@ GUIDED = ArduPlaneMode.GUIDED
 pytestmark = pytest.mark.sitl
 
 
+class GroundStation(threading.Thread):
+    """A pymavlink ground station on one UDP port, as QGroundControl listens on 14550: counts
+    what each vehicle streams to it and asks each, once heard, for a parameter."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.conn: Any = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID, source_component=GCS_COMPID
+        )
+        self.stopping = threading.Event()
+        self.heartbeats: Counter[int] = Counter()
+        self.positions: Counter[int] = Counter()
+        self.params: dict[int, tuple[str, float]] = {}
+
+    def run(self) -> None:
+        asked: set[int] = set()
+        while not self.stopping.is_set():
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            sysid, kind = m.get_srcSystem(), m.get_type()
+            if kind == "HEARTBEAT":
+                self.heartbeats[sysid] += 1
+                if sysid not in asked:  # replies go to the address just heard from
+                    self.conn.mav.param_request_read_send(sysid, 1, b"NAV_ROLL_DEG", -1)
+                    asked.add(sysid)
+            elif kind == "GLOBAL_POSITION_INT":
+                self.positions[sysid] += 1
+            elif kind == "PARAM_VALUE":
+                self.params[sysid] = (m.param_id, float(m.param_value))
+
+    def close(self) -> None:
+        self.stopping.set()
+        self.join(timeout=5.0)
+        self.conn.close()
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> SitlRun:
     sc = load_scenario(SCENARIO)
+    port = free_udp_port()
+    gcs = GroundStation(port)
     r = SitlRun(
         sc,
         SitlOptions(
@@ -40,10 +84,27 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> SitlRun:
             progress=False,
             log_dir=tmp_path_factory.mktemp("v2logs"),
             actions=((KILL_AT_S, "kill_companion", 2), (RESTART_AT_S, "start_companion", 2)),
+            gcs=(("127.0.0.1", port),),
         ),
     )
-    r.report = r.run()  # type: ignore[attr-defined]
+    gcs.start()
+    try:
+        r.report = r.run()  # type: ignore[attr-defined]
+    finally:
+        gcs.close()
+    r.gcs = gcs  # type: ignore[attr-defined]
     return r
+
+
+def test_a_ground_station_on_the_gcs_port_sees_and_reaches_every_vehicle(run: SitlRun) -> None:
+    gcs: GroundStation = run.gcs  # type: ignore[attr-defined]
+    # 200 s of flight after START (and the start-up before it): heartbeats at 1 Hz and
+    # positions at 50 Hz of autopilot time, from both autopilots (a 30 s run gave 42-44 and
+    # 2000); a loaded loopback may drop a few datagrams
+    assert set(gcs.heartbeats) == {1, 2}
+    assert min(gcs.heartbeats.values()) >= 180
+    assert min(gcs.positions[s] for s in (1, 2)) >= 8000
+    assert gcs.params == {1: ("NAV_ROLL_DEG", 30.0), 2: ("NAV_ROLL_DEG", 30.0)}
 
 
 def test_follower_reaches_slot_and_holds_it_within_1_5m_rms(run: SitlRun) -> None:

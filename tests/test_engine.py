@@ -81,6 +81,8 @@ def test_swarm_sim_run_refuses_bad_arguments_naming_them(
         (["run", scen, "--seed", "-1"], "--seed: seed must be an integer >= 0, got '-1'"),
         (["run", scen, "--duration-s", "0"], "--duration-s must be positive"),
         (["run", scen, "--gusts", "eddies"], "invalid choice: 'eddies'"),
+        (["sitl", scen, "--gcs", "tcp:127.0.0.1:14550"], "expected udp:HOST:PORT"),
+        (["sitl", scen, "--gcs", "udp:127.0.0.1:0"], "must be 1..65535"),
     ):
         with pytest.raises(SystemExit) as e:
             main(argv)

@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..cli import join_negative_lists, number_list_arg, seed_arg
+from ..cli import endpoint_arg, join_negative_lists, number_list_arg, seed_arg
 from ..extras import missing_extra
 
 
@@ -114,6 +114,15 @@ def run_sitl(argv: Sequence[str]) -> int:
         "--tlog", type=Path, metavar="DIR", help="write a MAVLink tlog per vehicle into DIR"
     )
     p.add_argument("--logs", type=Path, metavar="DIR", help="keep the processes' logs in DIR")
+    p.add_argument(
+        "--gcs",
+        type=endpoint_arg(("udp", "udpout")),
+        action="append",
+        default=[],
+        metavar="udp:HOST:PORT",
+        help="also stream every vehicle's MAVLink to this ground station and take its commands, "
+        "e.g. udp:127.0.0.1:14550 for QGroundControl (repeatable)",
+    )
     _add_guidance_option(p)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
@@ -141,6 +150,7 @@ def run_sitl(argv: Sequence[str]) -> int:
         tlog_dir=a.tlog,
         log_dir=a.logs,
         progress=not a.no_progress,
+        gcs=tuple(a.gcs),
     )
     try:
         report = SitlRun(sc, opts).run()

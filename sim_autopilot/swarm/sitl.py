@@ -78,6 +78,9 @@ class SitlOptions:
     # scripted faults at simulated times after START: (t_s, action, uav id), action one of
     # "kill_companion" (SIGKILL, as a crash), "start_companion", "kill_autopilot"
     actions: tuple[tuple[float, str, int], ...] = ()
+    # ground stations (host, UDP port) that every autopilot also streams to and hears from,
+    # as ArduPilot SITL's --out: QGroundControl or MAVProxy sees the whole swarm live
+    gcs: tuple[tuple[str, int], ...] = ()
 
 
 @dataclass
@@ -191,6 +194,8 @@ class SitlRun:
             "--setpoint-log", str(self._setpoint_log(uid)),
         ]  # fmt: skip
         argv += ["--seed", str(self.sc.turbulence_seed(uid))]
+        for host, port in self.opt.gcs:
+            argv += ["--out", f"udp:{host}:{port}"]
         if self.sc.gusts == "field":  # one field for the run: L from one reference height
             argv += ["--turbulence-ref-alt-m", str(self.sc.field_ref_alt_m)]
         return argv
