@@ -45,7 +45,7 @@ demo-single: $(STAMP)
 	$(BIN)/python -m sim_autopilot.demo
 
 bench: $(STAMP)
-	$(BIN)/sim-autopilot bench --json
+	$(BIN)/swarm-sim bench --json out/bench.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info

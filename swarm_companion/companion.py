@@ -45,8 +45,8 @@ from swarm_companion.guidance import (
     widened_offset,
 )
 from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
-from swarm_companion.kinematics import KinematicState, ScalarKinematics, scalar_kinematics
-from swarm_companion.laws import PurePursuit
+from swarm_companion.kinematics import KinematicState, ScalarKinematics, Vec3, scalar_kinematics
+from swarm_companion.laws import FLOAT_LAWS, PurePursuit, law_accel_floats
 from swarm_companion.modes import FLYING_LEADER_MODES, ModeWish, SwarmCommand, wish_mode_number
 from swarm_companion.reference import ReferenceState, on_leader_course, reference_step
 from swarm_companion.state import Role, VehicleState
@@ -132,9 +132,9 @@ class CompanionCore:
         self._origin: GeoOrigin | None = None
         self._gstate: GuidanceState | None = None
         self._cstate: ControlState | None = None
-        # the float path's memory (memoryless PurePursuit law): speed-loop integral, filtered
-        # frontal Euler rates, control state
-        self._fstate: tuple[float, tuple[float, float, float], ScalarControlState] | None = None
+        # the float path's memory (any of laws.FLOAT_LAWS): speed-loop integral, filtered
+        # frontal Euler rates, control state, and the PID law's integral
+        self._fstate: tuple[float, Vec3, ScalarControlState, Vec3] | None = None
         self._rstate: ReferenceState | None = None  # the frontal UAV's smoothed motion
         # the acting leader's smoothed motion (the FORMATION slot frame), and whose it is
         self._lstate: tuple[int, ReferenceState] | None = None
@@ -251,7 +251,7 @@ class CompanionCore:
             offset = layered_offset(
                 own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join, rank
             )
-        if type(self.guidance.law) is PurePursuit and type(self.controller) is SetpointController:
+        if type(self.guidance.law) in FLOAT_LAWS and type(self.controller) is SetpointController:
             cmd, slot_error, slot = self._follow_floats(own_k, frontal_k, offset, dt)
         else:
             cmd, slot_error, slot = self._follow_arrays(own_k, frontal_k, offset, dt)
@@ -299,10 +299,28 @@ class CompanionCore:
     ) -> tuple[ScalarSetpoint, float, tuple[float, float, float]]:
         """One follower step in floats (the daemon's path: no numpy per cycle)."""
         if self._fstate is None:
-            self._fstate = (0.0, (0.0, 0.0, 0.0), ScalarControlState.initial(own_k))
-        speed_integral, filt, cstate = self._fstate
+            zero = (0.0, 0.0, 0.0)
+            self._fstate = (0.0, zero, ScalarControlState.initial(own_k), zero)
+        speed_integral, filt, cstate, law_integral = self._fstate
+        law = self.guidance.law
+        law_accel = None
+        if type(law) is not PurePursuit:
+
+            def law_accel(aim: Vec3) -> Vec3:
+                nonlocal law_integral
+                accel, law_integral = law_accel_floats(
+                    law,
+                    own_k.pos_ned_m,
+                    own_k.vel_ned_mps,
+                    frontal_k.vel_ned_mps,
+                    aim,
+                    dt,
+                    law_integral,
+                )
+                return accel
+
         g = follower_guidance_floats(
-            own_k, frontal_k, offset, self.guidance, speed_integral, filt, dt
+            own_k, frontal_k, offset, self.guidance, speed_integral, filt, dt, law_accel
         )
         vl = frontal_k.vel_ned_mps
         gamma_ref = math.atan2(-vl[2], math.hypot(vl[0], vl[1]))
@@ -316,7 +334,7 @@ class CompanionCore:
             gamma_ref_rad=gamma_ref,
             euler_rate_cmd_radps=g.euler_rate_cmd_radps if self._coordinating else None,
         )
-        self._fstate = (g.speed_integral_m_s, g.frontal_euler_rate_radps, cstate)
+        self._fstate = (g.speed_integral_m_s, g.frontal_euler_rate_radps, cstate, law_integral)
         return sp, g.slot_error_m, g.slot_ned_m
 
     def _follow_arrays(

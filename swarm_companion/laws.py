@@ -310,3 +310,84 @@ def pure_pursuit_floats(pos: Vec3, vel: Vec3, tgt: Vec3, gain_per_s: float) -> V
         d = (-vy / right_n, vx / right_n, 0.0) if right_n > EPS_SIN else (1.0, 0.0, 0.0)
     mag = gain_per_s * speed * (1.0 if cos_l < 0.0 else sin_l)
     return (mag * d[0], mag * d[1], mag * d[2])
+
+
+def _nonlinear_guidance_floats(pos: Vec3, vel: Vec3, tgt: Vec3, l1_min_m: float) -> Vec3:
+    """Scalar `NonlinearGuidance.accel_ned`: PP's geometry with |a| = 2·|V|²/L1·sin η."""
+    rel = (tgt[0] - pos[0], tgt[1] - pos[1], tgt[2] - pos[2])
+    rng = norm3(rel)
+    speed = norm3(vel)
+    if not (rng > EPS_RANGE_M and speed > EPS_SPEED_MPS):
+        return (0.0, 0.0, 0.0)
+    # the direction and sin of pure pursuit at unit gain: |a_pp| = |V|·sin λ (1 behind)
+    pp = pure_pursuit_floats(pos, vel, tgt, 1.0)
+    scale = 2.0 * speed / max(rng, l1_min_m)  # (2|V|²/L1) / |V|
+    return (pp[0] * scale, pp[1] * scale, pp[2] * scale)
+
+
+def _proportional_navigation_floats(
+    pos: Vec3, vel: Vec3, frontal_vel: Vec3, tgt: Vec3, nav_gain: float, pursuit_gain: float
+) -> Vec3:
+    """Scalar `ProportionalNavigation.accel_ned`: N'·(Ω × V) plus the pursuit bias."""
+    rx, ry, rz = tgt[0] - pos[0], tgt[1] - pos[1], tgt[2] - pos[2]
+    wx = wy = wz = 0.0
+    rng2 = rx * rx + ry * ry + rz * rz
+    if rng2 > EPS_RANGE_M**2:
+        ux, uy, uz = frontal_vel[0] - vel[0], frontal_vel[1] - vel[1], frontal_vel[2] - vel[2]
+        wx = (ry * uz - rz * uy) / rng2
+        wy = (rz * ux - rx * uz) / rng2
+        wz = (rx * uy - ry * ux) / rng2
+    vx, vy, vz = vel
+    pp = pure_pursuit_floats(pos, vel, tgt, pursuit_gain)
+    return (
+        nav_gain * (wy * vz - wz * vy) + pp[0],
+        nav_gain * (wz * vx - wx * vz) + pp[1],
+        nav_gain * (wx * vy - wy * vx) + pp[2],
+    )
+
+
+def _slot_pid_floats(
+    law: SlotPid, pos: Vec3, vel: Vec3, frontal_vel: Vec3, tgt: Vec3, dt_s: float, integral: Vec3
+) -> tuple[Vec3, Vec3]:
+    """Scalar `SlotPid.accel_ned`: (acceleration, next integral)."""
+    lim = law.integral_limit_m_s
+    e = (tgt[0] - pos[0], tgt[1] - pos[1], tgt[2] - pos[2])
+    i = tuple(min(max(integral[k] + e[k] * dt_s, -lim), lim) for k in range(3))
+    a = [
+        law.kp_per_s2 * e[k] + law.ki_per_s3 * i[k] + law.kd_per_s * (frontal_vel[k] - vel[k])
+        for k in range(3)
+    ]
+    speed = norm3(vel)
+    if speed > EPS_SPEED_MPS:
+        along = (a[0] * vel[0] + a[1] * vel[1] + a[2] * vel[2]) / speed
+        a = [a[k] - along * vel[k] / speed for k in range(3)]
+    return (a[0], a[1], a[2]), (i[0], i[1], i[2])
+
+
+FLOAT_LAWS = (PurePursuit, ProportionalNavigation, NonlinearGuidance, SlotPid)
+"""The laws `law_accel_floats` evaluates with floats (the daemon's path)."""
+
+
+def law_accel_floats(
+    law: object,
+    pos: Vec3,
+    vel: Vec3,
+    frontal_vel: Vec3,
+    aim: Vec3,
+    dt_s: float,
+    integral: Vec3,
+) -> tuple[Vec3, Vec3]:
+    """Any of `FLOAT_LAWS` with floats: (acceleration NED m/s², next PID integral m·s; the
+    integral passes through the memoryless laws unchanged). Same equations as ``accel_ned``."""
+    if type(law) is PurePursuit:
+        return pure_pursuit_floats(pos, vel, aim, law.gain_per_s), integral
+    if type(law) is NonlinearGuidance:
+        return _nonlinear_guidance_floats(pos, vel, aim, law.l1_min_m), integral
+    if type(law) is ProportionalNavigation:
+        a = _proportional_navigation_floats(
+            pos, vel, frontal_vel, aim, law.nav_gain, law.pursuit_gain_per_s
+        )
+        return a, integral
+    if type(law) is SlotPid:
+        return _slot_pid_floats(law, pos, vel, frontal_vel, aim, dt_s, integral)
+    raise TypeError(f"law_accel_floats: no float form of {type(law).__name__}")

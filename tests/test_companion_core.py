@@ -25,7 +25,7 @@ from swarm_companion.guidance import (
     guidance_step,
 )
 from swarm_companion.kinematics import KinematicState
-from swarm_companion.laws import LawState
+from swarm_companion.laws import LawState, NonlinearGuidance, ProportionalNavigation, SlotPid
 from swarm_companion.modes import ModeWish, SwarmCommand
 from swarm_companion.state import Role, VehicleState
 
@@ -282,8 +282,11 @@ _COORDINATION_OFF = AttitudeCoordination(enabled=False)
         GuidanceConfig(coordination=_COORDINATION_OFF),
         GuidanceConfig(slot_frame=SlotFrame.BODY, coordination=_COORDINATION_ON),
         GuidanceConfig(slot_frame=SlotFrame.COURSE, coordination=_COORDINATION_OFF),
+        GuidanceConfig(law=ProportionalNavigation(), coordination=_COORDINATION_OFF),
+        GuidanceConfig(law=NonlinearGuidance(), coordination=_COORDINATION_ON),
+        GuidanceConfig(law=SlotPid(), coordination=_COORDINATION_OFF),
     ],
-    ids=["heading-coordinated", "heading", "body-coordinated", "course"],
+    ids=["heading-coordinated", "heading", "body-coordinated", "course", "pn", "ngl", "pid"],
 )
 def test_float_path_equals_array_path_through_a_turn_and_climb(
     config: GuidanceConfig, monkeypatch: pytest.MonkeyPatch

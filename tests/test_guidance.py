@@ -36,6 +36,7 @@ from swarm_companion.laws import (
     ProportionalNavigation,
     PurePursuit,
     SlotPid,
+    law_accel_floats,
     pure_pursuit_accel,
 )
 
@@ -266,6 +267,57 @@ def test_pid_hand_case_and_integral_clamp() -> None:
     for _ in range(100):
         _, st = law.accel_ned(OWN, np.array([100.0, 10, -5]), frontal, 0.1, st)
     assert_allclose(st.integral_m_s, [200.0, 103.0, -47.5])
+
+
+def test_the_float_forms_of_the_laws_give_the_hand_cases() -> None:
+    """`law_accel_floats` (the daemon's per-cycle path) on the hand cases above."""
+    o, v = (0.0, 0.0, 0.0), (20.0, 0.0, 0.0)
+    z = (0.0, 0.0, 0.0)
+    pn = ProportionalNavigation(nav_gain=3.0, pursuit_gain_per_s=0.5)
+    a, i = law_accel_floats(pn, o, v, (20.0, 2.0, 0.0), (100.0, 0.0, 0.0), 0.02, z)
+    assert_allclose(a, [0, 1.2, 0], atol=1e-12)
+    assert i == z
+    assert law_accel_floats(pn, o, v, (20.0, 2.0, 0.0), z, 0.02, z)[0] == (0.0, 0.0, 0.0)
+    ngl = NonlinearGuidance(l1_min_m=20.0)
+    assert_allclose(law_accel_floats(ngl, o, v, v, (40.0, 40.0, 0.0), 0.02, z)[0], [0, 10, 0])
+    a, _ = law_accel_floats(ngl, o, v, v, (10.0, 10.0, 0.0), 0.02, z)
+    assert_allclose(a, [0, 28.284271, 0], atol=1e-6)
+    pid = SlotPid(kp_per_s2=0.09, ki_per_s3=0.005, kd_per_s=0.42, integral_limit_m_s=200.0)
+    a, i = law_accel_floats(pid, o, v, (20.0, 1.0, 0.0), (100.0, 10.0, -5.0), 0.1, (1.0, 2.0, 3.0))
+    assert_allclose(i, [11.0, 3.0, 2.5])
+    assert_allclose(a, [0.0, 0.9 + 0.015 + 0.42, -0.45 + 0.0125], atol=1e-12)
+    for _ in range(100):
+        _, i = law_accel_floats(pid, o, v, (20.0, 1.0, 0.0), (100.0, 10.0, -5.0), 0.1, i)
+    assert_allclose(i, [200.0, 103.0, -47.5])
+    with pytest.raises(TypeError, match="no float form"):
+        law_accel_floats(object(), o, v, v, o, 0.02, z)
+
+
+@pytest.mark.parametrize(
+    "law", [PurePursuit(), ProportionalNavigation(), NonlinearGuidance(), SlotPid()]
+)
+def test_the_float_forms_agree_with_the_array_laws_anywhere(law: GuidanceLaw) -> None:
+    """Random geometry, near-zero ranges and speeds included: the two codes agree."""
+    rng = np.random.default_rng(7)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for _ in range(500):
+        pos, vel, fv = rng.normal(0, 50, 3), rng.normal(0, 12, 3), rng.normal(0, 12, 3)
+        aim = pos + rng.normal(0, 30, 3) * rng.choice([1.0, 1e-2, 1e-4])
+        if rng.random() < 0.05:
+            vel = rng.normal(0, 1e-4, 3)
+        integral = rng.normal(0, 5, 3)
+        a, st = law.accel_ned(
+            KinematicState(pos, vel, q, np.array(20.0)),
+            aim,
+            KinematicState(aim, fv, q, np.array(20.0)),
+            0.02,
+            LawState(integral_m_s=integral),
+        )
+        af, i_f = law_accel_floats(
+            law, tuple(pos), tuple(vel), tuple(fv), tuple(aim), 0.02, tuple(integral)
+        )
+        assert_allclose(af, a, rtol=1e-9, atol=1e-9)
+        assert_allclose(i_f, st.integral_m_s, rtol=1e-12, atol=1e-12)
 
 
 def test_all_laws_share_the_protocol_and_stay_perpendicular() -> None:

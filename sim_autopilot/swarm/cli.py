@@ -680,6 +680,52 @@ def run_tracking(argv: Sequence[str]) -> int:
     return 0
 
 
+def run_bench(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim bench",
+        description="The project's speed in one run: one aircraft, fleets of 1 to 10 000, the "
+        "in-process engine with guidance, the companion's latency and CPU, the largest SITL "
+        "swarm that holds real time here, JSBSim beside them.",
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the figures here")
+    p.add_argument("--quick", action="store_true", help="short measurements (a smoke run)")
+    p.add_argument("--no-sitl", action="store_true", help="skip the SITL probe")
+    p.add_argument("--no-companion", action="store_true", help="skip the companion bench")
+    p.add_argument(
+        "--scenarios",
+        type=Path,
+        default=Path("mission_files/scenarios"),
+        metavar="DIR",
+        help="where v5_straight_east.toml and v9_straight_east.toml are",
+    )
+    a = p.parse_args(list(argv))
+    message = missing_extra("sim", "swarm-sim bench")
+    if message is not None:
+        print(f"swarm-sim: error: {message}", file=sys.stderr)
+        return 2
+    for name in ("v5_straight_east", "v9_straight_east"):
+        if not (a.scenarios / f"{name}.toml").is_file():
+            print(f"swarm-sim: error: --scenarios {a.scenarios}: no {name}.toml", file=sys.stderr)
+            return 2
+    import json
+
+    from . import bench
+    from .sitl import atomic_write
+
+    try:
+        figures = bench.run(
+            a.scenarios, a.quick, with_sitl=not a.no_sitl, with_companion=not a.no_companion
+        )
+    except (RuntimeError, TimeoutError, OSError) as e:
+        print(f"swarm-sim: error: bench: {e}", file=sys.stderr)
+        return 1
+    print(bench.summary(figures))
+    if a.json is not None:
+        atomic_write(a.json, json.dumps(figures, indent=2))
+        print(f"wrote {a.json}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
@@ -693,7 +739,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "                 [--variants priority,leader] [--seed S] [--json FILE] [--plot DIR]\n"
             "       swarm-sim sensitivity [--runs 100] [--laws pid,ngl,pn,pp]\n"
             "                 [--tables control_parameter,distance,leader_location] [--json FILE]\n"
-            "       swarm-sim tracking line|circle [--laws pid,ngl,pn,pp] [--json FILE] [--plot DIR]"
+            "       swarm-sim tracking line|circle [--laws pid,ngl,pn,pp] [--json FILE] [--plot DIR]\n"
+            "       swarm-sim bench [--json FILE] [--quick] [--no-sitl] [--no-companion]"
         )
         return 0 if args else 2
     if args[0] == "sitl":
@@ -708,9 +755,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_sensitivity(args[1:])
     if args[0] == "tracking":
         return run_tracking(args[1:])
+    if args[0] == "bench":
+        return run_bench(args[1:])
     print(
         f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope, "
-        "montecarlo, sensitivity, tracking)",
+        "montecarlo, sensitivity, tracking, bench)",
         file=sys.stderr,
     )
     return 2
