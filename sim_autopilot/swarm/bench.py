@@ -38,8 +38,8 @@ def _threads() -> int:
 
 
 def fleet(quick: bool) -> dict[str, Any]:
-    from ..bench import batch_steps_per_s
     from ..autopilot import PARALLEL_MIN_N
+    from ..bench import batch_steps_per_s
 
     work = 40_000 if quick else 400_000
     rates = {str(n): round(batch_steps_per_s(n, work, 1 if quick else 3)) for n in FLEET_SIZES}

@@ -439,6 +439,36 @@ def _fly_study(
     return results, time.perf_counter() - t0
 
 
+def _finish_study(
+    a: argparse.Namespace,
+    results: list[dict[str, Any]],
+    wall: float,
+    duration_s: float,
+    figures: dict[str, Any],
+    settings: dict[str, Any],
+) -> None:
+    """A study's last lines (runs, wall time, where, aircraft-steps/s) and its JSON: the
+    ``figures``, the settings with the scheduler, the timing and every run."""
+    import json
+
+    from .sitl import atomic_write
+    from .studies import aircraft_steps_per_s
+
+    rate = aircraft_steps_per_s(results, duration_s, wall)
+    where = f"the cluster at {a.scheduler}" if a.scheduler else f"{a.workers} workers"
+    print(f"{len(results)} runs in {wall:.0f} s on {where} ({rate:.0f} aircraft steps/s)")
+    if a.json is not None:
+        doc = {
+            **figures,
+            "settings": {**settings, "scheduler": a.scheduler},
+            "wall_time_s": wall,
+            "aircraft_steps_per_s": rate,
+            "runs": results,
+        }
+        atomic_write(a.json, json.dumps(doc, indent=2))
+        print(f"wrote {a.json}")
+
+
 def run_montecarlo(argv: Sequence[str]) -> int:
     from .montecarlo import MANEUVERS, VARIANTS
 
@@ -510,26 +540,16 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     if isinstance(flown, int):
         return flown
     results, wall = flown
-    import json
-
-    from .sitl import atomic_write
-
     cells, tests = montecarlo.summarise(results, settings.collision_m, settings.near_miss_m)
     print(montecarlo.table(cells, tests, settings))
-    rate = montecarlo.aircraft_steps_per_s(results, settings, wall)
-    where = f"the cluster at {a.scheduler}" if a.scheduler else f"{a.workers} workers"
-    print(f"{len(results)} runs in {wall:.0f} s on {where} ({rate:.0f} aircraft steps/s)")
-    if a.json is not None:
-        doc = {
-            "cells": cells,
-            "paired_tests": tests,
-            "settings": {**montecarlo.settings_dict(settings), "scheduler": a.scheduler},
-            "wall_time_s": wall,
-            "aircraft_steps_per_s": rate,
-            "runs": results,
-        }
-        atomic_write(a.json, json.dumps(doc, indent=2))
-        print(f"wrote {a.json}")
+    _finish_study(
+        a,
+        results,
+        wall,
+        settings.duration_s,
+        {"cells": cells, "paired_tests": tests},
+        montecarlo.settings_dict(settings),
+    )
     if a.plot is not None:
         out = a.plot / "montecarlo_min_separation.png"
         montecarlo.plot(results, settings, out)
@@ -598,26 +618,16 @@ def run_sensitivity(argv: Sequence[str]) -> int:
     if isinstance(flown, int):
         return flown
     results, wall = flown
-    import json
-
-    from .sitl import atomic_write
-    from .studies import aircraft_steps_per_s
-
     tables = sensitivity.summarise(results, settings)
     print(sensitivity.table_text(tables, settings))
-    rate = aircraft_steps_per_s(results, settings.duration_s, wall)
-    where = f"the cluster at {a.scheduler}" if a.scheduler else f"{a.workers} workers"
-    print(f"{len(results)} runs in {wall:.0f} s on {where} ({rate:.0f} aircraft steps/s)")
-    if a.json is not None:
-        doc = {
-            "tables": tables,
-            "settings": {**sensitivity.settings_dict(settings), "scheduler": a.scheduler},
-            "wall_time_s": wall,
-            "aircraft_steps_per_s": rate,
-            "runs": results,
-        }
-        atomic_write(a.json, json.dumps(doc, indent=2))
-        print(f"wrote {a.json}")
+    _finish_study(
+        a,
+        results,
+        wall,
+        settings.duration_s,
+        {"tables": tables},
+        sensitivity.settings_dict(settings),
+    )
     return 0
 
 

@@ -39,7 +39,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import studies
 from .studies import load, run_tasks
 
 if TYPE_CHECKING:  # the simulator is imported where a flight needs it (the sim extra)
@@ -381,11 +380,6 @@ def settings_dict(s: Settings) -> dict[str, Any]:
     d["guidance"] = dict(s.guidance)
     d["scenarios"] = {m: MANEUVERS[m] for m in s.maneuvers}
     return d
-
-
-def aircraft_steps_per_s(results: Sequence[dict[str, Any]], s: Settings, wall_s: float) -> float:
-    """Autopilot steps (one aircraft, one 100 Hz physics step) per wall second of the study."""
-    return studies.aircraft_steps_per_s(results, s.duration_s, wall_s)
 
 
 def plot(results: Sequence[dict[str, Any]], s: Settings, path: Path) -> None:
