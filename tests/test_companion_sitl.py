@@ -9,6 +9,7 @@ Everything is measured from the recorded autopilot telemetry, in simulated time.
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from collections import Counter
@@ -23,6 +24,7 @@ from sim_autopilot.mav import mavutil
 from sim_autopilot.swarm.metrics import slot_errors
 from sim_autopilot.swarm.scenario import load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
+from sim_autopilot.swarm.trackfile import load_tracks
 from swarm_companion.modes import ArduPlaneMode
 
 SCENARIO = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios" / "v2_join.toml"
@@ -85,6 +87,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> SitlRun:
             log_dir=tmp_path_factory.mktemp("v2logs"),
             actions=((KILL_AT_S, "kill_companion", 2), (RESTART_AT_S, "start_companion", 2)),
             gcs=(("127.0.0.1", port),),
+            report=tmp_path_factory.mktemp("v2report") / "v2.json",
         ),
     )
     gcs.start()
@@ -94,6 +97,16 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> SitlRun:
         gcs.close()
     r.gcs = gcs  # type: ignore[attr-defined]
     return r
+
+
+def test_the_report_names_its_tracks_for_swarm_sim_plot(run: SitlRun) -> None:
+    report = run.opt.report
+    assert report is not None
+    doc = json.loads(report.read_text())
+    tracks, formation = load_tracks(report.parent / doc["tracks_file"])
+    assert tracks.ids == (1, 2) and formation.slots == run.sc.formation.slots
+    assert tracks.t_s[-1] == pytest.approx(200.0, abs=1.0)  # the flight after START, to the end
+    assert np.all(np.diff(tracks.t_s) >= 0.1 - 1e-9)  # decimated to 10 Hz
 
 
 def test_a_ground_station_on_the_gcs_port_sees_and_reaches_every_vehicle(run: SitlRun) -> None:

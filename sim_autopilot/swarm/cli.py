@@ -244,6 +244,12 @@ def run_inprocess(argv: Sequence[str]) -> int:
     if a.report:
         import json
 
+        from .trackfile import save_tracks, tracks_path
+
+        if run.tracks is not None:  # for swarm-sim plot REPORT
+            where = tracks_path(a.report)
+            save_tracks(where, run.tracks, sc.formation)
+            report["tracks_file"] = where.name
         atomic_write(a.report, json.dumps(report, indent=2))
         print(f"report: {a.report}")
     if a.plot is not None and run.tracks is not None:
@@ -736,6 +742,53 @@ def run_bench(argv: Sequence[str]) -> int:
     return 0
 
 
+def run_plot(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim plot",
+        description="The figures of a saved run (a report written by swarm-sim sitl or run "
+        "with --report, and the tracks file beside it).",
+    )
+    p.add_argument("report", type=Path)
+    p.add_argument("--out", type=Path, metavar="DIR", help="default: the report's folder")
+    a = p.parse_args(list(argv))
+    message = missing_extra("plot", "swarm-sim plot")
+    if message is not None:
+        print(f"swarm-sim: error: {message}", file=sys.stderr)
+        return 2
+    import json
+
+    from .trackfile import TrackFileError, load_tracks
+
+    try:
+        report = json.loads(a.report.read_text())
+    except OSError as e:
+        print(f"swarm-sim: error: {a.report}: cannot read ({e.strerror or e})", file=sys.stderr)
+        return 2
+    except json.JSONDecodeError as e:
+        print(f"swarm-sim: error: {a.report}: not a JSON run report ({e})", file=sys.stderr)
+        return 2
+    name = report.get("tracks_file") if isinstance(report, dict) else None
+    if not isinstance(name, str) or not name:
+        print(
+            f"swarm-sim: error: {a.report}: no tracks_file (a report written by swarm-sim "
+            "sitl or run with --report names one)",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        tracks, formation = load_tracks(a.report.parent / name)
+    except TrackFileError as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return 2
+    from .plots import plot_run
+
+    out = a.out if a.out is not None else a.report.parent
+    title = str(report.get("scenario") or a.report.stem)
+    for path in plot_run(tracks, formation, report, out, title):
+        print(f"wrote {path}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
@@ -750,7 +803,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "       swarm-sim sensitivity [--runs 100] [--laws pid,ngl,pn,pp]\n"
             "                 [--tables control_parameter,distance,leader_location] [--json FILE]\n"
             "       swarm-sim tracking line|circle [--laws pid,ngl,pn,pp] [--json FILE] [--plot DIR]\n"
-            "       swarm-sim bench [--json FILE] [--quick] [--no-sitl] [--no-companion]"
+            "       swarm-sim bench [--json FILE] [--quick] [--no-sitl] [--no-companion]\n"
+            "       swarm-sim plot REPORT [--out DIR]"
         )
         return 0 if args else 2
     if args[0] == "sitl":
@@ -767,9 +821,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_tracking(args[1:])
     if args[0] == "bench":
         return run_bench(args[1:])
+    if args[0] == "plot":
+        return run_plot(args[1:])
     print(
         f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope, "
-        "montecarlo, sensitivity, tracking, bench)",
+        "montecarlo, sensitivity, tracking, bench, plot)",
         file=sys.stderr,
     )
     return 2

@@ -300,6 +300,12 @@ class SitlRun:
             report["setup_wall_s"] = round(t_start_wall - wall0, 2)
             report["start_unix_s"] = round(start_unix_s, 6)
         if self.opt.report is not None:
+            if self._full_tracks is not None:  # for swarm-sim plot REPORT
+                from .trackfile import save_tracks, tracks_path
+
+                where = tracks_path(self.opt.report)
+                save_tracks(where, self._full_tracks, self.sc.formation)
+                report["tracks_file"] = where.name
             atomic_write(self.opt.report, json.dumps(report, indent=2))
         if self.opt.plot_dir is not None and self._full_tracks is not None:
             from .plots import plot_run
