@@ -4,8 +4,9 @@ each of the paper's maneuvers, with real sim-autopilot and swarm-companion proce
 Bounds: the V converged (every follower within 5 m of its slot from then on, for at least 10 s
 before the end) within 1.5 x its convergence lower bound, and no follower before its own; after
 convergence RMS slot error <= 2 m, max <= 6 m, minimum separation >= 10 m; no collision in the
-whole run; every follower's setpoint stream, as its autopilot received it, at >= 40 Hz in every
-1 s window once it was in GUIDED (50 Hz nominal; ten processes share two cores at speed-up 2).
+whole run; every follower's setpoint stream, as its autopilot received it, at >= 45 Hz on the
+mean once it was in GUIDED (50 Hz nominal; ten processes share two cores) with no gap as long
+as the autopilot's 1 s GUIDED timeout and no failsafe.
 
 The report is then checked against the tlogs through an independent path: pymavlink's own log
 reader, each vehicle's stamps put on the tlogs' receive clock by a least-squares line (the
@@ -212,5 +213,6 @@ def test_light_turbulence_with_real_processes(tmp_path: Path) -> None:
     assert report["collisions"] == 0 and report["min_separation_m"] >= 10.0
     for v in report["vehicles"]:
         if v["role"] == "follower":
-            assert v["setpoint_rate_min_1s_hz"] >= 40.0, v
+            assert v["setpoint_rate_hz"] >= 45.0, v  # as in test_formation_bounds
+            assert v["setpoint_gap_max_s"] < 1.0, v
             assert v["failsafes"] == 0, v
