@@ -77,7 +77,6 @@ class GroundStation(threading.Thread):
 def run(tmp_path_factory: pytest.TempPathFactory) -> SitlRun:
     sc = load_scenario(SCENARIO)
     port = free_udp_port()
-    gcs = GroundStation(port)
     r = SitlRun(
         sc,
         SitlOptions(
@@ -90,6 +89,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> SitlRun:
             report=tmp_path_factory.mktemp("v2report") / "v2.json",
         ),
     )
+    gcs = GroundStation(port)  # after SitlRun, whose construction may raise
     gcs.start()
     try:
         r.report = r.run()  # type: ignore[attr-defined]

@@ -228,25 +228,15 @@ def test_guidance_items_become_a_guidance_table(capsys: pytest.CaptureFixture[st
     assert rc == 2 and "unknown key 'layer_x'" in capsys.readouterr().err
 
 
-def test_a_dask_cluster_flies_the_same_runs(tmp_path: Path) -> None:
-    from distributed import LocalCluster
-
+def test_a_dask_cluster_flies_the_same_runs(tmp_path: Path, dask_scheduler: str) -> None:
     common = ["montecarlo", "--runs", "1", "--maneuvers", "turn", "--duration-s", "30"]
     common += ["--scenarios", str(SCEN), "--no-progress"]
     here, there = tmp_path / "local.json", tmp_path / "dask.json"
     assert main([*common, "--workers", "1", "--json", str(here)]) == 0
-    with LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        scheduler_port=0,
-        dashboard_address=None,
-    ) as cluster:
-        assert main([*common, "--scheduler", cluster.scheduler_address, "--json", str(there)]) == 0
+    assert main([*common, "--scheduler", dask_scheduler, "--json", str(there)]) == 0
     a, b = json.loads(here.read_text()), json.loads(there.read_text())
     assert a["settings"]["scheduler"] is None
-    assert b["settings"]["scheduler"] == cluster.scheduler_address
+    assert b["settings"]["scheduler"] == dask_scheduler
     assert a["cells"] == b["cells"]
     strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in a["runs"]]
     assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in b["runs"]]

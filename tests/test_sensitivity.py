@@ -344,25 +344,15 @@ def test_bad_arguments_are_named_with_exit_2(
     assert match in capsys.readouterr().err
 
 
-def test_a_dask_cluster_flies_the_same_tables(tmp_path: Path) -> None:
-    from distributed import LocalCluster
-
+def test_a_dask_cluster_flies_the_same_tables(tmp_path: Path, dask_scheduler: str) -> None:
     common = ["sensitivity", "--runs", "1", "--laws", "pp,pn", "--tables", "distance"]
     common += ["--noise-pct", "30", "--duration-s", "10", "--settle-s", "2"]
     common += ["--scenarios", str(SCEN), "--no-progress"]
     here, there = tmp_path / "local.json", tmp_path / "dask.json"
     assert main([*common, "--workers", "1", "--json", str(here)]) == 0
-    with LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        scheduler_port=0,
-        dashboard_address=None,
-    ) as cluster:
-        assert main([*common, "--scheduler", cluster.scheduler_address, "--json", str(there)]) == 0
+    assert main([*common, "--scheduler", dask_scheduler, "--json", str(there)]) == 0
     a, b = json.loads(here.read_text()), json.loads(there.read_text())
     assert a["tables"] == b["tables"]
     strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in a["runs"]]
     assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in b["runs"]]
-    assert len(strip) == 4 and b["settings"]["scheduler"] == cluster.scheduler_address
+    assert len(strip) == 4 and b["settings"]["scheduler"] == dask_scheduler

@@ -37,12 +37,17 @@ def _threads() -> int:
     return int(numba.get_num_threads())
 
 
-def fleet(quick: bool) -> dict[str, Any]:
+def fleet(measured: dict[str, int], quick: bool) -> dict[str, Any]:
+    """The fleet block: ``measured`` (the simulator bench's fleet sizes, aircraft-steps/s by
+    N) and the sizes of `FLEET_SIZES` it does not cover, measured here the same way."""
     from ..autopilot import PARALLEL_MIN_N
     from ..bench import batch_steps_per_s
 
     work = 40_000 if quick else 400_000
-    rates = {str(n): round(batch_steps_per_s(n, work, 1 if quick else 3)) for n in FLEET_SIZES}
+    rates = {
+        str(n): measured.get(str(n)) or round(batch_steps_per_s(n, work, 1 if quick else 3))
+        for n in FLEET_SIZES
+    }
     cores = {str(n): (_threads() if n >= PARALLEL_MIN_N else 1) for n in FLEET_SIZES}
     return {"aircraft_steps_per_s": rates, "cores": cores, "guidance": False}
 
@@ -127,7 +132,7 @@ def run(
             "moderate_over_calm": sim["moderate_over_calm"],
             "cores": 1,
         },
-        "fleet": fleet(quick),
+        "fleet": fleet(sim["batch_steps_per_s"], quick),
         "inprocess": inprocess(scenarios, quick),
         "jsbsim_steps_per_s": sim.get("jsbsim_steps_per_s"),
     }

@@ -62,6 +62,29 @@ def _fmt(v: object) -> str:
     return str(v)
 
 
+def _missing_extras(*needs: tuple[str, str, bool]) -> int | None:
+    """Exit code 2 after a one-line message naming the first extra that is needed and not
+    installed, each need being (extra, what needs it, whether it is needed); None when all
+    are there."""
+    for extra, needing, needed in needs:
+        message = missing_extra(extra, needing) if needed else None
+        if message is not None:
+            print(f"swarm-sim: error: {message}", file=sys.stderr)
+            return 2
+    return None
+
+
+def _add_scenarios_option(p: argparse.ArgumentParser, wanted: str) -> None:
+    """--scenarios DIR (default mission_files/scenarios); ``wanted`` says which files."""
+    p.add_argument(
+        "--scenarios",
+        type=Path,
+        default=Path("mission_files/scenarios"),
+        metavar="DIR",
+        help=f"where {wanted} (default mission_files/scenarios)",
+    )
+
+
 def _load_checked(
     path: Path,
     what: str,
@@ -73,11 +96,9 @@ def _load_checked(
     """The scenario at ``path`` (with ``overrides`` of its fields), or the exit code 2 after a
     one-line message: the sim extra (and the plot extra when ``want_plot``) missing, or a bad
     scenario file."""
-    for extra, needing, needed in (("sim", what, True), ("plot", plot_flag, want_plot)):
-        message = missing_extra(extra, needing) if needed else None
-        if message is not None:
-            print(f"swarm-sim: error: {message}", file=sys.stderr)
-            return 2
+    missing = _missing_extras(("sim", what, True), ("plot", plot_flag, want_plot))
+    if missing is not None:
+        return missing
     import dataclasses
 
     from swarm_companion.guidance_config import GuidanceSpecError
@@ -410,15 +431,13 @@ def _fly_study(
     the reason printed (a missing extra, a bad scenario or guidance key, no scheduler)."""
     if a.workers < 1:
         p.error(f"--workers must be >= 1, got {a.workers}")
-    for extra, needing, needed in (
+    missing = _missing_extras(
         ("sim", f"swarm-sim {name}", True),
         ("plot", "--plot", getattr(a, "plot", None) is not None),
         ("cluster", "--scheduler", a.scheduler is not None),
-    ):
-        message = missing_extra(extra, needing) if needed else None
-        if message is not None:
-            print(f"swarm-sim: error: {message}", file=sys.stderr)
-            return 2
+    )
+    if missing is not None:
+        return missing
     import time
 
     from swarm_companion.guidance_config import GuidanceSpecError
@@ -500,13 +519,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     p.add_argument(
         "--no-permute", action="store_true", help="keep each follower on its Table 4 start"
     )
-    p.add_argument(
-        "--scenarios",
-        type=Path,
-        default=Path("mission_files/scenarios"),
-        metavar="DIR",
-        help="where the maneuvers' scenarios are (default mission_files/scenarios)",
-    )
+    _add_scenarios_option(p, "the maneuvers' scenarios are")
     _add_guidance_option(p)
     _add_study_options(p)
     p.add_argument("--plot", type=Path, metavar="DIR", help="write the separation plot into DIR")
@@ -582,13 +595,7 @@ def run_sensitivity(argv: Sequence[str]) -> int:
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
     p.add_argument("--fov-h-deg", type=float, default=120.0, help="camera width, deg")
     p.add_argument("--fov-v-deg", type=float, default=70.0, help="camera height, deg")
-    p.add_argument(
-        "--scenarios",
-        type=Path,
-        default=Path("mission_files/scenarios"),
-        metavar="DIR",
-        help="where v2_formed.toml is (default mission_files/scenarios)",
-    )
+    _add_scenarios_option(p, "v2_formed.toml is")
     _add_guidance_option(p)
     _add_study_options(p)
     a = p.parse_args(list(argv))
@@ -672,14 +679,11 @@ def run_tracking(argv: Sequence[str]) -> int:
         settings.check()
     except ValueError as e:
         p.error(str(e))
-    for extra, needing, needed in (
-        ("sim", "swarm-sim tracking", True),
-        ("plot", "--plot", a.plot is not None),
-    ):
-        message = missing_extra(extra, needing) if needed else None
-        if message is not None:
-            print(f"swarm-sim: error: {message}", file=sys.stderr)
-            return 2
+    missing = _missing_extras(
+        ("sim", "swarm-sim tracking", True), ("plot", "--plot", a.plot is not None)
+    )
+    if missing is not None:
+        return missing
     import json
 
     from .sitl import atomic_write
@@ -707,18 +711,11 @@ def run_bench(argv: Sequence[str]) -> int:
     p.add_argument("--quick", action="store_true", help="short measurements (a smoke run)")
     p.add_argument("--no-sitl", action="store_true", help="skip the SITL probe")
     p.add_argument("--no-companion", action="store_true", help="skip the companion bench")
-    p.add_argument(
-        "--scenarios",
-        type=Path,
-        default=Path("mission_files/scenarios"),
-        metavar="DIR",
-        help="where v5_straight_east.toml and v9_straight_east.toml are",
-    )
+    _add_scenarios_option(p, "v5_straight_east.toml and v9_straight_east.toml are")
     a = p.parse_args(list(argv))
-    message = missing_extra("sim", "swarm-sim bench")
-    if message is not None:
-        print(f"swarm-sim: error: {message}", file=sys.stderr)
-        return 2
+    missing = _missing_extras(("sim", "swarm-sim bench", True))
+    if missing is not None:
+        return missing
     for name in ("v5_straight_east", "v9_straight_east"):
         if not (a.scenarios / f"{name}.toml").is_file():
             print(f"swarm-sim: error: --scenarios {a.scenarios}: no {name}.toml", file=sys.stderr)
@@ -751,10 +748,9 @@ def run_plot(argv: Sequence[str]) -> int:
     p.add_argument("report", type=Path)
     p.add_argument("--out", type=Path, metavar="DIR", help="default: the report's folder")
     a = p.parse_args(list(argv))
-    message = missing_extra("plot", "swarm-sim plot")
-    if message is not None:
-        print(f"swarm-sim: error: {message}", file=sys.stderr)
-        return 2
+    missing = _missing_extras(("plot", "swarm-sim plot", True))
+    if missing is not None:
+        return missing
     import json
 
     from .trackfile import TrackFileError, load_tracks

@@ -133,7 +133,8 @@ def vehicle_config(sc: Scenario, uid: int) -> VehicleConfig:
     )
 
 
-def _own_sample(s: VehicleSnapshot, armed: bool, mode: int) -> OwnSample:
+def own_sample(s: VehicleSnapshot, armed: bool, mode: int) -> OwnSample:
+    """What a companion hears of its own autopilot, quantised as GLOBAL_POSITION_INT sends it."""
     q = s.q_body_to_ned
     w = s.omega_body_radps
     v = s.vel_ned_mps
@@ -223,13 +224,13 @@ class InProcessRun:
         self._origin = GeoOrigin(*scenario.home)
         self._followers = frozenset(scenario.formation.slots)
 
-    def _measured(self, s: VehicleState, receiver: OwnSample) -> VehicleState:
-        """Peer state ``s`` as a follower measures it (`PeerNoise`), relative to its own fix."""
+    def _measured(self, s: VehicleState, own: tuple[float, float, float]) -> VehicleState:
+        """Peer state ``s`` as a follower measures it (`PeerNoise`), relative to its own fix
+        ``own`` (NED at home, m)."""
         noise, rng = self.opt.peer_noise, self._noise_rng
         assert noise is not None and rng is not None
         z = rng.standard_normal(4)
         o = self._origin
-        own = o.point_to_ned(receiver.lat_deg, receiver.lon_deg, receiver.alt_m)
         peer = o.point_to_ned(s.lat_deg, s.lon_deg, s.alt_m)
         los = perturbed_los((peer[0] - own[0], peer[1] - own[1], peer[2] - own[2]), z, noise)
         lat, lon, alt = o.point_to_geodetic(own[0] + los[0], own[1] + los[1], own[2] + los[2])
@@ -253,7 +254,7 @@ class InProcessRun:
                 t = cycle / self.opt.rate_hz
                 snaps = {u: self.vehicles[u].snapshot() for u in ids}
                 owns = {
-                    u: _own_sample(snaps[u], self.vehicles[u].armed, int(self.vehicles[u].mode))
+                    u: own_sample(snaps[u], self.vehicles[u].armed, int(self.vehicles[u].mode))
                     for u in ids
                 }
                 seq += 1
@@ -266,10 +267,13 @@ class InProcessRun:
                 for u in ids:
                     core = self.cores[u]
                     core.on_own(owns[u])
-                    noisy = self._noise_rng is not None and u in self._followers
+                    fix = None
+                    if self._noise_rng is not None and u in self._followers:
+                        o = owns[u]
+                        fix = self._origin.point_to_ned(o.lat_deg, o.lon_deg, o.alt_m)
                     for s in delivered:
-                        if noisy and s.uav_id != u:
-                            s = self._measured(s, owns[u])
+                        if fix is not None and s.uav_id != u:
+                            s = self._measured(s, fix)
                         core.on_peer_state(s, t)
                     d = core.step(t)
                     v = self.vehicles[u]

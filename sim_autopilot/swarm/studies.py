@@ -30,6 +30,8 @@ PHYSICS_HZ = 100.0
 
 
 class HasScenario(Protocol):
+    """A task: it names the scenario file it flies."""
+
     @property
     def scenario_path(self) -> str: ...
 
@@ -37,7 +39,6 @@ class HasScenario(Protocol):
 T = TypeVar("T", bound=HasScenario)
 S = TypeVar("S")
 Result = dict[str, Any]
-Flight = Callable[[T, S, "Scenario | None"], Result]
 
 
 @functools.lru_cache(maxsize=8)

@@ -25,13 +25,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 SHAPES = ("line", "circle")
 LAWS = ("pid", "ngl", "pn", "pp")
-LEADER_MODE_AUTO = 10  # ArduPlane AUTO: the target flies "its mission"
 RATE_HZ = 50.0
 
 
@@ -79,16 +78,27 @@ def settling_time_s(t_s: np.ndarray, error_m: np.ndarray, band_m: float) -> floa
     return float(t_s[last + 1])
 
 
+class TargetState(NamedTuple):
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    roll_rad: float  # of a coordinated turn
+    yaw_rad: float
+    yaw_rate_radps: float
+
+
 @dataclass(frozen=True)
 class Target:
-    """The virtual target's motion: NED position, velocity, and (roll, yaw, yaw rate)."""
+    """The virtual target's motion along the line or the circle of settings ``s``."""
 
     s: TrackSettings
 
-    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+    def at(self, t: float) -> TargetState:
+        """The target at ``t`` s after the start."""
         v, h = self.s.speed_mps, -self.s.altitude_m
         if self.s.shape == "line":  # east along north = 0
-            return np.array([0.0, v * t, h]), np.array([0.0, v, 0.0]), 0.0, math.pi / 2, 0.0
+            return TargetState(
+                np.array([0.0, v * t, h]), np.array([0.0, v, 0.0]), 0.0, math.pi / 2, 0.0
+            )
         r = self.s.radius_m
         w = v / r  # clockwise from above: heading increases
         # centre south of the start point, so the target starts at (0, 0) heading east
@@ -96,7 +106,7 @@ class Target:
         pos = np.array([-r + r * math.cos(th), r * math.sin(th), h])
         vel = np.array([-v * math.sin(th), v * math.cos(th), 0.0])
         bank = math.atan2(v * v, 9.80665 * r)
-        return pos, vel, bank, math.pi / 2 + th, w
+        return TargetState(pos, vel, bank, math.pi / 2 + th, w)
 
     def slot_path_error_m(self, pos_ned: np.ndarray) -> np.ndarray:
         """Signed distance (m) from the slot's path, + to the right (inside the circle)."""
@@ -124,14 +134,14 @@ def start_ned(s: TrackSettings) -> tuple[np.ndarray, float]:
 
 def fly_law(s: TrackSettings, law: str) -> dict[str, Any]:
     """One law's step response: the time series and its figures."""
-    from swarm_companion.companion import CompanionCore, OwnSample
+    from swarm_companion.companion import CompanionCore
     from swarm_companion.formation import loads
     from swarm_companion.frames import GeoOrigin, euler_to_unit_quat
+    from swarm_companion.modes import ArduPlaneMode
     from swarm_companion.state import Role, VehicleState
 
-    from ..params import ParamStore
     from ..vehicle import SimVehicle, VehicleConfig
-    from .engine import apply_wish
+    from .engine import apply_wish, own_sample
 
     formation = loads(
         f"""swarm = "track"
@@ -152,7 +162,7 @@ law = "{law}"
         heading_deg=math.degrees(hdg),
         airspeed_mps=s.speed_mps,
     )
-    v = SimVehicle(cfg, params=ParamStore())
+    v = SimVehicle(cfg)
     origin = GeoOrigin(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
     core = CompanionCore(2, formation, autostart=True)
     steps = round((1.0 / RATE_HZ) / v.dt_s)
@@ -163,22 +173,8 @@ law = "{law}"
             v.step(steps)
         t = k / RATE_HZ
         snap = v.snapshot()
-        q, w, vel = snap.q_body_to_ned, snap.omega_body_radps, snap.vel_ned_mps
-        core.on_own(
-            OwnSample(
-                time_s=snap.time_s,
-                lat_deg=snap.lat_deg,
-                lon_deg=snap.lon_deg,
-                alt_m=snap.alt_amsl_m,
-                vel_ned_mps=(float(vel[0]), float(vel[1]), float(vel[2])),
-                q_body_to_ned=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                omega_body_radps=(float(w[0]), float(w[1]), float(w[2])),
-                airspeed_mps=snap.airspeed_mps,
-                armed=v.armed,
-                mode=int(v.mode),
-            )
-        )
-        tp, tv, bank, yaw, yaw_rate = target.at(t)
+        core.on_own(own_sample(snap, v.armed, int(v.mode)))
+        tp, tv, bank, yaw, yaw_rate = target.at(t)  # NED m, m/s; rad, rad, rad/s
         lat, lon, alt = origin.point_to_geodetic(float(tp[0]), float(tp[1]), float(tp[2]))
         # a level coordinated turn: body rates (0, psi' sin(roll), psi' cos(roll))
         rates = (0.0, yaw_rate * math.sin(bank), yaw_rate * math.cos(bank))
@@ -195,7 +191,7 @@ law = "{law}"
                 omega_body_radps=rates,
                 airspeed_mps=s.speed_mps,
                 armed=True,
-                mode=LEADER_MODE_AUTO,
+                mode=int(ArduPlaneMode.AUTO),  # the target flies "its mission"
                 role=Role.LEADER,
             ),
             t,
@@ -274,7 +270,7 @@ def plot(results: Sequence[dict[str, Any]], s: TrackSettings, path: Path) -> Non
     ax.set_title(f"{s.step_m:g} m step, {s.shape}")
     ax.legend(fontsize=8)
     t = np.linspace(0.0, s.duration_s, 400)
-    ref = np.array([Target(s).at(float(x))[0] for x in t])
+    ref = np.array([Target(s).at(float(x)).pos_ned_m for x in t])
     ax2.plot(ref[:, 1], ref[:, 0], color="k", lw=0.6, ls=":", label="target")
     ax2.set_xlabel("east, m")
     ax2.set_ylabel("north, m")
