@@ -199,6 +199,25 @@ def test_the_in_process_engine_flies_as_the_processes_do(
     assert mine["min_separation_m"] == pytest.approx(report["min_separation_m"], abs=2.0)
 
 
+@pytest.mark.parametrize("flown", ["v5_straight_east", "v5_climb_east"], indirect=True)
+def test_the_batch_engine_flies_as_the_processes_do(
+    flown: tuple[SitlRun, dict[str, Any], Path],
+) -> None:
+    """`swarm-sim batch` (the array engine) against the same processes' flight, to the same
+    bounds as the in-process engine: convergence time within 5 %, slot rms within 0.2 m or
+    30 %, closest approach within 2 m."""
+    from sim_autopilot.swarm.batch import BatchOptions, BatchRun
+
+    run, report, _ = flown
+    (mine,) = BatchRun([run.sc], BatchOptions(duration_s=DURATION_S)).run()
+    f, g = report["formation"], mine["formation"]
+    assert g["converged"]
+    assert g["convergence_time_s"] == pytest.approx(f["convergence_time_s"], rel=0.05)
+    tol = max(0.2, 0.3 * f["slot_error_rms_m"])
+    assert g["slot_error_rms_m"] == pytest.approx(f["slot_error_rms_m"], abs=tol)
+    assert mine["min_separation_m"] == pytest.approx(report["min_separation_m"], abs=2.0)
+
+
 def test_light_turbulence_with_real_processes(tmp_path: Path) -> None:
     """The level turn in light turbulence, the shared field evaluated by every sim-autopilot
     process by itself: the V forms within 1.5 x its lower bound + 60 s and holds at <= 1.5 m rms,

@@ -280,6 +280,121 @@ def run_inprocess(argv: Sequence[str]) -> int:
     return 0
 
 
+def run_batch(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim batch",
+        description="Fly R runs of a scenario at once, every aircraft of every run in one array "
+        "(the autopilots' kernels and the companions' array code). Run k flies turbulence seed "
+        "S + k.",
+    )
+    p.add_argument("scenario", type=Path)
+    p.add_argument("--runs", type=int, default=10, help="runs (default 10)")
+    p.add_argument(
+        "--seed", type=seed_arg, default=None, help="seed S of run 0 (default: the scenario's)"
+    )
+    p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
+    p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default=None)
+    p.add_argument(
+        "--gusts",
+        choices=("field", "streams"),
+        default=None,
+        help="one turbulence field per run (default) or independent streams (stress)",
+    )
+    p.add_argument(
+        "--wind-ned-mps",
+        type=number_list_arg(3, "N,E,D"),
+        default=None,
+        metavar="N,E,D",
+        help="steady wind velocity, NED, m/s",
+    )
+    p.add_argument(
+        "--latency-cycles", type=int, default=1, help="state delivery delay, companion cycles"
+    )
+    p.add_argument(
+        "--converge-radius-m", type=float, default=None, help="the reports' convergence radius"
+    )
+    p.add_argument("--report", type=Path, help="write the JSON of every run's report here")
+    _add_guidance_option(p)
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(join_negative_lists(argv))
+    if not 1 <= a.runs <= 100_000:
+        p.error(f"--runs must be within 1..100000, got {a.runs}")
+    if a.duration_s is not None and not a.duration_s > 0:
+        p.error(f"--duration-s must be positive, got {a.duration_s}")
+    if not 0 <= a.latency_cycles <= 50:
+        p.error(f"--latency-cycles must be within 0..50, got {a.latency_cycles}")
+    if a.converge_radius_m is not None and not a.converge_radius_m > 0:
+        p.error(f"--converge-radius-m must be positive, got {a.converge_radius_m}")
+    sc = _load_checked(
+        a.scenario,
+        "swarm-sim batch",
+        "--plot",
+        False,
+        _environment_overrides(argparse.Namespace(**{**vars(a), "seed": None})),
+        _guidance_overlay(p, a.guidance),
+    )
+    if isinstance(sc, int):
+        return sc
+    import dataclasses
+    import json
+
+    from .batch import BatchOptions, BatchRun
+    from .sitl import atomic_write
+
+    seed0 = sc.seed if a.seed is None else a.seed
+    runs = [dataclasses.replace(sc, seed=seed0 + k) for k in range(a.runs)]
+    batch = BatchRun(
+        runs,
+        BatchOptions(
+            duration_s=a.duration_s,
+            latency_cycles=a.latency_cycles,
+            converge_radius_m=a.converge_radius_m,
+            progress=not a.no_progress,
+        ),
+    )
+    try:
+        reports = batch.run()
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted", file=sys.stderr)
+        return 130
+    steps = batch.aircraft_steps / batch.wall_time_s
+    print(_batch_table(reports))
+    print(
+        f"{a.runs} runs x {len(sc.ids)} UAVs x {batch.duration_s:g} s in {batch.wall_time_s:.1f} s:"
+        f" {steps:,.0f} aircraft-steps/s"
+    )
+    if a.report:
+        doc = {
+            "scenario": sc.name,
+            "runs": a.runs,
+            "seed": seed0,
+            "seeds": [seed0 + k for k in range(a.runs)],
+            "duration_s": batch.duration_s,
+            "wall_time_s": round(batch.wall_time_s, 3),
+            "aircraft_steps_per_s": round(steps),
+            "reports": reports,
+        }
+        atomic_write(a.report, json.dumps(doc, indent=2))
+        print(f"report: {a.report}")
+    return 0
+
+
+def _batch_table(reports: Sequence[dict[str, Any]]) -> str:
+    """One line per run: seed, convergence, slot rms and max, separation, collisions."""
+    lines = [
+        f"{'run':>4}{'seed':>8}{'conv s':>8}{'rms m':>7}{'max m':>7}{'min sep m':>10}"
+        f"{'coll':>5}{'near':>5}"
+    ]
+    for k, r in enumerate(reports):
+        f = r["formation"]
+        lines.append(
+            f"{k:>4}{r['seed']:>8}{_fmt(f['convergence_time_s']):>8}"
+            f"{_fmt(f['slot_error_rms_m']):>7}{_fmt(f['slot_error_max_m']):>7}"
+            f"{_fmt(r['min_separation_m']):>10}{r['collisions']:>5}{r['near_misses']:>5}"
+        )
+    return "\n".join(lines)
+
+
 def _number_list(
     p: argparse.ArgumentParser, flag: str, text: str, lo: float, hi: float, whole: bool = False
 ) -> list[float]:
@@ -792,6 +907,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "usage: swarm-sim sitl SCENARIO [--speedup K] [--duration-s S] [--report FILE] [--plot DIR] [--tlog DIR]\n"
             "       swarm-sim run SCENARIO [--duration-s S] [--turbulence L] [--gusts field|streams]\n"
             "                 [--wind-ned-mps N,E,D] [--seed S] [--report FILE] [--plot DIR]\n"
+            "       swarm-sim batch SCENARIO [--runs N] [--seed S] [--duration-s S] [--report FILE]\n"
             "       swarm-sim envelope SCENARIO [--wind-mps 0,5,10] [--wind-from-deg 0,90,180,270]\n"
             "                 [--turbulence none,light,moderate] [--seeds 1] [--out DIR]\n"
             "       swarm-sim montecarlo [--runs 100] [--maneuvers cruise,climb,turn,helical]\n"
@@ -807,6 +923,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_sitl(args[1:])
     if args[0] == "run":
         return run_inprocess(args[1:])
+    if args[0] == "batch":
+        return run_batch(args[1:])
     if args[0] == "envelope":
         return run_envelope(args[1:])
     if args[0] == "montecarlo":
@@ -820,7 +938,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args[0] == "plot":
         return run_plot(args[1:])
     print(
-        f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, envelope, "
+        f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, batch, envelope, "
         "montecarlo, sensitivity, tracking, bench, plot)",
         file=sys.stderr,
     )

@@ -1,0 +1,136 @@
+"""`swarm-sim batch`: many runs in one array, on the autopilots' kernels and the companions'
+array code, against the one-run in-process engine (`swarm-sim run`), whose vehicles and
+companion cores are the SITL processes' own objects (tests/test_sitl_maneuvers.py checks the
+batch against the real processes)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sim_autopilot.swarm.batch import BatchOptions, BatchRun
+from sim_autopilot.swarm.cli import main
+from sim_autopilot.swarm.engine import EngineOptions, InProcessRun
+from sim_autopilot.swarm.scenario import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
+
+
+def _figures(r: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "min_separation_m": r["min_separation_m"],
+        "collisions": r["collisions"],
+        "near_misses": r["near_misses"],
+        "vehicles": [
+            (
+                v["id"],
+                v["convergence_time_s"],
+                v["slot_error_rms_m"],
+                v["slot_error_max_m"],
+                v["setpoints_received"],
+                v["guided_from_s"],
+            )
+            for v in r["vehicles"]
+        ],
+    }
+
+
+@pytest.mark.parametrize("gusts", ["field", "streams"])
+def test_the_batch_flies_as_the_in_process_engine_in_light_turbulence(gusts: str) -> None:
+    """The V's gathering in light turbulence (120 s of `v5_straight_east_light`): each
+    follower's convergence time within 0.2 s, slot rms and max within 2 %, the closest approach
+    within 0.1 m, the same setpoint counts. (The two differ only in rounding: the companions'
+    array code against their float code, and the published states quantised in NED here, in
+    latitude and longitude there.)"""
+    sc = dataclasses.replace(load_scenario(SCENARIOS / "v5_straight_east_light.toml"), gusts=gusts)
+    one = InProcessRun(sc, EngineOptions(duration_s=120.0)).run()
+    (mine,) = BatchRun([sc], BatchOptions(duration_s=120.0)).run()
+    assert mine["mode"] == "batch"
+    assert set(mine) == set(one)  # the same fields
+    assert mine["min_separation_m"] == pytest.approx(one["min_separation_m"], abs=0.1)
+    assert mine["collisions"] == one["collisions"] == 0
+    converged = 0
+    for a, b in zip(one["vehicles"], mine["vehicles"], strict=True):
+        assert a["id"] == b["id"] and a["role"] == b["role"]
+        assert a["setpoints_received"] == b["setpoints_received"]
+        assert a["guided_from_s"] == b["guided_from_s"]
+        if a["convergence_time_s"] is None:
+            assert b["convergence_time_s"] is None
+            continue
+        converged += 1
+        assert b["convergence_time_s"] == pytest.approx(a["convergence_time_s"], abs=0.2)
+        assert b["slot_error_rms_m"] == pytest.approx(a["slot_error_rms_m"], rel=0.02)
+        assert b["slot_error_max_m"] == pytest.approx(a["slot_error_max_m"], rel=0.02)
+    assert converged >= 1  # the comparison saw at least one follower in its slot
+
+
+def test_a_run_gives_the_same_report_whatever_the_batch() -> None:
+    """Run 2 of a batch of three and the same run alone: the same figures, to the bit."""
+    sc = load_scenario(SCENARIOS / "v2_formed.toml")
+    runs = [dataclasses.replace(sc, turbulence="light", seed=7 + k) for k in range(3)]
+    opts = BatchOptions(duration_s=30.0)
+    three = BatchRun(runs, opts).run()
+    (alone,) = BatchRun(runs[2:], opts).run()
+    assert _figures(three[2]) == _figures(alone)
+    assert three[2]["seed"] == alone["seed"] == 9
+    assert _figures(three[0]) != _figures(three[1])  # different air, different flights
+
+
+def test_a_batch_refuses_runs_it_cannot_fly_together() -> None:
+    v2 = load_scenario(SCENARIOS / "v2_formed.toml")
+    v5 = load_scenario(SCENARIOS / "v5_straight_east.toml")
+    with pytest.raises(ValueError, match="UAV ids"):
+        BatchRun([v2, v5])
+    with pytest.raises(ValueError, match="durations differ"):
+        BatchRun([v2, dataclasses.replace(v2, duration_s=30.0)])
+    with pytest.raises(ValueError, match="no scenarios"):
+        BatchRun([])
+    with pytest.raises(ValueError, match="rate_hz"):
+        BatchRun([v2], BatchOptions(rate_hz=0.5))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--runs", "0"], "--runs must be within 1..100000, got 0"),
+        (["--duration-s", "-1"], "--duration-s must be positive"),
+        (["--latency-cycles", "99"], "--latency-cycles must be within 0..50"),
+        (["--seed", "x"], "--seed"),
+    ],
+)
+def test_swarm_sim_batch_refuses_bad_arguments_naming_them(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["batch", str(SCENARIOS / "v2_formed.toml"), *argv])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_swarm_sim_batch_names_a_missing_scenario(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["batch", str(tmp_path / "nope.toml")]) == 2
+    assert "nope.toml" in capsys.readouterr().err
+
+
+def test_swarm_sim_batch_prints_each_run_and_writes_the_reports(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "batch.json"
+    argv = ["batch", str(SCENARIOS / "v2_formed.toml"), "--runs", "3", "--seed", "40"]
+    argv += ["--turbulence", "light", "--duration-s", "20", "--report", str(out), "--no-progress"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    rows = [line.split() for line in text.splitlines() if line.strip()[:1].isdigit()]
+    assert [r[:2] for r in rows[:3]] == [["0", "40"], ["1", "41"], ["2", "42"]]
+    assert "3 runs x 2 UAVs x 20 s" in text
+    doc = json.loads(out.read_text())
+    assert (doc["runs"], doc["seeds"], doc["duration_s"]) == (3, [40, 41, 42], 20.0)
+    assert [r["seed"] for r in doc["reports"]] == [40, 41, 42]
+    assert all(r["mode"] == "batch" and r["sim_time_s"] == 20.0 for r in doc["reports"])
+    assert doc["aircraft_steps_per_s"] > 0
