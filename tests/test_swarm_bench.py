@@ -35,9 +35,14 @@ def test_a_quick_bench_gives_every_block_with_its_cores(
         assert b["inprocess_over_jsbsim"] == round(
             b["inprocess"]["aircraft_steps_per_s"] / b["jsbsim_steps_per_s"], 3
         )
+    assert b["batch"]["guidance"] is True and b["batch"]["cores"] == threads
+    for rates in b["batch"]["aircraft_steps_per_s"].values():  # quick: 1, 10, 100 runs of 5
+        assert list(rates) == ["5", "50", "500"] and min(rates.values()) > 0
+    assert set(b["batch"]["aircraft_steps_per_s"]) == {"none", "light"}
     assert "sitl" not in b and "companion" not in b and b["quick"] is True
     text = capsys.readouterr().out
     assert "in-process engine with guidance" in text and "N=10000" in text
+    assert "batch engine with guidance (light)" in text
 
 
 def test_bench_names_missing_scenarios_with_exit_2(

@@ -8,6 +8,9 @@
 - ``inprocess``: aircraft-steps per second of the in-process engine with guidance (five
   autopilots and five companions, `engine.InProcessRun`, light turbulence), one core: what a
   `swarm-sim montecarlo` or `sensitivity` run costs;
+- ``batch``: aircraft-steps per second of `swarm-sim batch` (the same flight, in calm air and
+  in light turbulence, for 1 ... 400 runs of five UAVs at once: the kernels on numba's threads,
+  the companions' array code on one);
 - ``companion``: the daemon's latency and CPU (`swarm-companion bench`), the daemon pinned to
   one core;
 - ``sitl``: the largest swarm of real processes that holds real time here, a bounded probe:
@@ -118,6 +121,41 @@ def sitl(scenarios: Path, quick: bool) -> dict[str, Any]:
     }
 
 
+BATCH_RUNS = (1, 10, 100, 400)
+
+
+def batch(scenarios: Path, quick: bool) -> dict[str, Any]:
+    """The batch block: `batch.BatchRun` of `v5_straight_east` (calm, and light turbulence in
+    the shared field) for each of `BATCH_RUNS` runs, aircraft-steps/s by aircraft count."""
+    import dataclasses
+
+    from .batch import BatchOptions, BatchRun
+    from .scenario import load_scenario
+
+    base = load_scenario(scenarios / "v5_straight_east.toml")
+    sizes = BATCH_RUNS[:3] if quick else BATCH_RUNS
+    sim_s = 2.0 if quick else 10.0
+    out: dict[str, dict[str, int]] = {}
+    for turbulence in ("none", "light"):
+        flights = [dataclasses.replace(base, turbulence=turbulence, seed=k + 1) for k in range(2)]
+        BatchRun(flights, BatchOptions(duration_s=0.1)).run()  # warm the compiled kernels
+        rates: dict[str, int] = {}
+        for runs in sizes:
+            flights = [
+                dataclasses.replace(base, turbulence=turbulence, seed=k + 1) for k in range(runs)
+            ]
+            b = BatchRun(flights, BatchOptions(duration_s=sim_s))
+            b.run()
+            rates[str(runs * len(base.uavs))] = round(b.aircraft_steps / b.wall_time_s)
+        out[turbulence] = rates
+    return {
+        "aircraft_steps_per_s": out,
+        "scenario": base.name,
+        "cores": _threads(),
+        "guidance": True,
+    }
+
+
 def run(
     scenarios: Path, quick: bool = False, with_sitl: bool = True, with_companion: bool = True
 ) -> dict[str, Any]:
@@ -134,6 +172,7 @@ def run(
         },
         "fleet": fleet(sim["batch_steps_per_s"], quick),
         "inprocess": inprocess(scenarios, quick),
+        "batch": batch(scenarios, quick),
         "jsbsim_steps_per_s": sim.get("jsbsim_steps_per_s"),
     }
     if out["jsbsim_steps_per_s"]:
@@ -162,6 +201,13 @@ def summary(b: dict[str, Any]) -> str:
         f"aircraft-steps/s ({b['inprocess']['realtime_factor']}x real time for "
         f"{b['inprocess']['aircraft']} UAVs, 1 core)",
     ]
+    if b.get("batch"):
+        for turbulence, rates in b["batch"]["aircraft_steps_per_s"].items():
+            lines.append(
+                f"batch engine with guidance ({turbulence}): "
+                + ", ".join(f"N={n}: {v / 1e6:.3f} M/s" for n, v in rates.items())
+                + f" ({b['batch']['cores']} cores)"
+            )
     if b.get("jsbsim_steps_per_s"):
         lines.append(f"JSBSim c172p: {b['jsbsim_steps_per_s']} steps/s (1 core)")
     c = b.get("companion")

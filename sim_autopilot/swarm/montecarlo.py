@@ -16,9 +16,11 @@ One run k of a study (seed S):
   ``turbulence``);
 - flies every (maneuver, variant) of the study from these same draws: the variants are paired
   (the same starts, the same air), and so are the maneuvers;
-- is one in-process flight (`engine.InProcessRun`), whose report gives the closest approach of
-  any two UAVs over the whole run and the collision episodes (a pair closer than the collision
-  distance). So run k of seed S gives the same figures whatever the number of runs, the worker
+- is one flight in the batch engine (`batch.BatchRun`: runs of one maneuver are flown
+  together in chunks, `fly_chunk`), whose report gives the closest approach of any two UAVs
+  over the whole run and the collision episodes (a pair closer than the collision distance);
+  `fly` flies one run in the one-run engine (`engine.InProcessRun`) to the same figures up to
+  rounding (tests/test_batch.py). So run k of seed S gives the same figures whatever the number of runs, the worker
   count or the order the runs are flown in.
 
 A cell (maneuver, variant) reports the share of runs with a collision and its 95 % Wilson
@@ -209,9 +211,27 @@ class Task:
     scenario_path: str
 
 
+def _result(task: Task, d: Draw, rep: dict[str, Any], aircraft: int, wall_s: float) -> dict:
+    f = rep["formation"]
+    return {
+        "maneuver": task.maneuver,
+        "variant": task.variant,
+        "run": task.run,
+        "turbulence_seed": d.turbulence_seed,
+        "min_separation_m": rep["min_separation_m"],
+        "collision_episodes": rep["collisions"],
+        "near_miss_episodes": rep["near_misses"],
+        "converged": bool(f["converged"]),
+        "convergence_time_s": f["convergence_time_s"],
+        "aircraft": aircraft,
+        "wall_time_s": wall_s,
+    }
+
+
 def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dict[str, Any]:
-    """One run: its figures as a JSON-ready dict. ``scenario`` is the task's, already read
-    (a Dask worker need not see the scenario files); None reads it from its path."""
+    """One run in the one-run engine (`engine.InProcessRun`): its figures as a JSON-ready
+    dict. ``scenario`` is the task's, already read (a Dask worker need not see the scenario
+    files); None reads it from its path."""
     from .engine import EngineOptions, InProcessRun
 
     sc = scenario if scenario is not None else load(task.scenario_path)
@@ -224,20 +244,65 @@ def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dic
     )
     t0 = time.perf_counter()
     rep = InProcessRun(run_sc, opts).run()
-    f = rep["formation"]
+    return _result(task, d, rep, len(sc.uavs), time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Runs of one maneuver flown together in one `batch.BatchRun` (every variant of each)."""
+
+    maneuver: str
+    runs: tuple[int, ...]
+    variants: tuple[str, ...]
+    scenario_path: str
+
+
+def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None) -> dict:
+    """A chunk's runs in the batch engine: ``{"results": [...]}``, one dict per (run, variant)
+    as `fly` gives it, in the order of `tasks`. A run's figures do not depend on the chunk it
+    is flown in."""
+    from .batch import BatchOptions, BatchRun
+
+    sc = scenario if scenario is not None else load(chunk.scenario_path)
+    todo: list[tuple[Task, Draw]] = []
+    flights = []
+    for k in chunk.runs:
+        d = draw(sc, settings.seed, k, settings.dispersion)
+        for v in chunk.variants:
+            todo.append((Task(chunk.maneuver, v, k, chunk.scenario_path), d))
+            flights.append(run_scenario(sc, v, d, settings.turbulence, settings.guidance))
+    opts = BatchOptions(
+        duration_s=settings.duration_s,
+        collision_radius_m=settings.collision_m,
+        near_miss_m=settings.near_miss_m,
+    )
+    t0 = time.perf_counter()
+    reports = BatchRun(flights, opts).run()
+    share = (time.perf_counter() - t0) / len(flights)
     return {
-        "maneuver": task.maneuver,
-        "variant": task.variant,
-        "run": task.run,
-        "turbulence_seed": d.turbulence_seed,
-        "min_separation_m": rep["min_separation_m"],
-        "collision_episodes": rep["collisions"],
-        "near_miss_episodes": rep["near_misses"],
-        "converged": bool(f["converged"]),
-        "convergence_time_s": f["convergence_time_s"],
-        "aircraft": len(sc.uavs),
-        "wall_time_s": time.perf_counter() - t0,
+        "results": [
+            _result(t, d, rep, len(sc.uavs), share)
+            for (t, d), rep in zip(todo, reports, strict=True)
+        ]
     }
+
+
+def chunks(settings: Settings, scenarios_dir: Path, workers: int) -> list[Chunk]:
+    """The study's runs cut into chunks: per maneuver, at most ``CHUNK_RUNS`` runs, and at
+    least as many chunks as ``workers`` when there are runs enough."""
+    out: list[Chunk] = []
+    size = max(1, min(CHUNK_RUNS, math.ceil(settings.runs / max(1, workers))))
+    for m in settings.maneuvers:
+        path = str(scenarios_dir / f"{MANEUVERS[m]}.toml")
+        for lo in range(0, settings.runs, size):
+            runs = tuple(range(lo, min(settings.runs, lo + size)))
+            out.append(Chunk(m, runs, tuple(settings.variants), path))
+    return out
+
+
+CHUNK_RUNS = 25
+"""Runs per batch at most (x variants x UAVs aircraft: 250 for the paper's study), so that a
+chunk's tracks (kept at 50 Hz until its reports are built) stay within a few hundred MB."""
 
 
 def tasks(settings: Settings, scenarios_dir: Path) -> list[Task]:
@@ -266,7 +331,25 @@ def run_study(
     scenarios = {path: load(path) for path in sorted({t.scenario_path for t in todo})}
     for sc in scenarios.values():
         sc.formation.guidance.merged(settings.guidance, "--guidance")
-    return run_tasks(fly, todo, settings, scenarios, workers, on_result, scheduler)
+    each = None
+    if on_result is not None:
+        report = on_result
+
+        def each(chunk_result: dict[str, Any]) -> None:
+            for r in chunk_result["results"]:
+                report(r)
+
+    parts = run_tasks(
+        fly_chunk,
+        chunks(settings, scenarios_dir, workers),
+        settings,
+        scenarios,
+        workers,
+        each,
+        scheduler,
+    )
+    by_key = {(r["maneuver"], r["run"], r["variant"]): r for p in parts for r in p["results"]}
+    return [by_key[(t.maneuver, t.run, t.variant)] for t in todo]
 
 
 def wilson_pct(k: int, n: int, level: float = 0.95) -> tuple[float, float]:

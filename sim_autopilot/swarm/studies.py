@@ -15,8 +15,10 @@ three ways give the same results.
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 if TYPE_CHECKING:  # the simulator is imported where a flight needs it (the sim extra)
@@ -54,6 +56,13 @@ def _fly_packed(args: tuple[Callable[..., Result], Any, Any]) -> Result:
     return fn(task, settings, None)
 
 
+def _worker_threads(n: int) -> None:
+    """A worker process's numba thread count (its share of the machine's cores)."""
+    import numba
+
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
 def run_tasks(
     fly: Callable[[T, S, Scenario | None], Result],
     todo: Sequence[T],
@@ -74,7 +83,15 @@ def run_tasks(
     if workers <= 1:
         results = (fly(t, settings, scenarios[t.scenario_path]) for t in todo)
         return _collect(results, on_result)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # spawned, not forked: the batch engine's kernels run on OpenMP threads, which a fork
+    # cannot carry into the child; and each worker gets its share of the cores' threads
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=get_context("spawn"),
+        initializer=_worker_threads,
+        initargs=(threads,),
+    ) as pool:
         results = pool.map(_fly_packed, [(fly, t, settings) for t in todo])
         return _collect(results, on_result)
 
