@@ -23,8 +23,10 @@ follower of a batch shares one `GuidanceConfig` and one `SetpointController`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -197,7 +199,11 @@ class FollowerBatch:
     leader; `JoinRules` layers); ``formation_frame`` (B,) bool marks the followers whose
     frontal UAV is not the acting leader (they read their frontal on the leader's filtered
     course when the slot frame is FORMATION, as `CompanionCore._in_formation_frame` does).
-    Every filter starts at the first cycle (as the core's do when it becomes a follower).
+    A follower's filters start at its first active cycle (as the core's do when it becomes a
+    follower); a follower left out of a cycle (``active`` False: no fresh frontal state, the
+    core's "frontal state stale") keeps its memory as it was. The leader's filter of a
+    FORMATION-frame follower restarts whenever the leader's state comes back after being
+    missing (``leader_ok`` False: the core's frontal's own course meanwhile).
     """
 
     def __init__(
@@ -212,7 +218,8 @@ class FollowerBatch:
         self.ranks = np.asarray(ranks, dtype=np.float64)
         self.b = len(self.ranks)
         self.formation_frame = np.asarray(formation_frame, dtype=bool)
-        self._started = False
+        self._started = np.zeros(self.b, dtype=bool)
+        self._leader_on = np.zeros(self.b, dtype=bool)
         self._v = np.zeros((self.b, 3))
         self._a = np.zeros((self.b, 3))
         self._lv = np.zeros((self.b, 3))
@@ -227,44 +234,55 @@ class FollowerBatch:
         leader: PeerArrays,
         offset_frd_m: FloatArray,
         dt_s: float,
+        active: npt.NDArray[np.bool_] | None = None,
+        leader_ok: npt.NDArray[np.bool_] | None = None,
     ) -> BatchSetpoint:
         """One companion cycle of ``dt_s`` for every follower (`CompanionCore.step`'s
-        follower branch, with its frontal state fresh)."""
+        follower branch). Rows where ``active`` is False are computed but their memory is
+        left as it was (their output is not to be sent); ``leader_ok`` False: the leader's
+        state is missing for that follower."""
         cfg = self.guidance
-        fresh = np.full(self.b, not self._started)
+        on = np.ones(self.b, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        fresh = ~self._started
         fvel, fomega = frontal.vel, frontal.omega
         if cfg.reference.enabled:
-            self._v, self._a = reference_step_arrays(
-                frontal.vel, self._v, self._a, fresh, cfg.reference, dt_s
-            )
-            fvel = self._v
-            fomega = turn_body_rates_arrays(frontal.euler, course_rate_arrays(self._v, self._a))
+            v, a = reference_step_arrays(frontal.vel, self._v, self._a, fresh, cfg.reference, dt_s)
+            self._v, self._a = _keep(on, v, self._v), _keep(on, a, self._a)
+            fvel = v
+            fomega = turn_body_rates_arrays(frontal.euler, course_rate_arrays(v, a))
         use_leader = self.formation_frame & (cfg.slot_frame is SlotFrame.FORMATION)
+        if leader_ok is not None:
+            use_leader = use_leader & leader_ok
         if use_leader.any():
             if cfg.reference.enabled:
-                self._lv, self._la = reference_step_arrays(
-                    leader.vel, self._lv, self._la, fresh, cfg.reference, dt_s
+                lv, la = reference_step_arrays(
+                    leader.vel, self._lv, self._la, ~self._leader_on, cfg.reference, dt_s
                 )
             else:  # raw velocity, and the turn from the leader's yaw rate (a = r x v)
                 r = _euler_yaw_rate(leader.euler, leader.omega)
-                self._lv = leader.vel
-                self._la = np.stack(
+                lv = leader.vel
+                la = np.stack(
                     (-r * leader.vel[:, 1], r * leader.vel[:, 0], np.zeros(self.b)), axis=1
                 )
-            fvel, fomega = on_leader_course_arrays(
-                fvel, frontal.euler, fomega, self._lv, self._la, use_leader
-            )
-        self._started = True
+            self._lv, self._la = _keep(on, lv, self._lv), _keep(on, la, self._la)
+            fvel, fomega = on_leader_course_arrays(fvel, frontal.euler, fomega, lv, la, use_leader)
+        self._leader_on = np.where(on, use_leader, self._leader_on)
         yaw = slot_frame_yaw_arrays(fvel, frontal.euler[:, 2], cfg.slot_frame)
         offset = widened_offset_arrays(own.pos, frontal.pos, yaw, offset_frd_m, cfg.join)
         offset = layered_offset_arrays(own.pos, frontal.pos, yaw, offset, cfg.join, self.ranks)
         own_k = KinematicState(own.pos, own.vel, own.q, own.airspeed, own.omega)
         frontal_k = KinematicState(frontal.pos, fvel, frontal.q, frontal.airspeed, fomega)
+        start = ControlState.initial(own_k)
         if self._cstate is None:
-            self._cstate = ControlState.initial(own_k)
-        out, self._gstate = guidance_step(own_k, frontal_k, offset, cfg, self._gstate, dt_s)
+            self._cstate = start
+        elif fresh.any():  # a follower's first cycle: its limiters start at its attitude
+            self._cstate = _keep_tree(fresh, start, self._cstate)
+        gstate = self._gstate
+        if fresh.any():
+            gstate = _keep_tree(fresh, GuidanceState.zeros((self.b,)), gstate)
+        out, gnext = guidance_step(own_k, frontal_k, offset, cfg, gstate, dt_s)
         gamma_ref = np.arctan2(-fvel[:, 2], np.hypot(fvel[:, 0], fvel[:, 1]))
-        sp, self._cstate = self.controller.step(
+        sp, cnext = self.controller.step(
             out.accel_ned_mps2,
             own_k,
             out.airspeed_cmd_mps,
@@ -274,7 +292,27 @@ class FollowerBatch:
             gamma_ref_rad=gamma_ref,
             euler_rate_cmd_radps=out.euler_rate_cmd_radps if cfg.coordination.enabled else None,
         )
+        self._gstate = _keep_tree(on, gnext, gstate)
+        self._cstate = _keep_tree(on, cnext, self._cstate)
+        self._started = self._started | on
         return BatchSetpoint(sp, out.slot_error_m, out.slot_ned_m)
+
+
+def _keep(on: npt.NDArray[np.bool_], new: FloatArray, old: FloatArray) -> FloatArray:
+    """Rows of ``new`` where ``on``, of ``old`` elsewhere (any trailing shape)."""
+    return np.where(on.reshape(on.shape + (1,) * (new.ndim - 1)), new, old)
+
+
+def _keep_tree(on: npt.NDArray[np.bool_], new: Any, old: Any) -> Any:
+    """`_keep` through a (nested) dataclass of arrays."""
+    if dataclasses.is_dataclass(new) and not isinstance(new, type):
+        return type(new)(
+            **{
+                f.name: _keep_tree(on, getattr(new, f.name), getattr(old, f.name))
+                for f in dataclasses.fields(new)
+            }
+        )
+    return _keep(on, np.asarray(new), np.asarray(old))
 
 
 def _euler_yaw_rate(euler: FloatArray, omega: FloatArray) -> FloatArray:

@@ -50,7 +50,8 @@ def test_the_batch_flies_as_the_in_process_engine_in_light_turbulence(gusts: str
     one = InProcessRun(sc, EngineOptions(duration_s=120.0)).run()
     (mine,) = BatchRun([sc], BatchOptions(duration_s=120.0)).run()
     assert mine["mode"] == "batch"
-    assert set(mine) == set(one)  # the same fields
+    assert set(mine) == set(one) | {"transport"}  # the same fields, and the transport model
+    assert mine["transport"]["loss"] == 0.0 and mine["transport"]["latency_cycles"] == 1
     assert mine["min_separation_m"] == pytest.approx(one["min_separation_m"], abs=0.1)
     assert mine["collisions"] == one["collisions"] == 0
     converged = 0
@@ -134,3 +135,92 @@ def test_swarm_sim_batch_prints_each_run_and_writes_the_reports(
     assert [r["seed"] for r in doc["reports"]] == [40, 41, 42]
     assert all(r["mode"] == "batch" and r["sim_time_s"] == 20.0 for r in doc["reports"])
     assert doc["aircraft_steps_per_s"] > 0
+
+
+def test_merge_and_age_carry_the_last_states_along_their_velocity() -> None:
+    """Hand-worked: of two followers only the first hears its frontal this cycle; the second
+    keeps the state it had, carried 0.1 s along its velocity (20 m/s north: 2 m)."""
+    import numpy as np
+
+    from sim_autopilot.swarm.batch import _aged, _merge
+    from swarm_companion.follow_batch import PeerArrays
+
+    def states(n0: float, v: float) -> PeerArrays:
+        return PeerArrays(
+            pos=np.array([[n0, 0.0, -1000.0], [n0 + 50.0, 0.0, -1000.0]]),
+            vel=np.array([[v, 0.0, 0.0], [v, 0.0, 0.0]]),
+            q=np.tile([1.0, 0.0, 0.0, 0.0], (2, 1)),
+            omega=np.zeros((2, 3)),
+            airspeed=np.array([v, v]),
+            euler=np.zeros((2, 3)),
+        )
+
+    old, new = states(0.0, 20.0), states(7.0, 21.0)
+    m = _merge(np.array([True, False]), new, old)
+    assert m.pos[:, 0].tolist() == [7.0, 50.0] and m.airspeed.tolist() == [21.0, 20.0]
+    aged = _aged(m, np.array([0.0, 0.1]))
+    assert aged.pos[:, 0].tolist() == [7.0, 52.0]
+    assert aged.pos[:, 1:].tolist() == [[0.0, -1000.0], [0.0, -1000.0]]
+
+
+def _expected_setpoints(seed: int, loss: float, cycles: int) -> tuple[int, int, bool]:
+    """Worked out from the loss draws alone (`batch.LOSS_STREAM`, two per cycle, the first
+    for the frontal state): (frontal states heard, setpoints sent, GUIDED timeout fired) for
+    a pair, the states delivered from cycle 1 on (one cycle of latency), a setpoint sent at a
+    cycle whose frontal state is at most 0.5 s old, and the autopilot leaving GUIDED when
+    1 s passes without one."""
+    import numpy as np
+
+    from sim_autopilot.swarm.batch import LOSS_STREAM
+
+    g = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(LOSS_STREAM,)))
+    heard = sent = 0
+    rx = last = None
+    timed_out = False
+    for c in range(1, cycles):
+        t = c * (1.0 / 50.0)
+        got = g.random((1, 2))[0, 0] >= loss
+        heard += bool(got)
+        if got:
+            rx = t
+            last = t if last is None else last
+        if rx is None or last is None or timed_out:
+            continue
+        if t - rx <= 0.5:
+            sent += 1
+            last = t
+        elif t - last > 1.0:
+            timed_out = True  # in LOITER from now on: states still heard, no setpoint
+    return heard, sent, timed_out
+
+
+@pytest.mark.parametrize("loss", [0.3, 0.97])
+def test_lost_states_cost_the_setpoints_worked_out_from_the_draws(loss: float) -> None:
+    """A pair for 40 s with each state lost with probability ``loss``: the frontal states
+    heard, the setpoints sent, and whether the autopilot's GUIDED timeout fired are the
+    counts worked out from the draws by hand (`_expected_setpoints`). At 30 % loss every
+    cycle from the first state heard on sends (no 25-cycle silence) and the follower holds its
+    slot; at 97 % the
+    silences pass the 0.5 s state timeout (no setpoint) and then the 1 s GUIDED timeout."""
+    sc = dataclasses.replace(load_scenario(SCENARIOS / "v2_formed.toml"), seed=3)
+    (r,) = BatchRun([sc], BatchOptions(duration_s=40.0, loss=loss)).run()
+    heard, sent, timed_out = _expected_setpoints(3, loss, 40 * 50 + 1)
+    follower = r["vehicles"][1]
+    assert r["transport"]["frontal_states_received"] == {"2": heard}
+    assert r["transport"]["states_delivered"] == 40 * 50
+    assert follower["setpoints_received"] == sent
+    assert (follower["failsafes"] > 0) == timed_out
+    if loss == 0.3:
+        assert sent > 40 * 50 - 10 and not timed_out  # every cycle from its first state on
+        assert 0.62 * 2000 < heard < 0.78 * 2000
+        assert follower["slot_error_rms_m"] < 1.5
+    else:
+        assert sent < heard * 30 and timed_out  # silences stopped the setpoints
+
+
+def test_a_follower_that_hears_nothing_never_leaves_cruise() -> None:
+    sc = load_scenario(SCENARIOS / "v2_formed.toml")
+    (r,) = BatchRun([sc], BatchOptions(duration_s=10.0, loss=1.0)).run()
+    f = r["vehicles"][1]
+    assert f["guided_from_s"] is None and f["setpoints_received"] is None  # never in GUIDED
+    assert r["transport"]["frontal_states_received"] == {"2": 0}

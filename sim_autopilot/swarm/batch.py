@@ -33,6 +33,7 @@ run gives the same report in a batch of 1 as of 100.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -45,7 +46,7 @@ import numpy as np
 
 from swarm_companion.control import SetpointController
 from swarm_companion.follow_batch import FollowerBatch, PeerArrays
-from swarm_companion.hierarchy import assignment
+from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, assignment
 from swarm_companion.state import Role
 
 from .. import autopilot as ap
@@ -72,6 +73,12 @@ class BatchOptions:
     near_miss_m: float | None = None
     progress: bool = False
     controller: SetpointController | None = None
+    # each published state is lost on its way to each follower with this probability
+    loss: float = 0.0
+
+
+LOSS_STREAM = 0x1055
+"""The spawn key of a run's loss draws: ``SeedSequence(run seed, spawn_key=(LOSS_STREAM,))``."""
 
 
 @numba.njit(cache=True, parallel=True)
@@ -176,6 +183,8 @@ class BatchRun:
             raise ValueError(f"rate_hz must be within 1..100, got {opt.rate_hz}")
         if opt.latency_cycles < 0:
             raise ValueError(f"latency_cycles must be >= 0, got {opt.latency_cycles}")
+        if not (math.isfinite(opt.loss) and 0.0 <= opt.loss <= 1.0):
+            raise ValueError(f"loss must be within 0..1, got {opt.loss}")
         self.scenarios = list(scenarios)
         first = self.scenarios[0]
         self.ids = first.ids
@@ -256,11 +265,14 @@ class BatchRun:
                 offsets.append(ua.offset_frd_m)
                 ranks.append(order.index(uid))
                 far.append(ua.frontal_id != a.leader_id)
+        if len(leaders) != self.n_runs:
+            raise ValueError("BatchRun: every run must have exactly one leader")
         self._leaders = np.array(leaders, dtype=np.int64)
         self._followers = np.array(followers, dtype=np.int64)
         self._frontal = np.array(frontal, dtype=np.int64)
         self._leader_of = np.array(leader_of, dtype=np.int64)
         self._offsets = np.array(offsets, dtype=np.float64).reshape(-1, 3)
+        self._far = np.array(far, dtype=bool)
         self._bank_limit = np.array([math.radians(vs[i].params["LIM_ROLL_DEG"]) for i in followers])
         self.companions = FollowerBatch(
             first.formation.guidance.config(),
@@ -355,9 +367,11 @@ class BatchRun:
         if not v.set_mode(mode) and mode is FlightMode.AUTO:
             v.set_mode(FlightMode.CRUISE)
 
-    def _command(self, out_sp: Any, t_s: float, arrivals: list[list[float]]) -> None:
-        """The followers' setpoints into their autopilots (`SimVehicle.set_attitude_target`'s
-        checks, then `_guided_logic`'s command)."""
+    def _command(
+        self, out_sp: Any, t_s: float, arrivals: list[list[float]], active: np.ndarray
+    ) -> np.ndarray:
+        """The ``active`` followers' setpoints into their autopilots (`SimVehicle.
+        set_attitude_target`'s checks, then `_guided_logic`'s command); which were taken."""
         sp = out_sp.setpoint
         roll, pitch = sp.roll_rad, sp.pitch_rad
         thrust = sp.thrust
@@ -367,7 +381,8 @@ class BatchRun:
             ok &= np.isfinite(thrust) & (thrust >= 0.0) & (thrust <= 1.0)
         if rates is not None:
             ok &= np.all(np.isfinite(rates), axis=1) & (np.max(np.abs(rates), axis=1) <= 10.0)
-        self.rejected_setpoints += int(np.count_nonzero(~ok))
+        self.rejected_setpoints += int(np.count_nonzero(~ok & active))
+        ok &= active
         rows = self._followers[ok]
         cmd = self._cmd
         cmd[rows, ap.C_KIND] = ap.KIND_ATTITUDE
@@ -384,6 +399,7 @@ class BatchRun:
         cmd[rows, ap.C_THRUST] = -1.0 if thrust is None else thrust[ok]
         for k in np.flatnonzero(ok):
             arrivals[k].append(t_s)
+        return ok
 
     def run(self) -> list[dict[str, Any]]:
         opt = self.opt
@@ -400,7 +416,27 @@ class BatchRun:
         arrivals: list[list[float]] = [[] for _ in self._followers]
         leaders = [vs[i] for i in self._leaders]
         queue: deque[PeerArrays] = deque()
-        engaged = False
+        b = len(self._followers)
+        engaged = np.zeros(b, dtype=bool)
+        timeout = DEFAULT_STATE_TIMEOUT_S
+        per_run = b // self.n_runs
+        loss_rngs = (
+            [
+                np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(LOSS_STREAM,)))
+                for sc in self.scenarios
+            ]
+            if opt.loss > 0.0
+            else []
+        )
+        last_f: PeerArrays | None = None
+        last_l: PeerArrays | None = None
+        rx_f = np.full(b, -np.inf)
+        rx_l = np.full(b, -np.inf)
+        self.frontal_states_received = np.zeros(b, dtype=np.int64)
+        self.deliveries = 0
+        failed = np.zeros(b, dtype=bool)  # left GUIDED on its setpoint timeout
+        last_sp = np.full(b, np.inf)
+        guided_timeout = np.array([vs[i].params["GUIDED_TIMEOUT_S"] for i in self._followers])
         kernel = ap.fleet_step_parallel if n >= ap.PARALLEL_MIN_N else ap.fleet_step
         t_phys = 0.0
         wall0 = time.perf_counter()
@@ -442,21 +478,52 @@ class BatchRun:
                     for v in leaders:
                         self._engage(v, FlightMode.AUTO)
                 if delivered is not None:
-                    if not engaged:
-                        for i in self._followers:
-                            vs[i].time_s = t_phys
-                            self._engage(vs[i], FlightMode.GUIDED)
-                            modes[i] = int(vs[i].mode)
-                        engaged = True
-                    own = _rows(states, self._followers)
+                    fr = _rows(delivered, self._frontal)
+                    ld = _rows(delivered, self._leader_of)
+                    if loss_rngs:  # two draws per follower and cycle, whatever the options
+                        draws = np.concatenate([g.random((per_run, 2)) for g in loss_rngs])
+                        got_f = draws[:, 0] >= opt.loss
+                        got_l = np.where(self._far, draws[:, 1] >= opt.loss, got_f)
+                    else:
+                        got_f = got_l = np.ones(b, dtype=bool)
+                    self.deliveries += 1
+                    self.frontal_states_received += got_f
+                    last_f = fr if last_f is None else _merge(got_f, fr, last_f)
+                    last_l = ld if last_l is None else _merge(got_l, ld, last_l)
+                    rx_f = np.where(got_f, t, rx_f)
+                    rx_l = np.where(got_l, t, rx_l)
+                    joining = got_f & ~engaged & ~failed
+                    for k in np.flatnonzero(joining):  # it hears its frontal UAV
+                        i = self._followers[k]
+                        vs[i].time_s = t_phys
+                        self._engage(vs[i], FlightMode.GUIDED)
+                        modes[i] = int(vs[i].mode)
+                    last_sp = np.where(joining, t, last_sp)
+                    engaged |= joining
+                    age_f, age_l = t - rx_f, t - rx_l
+                    active = engaged & (age_f <= timeout)
                     out = self.companions.step(
-                        own,
-                        _rows(delivered, self._frontal),
-                        _rows(delivered, self._leader_of),
+                        _rows(states, self._followers),
+                        _aged(last_f, np.clip(age_f, 0.0, timeout)),
+                        _aged(last_l, np.clip(age_l, 0.0, timeout)),
                         self._offsets,
                         dt_cycle,
+                        active=active,
+                        leader_ok=age_l <= timeout,
                     )
-                    self._command(out, t, arrivals)
+                    sent = self._command(out, t, arrivals, active)
+                    last_sp = np.where(sent, t, last_sp)
+                    # the autopilot's GUIDED timeout (checked per cycle here, per step there)
+                    for k in np.flatnonzero(engaged & (t - last_sp > guided_timeout)):
+                        v = vs[self._followers[k]]
+                        v.time_s = t_phys
+                        if v.mode == FlightMode.GUIDED:
+                            v._set_mode_internal(
+                                FlightMode.LOITER, "GUIDED setpoints lost", severity=4
+                            )
+                        modes[self._followers[k]] = int(v.mode)
+                        failed[k] = True
+                        engaged[k] = False  # the core sees its autopilot leave GUIDED
                 for i in self._leaders:
                     modes[i] = int(vs[i].mode)
                 pos_log[:, cycle] = self._x[:, PN : PD + 1]
@@ -491,14 +558,28 @@ class BatchRun:
                 pitch_rad=euler[:, :, 1],
             )
             arr = {}
+            heard = {}
             for j, uid in enumerate(self.ids):
-                k = follower_pos.get(r * n_uav + j)
-                arr[uid] = np.array(arrivals[k]) if k is not None else np.array([])
-            reports.append(self._report(sc, tracks, arr, wall / self.n_runs))
+                fk = follower_pos.get(r * n_uav + j)
+                arr[uid] = np.array(arrivals[fk]) if fk is not None else np.array([])
+                if fk is not None:
+                    heard[str(uid)] = int(self.frontal_states_received[fk])
+            transport = {
+                "latency_cycles": opt.latency_cycles,
+                "loss": opt.loss,
+                "states_delivered": self.deliveries,
+                "frontal_states_received": heard,
+            }
+            reports.append(self._report(sc, tracks, arr, wall / self.n_runs, transport))
         return reports
 
     def _report(
-        self, sc: Scenario, tracks: Tracks, arrivals: dict[int, np.ndarray], wall_s: float
+        self,
+        sc: Scenario,
+        tracks: Tracks,
+        arrivals: dict[int, np.ndarray],
+        wall_s: float,
+        transport: dict[str, Any],
     ) -> dict[str, Any]:
         top_airspeed = sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
         spec = sc.formation.guidance
@@ -527,7 +608,29 @@ class BatchRun:
             "turbulence": sc.turbulence,
             "gusts": sc.gusts,
         }
+        report["transport"] = transport
         return report
+
+
+def _merge(got: np.ndarray, new: PeerArrays, old: PeerArrays) -> PeerArrays:
+    """The rows of ``new`` that arrived (``got``), the last ones of ``old`` elsewhere."""
+    g1, g2 = got, got[:, None]
+    return PeerArrays(
+        pos=np.where(g2, new.pos, old.pos),
+        vel=np.where(g2, new.vel, old.vel),
+        q=np.where(g2, new.q, old.q),
+        omega=np.where(g2, new.omega, old.omega),
+        airspeed=np.where(g1, new.airspeed, old.airspeed),
+        euler=np.where(g2, new.euler, old.euler),
+    )
+
+
+def _aged(s: PeerArrays, age_s: np.ndarray) -> PeerArrays:
+    """States carried along their velocity by their receive age (`CompanionCore.
+    _peer_kinematics`: at most the state timeout)."""
+    if not np.any(age_s):
+        return s
+    return dataclasses.replace(s, pos=s.pos + s.vel * age_s[:, None])
 
 
 def _rows(s: PeerArrays, idx: np.ndarray) -> PeerArrays:

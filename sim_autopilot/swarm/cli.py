@@ -311,6 +311,12 @@ def run_batch(argv: Sequence[str]) -> int:
         "--latency-cycles", type=int, default=1, help="state delivery delay, companion cycles"
     )
     p.add_argument(
+        "--loss",
+        type=float,
+        default=0.0,
+        help="probability that a state is lost on its way to each follower (default 0)",
+    )
+    p.add_argument(
         "--converge-radius-m", type=float, default=None, help="the reports' convergence radius"
     )
     p.add_argument("--report", type=Path, help="write the JSON of every run's report here")
@@ -323,6 +329,8 @@ def run_batch(argv: Sequence[str]) -> int:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
     if not 0 <= a.latency_cycles <= 50:
         p.error(f"--latency-cycles must be within 0..50, got {a.latency_cycles}")
+    if not 0.0 <= a.loss <= 1.0:  # NaN fails too
+        p.error(f"--loss must be within 0..1, got {a.loss}")
     if a.converge_radius_m is not None and not a.converge_radius_m > 0:
         p.error(f"--converge-radius-m must be positive, got {a.converge_radius_m}")
     sc = _load_checked(
@@ -348,6 +356,7 @@ def run_batch(argv: Sequence[str]) -> int:
         BatchOptions(
             duration_s=a.duration_s,
             latency_cycles=a.latency_cycles,
+            loss=a.loss,
             converge_radius_m=a.converge_radius_m,
             progress=not a.no_progress,
         ),

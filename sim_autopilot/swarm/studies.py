@@ -60,7 +60,7 @@ def _worker_threads(n: int) -> None:
     """A worker process's numba thread count (its share of the machine's cores)."""
     import numba
 
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
 
 
 def run_tasks(
