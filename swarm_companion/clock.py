@@ -224,7 +224,8 @@ class RateMeter:
         return (len(self._stamps) - 1) / span if span > 0 else math.nan
 
 
-_MISS_TOLERANCE = 1e-9  # of a period
+MISS_TOLERANCE = 1e-9
+"""Of a period: a gap of exactly k + 1.5 periods misses k (`missed_deadlines`)."""
 
 
 def missed_deadlines(gap_s: float, period_s: float) -> int:
@@ -239,7 +240,7 @@ def missed_deadlines(gap_s: float, period_s: float) -> int:
         raise ValueError(f"period_s must be a positive number, got {period_s!r}")
     if not math.isfinite(gap_s):
         raise ValueError(f"gap_s must be finite, got {gap_s!r}")
-    return max(0, math.ceil(gap_s / period_s - 1.5 - _MISS_TOLERANCE))
+    return max(0, math.ceil(gap_s / period_s - 1.5 - MISS_TOLERANCE))
 
 
 class DeadlineMeter:

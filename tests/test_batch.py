@@ -69,6 +69,26 @@ def test_the_batch_flies_as_the_in_process_engine_in_light_turbulence(gusts: str
     assert converged >= 1  # the comparison saw at least one follower in its slot
 
 
+def test_the_compiled_followers_fly_as_the_companions_array_code() -> None:
+    """The same batch with the followers' cycle compiled (`follow_kernel`, the default for
+    pure pursuit) and on the companion's numpy array code (`FollowerBatch`): the figures
+    agree to rounding (slot rms within 1e-4 m over 150 s of gathering in light turbulence)."""
+    sc = load_scenario(SCENARIOS / "v5_straight_east_light.toml")
+    fast = BatchRun([sc], BatchOptions(duration_s=150.0))
+    slow = BatchRun([sc], BatchOptions(duration_s=150.0, compiled=False))
+    assert fast.compiled and not slow.compiled
+    (a,), (b,) = fast.run(), slow.run()
+    assert a["min_separation_m"] == pytest.approx(b["min_separation_m"], abs=1e-3)
+    held = 0
+    for va, vb in zip(a["vehicles"], b["vehicles"], strict=True):
+        assert va["convergence_time_s"] == vb["convergence_time_s"]
+        assert va["setpoints_received"] == vb["setpoints_received"]
+        if va["slot_error_rms_m"] is not None:
+            held += 1
+            assert va["slot_error_rms_m"] == pytest.approx(vb["slot_error_rms_m"], abs=1e-4)
+    assert held >= 1
+
+
 def test_a_run_gives_the_same_report_whatever_the_batch() -> None:
     """Run 2 of a batch of three and the same run alone: the same figures, to the bit."""
     sc = load_scenario(SCENARIOS / "v2_formed.toml")
@@ -143,24 +163,23 @@ def test_merge_and_age_carry_the_last_states_along_their_velocity() -> None:
     import numpy as np
 
     from sim_autopilot.swarm.batch import _aged, _merge
-    from swarm_companion.follow_batch import PeerArrays
 
-    def states(n0: float, v: float) -> PeerArrays:
-        return PeerArrays(
-            pos=np.array([[n0, 0.0, -1000.0], [n0 + 50.0, 0.0, -1000.0]]),
-            vel=np.array([[v, 0.0, 0.0], [v, 0.0, 0.0]]),
-            q=np.tile([1.0, 0.0, 0.0, 0.0], (2, 1)),
-            omega=np.zeros((2, 3)),
-            airspeed=np.array([v, v]),
-            euler=np.zeros((2, 3)),
-        )
+    def rows(n0: float, v: float) -> np.ndarray:
+        s = np.zeros((2, 17))  # pos, vel, q, omega, airspeed, euler
+        s[:, 0] = [n0, n0 + 50.0]
+        s[:, 2] = -1000.0
+        s[:, 3] = v
+        s[:, 6] = 1.0
+        s[:, 13] = v
+        return s
 
-    old, new = states(0.0, 20.0), states(7.0, 21.0)
+    old, new = rows(0.0, 20.0), rows(7.0, 21.0)
     m = _merge(np.array([True, False]), new, old)
-    assert m.pos[:, 0].tolist() == [7.0, 50.0] and m.airspeed.tolist() == [21.0, 20.0]
+    assert m[:, 0].tolist() == [7.0, 50.0] and m[:, 13].tolist() == [21.0, 20.0]
     aged = _aged(m, np.array([0.0, 0.1]))
-    assert aged.pos[:, 0].tolist() == [7.0, 52.0]
-    assert aged.pos[:, 1:].tolist() == [[0.0, -1000.0], [0.0, -1000.0]]
+    assert aged[:, 0].tolist() == [7.0, 52.0]
+    assert aged[:, 1:3].tolist() == [[0.0, -1000.0], [0.0, -1000.0]]
+    assert m[:, 0].tolist() == [7.0, 50.0]  # the kept state itself is not moved
 
 
 def _expected_setpoints(seed: int, loss: float, cycles: int) -> tuple[int, int, bool]:

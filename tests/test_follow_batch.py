@@ -10,6 +10,8 @@ second-row follower reading its frontal on the leader's course (the FORMATION fr
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -157,7 +159,38 @@ def _state_at(t: float, uid: int, rng: np.random.Generator) -> tuple:
     return pos, vel, q, tuple(float(x) for x in omega), float(20.0 + rng.normal(0, 0.5))
 
 
-def test_a_batch_of_followers_decides_as_the_companion_cores_do() -> None:
+class _Compiled:
+    """`follow_kernel.follow_step` behind `FollowerBatch.step`'s interface."""
+
+    def __init__(self, guidance: Any, controller: Any, ranks: Any, far: Any) -> None:
+        from sim_autopilot.swarm import follow_kernel as fk
+
+        self.fk = fk
+        self.p = fk.pack(guidance, controller)
+        self.ranks, self.far = ranks, far
+        self.mem = np.zeros((len(ranks), fk.MEM_COLS))
+        self.out = np.zeros((len(ranks), fk.OUT_COLS))
+
+    def step(self, own: Any, frontal: Any, leader: Any, offsets: Any, dt: float) -> Any:
+        def rows(s: PeerArrays) -> np.ndarray:
+            return np.concatenate(
+                (s.pos, s.vel, s.q, s.omega, s.airspeed[:, None], s.euler), axis=1
+            )
+
+        on = np.ones(len(self.ranks), dtype=bool)
+        self.fk.follow_step(
+            self.p, rows(own), rows(frontal), rows(leader), offsets, self.ranks, self.far,
+            on, on, dt, self.mem, self.out,
+        )  # fmt: skip
+        o = self.out
+        sp = SimpleNamespace(roll_rad=o[:, 0], pitch_rad=o[:, 1], thrust=o[:, 2])
+        return SimpleNamespace(setpoint=sp, slot_error_m=o[:, 6])
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
+def test_a_batch_of_followers_decides_as_the_companion_cores_do(compiled: bool) -> None:
+    """`FollowerBatch` (the companion's numpy array code) and the batch engine's compiled
+    kernel (`follow_kernel`), each against four `CompanionCore`s."""
     v5 = v_formation(5, 30.0, 30.0, "alpha", TrackingMode.PRIORITY)
     followers = (2, 3, 4, 5)
     cores = {u: CompanionCore(u, v5, autostart=True) for u in followers}
@@ -165,7 +198,8 @@ def test_a_batch_of_followers_decides_as_the_companion_cores_do() -> None:
     order = list(a.uavs)
     places = [a.get(u) for u in followers]
     assert all(p is not None and p.role is Role.FOLLOWER for p in places)
-    batch = FollowerBatch(
+    make = _Compiled if compiled else FollowerBatch
+    batch = make(
         v5.guidance.config(),
         SetpointController(),
         np.array([order.index(u) for u in followers], dtype=float),

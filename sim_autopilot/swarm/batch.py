@@ -33,7 +33,6 @@ run gives the same report in a batch of 1 as of 100.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections import deque
@@ -52,11 +51,12 @@ from swarm_companion.state import Role
 from .. import autopilot as ap
 from ..atmosphere import Atmosphere, AtmosphereConfig, Turbulence, _scales
 from ..dynamics import AUX_VA, E0, E3, PD, PN, P, R, U, W
-from ..mission import items_from_plan
+from ..mission import MavCmd, items_from_plan
 from ..modes import FlightMode
 from ..params import ParamStore
 from ..turbulence_field import _LEVEL_INDEX, _unit_at
 from ..vehicle import SimVehicle
+from . import follow_kernel
 from .engine import DEFAULT_RATE_HZ, vehicle_config
 from .metrics import Tracks, build_report
 from .scenario import Scenario
@@ -75,6 +75,9 @@ class BatchOptions:
     controller: SetpointController | None = None
     # each published state is lost on its way to each follower with this probability
     loss: float = 0.0
+    # the followers' cycle compiled (`follow_kernel`) where it applies (pure pursuit and the
+    # stock controller); False: the companion's numpy array code (`FollowerBatch`) always
+    compiled: bool = True
 
 
 LOSS_STREAM = 0x1055
@@ -121,32 +124,72 @@ def _field_gusts(
         )
 
 
-def _body_to_ned(q: np.ndarray, uvw: np.ndarray) -> np.ndarray:
-    e0, e1, e2, e3 = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    u, v, w = uvw[:, 0], uvw[:, 1], uvw[:, 2]
-    return np.stack(
-        (
+@numba.njit(cache=True)
+def _publish(x: np.ndarray, aux: np.ndarray, out: np.ndarray, vel: np.ndarray) -> None:
+    """Every vehicle's state as published, in `follow_kernel` rows (quantised as
+    GLOBAL_POSITION_INT: 1 cm, 1 mm in height, 1 cm/s), and its true NED velocity ``vel``."""
+    for i in range(x.shape[0]):
+        e0, e1, e2, e3 = x[i, E0], x[i, E0 + 1], x[i, E0 + 2], x[i, E3]
+        u, v, w = x[i, U], x[i, U + 1], x[i, W]
+        vn = (
             (e1 * e1 + e0 * e0 - e2 * e2 - e3 * e3) * u
             + 2 * (e1 * e2 - e3 * e0) * v
-            + 2 * (e1 * e3 + e2 * e0) * w,
+            + 2 * (e1 * e3 + e2 * e0) * w
+        )
+        ve = (
             2 * (e1 * e2 + e3 * e0) * u
             + (e2 * e2 + e0 * e0 - e1 * e1 - e3 * e3) * v
-            + 2 * (e2 * e3 - e1 * e0) * w,
+            + 2 * (e2 * e3 - e1 * e0) * w
+        )
+        vd = (
             2 * (e1 * e3 - e2 * e0) * u
             + 2 * (e2 * e3 + e1 * e0) * v
-            + (e3 * e3 + e0 * e0 - e1 * e1 - e2 * e2) * w,
-        ),
-        axis=1,
-    )
+            + (e3 * e3 + e0 * e0 - e1 * e1 - e2 * e2) * w
+        )
+        vel[i, 0], vel[i, 1], vel[i, 2] = vn, ve, vd
+        out[i, 0] = np.rint(x[i, PN] * 100.0) / 100.0
+        out[i, 1] = np.rint(x[i, PN + 1] * 100.0) / 100.0
+        out[i, 2] = np.rint(x[i, PD] * 1000.0) / 1000.0
+        out[i, 3] = np.rint(vn * 100.0) / 100.0
+        out[i, 4] = np.rint(ve * 100.0) / 100.0
+        out[i, 5] = np.rint(vd * 100.0) / 100.0
+        out[i, 6], out[i, 7], out[i, 8], out[i, 9] = e0, e1, e2, e3
+        out[i, 10], out[i, 11], out[i, 12] = x[i, P], x[i, P + 1], x[i, R]
+        out[i, 13] = aux[i, AUX_VA]
+        out[i, 14] = math.atan2(2.0 * (e0 * e1 + e2 * e3), e0 * e0 + e3 * e3 - e1 * e1 - e2 * e2)
+        out[i, 15] = math.asin(min(max(2.0 * (e0 * e2 - e1 * e3), -1.0), 1.0))
+        out[i, 16] = math.atan2(2.0 * (e0 * e3 + e1 * e2), e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3)
 
 
-def _euler(q: np.ndarray) -> np.ndarray:
-    """`rotation.quat_to_euler` of (N, 4) quaternions: (N, 3) roll, pitch, yaw."""
-    e0, e1, e2, e3 = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    roll = np.arctan2(2.0 * (e0 * e1 + e2 * e3), e0 * e0 + e3 * e3 - e1 * e1 - e2 * e2)
-    pitch = np.arcsin(np.clip(2.0 * (e0 * e2 - e1 * e3), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (e0 * e3 + e1 * e2), e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3)
-    return np.stack((roll, pitch, yaw), axis=1)
+@numba.njit(cache=True)
+def _write_commands(
+    cmd: np.ndarray,
+    rows: np.ndarray,
+    ok: np.ndarray,
+    roll: np.ndarray,
+    pitch: np.ndarray,
+    thrust: np.ndarray,
+    rates: np.ndarray,
+    bank_limit: np.ndarray,
+) -> None:
+    """`SimVehicle._guided_logic`'s command from each taken setpoint (thrust < 0: none; NaN
+    rates: none)."""
+    for k in range(rows.shape[0]):
+        if not ok[k]:
+            continue
+        c = cmd[rows[k]]
+        c[ap.C_KIND] = ap.KIND_ATTITUDE
+        c[ap.C_BANK_LIMIT] = bank_limit[k]
+        c[ap.C_ROLL] = roll[k]
+        c[ap.C_PITCH] = pitch[k]
+        c[ap.C_RATE_MODE] = 0.0
+        if math.isnan(rates[k, 0]):
+            c[ap.C_ROLL_RATE] = 0.0
+            c[ap.C_PITCH_RATE] = 0.0
+        else:
+            c[ap.C_ROLL_RATE] = rates[k, 0]
+            c[ap.C_PITCH_RATE] = rates[k, 1]
+        c[ap.C_THRUST] = thrust[k]
 
 
 @dataclass
@@ -268,18 +311,26 @@ class BatchRun:
         if len(leaders) != self.n_runs:
             raise ValueError("BatchRun: every run must have exactly one leader")
         self._leaders = np.array(leaders, dtype=np.int64)
+        self._lp_python = np.ones(len(leaders), dtype=bool)
+        self._lp_wp = np.zeros(len(leaders), dtype=bool)
+        self._lp_target = np.zeros((len(leaders), 2))
+        self._lp_radius = np.zeros(len(leaders))
         self._followers = np.array(followers, dtype=np.int64)
         self._frontal = np.array(frontal, dtype=np.int64)
         self._leader_of = np.array(leader_of, dtype=np.int64)
         self._offsets = np.array(offsets, dtype=np.float64).reshape(-1, 3)
         self._far = np.array(far, dtype=bool)
         self._bank_limit = np.array([math.radians(vs[i].params["LIM_ROLL_DEG"]) for i in followers])
-        self.companions = FollowerBatch(
-            first.formation.guidance.config(),
-            opt.controller if opt.controller is not None else SetpointController(),
-            np.array(ranks, dtype=np.float64),
-            np.array(far, dtype=bool),
-        )
+        guidance = first.formation.guidance.config()
+        controller = opt.controller if opt.controller is not None else SetpointController()
+        self._ranks = np.array(ranks, dtype=np.float64)
+        self.companions = FollowerBatch(guidance, controller, self._ranks, self._far)
+        self._kernel_p: np.ndarray | None = None
+        if opt.compiled and follow_kernel.supports(guidance, controller):
+            self._kernel_p = follow_kernel.pack(guidance, controller)
+            self._kernel_mem = np.zeros((len(followers), follow_kernel.MEM_COLS))
+            self._kernel_out = np.zeros((len(followers), follow_kernel.OUT_COLS))
+        self.compiled = self._kernel_p is not None
         self.rejected_setpoints = 0
 
     def _air_groups(self) -> list[_AirGroup]:
@@ -341,22 +392,60 @@ class BatchRun:
                 self._gust[i] = g.atm.step_gusts(agl, self._aux[i, AUX_VA])
             self._rho[i] = g.atm.density(self._home_alt[i] - x[i, PD])
 
-    def _states(self) -> PeerArrays:
-        """Every vehicle's state as published (quantised as GLOBAL_POSITION_INT)."""
-        x = self._x
-        q = x[:, E0 : E3 + 1].copy()
-        vel = _body_to_ned(q, x[:, U : W + 1])
-        pos = x[:, PN : PD + 1].copy()
-        pos[:, :2] = np.round(pos[:, :2] * 100.0) / 100.0
-        pos[:, 2] = np.round(pos[:, 2] * 1000.0) / 1000.0
-        return PeerArrays(
-            pos=pos,
-            vel=np.round(vel * 100.0) / 100.0,
-            q=q,
-            omega=x[:, P : R + 1].copy(),
-            airspeed=self._aux[:, AUX_VA].copy(),
-            euler=_euler(q),
+    def _states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every vehicle's published state (`follow_kernel` rows) and its true NED velocity."""
+        n = self._x.shape[0]
+        out = np.empty((n, follow_kernel.STATE_COLS))
+        vel = np.empty((n, 3))
+        _publish(self._x, self._aux, out, vel)
+        return out, vel
+
+    def _leader_plan(self, k: int) -> None:
+        """Leader ``k``'s current item as the fast path needs it (`_leaders_step`): whether
+        its per-step logic can be skipped until a waypoint is reached, and that waypoint."""
+        v = self.vehicles[int(self._leaders[k])]
+        self._lp_python[k] = True
+        if v.mode != FlightMode.AUTO:
+            self._lp_python[k] = False  # CRUISE, LOITER, RTL: nothing to sequence per step
+            self._lp_wp[k] = False
+            return
+        if v._auto.complete or v.mission_current >= len(v._mission):
+            self._lp_python[k] = self._lp_wp[k] = False
+            return
+        it = v._mission[v.mission_current]
+        tgt = v._targets.get(it.seq)
+        if tgt is None or it.command == MavCmd.NAV_LOITER_UNLIM:
+            self._lp_python[k] = self._lp_wp[k] = False  # `_auto_logic` returns at once
+            return
+        if it.command == MavCmd.NAV_WAYPOINT:
+            self._lp_python[k] = False
+            self._lp_wp[k] = True
+            self._lp_target[k] = (tgt.n_m, tgt.e_m)
+            self._lp_radius[k] = it.param2 if it.param2 > 0 else v.params["WP_RADIUS_M"]
+            return
+        self._lp_wp[k] = False  # a loiter counting turns or time: every step in Python
+
+    def _leaders_step(self, t_s: float) -> None:
+        """The leaders' `SimVehicle._mode_logic` for this step, run in Python only where it
+        can change something: a leader on a waypoint leg is checked here (the same test,
+        with a margin of 1e-9, so that Python decides every case at the edge)."""
+        lx = self._x[self._leaders]
+        dn = lx[:, PN] - self._lp_target[:, 0]
+        de = lx[:, PN + 1] - self._lp_target[:, 1]
+        path = self._path[self._leaders]
+        near = (np.hypot(dn, de) <= self._lp_radius + 1e-9) | (
+            dn * path[:, ap.PA_QN] + de * path[:, ap.PA_QE] > -1e-9
         )
+        for k in np.flatnonzero(self._lp_python | (self._lp_wp & near)):
+            v = self.vehicles[int(self._leaders[k])]
+            v.time_s = t_s
+            before = (v.mission_current, v.mode, v.airspeed_target_mps)
+            v._mode_logic()
+            self._leader_plan(int(k))
+            if (v.mission_current, v.mode, v.airspeed_target_mps) != before:
+                # `_mode_logic` sets the airspeed command before it sequences: the next
+                # step's call passes on a new target, as in `SimVehicle.step`
+                self._lp_python[k] = True
 
     def _engage(self, v: SimVehicle, mode: FlightMode) -> None:
         """A mode wish as the daemon's mode worker acts on it (`engine.apply_wish`)."""
@@ -367,38 +456,67 @@ class BatchRun:
         if not v.set_mode(mode) and mode is FlightMode.AUTO:
             v.set_mode(FlightMode.CRUISE)
 
+    def _follow(
+        self,
+        own: np.ndarray,
+        frontal: np.ndarray,
+        leader: np.ndarray,
+        dt_s: float,
+        active: np.ndarray,
+        leader_ok: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every follower's cycle on state rows: (roll, pitch, thrust (< 0: none), body
+        rates (NaN: none))."""
+        b = own.shape[0]
+        if self._kernel_p is None:
+            out = self.companions.step(
+                _peers(own),
+                _peers(frontal),
+                _peers(leader),
+                self._offsets,
+                dt_s,
+                active=active,
+                leader_ok=leader_ok,
+            )
+            sp = out.setpoint
+            thrust = np.full(b, -1.0) if sp.thrust is None else sp.thrust
+            rates = np.full((b, 3), np.nan) if sp.body_rates_radps is None else sp.body_rates_radps
+            return sp.roll_rad, sp.pitch_rad, thrust, rates
+        o = self._kernel_out
+        follow_kernel.follow_step(
+            self._kernel_p,
+            own,
+            frontal,
+            leader,
+            self._offsets,
+            self._ranks,
+            self._far,
+            active,
+            leader_ok,
+            dt_s,
+            self._kernel_mem,
+            o,
+        )
+        return o[:, 0], o[:, 1], o[:, 2], o[:, 3:6]
+
     def _command(
-        self, out_sp: Any, t_s: float, arrivals: list[list[float]], active: np.ndarray
+        self,
+        sp: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        active: np.ndarray,
     ) -> np.ndarray:
         """The ``active`` followers' setpoints into their autopilots (`SimVehicle.
         set_attitude_target`'s checks, then `_guided_logic`'s command); which were taken."""
-        sp = out_sp.setpoint
-        roll, pitch = sp.roll_rad, sp.pitch_rad
-        thrust = sp.thrust
-        rates = sp.body_rates_radps
-        ok = np.isfinite(roll) & np.isfinite(pitch)
-        if thrust is not None:
-            ok &= np.isfinite(thrust) & (thrust >= 0.0) & (thrust <= 1.0)
-        if rates is not None:
-            ok &= np.all(np.isfinite(rates), axis=1) & (np.max(np.abs(rates), axis=1) <= 10.0)
+        roll, pitch, thrust, rates = sp
+        given = ~np.isnan(rates[:, 0])
+        ok = np.isfinite(roll) & np.isfinite(pitch) & ((thrust < 0.0) | (thrust <= 1.0))
+        ok &= ~given | (
+            np.all(np.isfinite(rates), axis=1) & (np.max(np.abs(rates), axis=1) <= 10.0)
+        )
         self.rejected_setpoints += int(np.count_nonzero(~ok & active))
         ok &= active
-        rows = self._followers[ok]
-        cmd = self._cmd
-        cmd[rows, ap.C_KIND] = ap.KIND_ATTITUDE
-        cmd[rows, ap.C_BANK_LIMIT] = self._bank_limit[ok]
-        cmd[rows, ap.C_ROLL] = roll[ok]
-        cmd[rows, ap.C_PITCH] = pitch[ok]
-        cmd[rows, ap.C_RATE_MODE] = 0.0
-        if rates is not None:
-            cmd[rows, ap.C_ROLL_RATE] = rates[ok, 0]
-            cmd[rows, ap.C_PITCH_RATE] = rates[ok, 1]
-        else:
-            cmd[rows, ap.C_ROLL_RATE] = 0.0
-            cmd[rows, ap.C_PITCH_RATE] = 0.0
-        cmd[rows, ap.C_THRUST] = -1.0 if thrust is None else thrust[ok]
-        for k in np.flatnonzero(ok):
-            arrivals[k].append(t_s)
+        _write_commands(
+            self._cmd, self._followers, ok, roll, pitch, thrust, rates, self._bank_limit
+        )
         return ok
 
     def run(self) -> list[dict[str, Any]]:
@@ -413,9 +531,9 @@ class BatchRun:
         va_log = np.empty((n, n_cycles), dtype=np.float32)
         mode_log = np.empty((n, n_cycles), dtype=np.int16)
         modes = np.array([int(v.mode) for v in vs], dtype=np.int16)
-        arrivals: list[list[float]] = [[] for _ in self._followers]
+        sent_log = np.zeros((len(self._followers), n_cycles), dtype=bool)
         leaders = [vs[i] for i in self._leaders]
-        queue: deque[PeerArrays] = deque()
+        queue: deque[np.ndarray] = deque()
         b = len(self._followers)
         engaged = np.zeros(b, dtype=bool)
         timeout = DEFAULT_STATE_TIMEOUT_S
@@ -428,8 +546,8 @@ class BatchRun:
             if opt.loss > 0.0
             else []
         )
-        last_f: PeerArrays | None = None
-        last_l: PeerArrays | None = None
+        last_f: np.ndarray | None = None
+        last_l: np.ndarray | None = None
         rx_f = np.full(b, -np.inf)
         rx_l = np.full(b, -np.inf)
         self.frontal_states_received = np.zeros(b, dtype=np.int64)
@@ -445,9 +563,7 @@ class BatchRun:
             for cycle in range(n_cycles):
                 if cycle:
                     for _ in range(self._steps_per_cycle):
-                        for v in leaders:
-                            v.time_s = t_phys
-                            v._mode_logic()
+                        self._leaders_step(t_phys)
                         if self._air:
                             self._step_air(t_phys)
                         kernel(
@@ -471,15 +587,16 @@ class BatchRun:
                 t = cycle * dt_cycle
                 for v in leaders:
                     v.time_s = t_phys
-                states = self._states()
+                states, true_vel = self._states()
                 queue.append(states)
                 delivered = queue.popleft() if len(queue) > opt.latency_cycles else None
                 if cycle == 0:
-                    for v in leaders:
+                    for j, v in enumerate(leaders):
                         self._engage(v, FlightMode.AUTO)
+                        self._leader_plan(j)
                 if delivered is not None:
-                    fr = _rows(delivered, self._frontal)
-                    ld = _rows(delivered, self._leader_of)
+                    fr = delivered[self._frontal]
+                    ld = delivered[self._leader_of]
                     if loss_rngs:  # two draws per follower and cycle, whatever the options
                         draws = np.concatenate([g.random((per_run, 2)) for g in loss_rngs])
                         got_f = draws[:, 0] >= opt.loss
@@ -502,16 +619,16 @@ class BatchRun:
                     engaged |= joining
                     age_f, age_l = t - rx_f, t - rx_l
                     active = engaged & (age_f <= timeout)
-                    out = self.companions.step(
-                        _rows(states, self._followers),
+                    sp = self._follow(
+                        states[self._followers],
                         _aged(last_f, np.clip(age_f, 0.0, timeout)),
                         _aged(last_l, np.clip(age_l, 0.0, timeout)),
-                        self._offsets,
                         dt_cycle,
-                        active=active,
-                        leader_ok=age_l <= timeout,
+                        active,
+                        age_l <= timeout,
                     )
-                    sent = self._command(out, t, arrivals, active)
+                    sent = self._command(sp, active)
+                    sent_log[:, cycle] = sent
                     last_sp = np.where(sent, t, last_sp)
                     # the autopilot's GUIDED timeout (checked per cycle here, per step there)
                     for k in np.flatnonzero(engaged & (t - last_sp > guided_timeout)):
@@ -527,9 +644,9 @@ class BatchRun:
                 for i in self._leaders:
                     modes[i] = int(vs[i].mode)
                 pos_log[:, cycle] = self._x[:, PN : PD + 1]
-                vel_log[:, cycle] = states.vel
-                eul_log[:, cycle] = states.euler
-                va_log[:, cycle] = states.airspeed
+                vel_log[:, cycle] = true_vel
+                eul_log[:, cycle] = states[:, 14:17]
+                va_log[:, cycle] = states[:, 13]
                 mode_log[:, cycle] = modes
                 if bar is not None and cycle % int(opt.rate_hz) == 0:
                     bar.update(1.0 if cycle else 0.0)
@@ -561,7 +678,7 @@ class BatchRun:
             heard = {}
             for j, uid in enumerate(self.ids):
                 fk = follower_pos.get(r * n_uav + j)
-                arr[uid] = np.array(arrivals[fk]) if fk is not None else np.array([])
+                arr[uid] = t_s[sent_log[fk]] if fk is not None else np.array([])
                 if fk is not None:
                     heard[str(uid)] = int(self.frontal_states_received[fk])
             transport = {
@@ -612,33 +729,28 @@ class BatchRun:
         return report
 
 
-def _merge(got: np.ndarray, new: PeerArrays, old: PeerArrays) -> PeerArrays:
-    """The rows of ``new`` that arrived (``got``), the last ones of ``old`` elsewhere."""
-    g1, g2 = got, got[:, None]
-    return PeerArrays(
-        pos=np.where(g2, new.pos, old.pos),
-        vel=np.where(g2, new.vel, old.vel),
-        q=np.where(g2, new.q, old.q),
-        omega=np.where(g2, new.omega, old.omega),
-        airspeed=np.where(g1, new.airspeed, old.airspeed),
-        euler=np.where(g2, new.euler, old.euler),
-    )
+def _merge(got: np.ndarray, new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """The state rows of ``new`` that arrived (``got``), the last ones of ``old`` elsewhere."""
+    return np.where(got[:, None], new, old)
 
 
-def _aged(s: PeerArrays, age_s: np.ndarray) -> PeerArrays:
-    """States carried along their velocity by their receive age (`CompanionCore.
+def _aged(s: np.ndarray, age_s: np.ndarray) -> np.ndarray:
+    """State rows carried along their velocity by their receive age (`CompanionCore.
     _peer_kinematics`: at most the state timeout)."""
     if not np.any(age_s):
         return s
-    return dataclasses.replace(s, pos=s.pos + s.vel * age_s[:, None])
+    out = s.copy()
+    out[:, 0:3] += s[:, 3:6] * age_s[:, None]
+    return out
 
 
-def _rows(s: PeerArrays, idx: np.ndarray) -> PeerArrays:
+def _peers(s: np.ndarray) -> PeerArrays:
+    """State rows as `PeerArrays` (views)."""
     return PeerArrays(
-        pos=s.pos[idx],
-        vel=s.vel[idx],
-        q=s.q[idx],
-        omega=s.omega[idx],
-        airspeed=s.airspeed[idx],
-        euler=s.euler[idx],
+        pos=s[:, 0:3],
+        vel=s[:, 3:6],
+        q=s[:, 6:10],
+        omega=s[:, 10:13],
+        airspeed=s[:, 13],
+        euler=s[:, 14:17],
     )

@@ -79,7 +79,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_companion.clock import missed_deadlines
+from swarm_companion.clock import MISS_TOLERANCE, missed_deadlines
 from swarm_companion.formation import Formation
 from swarm_companion.frames import euler_to_dcm, heading_dcm
 from swarm_companion.guidance import SlotFrame
@@ -561,7 +561,9 @@ def setpoint_stats(
         rate_min = float(min(first, int(after.min()) if after.size else first))
     edges = np.concatenate([[start_s], arr, [end_s]])
     gaps = np.diff(edges)
-    misses = sum(missed_deadlines(float(g), period_s) for g in gaps)
+    missed_deadlines(0.0, period_s)  # checks the period
+    # `missed_deadlines` of every gap at once (the same formula, the same tolerance)
+    misses = int(np.maximum(0.0, np.ceil(gaps / period_s - 1.5 - MISS_TOLERANCE)).sum())
     return {
         "setpoints_received": len(arr),
         "setpoint_rate_hz": rate,
