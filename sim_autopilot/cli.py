@@ -119,6 +119,25 @@ def _height(text: str) -> float:
     return v
 
 
+DEFAULT_N_MODES = 1024
+"""`turbulence_field.DEFAULT_N_MODES` (restated: this module loads without the simulator)."""
+MIN_N_MODES = 32
+"""`turbulence_field.MIN_N_MODES`."""
+
+
+def field_modes_arg(text: str) -> int:
+    """A field's Fourier mode count: an integer >= `MIN_N_MODES`."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < MIN_N_MODES:
+        raise argparse.ArgumentTypeError(
+            f"field modes must be an integer >= {MIN_N_MODES}, got {text!r}"
+        )
+    return v
+
+
 def _sysid(text: str) -> int:
     try:
         v = int(text)
@@ -217,6 +236,14 @@ def serve_parser() -> argparse.ArgumentParser:
         help="with --gusts field: height above home (m) whose MIL-F-8785C scale length the "
         "field uses (default this aircraft's start altitude; give all aircraft the same, "
         "e.g. the leader's)",
+    )
+    p.add_argument(
+        "--field-modes",
+        type=field_modes_arg,
+        default=DEFAULT_N_MODES,
+        metavar="M",
+        help=f"with --gusts field: Fourier modes of the field (default {DEFAULT_N_MODES}; every "
+        "aircraft of a run needs the same)",
     )
     p.add_argument("--params", type=Path, metavar="FILE", help="TOML file of NAME = value")
     p.add_argument(
@@ -318,6 +345,7 @@ def vehicle_config(args: argparse.Namespace) -> Any:
         seed=args.seed,
         gusts=args.gusts,
         field_ref_alt_m=args.turbulence_ref_alt_m,
+        field_modes=args.field_modes,
     )
 
 

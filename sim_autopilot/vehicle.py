@@ -46,7 +46,7 @@ from .modes import FlightMode
 from .params import ParamStore
 from .rotation import euler_to_quat, quat_to_euler
 from .trim import compute_trim
-from .turbulence_field import TurbulenceField
+from .turbulence_field import DEFAULT_N_MODES, MIN_N_MODES, TurbulenceField
 
 GUST_MODELS = ("field", "streams")
 """`VehicleConfig.gusts`: one shared `TurbulenceField`, or independent Dryden filter streams."""
@@ -83,8 +83,18 @@ class VehicleConfig:
     dt_s: float = 0.01
     gusts: str = "field"
     field_ref_alt_m: float | None = None
+    field_modes: int = DEFAULT_N_MODES  # Fourier modes of the shared field
 
     def __post_init__(self) -> None:
+        if (
+            isinstance(self.field_modes, bool)
+            or not isinstance(self.field_modes, int)
+            or (self.field_modes < MIN_N_MODES)
+        ):
+            raise ValueError(
+                f"VehicleConfig.field_modes must be an integer >= {MIN_N_MODES}, got "
+                f"{self.field_modes!r}"
+            )
         if self.gusts not in GUST_MODELS:
             raise ValueError(
                 f"VehicleConfig.gusts must be one of {', '.join(GUST_MODELS)}, got {self.gusts!r}"
@@ -254,7 +264,7 @@ class SimVehicle:
         if turb is not Turbulence.NONE and config.gusts == "field":
             ref = -x[PD] if config.field_ref_alt_m is None else config.field_ref_alt_m
             self.turbulence_field = TurbulenceField(
-                turb, config.seed, float(max(ref, 0.0)), config.wind_ned_mps
+                turb, config.seed, float(max(ref, 0.0)), config.wind_ned_mps, config.field_modes
             )
         self._wind = self.atmosphere.steady_wind_ned(np.array([-x[PD]]))
         self._gust = np.zeros((1, 3))

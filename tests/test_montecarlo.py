@@ -141,6 +141,7 @@ def test_the_variants_share_starts_and_air() -> None:
     lead = mc.run_scenario(sc, "leader", d, "light")
     assert pri.uavs == lead.uavs == d.starts
     assert pri.seed == lead.seed == d.turbulence_seed and pri.gusts == "field"
+    assert pri.field_modes == lead.field_modes == mc.STUDY_FIELD_MODES == 256
     assert pri.formation.tracking.value == "priority" and lead.formation.tracking.value == "leader"
     assert {s.frontal_id for s in lead.formation.slots.values()} == {1}
 
@@ -168,6 +169,7 @@ def test_the_study_is_the_same_whatever_the_worker_count(
         ("leader", 1),
     ]
     assert a["settings"]["runs"] == 2 and a["settings"]["dispersion"]["along_sd_m"] == 150.0
+    assert a["settings"]["field_modes"] == 256  # a study's fields (README, "Table 5")
     assert a["aircraft_steps_per_s"] > 0 and a["wall_time_s"] > 0
     cell = a["cells"][0]
     assert cell["runs"] == 2 and 0.0 <= cell["collision_probability_pct"] <= 100.0
@@ -182,6 +184,7 @@ def test_the_study_is_the_same_whatever_the_worker_count(
         (["--collision-m", "12"], "collision distance < near-miss distance"),
         (["--heading-spread-deg", "200"], "heading_spread_deg must be within 0..180"),
         (["--workers", "0"], "--workers must be >= 1"),
+        (["--field-modes", "8"], "field modes must be an integer >= 32, got '8'"),
     ],
 )
 def test_bad_options_are_refused_by_name(

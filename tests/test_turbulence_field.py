@@ -416,3 +416,30 @@ def test_sitl_argv_seeds() -> None:
     )
     cfg = vehicle_config(args)
     assert (cfg.gusts, cfg.seed, cfg.field_ref_alt_m) == ("field", sc.seed, leader_alt)
+    assert cfg.field_modes == 1024
+    # a scenario's field_modes reaches every simulator, which builds its field with them
+    few = SitlRun(dataclasses.replace(sc, field_modes=256), SitlOptions())
+    argvs = [few._sim_argv(uid, Path("p.toml")) for uid in sc.ids]
+    assert {opt(a, "--field-modes") for a in argvs} == {"256"}
+    cfg = vehicle_config(serve_parser().parse_args(join_negative_lists(argvs[1][3:])))
+    assert cfg.field_modes == 256
+    v = SimVehicle(dataclasses.replace(cfg, turbulence="light"))
+    assert v.turbulence_field is not None and v.turbulence_field.n_modes == 256
+
+
+def test_field_modes_are_checked_where_they_are_given(tmp_path: Path) -> None:
+    from sim_autopilot import cli
+    from sim_autopilot import turbulence_field as tf
+
+    # the command line restates the field's numbers (it loads without the simulator)
+    assert (cli.DEFAULT_N_MODES, cli.MIN_N_MODES) == (tf.DEFAULT_N_MODES, tf.MIN_N_MODES)
+    assert load_scenario(SCENARIO).field_modes == 1024
+    assert load_scenario(_scenario_copy(tmp_path, "field_modes = 64")).field_modes == 64
+    bad = _scenario_copy(tmp_path, "field_modes = 16")
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(bad)
+    assert str(e.value) == f"{bad}: environment.field_modes must be an integer >= 32, got 16"
+    with pytest.raises(SystemExit):
+        serve_parser().parse_args(["--field-modes", "31"])
+    with pytest.raises(ValueError, match="field_modes must be an integer >= 32"):
+        VehicleConfig(field_modes=8)

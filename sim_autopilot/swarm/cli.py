@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..cli import endpoint_arg, join_negative_lists, number_list_arg, seed_arg
+from ..cli import endpoint_arg, field_modes_arg, join_negative_lists, number_list_arg, seed_arg
 from ..extras import missing_extra
 
 
@@ -188,12 +188,14 @@ def run_sitl(argv: Sequence[str]) -> int:
 
 
 def _environment_overrides(a: argparse.Namespace) -> dict[str, Any]:
-    """`--turbulence/--gusts/--wind-ned-mps/--seed` as `Scenario` fields (None: not given)."""
+    """`--turbulence/--gusts/--wind-ned-mps/--seed/--field-modes` as `Scenario` fields (None:
+    not given)."""
     given = {
         "turbulence": a.turbulence,
         "gusts": a.gusts,
         "seed": a.seed,
         "wind_ned_mps": a.wind_ned_mps,
+        "field_modes": getattr(a, "field_modes", None),
     }
     return {k: v for k, v in given.items() if v is not None}
 
@@ -205,6 +207,13 @@ def run_inprocess(argv: Sequence[str]) -> int:
     )
     p.add_argument("scenario", type=Path)
     p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
+    p.add_argument(
+        "--field-modes",
+        type=field_modes_arg,
+        default=None,
+        metavar="M",
+        help="Fourier modes of the turbulence field (default: the scenario's, 1024)",
+    )
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default=None)
     p.add_argument(
         "--gusts",
@@ -293,6 +302,13 @@ def run_batch(argv: Sequence[str]) -> int:
         "--seed", type=seed_arg, default=None, help="seed S of run 0 (default: the scenario's)"
     )
     p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
+    p.add_argument(
+        "--field-modes",
+        type=field_modes_arg,
+        default=None,
+        metavar="M",
+        help="Fourier modes of the turbulence field (default: the scenario's, 1024)",
+    )
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default=None)
     p.add_argument(
         "--gusts",
@@ -631,6 +647,13 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     p.add_argument("--maneuvers", default=",".join(MANEUVERS), help="default: all four")
     p.add_argument("--variants", default=",".join(VARIANTS), help="default: priority,leader")
     p.add_argument("--duration-s", type=float, default=240.0, help="simulated s per run")
+    p.add_argument(
+        "--field-modes",
+        type=field_modes_arg,
+        default=256,
+        metavar="M",
+        help="Fourier modes of each run's turbulence field (default 256; SITL uses 1024)",
+    )
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
     p.add_argument("--collision-m", type=float, default=3.0, help="collision distance, m")
     p.add_argument("--near-miss-m", type=float, default=10.0, help="near-miss distance, m")
@@ -658,6 +681,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
             variants=tuple(_name_list(p, "--variants", a.variants, VARIANTS)),
             duration_s=a.duration_s,
             turbulence=a.turbulence,
+            field_modes=a.field_modes,
             collision_m=a.collision_m,
             near_miss_m=a.near_miss_m,
             dispersion=Dispersion(

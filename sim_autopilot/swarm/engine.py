@@ -130,6 +130,7 @@ def vehicle_config(sc: Scenario, uid: int) -> VehicleConfig:
         gusts=sc.gusts,
         seed=sc.turbulence_seed(uid),
         field_ref_alt_m=sc.field_ref_alt_m if sc.gusts == "field" else None,
+        field_modes=sc.field_modes,
     )
 
 

@@ -87,6 +87,10 @@ class Dispersion:
             )
 
 
+STUDY_FIELD_MODES = 256
+"""The turbulence field's Fourier modes in a study (1024 elsewhere): README, "Table 5"."""
+
+
 @dataclass(frozen=True)
 class Settings:
     runs: int = 100
@@ -100,8 +104,13 @@ class Settings:
     dispersion: Dispersion = Dispersion()
     # laid over every scenario's guidance (the format of a scenario's [guidance] table)
     guidance: Mapping[str, Any] = field(default_factory=dict)
+    field_modes: int = STUDY_FIELD_MODES  # Fourier modes of each run's turbulence field
 
     def check(self) -> None:
+        if isinstance(self.field_modes, bool) or not (
+            isinstance(self.field_modes, int) and self.field_modes >= 32
+        ):
+            raise ValueError(f"field_modes must be an integer >= 32, got {self.field_modes!r}")
         if self.runs < 1:
             raise ValueError(f"runs must be >= 1, got {self.runs}")
         unknown = [m for m in self.maneuvers if m not in MANEUVERS]
@@ -183,6 +192,7 @@ def run_scenario(
     d: Draw,
     turbulence: str,
     guidance: Mapping[str, Any] | None = None,
+    field_modes: int = STUDY_FIELD_MODES,
 ) -> Scenario:
     """The scenario run k flies: its starts, its air, the variant's tracking mode and the
     ``guidance`` table laid over the formation's (`GuidanceSpec.merged`)."""
@@ -200,6 +210,7 @@ def run_scenario(
         gusts="field",
         seed=d.turbulence_seed,
         wind_ned_mps=(0.0, 0.0, 0.0),
+        field_modes=field_modes,
     )
 
 
@@ -236,7 +247,9 @@ def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dic
 
     sc = scenario if scenario is not None else load(task.scenario_path)
     d = draw(sc, settings.seed, task.run, settings.dispersion)
-    run_sc = run_scenario(sc, task.variant, d, settings.turbulence, settings.guidance)
+    run_sc = run_scenario(
+        sc, task.variant, d, settings.turbulence, settings.guidance, settings.field_modes
+    )
     opts = EngineOptions(
         duration_s=settings.duration_s,
         collision_radius_m=settings.collision_m,
@@ -270,7 +283,9 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
         d = draw(sc, settings.seed, k, settings.dispersion)
         for v in chunk.variants:
             todo.append((Task(chunk.maneuver, v, k, chunk.scenario_path), d))
-            flights.append(run_scenario(sc, v, d, settings.turbulence, settings.guidance))
+            flights.append(
+                run_scenario(sc, v, d, settings.turbulence, settings.guidance, settings.field_modes)
+            )
     opts = BatchOptions(
         duration_s=settings.duration_s,
         collision_radius_m=settings.collision_m,

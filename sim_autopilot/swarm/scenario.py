@@ -19,6 +19,7 @@ A scenario is a TOML file (paths inside it are relative to the file)::
                                               # (every UAV gets `seed`); streams: independent
                                               # filters per UAV (seed·1000 + id)
     seed = 1
+    field_modes = 1024                        # the field's Fourier modes (>= 32; fewer: faster)
 
     [params]                                  # optional autopilot parameters for every UAV
     CLIMB_RATE_MPS = 0.5
@@ -83,6 +84,7 @@ class Scenario:
     gusts: str = "field"
     seed: int = 1
     params: dict[str, float] = field(default_factory=dict)
+    field_modes: int = 1024  # Fourier modes of the shared turbulence field
     description: str = ""
 
     @property
@@ -231,7 +233,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if not isinstance(env, dict):
         raise ScenarioError(f"{src}: [environment] must be a table")
     for k in env:
-        if k not in ("wind_ned_mps", "turbulence", "gusts", "seed"):
+        if k not in ("wind_ned_mps", "turbulence", "gusts", "seed", "field_modes"):
             raise ScenarioError(f"{src}: environment: unknown key {k!r}")
     wind = _vec(src, "environment.wind_ned_mps", env.get("wind_ned_mps", [0.0, 0.0, 0.0]), 3)
     turb = env.get("turbulence", "none")
@@ -247,6 +249,11 @@ def load_scenario(path: str | Path) -> Scenario:
     seed = env.get("seed", 1)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"{src}: environment.seed must be an integer >= 0, got {seed!r}")
+    modes = env.get("field_modes", 1024)
+    if isinstance(modes, bool) or not isinstance(modes, int) or modes < 32:
+        raise ScenarioError(
+            f"{src}: environment.field_modes must be an integer >= 32, got {modes!r}"
+        )
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ScenarioError(f"{src}: [params] must be a table")
@@ -268,6 +275,7 @@ def load_scenario(path: str | Path) -> Scenario:
         turbulence=str(turb),
         gusts=str(gusts),
         seed=seed,
+        field_modes=modes,
         params={k: float(v) for k, v in params.items()},
         description=str(doc.get("description", "")),
     )

@@ -198,6 +198,7 @@ class SitlRun:
             argv += ["--out", f"udp:{host}:{port}"]
         if self.sc.gusts == "field":  # one field for the run: L from one reference height
             argv += ["--turbulence-ref-alt-m", str(self.sc.field_ref_alt_m)]
+            argv += ["--field-modes", str(self.sc.field_modes)]
         return argv
 
     def _companion_argv(self, uid: int) -> list[str]:
