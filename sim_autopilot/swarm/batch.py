@@ -9,25 +9,31 @@ code with the per-vehicle Python loop taken out:
   commands, path) are then stacked into one array per kind, and each vehicle keeps a view of
   its row. The autopilot and 6-DOF kernels (`autopilot.fleet_step_parallel`, both cores) step
   every row at once at 100 Hz. A leader's AUTO sequencing (`SimVehicle._mode_logic`) still runs
-  per leader, writing into its rows; mode changes go through the vehicles' own `arm` and
-  `set_mode`.
+  per leader, writing into its rows, wherever it can change something (`_leaders_step`: a
+  leader on a waypoint leg is checked in numpy until it nears the waypoint); mode changes go
+  through the vehicles' own `arm` and `set_mode`.
 - **Air.** Independent Dryden streams: one `Atmosphere` over all the vehicles of a run
   group, fed by each vehicle's own generator (the same streams as the vehicle alone). A
   shared field: each run's `TurbulenceField` modes, evaluated for every aircraft in one
   compiled kernel (`_field_gusts`). Wind, shear and density as in `SimVehicle.step`.
-- **Companions.** Every follower of every run in one `swarm_companion.follow_batch.
-  FollowerBatch`: the companion's guidance, law and controller in array form (the same
-  equations as the daemon's float path, checked against them in the tests). Its frontal UAV
-  and slot come from the formation's hierarchy (`hierarchy.assignment`, all UAVs alive).
+- **Companions.** Every follower of every run in one array: with pure pursuit and the stock
+  controller in the compiled kernel `follow_kernel.follow_step`, otherwise in
+  `swarm_companion.follow_batch.FollowerBatch` (the companion's guidance, law and controller
+  in numpy array form). Both restate the daemon's float path and are checked against
+  `CompanionCore` cycle by cycle in the tests. A follower's frontal UAV and slot come from the
+  formation's hierarchy (`hierarchy.assignment`, all UAVs alive, fixed for the batch).
 - **Transport.** As in `engine`: states published every companion cycle (50 Hz), quantised
   as GLOBAL_POSITION_INT sends them (here in local NED: 1 cm in position, 1 mm in height,
-  1 cm/s in velocity), delivered ``latency_cycles`` cycles later; a setpoint acts at once.
+  1 cm/s in velocity), delivered ``latency_cycles`` cycles later, each lost on its way to
+  each follower with probability ``loss``; a setpoint acts at once. A follower carries its
+  frontal's last state along its velocity, sends nothing once it is older than the state
+  timeout, and its autopilot leaves GUIDED on the GUIDED timeout.
   The engagement sequence is the cores': at t = 0 the leader is armed and put in AUTO; each
   follower is armed and put in GUIDED at its first cycle with its neighbours' states.
 
 Every run's report is `metrics.build_report`'s, ``mode`` "batch", the same fields as the
-SITL and in-process reports; the tracks are kept at the companion rate (float32) and the
-report is built per run at the end. Each run is independent of the others in the batch: a
+SITL and in-process reports (plus ``transport``); the tracks are kept at the companion rate
+(float32) and the report is built per run at the end. Each run is independent of the others in the batch: a
 run gives the same report in a batch of 1 as of 100.
 """
 
