@@ -1,14 +1,14 @@
 """`swarm-sim envelope`: where a formation can be flown, over wind speed × direction × turbulence.
 
-Every cell of the grid is one in-process flight (`engine.InProcessRun`) of the same scenario
-with its environment replaced: a steady wind of the given speed blowing *from* the given
+Every cell of the grid is one flight of the batch engine (`batch.BatchRun`) of the same
+scenario with its environment replaced: a steady wind of the given speed blowing *from* the given
 direction (meteorological convention: 0° from the north, 90° from the east), the given
 turbulence level in the shared field, and each of the given seeds. A cell reports, over its
 seeds, the worst of each figure: the slot error rms after convergence (None when the V never
 formed), the maximum, the closest approach of any two UAVs over the whole run and the
-convergence time, with the count of seeds in which the V formed. Cells run in worker processes
-(`concurrent.futures`, one flight per task), so a grid of a few dozen flights takes minutes on
-two cores; the batch engine of the experiments will take this over.
+convergence time, with the count of seeds in which the V formed. The flights of one
+turbulence level (one convergence radius) are flown together, in as many batches as there are
+workers (`concurrent.futures` processes); a flight's figures do not depend on its batch.
 
 The table is printed; ``--out DIR`` writes ``envelope.json`` (every flight's figures) and, with
 the plot extra, ``envelope.png`` (one panel per turbulence level: slot rms by wind speed and
@@ -20,14 +20,17 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from .engine import EngineOptions, InProcessRun
+from .batch import BatchOptions, BatchRun
 from .scenario import Scenario, load_scenario
+from .studies import worker_threads
 
 CONVERGE_RADIUS_M = {"none": 5.0, "light": 5.0, "moderate": 10.0, "severe": 10.0}
 """The convergence radius each turbulence level is judged with (the issue's floors)."""
@@ -48,30 +51,45 @@ def wind_ned(speed_mps: float, from_deg: float) -> tuple[float, float, float]:
     return (n + 0.0, e + 0.0, 0.0)  # (+0.0: no negative zeros in the report)
 
 
-def fly_cell(sc: Scenario, cell: Cell, duration_s: float) -> dict[str, Any]:
-    """One flight of ``sc`` in the cell's air; its figures as a JSON-ready dict."""
-    run_sc = dataclasses.replace(
+def _flown(sc: Scenario, cell: Cell) -> Scenario:
+    return dataclasses.replace(
         sc,
         wind_ned_mps=wind_ned(cell.wind_mps, cell.wind_from_deg),
         turbulence=cell.turbulence,
         seed=cell.seed,
         gusts="field",
     )
-    radius = CONVERGE_RADIUS_M[cell.turbulence]
-    rep = InProcessRun(run_sc, EngineOptions(duration_s=duration_s, converge_radius_m=radius)).run()
-    f = rep["formation"]
-    return {
-        **dataclasses.asdict(cell),
-        "converge_radius_m": radius,
-        "converged": bool(f["converged"]),
-        "convergence_time_s": f["convergence_time_s"],
-        "convergence_bound_s": f["convergence_bound_s"],
-        "slot_error_rms_m": f["slot_error_rms_m"],
-        "slot_error_max_m": f["slot_error_max_m"],
-        "min_separation_m": rep["min_separation_m"],
-        "collisions": rep["collisions"],
-        "near_misses": rep["near_misses"],
-    }
+
+
+def fly_cells(sc: Scenario, cells: Sequence[Cell], duration_s: float) -> list[dict[str, Any]]:
+    """Flights of ``sc`` in each cell's air (those of one turbulence level in one batch);
+    their figures as JSON-ready dicts, in the order of ``cells``."""
+    out: dict[int, dict[str, Any]] = {}
+    for turb in dict.fromkeys(c.turbulence for c in cells):
+        idx = [k for k, c in enumerate(cells) if c.turbulence == turb]
+        radius = CONVERGE_RADIUS_M[turb]
+        runs = [_flown(sc, cells[k]) for k in idx]
+        opts = BatchOptions(duration_s=duration_s, converge_radius_m=radius)
+        for k, rep in zip(idx, BatchRun(runs, opts).run(), strict=True):
+            f = rep["formation"]
+            out[k] = {
+                **dataclasses.asdict(cells[k]),
+                "converge_radius_m": radius,
+                "converged": bool(f["converged"]),
+                "convergence_time_s": f["convergence_time_s"],
+                "convergence_bound_s": f["convergence_bound_s"],
+                "slot_error_rms_m": f["slot_error_rms_m"],
+                "slot_error_max_m": f["slot_error_max_m"],
+                "min_separation_m": rep["min_separation_m"],
+                "collisions": rep["collisions"],
+                "near_misses": rep["near_misses"],
+            }
+    return [out[k] for k in range(len(cells))]
+
+
+def fly_cell(sc: Scenario, cell: Cell, duration_s: float) -> dict[str, Any]:
+    """One flight of ``sc`` in the cell's air; its figures as a JSON-ready dict."""
+    return fly_cells(sc, [cell], duration_s)[0]
 
 
 @functools.lru_cache(maxsize=4)
@@ -79,9 +97,9 @@ def _load(path: str) -> Scenario:
     return load_scenario(path)
 
 
-def _task(args: tuple[str, Cell, float]) -> dict[str, Any]:
-    path, cell, duration_s = args
-    return fly_cell(_load(path), cell, duration_s)
+def _task(args: tuple[str, tuple[Cell, ...], float]) -> list[dict[str, Any]]:
+    path, cells, duration_s = args
+    return fly_cells(_load(path), cells, duration_s)
 
 
 def run_grid(
@@ -100,11 +118,18 @@ def run_grid(
         for w in winds_mps:
             for d in from_degs if w > 0.0 else from_degs[:1]:
                 cells.extend(Cell(float(w), float(d), turb, int(s)) for s in seeds)
-    if workers <= 1:
-        return [fly_cell(sc, c, duration_s) for c in cells]
-    tasks = [(str(sc.path), c, duration_s) for c in cells]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(_task, tasks))
+    if workers <= 1 or len(cells) == 1:
+        return fly_cells(sc, cells, duration_s)
+    size = math.ceil(len(cells) / workers)
+    parts = [tuple(cells[k : k + size]) for k in range(0, len(cells), size)]
+    tasks = [(str(sc.path), part, duration_s) for part in parts]
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=get_context("spawn"),
+        initializer=worker_threads,
+        initargs=(max(1, (os.cpu_count() or 1) // workers),),
+    ) as pool:
+        return [r for part in pool.map(_task, tasks) for r in part]
 
 
 def summarise(flights: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -56,7 +56,7 @@ def _fly_packed(args: tuple[Callable[..., Result], Any, Any]) -> Result:
     return fn(task, settings, None)
 
 
-def _worker_threads(n: int) -> None:
+def worker_threads(n: int) -> None:
     """A worker process's numba thread count (its share of the machine's cores)."""
     import numba
 
@@ -89,7 +89,7 @@ def run_tasks(
     with ProcessPoolExecutor(
         max_workers=workers,
         mp_context=get_context("spawn"),
-        initializer=_worker_threads,
+        initializer=worker_threads,
         initargs=(threads,),
     ) as pool:
         results = pool.map(_fly_packed, [(fly, t, settings) for t in todo])
