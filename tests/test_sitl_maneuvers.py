@@ -178,38 +178,26 @@ def test_report_agrees_with_the_tlogs(flown: tuple[SitlRun, dict[str, Any], Path
         assert e[-20:].max() < 5.0, fid
 
 
+@pytest.mark.parametrize("engine", ["inprocess", "batch"])
 @pytest.mark.parametrize("flown", ["v5_straight_east", "v5_climb_east"], indirect=True)
-def test_the_in_process_engine_flies_as_the_processes_do(
-    flown: tuple[SitlRun, dict[str, Any], Path],
+def test_the_in_process_engines_fly_as_the_processes_do(
+    flown: tuple[SitlRun, dict[str, Any], Path], engine: str
 ) -> None:
-    """The same scenario and duration in one process (`swarm-sim run`): the convergence time
-    within 5 %, the slot rms after it within 0.2 m or 30 % (the larger), the closest approach
-    within 2 m of the processes' flight. (Not the straight-north turn, whose closest approach
-    is a second-row follower closing on its frontal UAV at 30 m/s during the gathering, where
-    half a second of timing is 15 m: README, "Figures".)"""
+    """The same scenario and duration in one process, one run (`swarm-sim run`) or as a batch
+    (`swarm-sim batch`): the convergence time within 5 %, the slot rms after it within 0.2 m
+    or 30 % (the larger), the closest approach within 2 m of the processes' flight. (Not the
+    straight-north turn, whose closest approach is a second-row follower closing on its frontal
+    UAV at 30 m/s during the gathering, where half a second of timing is 15 m: README,
+    "Figures".)"""
+    from sim_autopilot.swarm.batch import BatchOptions, BatchRun
     from sim_autopilot.swarm.engine import EngineOptions, InProcessRun
 
     run, report, _ = flown
-    mine = InProcessRun(run.sc, EngineOptions(duration_s=DURATION_S)).run()
-    f, g = report["formation"], mine["formation"]
-    assert g["converged"]
-    assert g["convergence_time_s"] == pytest.approx(f["convergence_time_s"], rel=0.05)
-    tol = max(0.2, 0.3 * f["slot_error_rms_m"])
-    assert g["slot_error_rms_m"] == pytest.approx(f["slot_error_rms_m"], abs=tol)
-    assert mine["min_separation_m"] == pytest.approx(report["min_separation_m"], abs=2.0)
-
-
-@pytest.mark.parametrize("flown", ["v5_straight_east", "v5_climb_east"], indirect=True)
-def test_the_batch_engine_flies_as_the_processes_do(
-    flown: tuple[SitlRun, dict[str, Any], Path],
-) -> None:
-    """`swarm-sim batch` (the array engine) against the same processes' flight, to the same
-    bounds as the in-process engine: convergence time within 5 %, slot rms within 0.2 m or
-    30 %, closest approach within 2 m."""
-    from sim_autopilot.swarm.batch import BatchOptions, BatchRun
-
-    run, report, _ = flown
-    (mine,) = BatchRun([run.sc], BatchOptions(duration_s=DURATION_S)).run()
+    if engine == "inprocess":
+        mine = InProcessRun(run.sc, EngineOptions(duration_s=DURATION_S)).run()
+    else:
+        (mine,) = BatchRun([run.sc], BatchOptions(duration_s=DURATION_S)).run()
+    assert mine["mode"] == engine
     f, g = report["formation"], mine["formation"]
     assert g["converged"]
     assert g["convergence_time_s"] == pytest.approx(f["convergence_time_s"], rel=0.05)

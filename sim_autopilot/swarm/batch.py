@@ -63,8 +63,8 @@ from ..params import ParamStore
 from ..turbulence_field import _LEVEL_INDEX, _unit_at
 from ..vehicle import SimVehicle
 from . import follow_kernel
-from .engine import DEFAULT_RATE_HZ, vehicle_config
-from .metrics import Tracks, build_report
+from .engine import DEFAULT_RATE_HZ, flight_report, vehicle_config
+from .metrics import Tracks
 from .scenario import Scenario
 from .sitl import progress_bar
 
@@ -321,6 +321,8 @@ class BatchRun:
         self._lp_wp = np.zeros(len(leaders), dtype=bool)
         self._lp_target = np.zeros((len(leaders), 2))
         self._lp_radius = np.zeros(len(leaders))
+        # the leaders' modes as `_leaders_step` last saw them (only Python changes them)
+        self._leader_modes = np.array([int(vs[i].mode) for i in leaders], dtype=np.int16)
         self._followers = np.array(followers, dtype=np.int64)
         self._frontal = np.array(frontal, dtype=np.int64)
         self._leader_of = np.array(leader_of, dtype=np.int64)
@@ -447,6 +449,7 @@ class BatchRun:
             v.time_s = t_s
             before = (v.mission_current, v.mode, v.airspeed_target_mps)
             v._mode_logic()
+            self._leader_modes[k] = int(v.mode)
             self._leader_plan(int(k))
             if (v.mission_current, v.mode, v.airspeed_target_mps) != before:
                 # `_mode_logic` sets the airspeed command before it sequences: the next
@@ -591,15 +594,15 @@ class BatchRun:
                         )
                         t_phys += self.dt_s
                 t = cycle * dt_cycle
-                for v in leaders:
-                    v.time_s = t_phys
                 states, true_vel = self._states()
                 queue.append(states)
                 delivered = queue.popleft() if len(queue) > opt.latency_cycles else None
                 if cycle == 0:
                     for j, v in enumerate(leaders):
+                        v.time_s = t_phys
                         self._engage(v, FlightMode.AUTO)
                         self._leader_plan(j)
+                        self._leader_modes[j] = int(v.mode)
                 if delivered is not None:
                     fr = delivered[self._frontal]
                     ld = delivered[self._leader_of]
@@ -647,8 +650,7 @@ class BatchRun:
                         modes[self._followers[k]] = int(v.mode)
                         failed[k] = True
                         engaged[k] = False  # the core sees its autopilot leave GUIDED
-                for i in self._leaders:
-                    modes[i] = int(vs[i].mode)
+                modes[self._leaders] = self._leader_modes
                 pos_log[:, cycle] = self._x[:, PN : PD + 1]
                 vel_log[:, cycle] = true_vel
                 eul_log[:, cycle] = states[:, 14:17]
@@ -704,33 +706,16 @@ class BatchRun:
         wall_s: float,
         transport: dict[str, Any],
     ) -> dict[str, Any]:
-        top_airspeed = sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
-        spec = sc.formation.guidance
-        kw: dict[str, Any] = {}
-        for name in ("converge_radius_m", "collision_radius_m", "near_miss_m"):
-            value = getattr(self.opt, name)
-            if value is not None:
-                kw[name] = value
-        report = build_report(
+        described = sc.formation.guidance.describe()
+        report = flight_report(
+            sc,
             tracks,
-            sc.formation,
-            scenario=sc.name,
+            self.opt,
             mode="batch",
-            seed=sc.seed,
             wall_time_s=wall_s,
-            top_speed_mps=top_airspeed + math.hypot(*sc.wind_ned_mps),
-            slot_frame=spec.slot_frame,
-            setpoint_arrivals_s=arrivals,
-            setpoint_period_s=1.0 / self.opt.rate_hz,
-            guidance=spec.describe(),
-            per_vehicle={u: {"guidance": spec.describe()} for u in sc.ids},
-            **kw,
+            arrivals_s=arrivals,
+            guidance_per_uav=dict.fromkeys(sc.ids, described),
         )
-        report["environment"] = {
-            "wind_ned_mps": list(sc.wind_ned_mps),
-            "turbulence": sc.turbulence,
-            "gusts": sc.gusts,
-        }
         report["transport"] = transport
         return report
 

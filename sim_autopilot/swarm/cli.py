@@ -187,33 +187,9 @@ def run_sitl(argv: Sequence[str]) -> int:
     return 0
 
 
-def _environment_overrides(a: argparse.Namespace) -> dict[str, Any]:
-    """`--turbulence/--gusts/--wind-ned-mps/--seed/--field-modes` as `Scenario` fields (None:
-    not given)."""
-    given = {
-        "turbulence": a.turbulence,
-        "gusts": a.gusts,
-        "seed": a.seed,
-        "wind_ned_mps": a.wind_ned_mps,
-        "field_modes": getattr(a, "field_modes", None),
-    }
-    return {k: v for k, v in given.items() if v is not None}
-
-
-def run_inprocess(argv: Sequence[str]) -> int:
-    p = argparse.ArgumentParser(
-        prog="swarm-sim run",
-        description="Fly a scenario in one process on the companions' and autopilots' own code.",
-    )
-    p.add_argument("scenario", type=Path)
-    p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
-    p.add_argument(
-        "--field-modes",
-        type=field_modes_arg,
-        default=None,
-        metavar="M",
-        help="Fourier modes of the turbulence field (default: the scenario's, 1024)",
-    )
+def _add_environment_options(p: argparse.ArgumentParser, seed_help: str) -> None:
+    """--turbulence, --gusts, --wind-ned-mps, --seed, --field-modes: the scenario's
+    [environment] replaced from the command line (`_environment_overrides`)."""
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default=None)
     p.add_argument(
         "--gusts",
@@ -228,7 +204,37 @@ def run_inprocess(argv: Sequence[str]) -> int:
         metavar="N,E,D",
         help="steady wind velocity, NED, m/s",
     )
-    p.add_argument("--seed", type=seed_arg, default=None, help="turbulence seed")
+    p.add_argument("--seed", type=seed_arg, default=None, help=seed_help)
+    p.add_argument(
+        "--field-modes",
+        type=field_modes_arg,
+        default=None,
+        metavar="M",
+        help="Fourier modes of the turbulence field (default: the scenario's, 1024)",
+    )
+
+
+def _environment_overrides(a: argparse.Namespace, with_seed: bool = True) -> dict[str, Any]:
+    """`_add_environment_options`' values as `Scenario` fields (None: not given; the seed
+    left out unless ``with_seed``)."""
+    given = {
+        "turbulence": a.turbulence,
+        "gusts": a.gusts,
+        "seed": a.seed if with_seed else None,
+        "wind_ned_mps": a.wind_ned_mps,
+        "field_modes": a.field_modes,
+    }
+    return {k: v for k, v in given.items() if v is not None}
+
+
+def run_inprocess(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim run",
+        description="Fly a scenario in one process on the companions' and autopilots' own code.",
+    )
+    p.add_argument("scenario", type=Path)
+    p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
+    _add_environment_options(p, seed_help="turbulence seed")
     p.add_argument(
         "--converge-radius-m",
         type=float,
@@ -298,31 +304,8 @@ def run_batch(argv: Sequence[str]) -> int:
     )
     p.add_argument("scenario", type=Path)
     p.add_argument("--runs", type=int, default=10, help="runs (default 10)")
-    p.add_argument(
-        "--seed", type=seed_arg, default=None, help="seed S of run 0 (default: the scenario's)"
-    )
     p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
-    p.add_argument(
-        "--field-modes",
-        type=field_modes_arg,
-        default=None,
-        metavar="M",
-        help="Fourier modes of the turbulence field (default: the scenario's, 1024)",
-    )
-    p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default=None)
-    p.add_argument(
-        "--gusts",
-        choices=("field", "streams"),
-        default=None,
-        help="one turbulence field per run (default) or independent streams (stress)",
-    )
-    p.add_argument(
-        "--wind-ned-mps",
-        type=number_list_arg(3, "N,E,D"),
-        default=None,
-        metavar="N,E,D",
-        help="steady wind velocity, NED, m/s",
-    )
+    _add_environment_options(p, seed_help="seed S of run 0 (default: the scenario's)")
     p.add_argument(
         "--latency-cycles", type=int, default=1, help="state delivery delay, companion cycles"
     )
@@ -354,7 +337,7 @@ def run_batch(argv: Sequence[str]) -> int:
         "swarm-sim batch",
         "--plot",
         False,
-        _environment_overrides(argparse.Namespace(**{**vars(a), "seed": None})),
+        _environment_overrides(a, with_seed=False),
         _guidance_overlay(p, a.guidance),
     )
     if isinstance(sc, int):

@@ -27,7 +27,7 @@ import time
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -132,6 +132,61 @@ def vehicle_config(sc: Scenario, uid: int) -> VehicleConfig:
         field_ref_alt_m=sc.field_ref_alt_m if sc.gusts == "field" else None,
         field_modes=sc.field_modes,
     )
+
+
+class ReportOptions(Protocol):
+    """What `flight_report` reads of an engine's options."""
+
+    @property
+    def rate_hz(self) -> float: ...
+    @property
+    def converge_radius_m(self) -> float | None: ...
+    @property
+    def collision_radius_m(self) -> float | None: ...
+    @property
+    def near_miss_m(self) -> float | None: ...
+
+
+def flight_report(
+    sc: Scenario,
+    tracks: Tracks,
+    options: ReportOptions,
+    *,
+    mode: str,
+    wall_time_s: float,
+    arrivals_s: dict[int, np.ndarray],
+    guidance_per_uav: dict[int, dict[str, Any]],
+) -> dict[str, Any]:
+    """The run report of an in-process flight (`metrics.build_report` with the scenario's
+    top speed, guidance and the options' radii), plus the ``environment`` flown."""
+    top_airspeed = sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
+    spec = sc.formation.guidance
+    kw: dict[str, Any] = {}
+    for name in ("converge_radius_m", "collision_radius_m", "near_miss_m"):
+        value = getattr(options, name)
+        if value is not None:
+            kw[name] = value
+    report = build_report(
+        tracks,
+        sc.formation,
+        scenario=sc.name,
+        mode=mode,
+        seed=sc.seed,
+        wall_time_s=wall_time_s,
+        top_speed_mps=top_airspeed + math.hypot(*sc.wind_ned_mps),
+        slot_frame=spec.slot_frame,
+        setpoint_arrivals_s=arrivals_s,
+        setpoint_period_s=1.0 / options.rate_hz,
+        guidance=spec.describe(),
+        per_vehicle={u: {"guidance": g} for u, g in guidance_per_uav.items()},
+        **kw,
+    )
+    report["environment"] = {
+        "wind_ned_mps": list(sc.wind_ned_mps),
+        "turbulence": sc.turbulence,
+        "gusts": sc.gusts,
+    }
+    return report
 
 
 def own_sample(s: VehicleSnapshot, armed: bool, mode: int) -> OwnSample:
@@ -312,31 +367,12 @@ class InProcessRun:
             pitch_rad=euler[:, :, 1],
         )
         self.tracks = tracks
-        top_airspeed = sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
-        spec = sc.formation.guidance
-        kw: dict[str, Any] = {}
-        for name in ("converge_radius_m", "collision_radius_m", "near_miss_m"):
-            value = getattr(self.opt, name)
-            if value is not None:
-                kw[name] = value
-        report = build_report(
+        return flight_report(
+            sc,
             tracks,
-            sc.formation,
-            scenario=sc.name,
+            self.opt,
             mode="inprocess",
-            seed=sc.seed,
             wall_time_s=wall,
-            top_speed_mps=top_airspeed + math.hypot(*sc.wind_ned_mps),
-            slot_frame=spec.slot_frame,
-            setpoint_arrivals_s={u: np.array(a) for u, a in arrivals.items()},
-            setpoint_period_s=1.0 / self.opt.rate_hz,
-            guidance=spec.describe(),
-            per_vehicle={u: {"guidance": self.cores[u].guidance_spec.describe()} for u in ids},
-            **kw,
+            arrivals_s={u: np.array(a) for u, a in arrivals.items()},
+            guidance_per_uav={u: self.cores[u].guidance_spec.describe() for u in ids},
         )
-        report["environment"] = {
-            "wind_ned_mps": list(sc.wind_ned_mps),
-            "turbulence": sc.turbulence,
-            "gusts": sc.gusts,
-        }
-        return report

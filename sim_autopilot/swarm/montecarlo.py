@@ -19,8 +19,8 @@ One run k of a study (seed S):
 - is one flight in the batch engine (`batch.BatchRun`: runs of one maneuver are flown
   together in chunks, `fly_chunk`), whose report gives the closest approach of any two UAVs
   over the whole run and the collision episodes (a pair closer than the collision distance);
-  `fly` flies one run in the one-run engine (`engine.InProcessRun`) to the same figures up to
-  rounding (tests/test_batch.py). So run k of seed S gives the same figures whatever the number of runs, the worker
+  the one-run engine (`engine.InProcessRun`) flies a run to the same figures up to rounding
+  (tests/test_batch.py). So run k of seed S gives the same figures whatever the number of runs, the worker
   count or the order the runs are flown in.
 
 A cell (maneuver, variant) reports the share of runs with a collision and its 95 % Wilson
@@ -239,27 +239,6 @@ def _result(task: Task, d: Draw, rep: dict[str, Any], aircraft: int, wall_s: flo
     }
 
 
-def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dict[str, Any]:
-    """One run in the one-run engine (`engine.InProcessRun`): its figures as a JSON-ready
-    dict. ``scenario`` is the task's, already read (a Dask worker need not see the scenario
-    files); None reads it from its path."""
-    from .engine import EngineOptions, InProcessRun
-
-    sc = scenario if scenario is not None else load(task.scenario_path)
-    d = draw(sc, settings.seed, task.run, settings.dispersion)
-    run_sc = run_scenario(
-        sc, task.variant, d, settings.turbulence, settings.guidance, settings.field_modes
-    )
-    opts = EngineOptions(
-        duration_s=settings.duration_s,
-        collision_radius_m=settings.collision_m,
-        near_miss_m=settings.near_miss_m,
-    )
-    t0 = time.perf_counter()
-    rep = InProcessRun(run_sc, opts).run()
-    return _result(task, d, rep, len(sc.uavs), time.perf_counter() - t0)
-
-
 @dataclass(frozen=True)
 class Chunk:
     """Runs of one maneuver flown together in one `batch.BatchRun` (every variant of each)."""
@@ -272,7 +251,8 @@ class Chunk:
 
 def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None) -> dict:
     """A chunk's runs in the batch engine: ``{"results": [...]}``, one dict per (run, variant)
-    as `fly` gives it, in the order of `tasks`. A run's figures do not depend on the chunk it
+    (`_result`), in the order of `tasks`; ``scenario`` is the chunk's, already read (a Dask
+    worker need not see the scenario files), None reads it from its path. A run's figures do not depend on the chunk it
     is flown in."""
     from .batch import BatchOptions, BatchRun
 
