@@ -243,3 +243,97 @@ def test_a_follower_that_hears_nothing_never_leaves_cruise() -> None:
     f = r["vehicles"][1]
     assert f["guided_from_s"] is None and f["setpoints_received"] is None  # never in GUIDED
     assert r["transport"]["frontal_states_received"] == {"2": 0}
+
+
+# the three other laws, each with its own noise: what `swarm-sim sensitivity` puts in a batch
+_STUDY_RUNS = [
+    ({2: {"law": "pid", "pid": {"kp_per_s2": 0.12, "kd_per_s": 0.35}}}, None),
+    ({2: {"law": "pn", "pn": {"nav_gain": 3.4}}}, {"distance_sd": 0.1, "seed": 5}),
+    ({2: {"law": "ngl", "ngl": {"l1_min_m": 25.0}}}, {"position_sd_m": 6.0, "seed": 6}),
+]
+
+
+def test_runs_of_other_laws_and_noise_fly_as_the_in_process_engine() -> None:
+    """Three runs of a pair in one batch, each with another law and coefficients for its
+    follower and its own measurement noise, against the same three flown one by one in the
+    in-process engine (the companion cores), with the same noise draws (a pair's are the
+    engine's: four variates per delivered state). The two differ in rounding only (the
+    follower's own fix to 1 cm in NED here, to 1e-7 degree there), which a noisy loop carries
+    further: the quiet run's follower stays within 5 cm of the engine's for the 30 s, the
+    noisy ones within 0.5 m for the first 10 s; the rms distance to the slot agrees within
+    2 % (quiet) and 10 % (noisy; over 8 noisy pairs the ratio spread ±8 % about a mean of
+    +0.4 %, no bias); the same setpoint counts, the closest approach within 0.2 m, and the
+    guidance each UAV flew in its report."""
+    import numpy as np
+
+    from sim_autopilot.swarm.engine import PeerNoise
+    from sim_autopilot.swarm.metrics import slot_errors
+
+    def rms(tracks: Any, sc: Any) -> float:
+        (e,) = slot_errors(tracks, sc.formation, sc.formation.guidance.slot_frame).values()
+        return float(np.sqrt(np.mean(e * e)))
+
+    base = load_scenario(SCENARIOS / "v2_formed.toml")
+    scs = [dataclasses.replace(base, turbulence="light", seed=20 + k) for k in range(3)]
+    guidance = [g for g, _ in _STUDY_RUNS]
+    noise = [PeerNoise(**n) if n else None for _, n in _STUDY_RUNS]
+    batch = BatchRun(
+        scs, BatchOptions(duration_s=30.0), guidance_per_uav=guidance, peer_noise=noise
+    )
+    assert batch.compiled
+    mine = batch.run()
+    assert len(batch.tracks) == 3
+    errors = []
+    for sc, g, nz, b, tracks in zip(scs, guidance, noise, mine, batch.tracks, strict=True):
+        one = InProcessRun(sc, EngineOptions(duration_s=30.0, guidance_per_uav=g, peer_noise=nz))
+        a = one.run()
+        assert one.tracks is not None
+        fa, fb = a["vehicles"][1], b["vehicles"][1]
+        assert fb["guidance"] == fa["guidance"] and fb["guidance"]["law"] == g[2]["law"]
+        assert fb["setpoints_received"] == fa["setpoints_received"] == 1500
+        assert b["min_separation_m"] == pytest.approx(a["min_separation_m"], abs=0.2)
+        here, there = rms(tracks, sc), rms(one.tracks, sc)
+        assert here == pytest.approx(there, rel=0.02 if nz is None else 0.10)
+        apart = np.linalg.norm(tracks.pos_ned_m[1] - one.tracks.pos_ned_m[1], axis=1)
+        if nz is None:
+            assert apart.max() < 0.05
+        else:
+            assert apart[: 10 * 50 + 1].max() < 0.5
+        errors.append(here)
+        noted = b["transport"]["peer_noise"]
+        assert noted is None if nz is None else noted["seed"] == nz.seed
+    # 10 % range noise (PN) and 6 m per axis on a 42 m line of sight (NGL) against none (PID)
+    assert errors[1] > 2.0 * errors[0] and errors[2] > 2.0 * errors[0], errors
+
+
+def test_the_measured_state_is_the_line_of_sight_worked_by_hand() -> None:
+    """`BatchRun._measured` (`engine.perturbed_los`): own fix (0, 0, -100), frontal at
+    (30, 40, -100) (a 50 m line of sight), z = (1, 0.5, 0, -2), range SD 10 %, position SD
+    2 m: the range grows by 10 % to (33, 44, 0), then (+1, 0, -4) m: (34, 44, -104). The
+    velocity and attitude rows are untouched."""
+    import numpy as np
+
+    from sim_autopilot.swarm.engine import PeerNoise
+
+    sc = load_scenario(SCENARIOS / "v2_formed.toml")
+    run = BatchRun([sc], BatchOptions(duration_s=1.0), peer_noise=[PeerNoise(0.1, 2.0, seed=1)])
+    s = np.zeros((1, 17))
+    s[0, 0:3] = (30.0, 40.0, -100.0)
+    s[0, 3:6] = (20.0, 1.0, 0.0)
+    s[0, 6] = 1.0
+    got = run._measured(s, np.array([[0.0, 0.0, -100.0]]), np.array([[1.0, 0.5, 0.0, -2.0]]))
+    assert got[0, 0:3].tolist() == pytest.approx([34.0, 44.0, -104.0], abs=1e-12)
+    assert got[0, 3:].tolist() == s[0, 3:].tolist()
+
+
+def test_a_batch_refuses_mixed_guidance_without_the_compiled_path() -> None:
+    sc = load_scenario(SCENARIOS / "v2_formed.toml")
+    two = [sc, dataclasses.replace(sc, seed=2)]
+    mixed = [{}, {2: {"law": "pn"}}]
+    with pytest.raises(ValueError, match="different guidance need the compiled path"):
+        BatchRun(two, BatchOptions(compiled=False), guidance_per_uav=mixed)
+    with pytest.raises(ValueError, match="guidance_per_uav has 1 entries for 2 runs"):
+        BatchRun(two, guidance_per_uav=[{}])
+    with pytest.raises(ValueError, match="unknown key"):
+        BatchRun([sc], guidance_per_uav=[{2: {"pp": {"gain": 2.0}}}])
+    assert BatchRun(two, guidance_per_uav=mixed).compiled  # the kernel flies both

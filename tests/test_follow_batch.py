@@ -166,7 +166,8 @@ class _Compiled:
         from sim_autopilot.swarm import follow_kernel as fk
 
         self.fk = fk
-        self.p = fk.pack(guidance, controller)
+        each = guidance if isinstance(guidance, list) else [guidance] * len(ranks)
+        self.p = np.array([fk.pack(g, controller) for g in each])
         self.ranks, self.far = ranks, far
         self.mem = np.zeros((len(ranks), fk.MEM_COLS))
         self.out = np.zeros((len(ranks), fk.OUT_COLS))
@@ -187,20 +188,39 @@ class _Compiled:
         return SimpleNamespace(setpoint=sp, slot_error_m=o[:, 6])
 
 
-@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
-def test_a_batch_of_followers_decides_as_the_companion_cores_do(compiled: bool) -> None:
+# the four laws at once, each off its defaults (`swarm-sim sensitivity`'s Table 1 runs)
+_MIXED = {
+    2: {"law": "pid", "pid": {"kp_per_s2": 0.11, "ki_per_s3": 0.004, "kd_per_s": 0.5}},
+    3: {"law": "ngl", "ngl": {"l1_min_m": 26.0}, "lead_time_s": 1.7},
+    4: {"law": "pn", "pn": {"nav_gain": 3.6, "pursuit_gain_per_s": 0.4}},
+    5: {"law": "pp", "pp": {"gain_per_s": 1.2}, "lead_time_s": 2.4},
+}
+
+
+@pytest.mark.parametrize(
+    ("compiled", "overrides"),
+    [(False, None), (True, None), (True, _MIXED)],
+    ids=["numpy", "compiled", "compiled-four-laws"],
+)
+def test_a_batch_of_followers_decides_as_the_companion_cores_do(
+    compiled: bool, overrides: dict[int, dict[str, Any]] | None
+) -> None:
     """`FollowerBatch` (the companion's numpy array code) and the batch engine's compiled
-    kernel (`follow_kernel`), each against four `CompanionCore`s."""
+    kernel (`follow_kernel`), each against four `CompanionCore`s; the kernel also with each
+    follower flying another law and coefficients (a configuration row per follower)."""
     v5 = v_formation(5, 30.0, 30.0, "alpha", TrackingMode.PRIORITY)
     followers = (2, 3, 4, 5)
-    cores = {u: CompanionCore(u, v5, autostart=True) for u in followers}
+    ovr = overrides or {}
+    cores = {
+        u: CompanionCore(u, v5, autostart=True, guidance_overrides=ovr.get(u)) for u in followers
+    }
     a = assignment(v5, (1, 2, 3, 4, 5))
     order = list(a.uavs)
     places = [a.get(u) for u in followers]
     assert all(p is not None and p.role is Role.FOLLOWER for p in places)
     make = _Compiled if compiled else FollowerBatch
     batch = make(
-        v5.guidance.config(),
+        [cores[u].guidance for u in followers] if overrides else v5.guidance.config(),
         SetpointController(),
         np.array([order.index(u) for u in followers], dtype=float),
         np.array([p.frontal_id != 1 for p in places if p is not None]),

@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,7 +63,7 @@ from ..params import ParamStore
 from ..turbulence_field import _LEVEL_INDEX, _unit_at
 from ..vehicle import SimVehicle
 from . import follow_kernel
-from .engine import DEFAULT_RATE_HZ, flight_report, vehicle_config
+from .engine import DEFAULT_RATE_HZ, PeerNoise, flight_report, vehicle_config
 from .metrics import Tracks
 from .scenario import Scenario
 from .sitl import progress_bar
@@ -208,11 +208,18 @@ class _AirGroup:
 
 
 class BatchRun:
-    """R runs flown together; `run()` returns their reports, in the order of ``scenarios``.
+    """R runs flown together; `run()` returns their reports, in the order of ``scenarios``,
+    and keeps their `tracks`.
 
-    Every scenario must have the same UAV ids and guidance (the runs of one study: starts,
-    seeds, air and tracking mode may differ) and, unless ``duration_s`` is given, the same
-    duration."""
+    Every scenario must have the same UAV ids (the runs of one study: starts, seeds, air,
+    tracking mode and guidance may differ) and, unless ``duration_s`` is given, the same
+    duration. Per run, optionally: ``guidance_per_uav``, a ``[guidance]`` table per UAV laid
+    over the formation's (as `engine.EngineOptions.guidance_per_uav`), and ``peer_noise``,
+    the followers' measurement errors (`engine.PeerNoise`, drawn per delivered state from the
+    run's own ``default_rng(seed)``: each cycle, follower by follower, four variates for its
+    frontal UAV's state and, where the acting leader is another UAV, four for the leader's;
+    for a pair, the in-process engine's draws). Followers that fly different guidance need
+    the compiled path (`follow_kernel`)."""
 
     # the stacked per-vehicle arrays (rows in vehicle order; each `SimVehicle` views its row)
     _x: np.ndarray
@@ -224,7 +231,14 @@ class BatchRun:
     _work: np.ndarray
     _aux: np.ndarray
 
-    def __init__(self, scenarios: Sequence[Scenario], options: BatchOptions | None = None) -> None:
+    def __init__(
+        self,
+        scenarios: Sequence[Scenario],
+        options: BatchOptions | None = None,
+        *,
+        guidance_per_uav: Sequence[Mapping[int, Mapping[str, Any]]] | None = None,
+        peer_noise: Sequence[PeerNoise | None] | None = None,
+    ) -> None:
         if not scenarios:
             raise ValueError("BatchRun: no scenarios")
         self.opt = opt = options or BatchOptions()
@@ -240,8 +254,21 @@ class BatchRun:
         for sc in self.scenarios[1:]:
             if sc.ids != self.ids:
                 raise ValueError(f"BatchRun: UAV ids {sc.ids} of {sc.name} differ from {self.ids}")
-            if sc.formation.guidance != first.formation.guidance:
-                raise ValueError(f"BatchRun: the guidance of {sc.name} differs from {first.name}'s")
+        for what, given in (("guidance_per_uav", guidance_per_uav), ("peer_noise", peer_noise)):
+            if given is not None and len(given) != len(self.scenarios):
+                raise ValueError(
+                    f"BatchRun: {what} has {len(given)} entries for {len(self.scenarios)} runs"
+                )
+        # every UAV's guidance: the formation's with its run's table for it laid over
+        overrides = guidance_per_uav or [{}] * len(self.scenarios)
+        self._specs = [
+            {
+                uid: sc.formation.guidance.merged(ovr.get(uid, {}), f"[guidance] of UAV {uid}")
+                for uid in sc.ids
+            }
+            for sc, ovr in zip(self.scenarios, overrides, strict=True)
+        ]
+        self._noise = list(peer_noise) if peer_noise is not None else [None] * len(scenarios)
         durations = {sc.duration_s for sc in self.scenarios}
         if opt.duration_s is None and len(durations) > 1:
             raise ValueError(f"BatchRun: the scenarios' durations differ ({sorted(durations)})")
@@ -329,16 +356,51 @@ class BatchRun:
         self._offsets = np.array(offsets, dtype=np.float64).reshape(-1, 3)
         self._far = np.array(far, dtype=bool)
         self._bank_limit = np.array([math.radians(vs[i].params["LIM_ROLL_DEG"]) for i in followers])
-        guidance = first.formation.guidance.config()
         controller = opt.controller if opt.controller is not None else SetpointController()
         self._ranks = np.array(ranks, dtype=np.float64)
-        self.companions = FollowerBatch(guidance, controller, self._ranks, self._far)
+        # each follower's guidance (one config object per distinct choice)
+        specs = [self._specs[i // n_uav][self.ids[i % n_uav]] for i in followers]
+        configs = {spec: spec.config() for spec in dict.fromkeys(specs)}
         self._kernel_p: np.ndarray | None = None
-        if opt.compiled and follow_kernel.supports(guidance, controller):
-            self._kernel_p = follow_kernel.pack(guidance, controller)
+        if opt.compiled and all(follow_kernel.supports(g, controller) for g in configs.values()):
+            rows = {spec: follow_kernel.pack(g, controller) for spec, g in configs.items()}
+            self._kernel_p = np.array([rows[spec] for spec in specs]).reshape(
+                -1, follow_kernel.P_COLS
+            )
             self._kernel_mem = np.zeros((len(followers), follow_kernel.MEM_COLS))
             self._kernel_out = np.zeros((len(followers), follow_kernel.OUT_COLS))
+        elif len(configs) > 1:
+            raise ValueError(
+                "BatchRun: followers flying different guidance need the compiled path "
+                "(the float laws and the stock controller, BatchOptions.compiled)"
+            )
+        guidance = next(iter(configs.values())) if configs else first.formation.guidance.config()
+        self.companions = FollowerBatch(guidance, controller, self._ranks, self._far)
         self.compiled = self._kernel_p is not None
+        # measurement noise: per follower its run's SDs, per noisy run its generator
+        # rows of a cycle's variates: per noisy run, its followers' frontal and leader draws
+        per_run = len(followers) // self.n_runs
+        f_row, l_row, start = [], [], 0
+        self._noise_rows: list[tuple[int, int, PeerNoise]] = []  # (first row, rows, noise)
+        for r in range(self.n_runs):
+            lo = start
+            for k in range(r * per_run, (r + 1) * per_run):
+                f_row.append(start)
+                l_row.append(start + 1 if far[k] else start)
+                start += 2 if far[k] else 1
+            nz = self._noise[r]
+            if nz is not None:
+                self._noise_rows.append((lo, start - lo, nz))
+        self._noise_f = np.array(f_row, dtype=np.int64)
+        self._noise_l = np.array(l_row, dtype=np.int64)
+        self._noise_n = start
+        self._noise_range_sd = np.array(
+            [(nz.distance_sd if (nz := self._noise[i // n_uav]) else 0.0) for i in followers]
+        )
+        self._noise_pos_sd = np.array(
+            [(nz.position_sd_m if (nz := self._noise[i // n_uav]) else 0.0) for i in followers]
+        )
+        self.tracks: list[Tracks] = []
         self.rejected_setpoints = 0
 
     def _air_groups(self) -> list[_AirGroup]:
@@ -555,6 +617,8 @@ class BatchRun:
             if opt.loss > 0.0
             else []
         )
+        noise_rngs = [(lo, n, np.random.default_rng(nz.seed)) for lo, n, nz in self._noise_rows]
+        noise_z = np.zeros((self._noise_n, 4))
         last_f: np.ndarray | None = None
         last_l: np.ndarray | None = None
         rx_f = np.full(b, -np.inf)
@@ -606,6 +670,17 @@ class BatchRun:
                 if delivered is not None:
                     fr = delivered[self._frontal]
                     ld = delivered[self._leader_of]
+                    if noise_rngs:
+                        for lo, n_rows, g in noise_rngs:
+                            noise_z[lo : lo + n_rows] = g.standard_normal((n_rows, 4))
+                        own_pos = states[self._followers, 0:3]
+                        fr_m = self._measured(fr, own_pos, noise_z[self._noise_f])
+                        ld = np.where(
+                            self._far[:, None],
+                            self._measured(ld, own_pos, noise_z[self._noise_l]),
+                            fr_m,
+                        )
+                        fr = fr_m
                     if loss_rngs:  # two draws per follower and cycle, whatever the options
                         draws = np.concatenate([g.random((per_run, 2)) for g in loss_rngs])
                         got_f = draws[:, 0] >= opt.loss
@@ -668,7 +743,7 @@ class BatchRun:
         n_uav = len(self.ids)
         follower_pos = {int(i): k for k, i in enumerate(self._followers)}
         reports = []
-        for r, sc in enumerate(self.scenarios):
+        for r in range(self.n_runs):
             sl = slice(r * n_uav, (r + 1) * n_uav)
             euler = np.unwrap(eul_log[sl], axis=1)
             tracks = Tracks(
@@ -695,18 +770,39 @@ class BatchRun:
                 "states_delivered": self.deliveries,
                 "frontal_states_received": heard,
             }
-            reports.append(self._report(sc, tracks, arr, wall / self.n_runs, transport))
+            nz = self._noise[r]
+            transport["peer_noise"] = (
+                None
+                if nz is None
+                else {
+                    "distance_sd": nz.distance_sd,
+                    "position_sd_m": nz.position_sd_m,
+                    "seed": nz.seed,
+                }
+            )
+            self.tracks.append(tracks)
+            reports.append(self._report(r, tracks, arr, wall / self.n_runs, transport))
         return reports
+
+    def _measured(self, s: np.ndarray, own_pos: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """State rows as the followers measure them (`engine.perturbed_los` from each one's
+        own position ``own_pos`` (B, 3), with variates ``z`` (B, 4))."""
+        out = s.copy()
+        k = 1.0 + self._noise_range_sd * z[:, 0]
+        out[:, 0:3] = (
+            own_pos + (s[:, 0:3] - own_pos) * k[:, None] + self._noise_pos_sd[:, None] * z[:, 1:4]
+        )
+        return out
 
     def _report(
         self,
-        sc: Scenario,
+        r: int,
         tracks: Tracks,
         arrivals: dict[int, np.ndarray],
         wall_s: float,
         transport: dict[str, Any],
     ) -> dict[str, Any]:
-        described = sc.formation.guidance.describe()
+        sc = self.scenarios[r]
         report = flight_report(
             sc,
             tracks,
@@ -714,7 +810,7 @@ class BatchRun:
             mode="batch",
             wall_time_s=wall_s,
             arrivals_s=arrivals,
-            guidance_per_uav=dict.fromkeys(sc.ids, described),
+            guidance_per_uav={uid: spec.describe() for uid, spec in self._specs[r].items()},
         )
         report["transport"] = transport
         return report

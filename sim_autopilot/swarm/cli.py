@@ -714,7 +714,7 @@ def run_sensitivity(argv: Sequence[str]) -> int:
         prog="swarm-sim sensitivity",
         description="The paper's Tables 1-3: PID, NGL, PN and PP with noise on their "
         "coefficients, on the measured distance and on the measured position of the frontal "
-        "UAV (in-process flights of the v2_formed pair, paired by run).",
+        "UAV (batch-engine flights of the v2_formed pair, paired by run).",
     )
     p.add_argument("--runs", type=int, default=100, help="runs per cell (default 100)")
     p.add_argument("--seed", type=seed_arg, default=1, help="study seed (default 1)")
@@ -724,6 +724,13 @@ def run_sensitivity(argv: Sequence[str]) -> int:
     p.add_argument("--duration-s", type=float, default=60.0, help="simulated s per run")
     p.add_argument("--settle-s", type=float, default=20.0, help="figures from this time on, s")
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
+    p.add_argument(
+        "--field-modes",
+        type=field_modes_arg,
+        default=256,
+        metavar="M",
+        help="Fourier modes of each run's turbulence field (default 256; SITL uses 1024)",
+    )
     p.add_argument("--fov-h-deg", type=float, default=120.0, help="camera width, deg")
     p.add_argument("--fov-v-deg", type=float, default=70.0, help="camera height, deg")
     _add_scenarios_option(p, "v2_formed.toml is")
@@ -742,6 +749,7 @@ def run_sensitivity(argv: Sequence[str]) -> int:
             duration_s=a.duration_s,
             settle_s=a.settle_s,
             turbulence=a.turbulence,
+            field_modes=a.field_modes,
             fov_h_deg=a.fov_h_deg,
             fov_v_deg=a.fov_v_deg,
             guidance=_guidance_overlay(p, a.guidance),

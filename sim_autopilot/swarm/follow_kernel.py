@@ -1,4 +1,4 @@
-"""The followers' companion cycle compiled: the batch engine's fast path for pure pursuit.
+"""The followers' companion cycle compiled: the batch engine's fast path.
 
 `swarm_companion.follow_batch.FollowerBatch` runs B followers' cycle on the companion's numpy
 array API: a hundred array operations per cycle, whatever B, so at the batch sizes of a study
@@ -10,17 +10,22 @@ as the daemon's float path writes it:
   (`reference.reference_step`), the leader's filter and `reference.on_leader_course` for a
   FORMATION-frame follower whose frontal UAV is not the leader;
 - the join rules (`guidance.widened_offset`, `guidance.layered_offset`);
-- `guidance.follower_guidance_floats` with pure pursuit (`laws.pure_pursuit_floats`);
+- `guidance.follower_guidance_floats` with any of the daemon's float laws
+  (`laws.law_accel_floats`: pure pursuit, PN, NGL, PID);
 - `control.SetpointController.step_floats` (throttle or airspeed mode).
 
 It lives with the simulator (numba is the ``sim`` extra's, and the daemon needs none of it);
 tests/test_follow_batch.py flies it against four `CompanionCore`s cycle by cycle, as it does
-`FollowerBatch`. Other laws and controllers use `FollowerBatch`.
+`FollowerBatch`. Other controllers use `FollowerBatch`.
+
+Each follower has its own configuration row (`pack`, `P_COLS` wide), so the followers of one
+batch may fly different laws and coefficients (the runs of `swarm-sim sensitivity`).
 
 Layouts: a state row is `STATE_COLS` wide (pos 3, vel 3, q 4, omega 3, airspeed, euler 3); a
 follower's memory `MEM_COLS` (v̂ 3, â 3, leader v̂ 3, leader â 3, started, leader on, speed
-integral, frontal Euler-rate filter 3, bank, pitch, thrust, throttle integral); its output
-`OUT_COLS` (roll, pitch, thrust (−1: none), body rates 3 (NaN: none), slot error, slot 3).
+integral, frontal Euler-rate filter 3, bank, pitch, thrust, throttle integral, PID integral
+3); its output `OUT_COLS` (roll, pitch, thrust (−1: none), body rates 3 (NaN: none), slot
+error, slot 3).
 """
 
 from __future__ import annotations
@@ -33,12 +38,20 @@ import numpy as np
 from swarm_companion.control import TRIM_THROTTLE_TABLE, SetpointController, ThrustMode
 from swarm_companion.guidance import GuidanceConfig, SlotFrame
 from swarm_companion.kinematics import EPS_RANGE_M, EPS_SIN, EPS_SPEED_MPS, MIN_COURSE_SPEED_MPS
-from swarm_companion.laws import PurePursuit
+from swarm_companion.laws import (
+    FLOAT_LAWS,
+    NonlinearGuidance,
+    ProportionalNavigation,
+    PurePursuit,
+    SlotPid,
+)
 from swarm_companion.reference import MAX_SUBSTEP_S
 
 STATE_COLS = 17
-MEM_COLS = 22
+MEM_COLS = 25
 OUT_COLS = 10
+P_COLS = 49
+LAW_PP, LAW_PN, LAW_NGL, LAW_PID = 0.0, 1.0, 2.0, 3.0
 _FRAMES = {SlotFrame.BODY: 0.0, SlotFrame.HEADING: 1.0, SlotFrame.COURSE: 2.0}
 _FRAMES[SlotFrame.FORMATION] = 3.0
 _TRIM_V = np.array([p[0] for p in TRIM_THROTTLE_TABLE])
@@ -48,16 +61,35 @@ _ALPHA_MAX_RAD = math.radians(15.0)
 
 
 def supports(guidance: GuidanceConfig, controller: SetpointController) -> bool:
-    """Whether this kernel flies ``guidance`` with ``controller`` (pure pursuit, the stock
-    controller class)."""
-    return type(guidance.law) is PurePursuit and type(controller) is SetpointController
+    """Whether this kernel flies ``guidance`` with ``controller`` (one of the float laws, the
+    stock controller class)."""
+    return type(guidance.law) in FLOAT_LAWS and type(controller) is SetpointController
+
+
+def _law_row(law: object) -> tuple[float, float, float, float, float]:
+    """(kind, a, b, c, d): the law and its coefficients as `follow_step` reads them."""
+    if type(law) is PurePursuit:
+        return LAW_PP, law.gain_per_s, 0.0, 0.0, 0.0
+    if type(law) is ProportionalNavigation:
+        return LAW_PN, law.nav_gain, law.pursuit_gain_per_s, 0.0, 0.0
+    if type(law) is NonlinearGuidance:
+        return LAW_NGL, law.l1_min_m, 0.0, 0.0, 0.0
+    if type(law) is SlotPid:
+        return LAW_PID, law.kp_per_s2, law.ki_per_s3, law.kd_per_s, law.integral_limit_m_s
+    raise TypeError(f"follow_kernel: no compiled form of {type(law).__name__}")
 
 
 def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray:
-    """The configuration as the kernel reads it (see `_P` for the order)."""
+    """The configuration as the kernel reads it, one row of `P_COLS` (the order below; the
+    law's kind and coefficients at 26 and 45-48)."""
     g, c = guidance, controller
     sl, co, j, lim, gn = g.speed_loop, g.coordination, g.join, c.limits, c.gains
-    assert isinstance(g.law, PurePursuit)
+    kind, la, lb, lc, ld = _law_row(g.law)
+    if not (math.isfinite(g.lead_time_s) and g.lead_time_s >= 0.0):
+        raise ValueError(f"lead_time_s must be finite and >= 0, got {g.lead_time_s}")
+    pursuit = la if kind == LAW_PP else lb if kind == LAW_PN else 1.0
+    if not (math.isfinite(pursuit) and pursuit >= 0.0):  # `laws.pure_pursuit_floats`
+        raise ValueError(f"pure pursuit gain_per_s must be finite and >= 0, got {pursuit}")
     return np.array(
         [
             g.reference.bandwidth_radps,
@@ -86,7 +118,7 @@ def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray
             co.tau_yaw_s,
             co.rate_filter_tau_s,
             float(co.enabled),
-            g.law.gain_per_s,
+            la,
             lim.bank_max_rad,
             lim.bank_rate_max_radps,
             lim.pitch_min_rad,
@@ -105,6 +137,10 @@ def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray
             gn.flight_path_tau_s,
             gn.g_mps2,
             float(c.thrust_mode is ThrustMode.THROTTLE),
+            kind,
+            lb,
+            lc,
+            ld,
         ]
     )
 
@@ -175,9 +211,34 @@ def _frame_yaw(frame: float, v0: float, v1: float, yaw: float) -> float:
     return yaw
 
 
+@numba.njit(cache=True)
+def _pursuit(r0: float, r1: float, r2: float, v0: float, v1: float, v2: float,
+             gain: float) -> tuple[float, float, float]:  # fmt: skip
+    """`laws.pure_pursuit_floats` on the line of sight r and velocity v."""
+    rng = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    if not (rng > EPS_RANGE_M and speed > EPS_SPEED_MPS):
+        return 0.0, 0.0, 0.0
+    lx, ly, lz = r0 / rng, r1 / rng, r2 / rng
+    vx, vy, vz = v0 / speed, v1 / speed, v2 / speed
+    cos_l = lx * vx + ly * vy + lz * vz
+    px, py, pz = lx - cos_l * vx, ly - cos_l * vy, lz - cos_l * vz
+    sin_l = math.sqrt(px * px + py * py + pz * pz)
+    if sin_l > EPS_SIN:
+        d0, d1, d2 = px / sin_l, py / sin_l, pz / sin_l
+    else:
+        right_n = math.sqrt(vy * vy + vx * vx)
+        if right_n > EPS_SIN:
+            d0, d1, d2 = -vy / right_n, vx / right_n, 0.0
+        else:
+            d0, d1, d2 = 1.0, 0.0, 0.0
+    mag = gain * speed * (1.0 if cos_l < 0.0 else sin_l)
+    return mag * d0, mag * d1, mag * d2
+
+
 @numba.njit(cache=True, parallel=True)
 def follow_step(
-    p: np.ndarray,
+    params: np.ndarray,
     own: np.ndarray,
     frontal: np.ndarray,
     leader: np.ndarray,
@@ -191,8 +252,10 @@ def follow_step(
     out: np.ndarray,
 ) -> None:
     """One companion cycle of ``dt`` for every follower (rows): ``out`` written, ``mem``
-    advanced where ``active`` (module docstring for the layouts, `pack` for ``p``)."""
+    advanced where ``active`` (module docstring for the layouts; ``params`` (B, `P_COLS`),
+    a `pack` row per follower)."""
     for i in numba.prange(own.shape[0]):
+        p = params[i]
         m = mem[i].copy()
         o, f, ld = own[i], frontal[i], leader[i]
         fresh = m[12] == 0.0
@@ -297,27 +360,49 @@ def follow_step(
             s_int = min(max(s_int, -bound), bound)
         floor = lo + p[17] * max(cross - p[18], 0.0)
         v_cmd = min(max(base + p[13] * s_int, floor, lo), hi)
-        # the lateral law: pure pursuit of the carrot
-        a0 = a1 = a2 = 0.0
-        r0, r1, r2 = am0 - po0, am1 - po1, am2 - po2
-        rng = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        # the lateral law on the carrot (`laws.law_accel_floats`)
+        kind = p[45]
         speed = math.sqrt(vo0 * vo0 + vo1 * vo1 + vo2 * vo2)
-        if rng > EPS_RANGE_M and speed > EPS_SPEED_MPS:
-            lx, ly, lz = r0 / rng, r1 / rng, r2 / rng
-            vx, vy, vz = vo0 / speed, vo1 / speed, vo2 / speed
-            cos_l = lx * vx + ly * vy + lz * vz
-            px, py, pz = lx - cos_l * vx, ly - cos_l * vy, lz - cos_l * vz
-            sin_l = math.sqrt(px * px + py * py + pz * pz)
-            if sin_l > EPS_SIN:
-                d0, d1, d2 = px / sin_l, py / sin_l, pz / sin_l
+        r0, r1, r2 = am0 - po0, am1 - po1, am2 - po2
+        i0, i1, i2 = m[22], m[23], m[24]
+        if kind == LAW_PID:
+            lim_i = p[48]
+            i0 = min(max(i0 + r0 * dt, -lim_i), lim_i)
+            i1 = min(max(i1 + r1 * dt, -lim_i), lim_i)
+            i2 = min(max(i2 + r2 * dt, -lim_i), lim_i)
+            a0 = p[26] * r0 + p[46] * i0 + p[47] * (fv0 - vo0)
+            a1 = p[26] * r1 + p[46] * i1 + p[47] * (fv1 - vo1)
+            a2 = p[26] * r2 + p[46] * i2 + p[47] * (fv2 - vo2)
+            if speed > EPS_SPEED_MPS:
+                al = (a0 * vo0 + a1 * vo1 + a2 * vo2) / speed
+                a0 -= al * vo0 / speed
+                a1 -= al * vo1 / speed
+                a2 -= al * vo2 / speed
+        else:
+            if kind == LAW_PP:
+                gain = p[26]
+            elif kind == LAW_PN:
+                gain = p[46]
             else:
-                right_n = math.sqrt(vy * vy + vx * vx)
-                if right_n > EPS_SIN:
-                    d0, d1, d2 = -vy / right_n, vx / right_n, 0.0
-                else:
-                    d0, d1, d2 = 1.0, 0.0, 0.0
-            mag = p[26] * speed * (1.0 if cos_l < 0.0 else sin_l)
-            a0, a1, a2 = mag * d0, mag * d1, mag * d2
+                gain = 1.0
+            a0, a1, a2 = _pursuit(r0, r1, r2, vo0, vo1, vo2, gain)
+            if kind == LAW_NGL:
+                rng = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                if rng > EPS_RANGE_M and speed > EPS_SPEED_MPS:
+                    scale = 2.0 * speed / max(rng, p[26])
+                    a0, a1, a2 = a0 * scale, a1 * scale, a2 * scale
+            elif kind == LAW_PN:
+                rng2 = r0 * r0 + r1 * r1 + r2 * r2
+                w0 = w1 = w2 = 0.0
+                if rng2 > EPS_RANGE_M**2:
+                    u0, u1, u2 = fv0 - vo0, fv1 - vo1, fv2 - vo2
+                    w0 = (r1 * u2 - r2 * u1) / rng2
+                    w1 = (r2 * u0 - r0 * u2) / rng2
+                    w2 = (r0 * u1 - r1 * u0) / rng2
+                nav = p[26]
+                a0 += nav * (w1 * vo2 - w2 * vo1)
+                a1 += nav * (w2 * vo0 - w0 * vo2)
+                a2 += nav * (w0 * vo1 - w1 * vo0)
         # the frontal UAV's filtered Euler rates, the coordination command
         alpha = 1.0 - math.exp(-dt / p[24])
         if fresh:
@@ -388,4 +473,5 @@ def follow_step(
             m[14] = s_int
             m[15], m[16], m[17] = fl0, fl1, fl2
             m[18], m[19], m[20], m[21] = bank, pitch_cmd, thrust, t_int
+            m[22], m[23], m[24] = i0, i1, i2
             mem[i] = m

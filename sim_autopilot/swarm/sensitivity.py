@@ -26,11 +26,16 @@ made here (the README, "Tables 1-3: the laws under noise"):
   with d the nominal distance to the frontal UAV (the slot offset's length, 42.4 m), and the
   metric the share of samples in which the true frontal UAV is outside a nose camera's view
   (``fov_h_deg`` × ``fov_v_deg``, `metrics.frontal_out_of_view`), with a 0 % row;
-- the air: light turbulence (``turbulence``), one shared field;
+- the air: light turbulence (``turbulence``), one shared field of ``field_modes`` Fourier
+  modes (256, as `swarm-sim montecarlo`'s);
 - run k draws its turbulence seed, its coefficient variates and its sensor-noise stream from
   ``SeedSequence(S, spawn_key=(k,))``: every law and noise level of run k flies the same air
   and the same variates (paired), and run k gives the same figures whatever the runs, the
   workers or the order.
+
+The runs are flown in the batch engine (`batch.BatchRun`), ``CHUNK_FLIGHTS`` flights at most
+to a batch (every task of a few runs): each follower there has its own law and coefficients
+(`follow_kernel`'s configuration rows) and its own measurement errors.
 """
 
 from __future__ import annotations
@@ -45,9 +50,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .montecarlo import STUDY_FIELD_MODES
 from .studies import load, run_tasks
 
 if TYPE_CHECKING:
+    from .engine import PeerNoise
     from .scenario import Scenario
 
 LAWS = ("pid", "ngl", "pn", "pp")
@@ -110,6 +117,7 @@ class Settings:
     duration_s: float = 60.0
     settle_s: float = 20.0
     turbulence: str = "light"
+    field_modes: int = STUDY_FIELD_MODES
     fov_h_deg: float = 120.0
     fov_v_deg: float = 70.0
     # laid over the formation's guidance before the law is chosen (a [guidance] table)
@@ -141,6 +149,10 @@ class Settings:
             raise ValueError(
                 f"turbulence must be none, light, moderate or severe, got {self.turbulence!r}"
             )
+        if isinstance(self.field_modes, bool) or not (
+            isinstance(self.field_modes, int) and self.field_modes >= 32
+        ):
+            raise ValueError(f"field_modes must be an integer >= 32, got {self.field_modes!r}")
         for name in ("fov_h_deg", "fov_v_deg"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 < v <= 360.0):
@@ -212,16 +224,37 @@ def law_scenario(sc: Scenario, law: str, guidance: Mapping[str, Any]) -> Scenari
     return dataclasses.replace(sc, formation=dataclasses.replace(sc.formation, guidance=spec))
 
 
-def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dict[str, Any]:
-    """One run: its figures as a JSON-ready dict."""
-    from .engine import EngineOptions, InProcessRun, PeerNoise
-    from .metrics import frontal_out_of_view, slot_errors
+@dataclass(frozen=True)
+class Chunk:
+    """Every task of runs ``runs`` (`kinds`), flown together in one `batch.BatchRun`."""
 
-    base = scenario if scenario is not None else load(task.scenario_path)
-    d = run_draw(base, settings.seed, task.run)
+    runs: tuple[int, ...]
+    scenario_path: str
+
+
+def kinds(settings: Settings) -> list[tuple[str, float, str]]:
+    """The (table, noise %, law) of a run's tasks, in the order of `tasks`."""
+    out = [(NOISE_FREE, 0.0, law) for law in settings.laws]
+    for table in settings.tables:
+        for pct in settings.noise_pct:
+            out.extend((table, pct, law) for law in settings.laws)
+    return out
+
+
+def flight(
+    base: Scenario, task: Task, d: RunDraw, settings: Settings
+) -> tuple[Scenario, dict[int, dict[str, Any]], PeerNoise | None]:
+    """What task ``task`` flies: its scenario (the law, the air of its run), each follower's
+    ``[guidance]`` table (Table 1) and the followers' measurement errors (Tables 2-3)."""
+    from .engine import PeerNoise
+
     sc = law_scenario(base, task.law, settings.guidance)
     sc = dataclasses.replace(
-        sc, turbulence=settings.turbulence, gusts="field", seed=d.turbulence_seed
+        sc,
+        turbulence=settings.turbulence,
+        gusts="field",
+        seed=d.turbulence_seed,
+        field_modes=settings.field_modes,
     )
     sd = task.noise_pct / 100.0
     per_uav: dict[int, dict[str, Any]] = {}
@@ -233,29 +266,75 @@ def fly(task: Task, settings: Settings, scenario: Scenario | None = None) -> dic
         noise = PeerNoise(distance_sd=sd, seed=d.noise_seed)
     elif task.table == "leader_location":
         noise = PeerNoise(position_sd_m=sd * nominal_distance_m(sc), seed=d.noise_seed)
-    opts = EngineOptions(duration_s=settings.duration_s, guidance_per_uav=per_uav, peer_noise=noise)
+    return sc, per_uav, noise
+
+
+def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None) -> dict[str, Any]:
+    """A chunk's flights in the batch engine: ``{"results": [...]}``, one JSON-ready dict per
+    task, in the order of `tasks` within each run; ``scenario`` is the pair's, already read
+    (None: read from its path). A run's figures do not depend on the chunk it is flown in."""
+    from .batch import BatchOptions, BatchRun
+    from .metrics import frontal_out_of_view, slot_errors
+
+    base = scenario if scenario is not None else load(chunk.scenario_path)
+    todo: list[tuple[Task, RunDraw]] = []
+    flights, per_uav, noise = [], [], []
+    for k in chunk.runs:
+        d = run_draw(base, settings.seed, k)
+        for table, pct, law in kinds(settings):
+            task = Task(table, pct, law, k, chunk.scenario_path)
+            sc, g, nz = flight(base, task, d, settings)
+            todo.append((task, d))
+            flights.append(sc)
+            per_uav.append(g)
+            noise.append(nz)
     t0 = time.perf_counter()
-    run = InProcessRun(sc, opts)
-    rep = run.run()
-    assert run.tracks is not None
-    frame = sc.formation.guidance.slot_frame
-    tracks = run.tracks.since(settings.settle_s)
-    errors = slot_errors(tracks, sc.formation, frame)
-    hidden = frontal_out_of_view(tracks, sc.formation, settings.fov_h_deg, settings.fov_v_deg)
-    rms = [float(np.sqrt(np.mean(e * e))) for e in errors.values()]
-    return {
-        "table": task.table,
-        "noise_pct": task.noise_pct,
-        "law": task.law,
-        "run": task.run,
-        "turbulence_seed": d.turbulence_seed,
-        "slot_error_rms_m": float(np.mean(rms)),
-        "slot_error_max_m": float(max(np.max(e) for e in errors.values())),
-        "out_of_view_pct": float(100.0 * np.mean([np.mean(h) for h in hidden.values()])),
-        "min_separation_m": rep["min_separation_m"],
-        "aircraft": len(sc.uavs),
-        "wall_time_s": time.perf_counter() - t0,
-    }
+    run = BatchRun(
+        flights,
+        BatchOptions(duration_s=settings.duration_s),
+        guidance_per_uav=per_uav,
+        peer_noise=noise,
+    )
+    reports = run.run()
+    share = (time.perf_counter() - t0) / len(flights)
+    out = []
+    for (task, d), sc, rep, tracks in zip(todo, flights, reports, run.tracks, strict=True):
+        since = tracks.since(settings.settle_s)
+        errors = slot_errors(since, sc.formation, sc.formation.guidance.slot_frame)
+        hidden = frontal_out_of_view(since, sc.formation, settings.fov_h_deg, settings.fov_v_deg)
+        rms = [float(np.sqrt(np.mean(e * e))) for e in errors.values()]
+        out.append(
+            {
+                "table": task.table,
+                "noise_pct": task.noise_pct,
+                "law": task.law,
+                "run": task.run,
+                "turbulence_seed": d.turbulence_seed,
+                "slot_error_rms_m": float(np.mean(rms)),
+                "slot_error_max_m": float(max(np.max(e) for e in errors.values())),
+                "out_of_view_pct": float(100.0 * np.mean([np.mean(h) for h in hidden.values()])),
+                "min_separation_m": rep["min_separation_m"],
+                "aircraft": len(sc.uavs),
+                "wall_time_s": share,
+            }
+        )
+    return {"results": out}
+
+
+CHUNK_FLIGHTS = 312
+"""Flights per batch at most (whole runs: 6 runs of the default study's 52 tasks, 624
+aircraft), so that a chunk's tracks stay within a few hundred MB."""
+
+
+def chunks(settings: Settings, scenario_path: str, workers: int) -> list[Chunk]:
+    """The study's runs cut into chunks of whole runs: at most ``CHUNK_FLIGHTS`` flights each,
+    and at least as many chunks as ``workers`` when there are runs enough."""
+    per_run = len(kinds(settings))
+    size = max(1, min(CHUNK_FLIGHTS // per_run, math.ceil(settings.runs / max(1, workers))))
+    return [
+        Chunk(tuple(range(lo, min(settings.runs, lo + size))), scenario_path)
+        for lo in range(0, settings.runs, size)
+    ]
 
 
 def nominal_distance_m(sc: Scenario) -> float:
@@ -284,16 +363,30 @@ def run_study(
     on_result: Callable[[dict[str, Any]], None] | None = None,
     scheduler: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Fly every run (`studies.run_tasks`); the results in the order of `tasks`. The scenario
-    and the guidance overlay are checked before any flight."""
+    """Fly every run (`studies.run_tasks`, a chunk of runs per batch); the results in the
+    order of `tasks`. The scenario and the guidance overlay are checked before any flight."""
     settings.check()
     path = str(scenarios_dir / f"{SCENARIO}.toml")
     sc = load(path)
     for law in settings.laws:
         law_scenario(sc, law, settings.guidance)
-    return run_tasks(
-        fly, tasks(settings, path), settings, {path: sc}, workers, on_result, scheduler
+    each = None
+    if on_result is not None:
+        report = on_result
+
+        def each(chunk_result: dict[str, Any]) -> None:
+            for r in chunk_result["results"]:
+                report(r)
+
+    parts = run_tasks(
+        fly_chunk, chunks(settings, path, workers), settings, {path: sc}, workers, each, scheduler
     )
+    by_key = {
+        (r["table"], float(r["noise_pct"]), r["law"], r["run"]): r
+        for p in parts
+        for r in p["results"]
+    }
+    return [by_key[(t.table, float(t.noise_pct), t.law, t.run)] for t in tasks(settings, path)]
 
 
 def relative_increase_pct(mean_noisy: float, mean_free: float) -> float:
