@@ -506,9 +506,10 @@ def _advance_one(
     aux: np.ndarray,
     act_cmd: np.ndarray,
 ) -> None:
-    """Aircraft k of the fleet, one step: autopilot -> actuators -> RK4 (in place)."""
+    """Aircraft k of the fleet, one step: autopilot -> actuators -> RK4 (in place); ``gains``
+    holds a row per aircraft (`gain_vector`: aircraft of different parameters in one fleet)."""
     control_one(
-        xs[k], aux[k], cmd[k], path[k], ap[k], gains, thr_table, prm, rho[k], dt, act_cmd[k]
+        xs[k], aux[k], cmd[k], path[k], ap[k], gains[k], thr_table, prm, rho[k], dt, act_cmd[k]
     )
     actuate(act[k], act_cmd[k], prm, dt)
     rk4_one(xs[k], act[k], wind_ned[k], gust_body[k], rho[k], prm, dt, work[k], aux[k])

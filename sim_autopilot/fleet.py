@@ -40,6 +40,7 @@ class Fleet:
         self.params = params if params is not None else ParamStore()
         self.prm = aero.pack()
         self.gains = ap.gain_vector(self.params)
+        self._gain_rows = np.tile(self.gains, (n, 1))  # the kernel's: a row per aircraft
         self.thr_table = ap.throttle_table(aero)
         trim = compute_trim(airspeed_mps, params=aero)
         self.x = np.tile(trim.state, (n, 1))
@@ -85,7 +86,7 @@ class Fleet:
                 self.ap,
                 self.cmd,
                 self.path,
-                self.gains,
+                self._gain_rows,
                 self.thr_table,
                 self.prm,
                 self.wind_ned,

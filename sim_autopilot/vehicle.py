@@ -225,7 +225,7 @@ class SimVehicle:
         self._prm = aero.pack()
         self._geo = GeoOrigin(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
         self._thr_table = _throttle_table(aero)
-        self._gains = ap.gain_vector(self.params)
+        self._gains = ap.gain_vector(self.params)[None, :]  # a fleet of one: (1, G)
         self._params_version = self.params.version
         # per-vehicle arrays, leading dimension 1 (the batch engine uses the same kernels with N)
         trim = compute_trim(config.airspeed_mps, params=aero)
@@ -414,7 +414,7 @@ class SimVehicle:
         """Advance n steps of dt_s: mode logic, atmosphere, autopilot, actuators, RK4."""
         for _ in range(n):
             if self.params.version != self._params_version:
-                self._gains = ap.gain_vector(self.params)
+                self._gains = ap.gain_vector(self.params)[None, :]  # a fleet of one: (1, G)
                 self._params_version = self.params.version
             self._mode_logic()
             x = self._x[0]

@@ -337,3 +337,20 @@ def test_a_batch_refuses_mixed_guidance_without_the_compiled_path() -> None:
     with pytest.raises(ValueError, match="unknown key"):
         BatchRun([sc], guidance_per_uav=[{2: {"pp": {"gain": 2.0}}}])
     assert BatchRun(two, guidance_per_uav=mixed).compiled  # the kernel flies both
+
+
+def test_maneuvers_of_different_autopilot_parameters_share_a_batch() -> None:
+    """The helical turn (its own CLIMB_RATE_MPS, 0.5 m/s) and the level turn in one batch,
+    each aircraft on its own scenario's gains (a row of the fleet kernel's per vehicle): each
+    run's figures are those of the run alone, to the bit."""
+    helical = load_scenario(SCENARIOS / "v5_helical.toml")
+    level = load_scenario(SCENARIOS / "v5_level_turn.toml")
+    assert dict(helical.params).get("CLIMB_RATE_MPS") == 0.5
+    assert "CLIMB_RATE_MPS" not in dict(level.params)
+    opts = BatchOptions(duration_s=40.0)
+    both = BatchRun([helical, level], opts)
+    together = both.run()
+    for sc, rep in zip((helical, level), together, strict=True):
+        (alone,) = BatchRun([sc], opts).run()
+        assert _figures(rep) == _figures(alone)
+    assert both._gains.shape[0] == 10 and not (both._gains[0] == both._gains[5]).all()

@@ -130,11 +130,11 @@ def _field_gusts(
         )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _publish(x: np.ndarray, aux: np.ndarray, out: np.ndarray, vel: np.ndarray) -> None:
     """Every vehicle's state as published, in `follow_kernel` rows (quantised as
     GLOBAL_POSITION_INT: 1 cm, 1 mm in height, 1 cm/s), and its true NED velocity ``vel``."""
-    for i in range(x.shape[0]):
+    for i in numba.prange(x.shape[0]):
         e0, e1, e2, e3 = x[i, E0], x[i, E0 + 1], x[i, E0 + 2], x[i, E3]
         u, v, w = x[i, U], x[i, U + 1], x[i, W]
         vn = (
@@ -212,8 +212,8 @@ class BatchRun:
     and keeps their `tracks`.
 
     Every scenario must have the same UAV ids (the runs of one study: starts, seeds, air,
-    tracking mode and guidance may differ) and, unless ``duration_s`` is given, the same
-    duration. Per run, optionally: ``guidance_per_uav``, a ``[guidance]`` table per UAV laid
+    tracking mode, guidance and autopilot parameters may differ) and, unless ``duration_s``
+    is given, the same duration. Per run, optionally: ``guidance_per_uav``, a ``[guidance]`` table per UAV laid
     over the formation's (as `engine.EngineOptions.guidance_per_uav`), and ``peer_noise``,
     the followers' measurement errors (`engine.PeerNoise`, drawn per delivered state from the
     run's own ``default_rng(seed)``: each cycle, follower by follower, four variates for its
@@ -230,6 +230,7 @@ class BatchRun:
     _path: np.ndarray
     _work: np.ndarray
     _aux: np.ndarray
+    _gains: np.ndarray  # each vehicle's autopilot gains and limits (its scenario's parameters)
 
     def __init__(
         self,
@@ -292,14 +293,11 @@ class BatchRun:
             raise ValueError(f"rate_hz {opt.rate_hz} must divide the autopilot rate")
         self._steps_per_cycle = round(steps)
         # one array per kind, each vehicle keeping a view of its row
-        for name in ("_x", "_act", "_act_cmd", "_ap", "_cmd", "_path", "_work", "_aux"):
+        for name in ("_x", "_act", "_act_cmd", "_ap", "_cmd", "_path", "_work", "_aux", "_gains"):
             stacked = np.concatenate([getattr(v, name) for v in vs])
             setattr(self, name, stacked)
             for i, v in enumerate(vs):
                 setattr(v, name, stacked[i : i + 1])
-        self._gains = vs[0]._gains
-        if any(not np.array_equal(v._gains, self._gains) for v in vs):
-            raise ValueError("BatchRun: the scenarios' autopilot parameters differ")
         self._thr_table = vs[0]._thr_table
         self._prm = vs[0]._prm
         self._wind = np.concatenate([np.asarray(v._wind, dtype=float) for v in vs])
@@ -596,13 +594,14 @@ class BatchRun:
         n = len(vs)
         n_cycles = math.floor(self.duration_s * opt.rate_hz + 1e-9) + 1
         dt_cycle = 1.0 / opt.rate_hz
-        pos_log = np.empty((n, n_cycles, 3), dtype=np.float32)
-        vel_log = np.empty((n, n_cycles, 3), dtype=np.float32)
-        eul_log = np.empty((n, n_cycles, 3), dtype=np.float64)
-        va_log = np.empty((n, n_cycles), dtype=np.float32)
-        mode_log = np.empty((n, n_cycles), dtype=np.int16)
+        # the tracks, cycle-major (each cycle's rows written in one contiguous block)
+        pos_log = np.empty((n_cycles, n, 3), dtype=np.float32)
+        vel_log = np.empty((n_cycles, n, 3), dtype=np.float32)
+        eul_log = np.empty((n_cycles, n, 3), dtype=np.float64)
+        va_log = np.empty((n_cycles, n), dtype=np.float32)
+        mode_log = np.empty((n_cycles, n), dtype=np.int16)
         modes = np.array([int(v.mode) for v in vs], dtype=np.int16)
-        sent_log = np.zeros((len(self._followers), n_cycles), dtype=bool)
+        sent_log = np.zeros((n_cycles, len(self._followers)), dtype=bool)
         leaders = [vs[i] for i in self._leaders]
         queue: deque[np.ndarray] = deque()
         b = len(self._followers)
@@ -712,7 +711,7 @@ class BatchRun:
                         age_l <= timeout,
                     )
                     sent = self._command(sp, active)
-                    sent_log[:, cycle] = sent
+                    sent_log[cycle] = sent
                     last_sp = np.where(sent, t, last_sp)
                     # the autopilot's GUIDED timeout (checked per cycle here, per step there)
                     for k in np.flatnonzero(engaged & (t - last_sp > guided_timeout)):
@@ -726,11 +725,11 @@ class BatchRun:
                         failed[k] = True
                         engaged[k] = False  # the core sees its autopilot leave GUIDED
                 modes[self._leaders] = self._leader_modes
-                pos_log[:, cycle] = self._x[:, PN : PD + 1]
-                vel_log[:, cycle] = true_vel
-                eul_log[:, cycle] = states[:, 14:17]
-                va_log[:, cycle] = states[:, 13]
-                mode_log[:, cycle] = modes
+                pos_log[cycle] = self._x[:, PN : PD + 1]
+                vel_log[cycle] = true_vel
+                eul_log[cycle] = states[:, 14:17]
+                va_log[cycle] = states[:, 13]
+                mode_log[cycle] = modes
                 if bar is not None and cycle % int(opt.rate_hz) == 0:
                     bar.update(1.0 if cycle else 0.0)
         finally:
@@ -745,15 +744,15 @@ class BatchRun:
         reports = []
         for r in range(self.n_runs):
             sl = slice(r * n_uav, (r + 1) * n_uav)
-            euler = np.unwrap(eul_log[sl], axis=1)
+            euler = np.unwrap(np.ascontiguousarray(eul_log[:, sl].transpose(1, 0, 2)), axis=1)
             tracks = Tracks(
                 ids=self.ids,
                 t_s=t_s,
-                pos_ned_m=pos_log[sl].astype(np.float64),
-                vel_ned_mps=vel_log[sl].astype(np.float64),
+                pos_ned_m=np.ascontiguousarray(pos_log[:, sl].transpose(1, 0, 2), np.float64),
+                vel_ned_mps=np.ascontiguousarray(vel_log[:, sl].transpose(1, 0, 2), np.float64),
                 yaw_rad=euler[:, :, 2],
-                airspeed_mps=va_log[sl].astype(np.float64),
-                mode=mode_log[sl].astype(np.int64),
+                airspeed_mps=np.ascontiguousarray(va_log[:, sl].T, np.float64),
+                mode=np.ascontiguousarray(mode_log[:, sl].T, np.int64),
                 roll_rad=euler[:, :, 0],
                 pitch_rad=euler[:, :, 1],
             )
@@ -761,7 +760,7 @@ class BatchRun:
             heard = {}
             for j, uid in enumerate(self.ids):
                 fk = follower_pos.get(r * n_uav + j)
-                arr[uid] = t_s[sent_log[fk]] if fk is not None else np.array([])
+                arr[uid] = t_s[sent_log[:, fk]] if fk is not None else np.array([])
                 if fk is not None:
                     heard[str(uid)] = int(self.frontal_states_received[fk])
             transport = {
@@ -818,6 +817,8 @@ class BatchRun:
 
 def _merge(got: np.ndarray, new: np.ndarray, old: np.ndarray) -> np.ndarray:
     """The state rows of ``new`` that arrived (``got``), the last ones of ``old`` elsewhere."""
+    if got.all():
+        return new
     return np.where(got[:, None], new, old)
 
 

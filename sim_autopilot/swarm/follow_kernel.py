@@ -254,9 +254,11 @@ def follow_step(
     """One companion cycle of ``dt`` for every follower (rows): ``out`` written, ``mem``
     advanced where ``active`` (module docstring for the layouts; ``params`` (B, `P_COLS`),
     a `pack` row per follower)."""
+    work = np.empty_like(mem)  # each follower's memory as this cycle leaves it
     for i in numba.prange(own.shape[0]):
         p = params[i]
-        m = mem[i].copy()
+        m = work[i]
+        m[:] = mem[i]
         o, f, ld = own[i], frontal[i], leader[i]
         fresh = m[12] == 0.0
         w_ref, frame = p[0], p[1]
@@ -474,4 +476,4 @@ def follow_step(
             m[15], m[16], m[17] = fl0, fl1, fl2
             m[18], m[19], m[20], m[21] = bank, pitch_cmd, thrust, t_int
             m[22], m[23], m[24] = i0, i1, i2
-            mem[i] = m
+            mem[i, :] = m
