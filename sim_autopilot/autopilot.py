@@ -317,6 +317,22 @@ def trim_elevator_alpha(
 
 
 @nb.njit(cache=True)
+def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
+    """`np.interp` of one value (its formula, clamped at the ends), without the array
+    machinery numba's version sets up per call (a tenth of the autopilot step's cost)."""
+    n = xp.shape[0]
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    j = 0
+    while xp[j + 1] <= x:
+        j += 1
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+@nb.njit(cache=True)
 def control_one(
     x: np.ndarray,
     aux: np.ndarray,
@@ -475,7 +491,7 @@ def control_one(
         dt_c = thrust_c
         ap[S_INT_SPEED] = 0.0
     else:
-        ff = np.interp(airspeed_c, THR_TABLE_VA, thr_table)
+        ff = _interp(airspeed_c, THR_TABLE_VA, thr_table)
         verr = airspeed_c - va
         dt_u = ff + gains[G_THR_KP] * verr + gains[G_THR_KI] * ap[S_INT_SPEED]
         dt_c = min(gains[G_THR_MAX], max(gains[G_THR_MIN], dt_u))

@@ -224,3 +224,17 @@ def test_auto_loiter_turns_orbit_with_climb_is_a_helix() -> None:
     assert abs(v.snapshot().alt_rel_m - 1100.0) < 1.0
     # two turns of 2π·400 m at ~20 m/s plus the run-in: about 250-300 s
     assert 220.0 < v.time_s < 330.0
+
+
+@pytest.mark.parametrize(
+    ("x", "expected"),
+    [(11.0, 0.2), (12.0, 0.2), (13.0, 0.25), (14.0, 0.3), (15.5, 0.45), (16.0, 0.5), (17.0, 0.5)],
+)
+def test_the_throttle_table_lookup_interpolates_and_clamps_by_hand(
+    x: float, expected: float
+) -> None:
+    """`autopilot._interp` (the compiled loop's `np.interp`) on a three-point table: clamped
+    below 12 and above 16, linear between the knots, exact at them; and numpy's own answer."""
+    xp, fp = np.array([12.0, 14.0, 16.0]), np.array([0.2, 0.3, 0.5])
+    assert ap._interp(x, xp, fp) == pytest.approx(expected, abs=1e-15)
+    assert ap._interp(x, xp, fp) == np.interp(x, xp, fp)

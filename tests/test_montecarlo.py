@@ -245,8 +245,14 @@ def test_a_dask_cluster_flies_the_same_runs(tmp_path: Path, dask_scheduler: str)
     assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in b["runs"]]
 
 
-def test_an_unreachable_scheduler_is_named(capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_unreachable_scheduler_is_named(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     import socket
+
+    from sim_autopilot.swarm import studies
+
+    monkeypatch.setattr(studies, "CONNECT_TIMEOUT_S", 1.0)  # 10 s for a real cluster
 
     with socket.socket() as s:  # a free port nobody listens on
         s.bind(("127.0.0.1", 0))

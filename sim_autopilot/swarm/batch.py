@@ -171,16 +171,28 @@ def _publish(x: np.ndarray, aux: np.ndarray, out: np.ndarray, vel: np.ndarray) -
 def _write_commands(
     cmd: np.ndarray,
     rows: np.ndarray,
-    ok: np.ndarray,
+    active: np.ndarray,
     roll: np.ndarray,
     pitch: np.ndarray,
     thrust: np.ndarray,
     rates: np.ndarray,
     bank_limit: np.ndarray,
-) -> None:
-    """`SimVehicle._guided_logic`'s command from each taken setpoint (thrust < 0: none; NaN
-    rates: none)."""
+    ok: np.ndarray,
+) -> int:
+    """The ``active`` followers' setpoints into their autopilots: `SimVehicle.
+    set_attitude_target`'s checks (finite angles, thrust < 0 (none) or <= 1, body rates NaN
+    (none) or finite within 10 rad/s), then `_guided_logic`'s command (``ok``: the taken
+    ones); returns how many active followers' setpoints were refused."""
+    refused = 0
     for k in range(rows.shape[0]):
+        good = math.isfinite(roll[k]) and math.isfinite(pitch[k]) and thrust[k] <= 1.0
+        if not math.isnan(rates[k, 0]):
+            for j in range(3):
+                if not (math.isfinite(rates[k, j]) and abs(rates[k, j]) <= 10.0):
+                    good = False
+        if active[k] and not good:
+            refused += 1
+        ok[k] = good and active[k]
         if not ok[k]:
             continue
         c = cmd[rows[k]]
@@ -196,6 +208,7 @@ def _write_commands(
             c[ap.C_ROLL_RATE] = rates[k, 0]
             c[ap.C_PITCH_RATE] = rates[k, 1]
         c[ap.C_THRUST] = thrust[k]
+    return refused
 
 
 @dataclass
@@ -576,15 +589,9 @@ class BatchRun:
         """The ``active`` followers' setpoints into their autopilots (`SimVehicle.
         set_attitude_target`'s checks, then `_guided_logic`'s command); which were taken."""
         roll, pitch, thrust, rates = sp
-        given = ~np.isnan(rates[:, 0])
-        ok = np.isfinite(roll) & np.isfinite(pitch) & ((thrust < 0.0) | (thrust <= 1.0))
-        ok &= ~given | (
-            np.all(np.isfinite(rates), axis=1) & (np.max(np.abs(rates), axis=1) <= 10.0)
-        )
-        self.rejected_setpoints += int(np.count_nonzero(~ok & active))
-        ok &= active
-        _write_commands(
-            self._cmd, self._followers, ok, roll, pitch, thrust, rates, self._bank_limit
+        ok = np.empty(len(active), dtype=bool)
+        self.rejected_setpoints += _write_commands(
+            self._cmd, self._followers, active, roll, pitch, thrust, rates, self._bank_limit, ok
         )
         return ok
 
@@ -625,6 +632,7 @@ class BatchRun:
         self.frontal_states_received = np.zeros(b, dtype=np.int64)
         self.deliveries = 0
         failed = np.zeros(b, dtype=bool)  # left GUIDED on its setpoint timeout
+        every = np.ones(b, dtype=bool)
         last_sp = np.full(b, np.inf)
         guided_timeout = np.array([vs[i].params["GUIDED_TIMEOUT_S"] for i in self._followers])
         kernel = ap.fleet_step_parallel if n >= ap.PARALLEL_MIN_N else ap.fleet_step
@@ -684,14 +692,17 @@ class BatchRun:
                         draws = np.concatenate([g.random((per_run, 2)) for g in loss_rngs])
                         got_f = draws[:, 0] >= opt.loss
                         got_l = np.where(self._far, draws[:, 1] >= opt.loss, got_f)
-                    else:
-                        got_f = got_l = np.ones(b, dtype=bool)
+                        last_f = fr if last_f is None else _merge(got_f, fr, last_f)
+                        last_l = ld if last_l is None else _merge(got_l, ld, last_l)
+                        rx_f = np.where(got_f, t, rx_f)
+                        rx_l = np.where(got_l, t, rx_l)
+                    else:  # every state arrives: the last ones are this cycle's, of age 0
+                        got_f = got_l = every
+                        last_f, last_l = fr, ld
+                        rx_f.fill(t)
+                        rx_l.fill(t)
                     self.deliveries += 1
                     self.frontal_states_received += got_f
-                    last_f = fr if last_f is None else _merge(got_f, fr, last_f)
-                    last_l = ld if last_l is None else _merge(got_l, ld, last_l)
-                    rx_f = np.where(got_f, t, rx_f)
-                    rx_l = np.where(got_l, t, rx_l)
                     joining = got_f & ~engaged & ~failed
                     for k in np.flatnonzero(joining):  # it hears its frontal UAV
                         i = self._followers[k]
@@ -700,15 +711,16 @@ class BatchRun:
                         modes[i] = int(vs[i].mode)
                     last_sp = np.where(joining, t, last_sp)
                     engaged |= joining
-                    age_f, age_l = t - rx_f, t - rx_l
-                    active = engaged & (age_f <= timeout)
+                    if loss_rngs:
+                        age_f, age_l = t - rx_f, t - rx_l
+                        active = engaged & (age_f <= timeout)
+                        aged_f = _aged(last_f, np.clip(age_f, 0.0, timeout))
+                        aged_l = _aged(last_l, np.clip(age_l, 0.0, timeout))
+                        leader_ok = age_l <= timeout
+                    else:
+                        active, aged_f, aged_l, leader_ok = engaged.copy(), last_f, last_l, every
                     sp = self._follow(
-                        states[self._followers],
-                        _aged(last_f, np.clip(age_f, 0.0, timeout)),
-                        _aged(last_l, np.clip(age_l, 0.0, timeout)),
-                        dt_cycle,
-                        active,
-                        age_l <= timeout,
+                        states[self._followers], aged_f, aged_l, dt_cycle, active, leader_ok
                     )
                     sent = self._command(sp, active)
                     sent_log[cycle] = sent

@@ -121,7 +121,7 @@ def sitl(scenarios: Path, quick: bool) -> dict[str, Any]:
     }
 
 
-BATCH_RUNS = (1, 10, 100, 400)
+BATCH_RUNS = (1, 10, 100, 400, 2000)
 
 
 def batch(scenarios: Path, quick: bool) -> dict[str, Any]:
