@@ -14,7 +14,7 @@ import pytest
 from sim_autopilot.swarm import sensitivity as sen
 from sim_autopilot.swarm.cli import main
 from sim_autopilot.swarm.engine import EngineOptions, InProcessRun, PeerNoise, perturbed_los
-from sim_autopilot.swarm.metrics import Tracks, frontal_out_of_view
+from sim_autopilot.swarm.metrics import Tracks, frontal_in_camera, frontal_out_of_view
 from sim_autopilot.swarm.scenario import load_scenario
 from swarm_companion.formation import v_formation
 
@@ -152,6 +152,10 @@ def test_the_out_of_view_mask_follows_the_samples() -> None:
         False,
     ]
     assert frontal_out_of_view(tracks, formation, 60, 70)[2].tolist() == [True, True, True, False]
+    # the azimuths themselves: atan2(30, 30), atan2(-30, 30), atan2(30, -5), atan2(10, 30)
+    az, el = frontal_in_camera(tracks, formation)[2]
+    assert np.degrees(az).tolist() == pytest.approx([45.0, -45.0, 99.4623, 18.4349], abs=1e-4)
+    assert el.tolist() == [0.0, 0.0, 0.0, 0.0]
 
 
 def test_the_camera_needs_attitudes_and_a_real_field_of_view() -> None:
@@ -184,6 +188,7 @@ def _result(table: str, pct: float, law: str, k: int, rms: float, oov: float) ->
         "run": k,
         "slot_error_rms_m": rms,
         "out_of_view_pct": oov,
+        "frontal_azimuth_sd_deg": oov / 10.0,
     }
 
 
@@ -222,6 +227,7 @@ def test_the_tables_from_hand_made_runs() -> None:
     t3 = tables["leader_location"]["rows"]
     assert (t3[0]["pid"], t3[0]["pp"]) == pytest.approx((5.0, 0.0))  # the 0 % row
     assert (t3[1]["pid"], t3[1]["pp"]) == pytest.approx((40.0, 10.0))
+    assert t3[1]["frontal_azimuth_sd_deg"] == pytest.approx({"pid": 4.0, "pp": 1.0})
     assert "leader missing" in tables["leader_location"]["metric"]
 
 

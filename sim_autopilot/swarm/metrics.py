@@ -267,6 +267,29 @@ def shape_errors(
     return _distances_to(tracks, shape_slot_positions(tracks, formation, slot_frame))
 
 
+def frontal_in_camera(
+    tracks: Tracks, formation: Formation
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Per follower, where its frontal UAV appears to a camera on its nose: (azimuth,
+    elevation) (T,) each, rad. The line of sight is taken into body axes with the follower's
+    roll, pitch and yaw; the azimuth is positive to the right of the nose, the elevation above
+    it (a target behind has |azimuth| > 90°).
+
+    Raises ValueError when the tracks have no roll and pitch, or a frontal UAV has no track."""
+    if tracks.roll_rad is None or tracks.pitch_rad is None:
+        raise ValueError("the field of view needs Tracks.roll_rad and Tracks.pitch_rad")
+    out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for fid, slot in formation.slots.items():
+        _require_tracked(tracks, fid, slot.frontal_id, "frontal")
+        j, f = tracks.index(fid), tracks.index(slot.frontal_id)
+        dcm = euler_to_dcm(tracks.roll_rad[j], tracks.pitch_rad[j], tracks.yaw_rad[j])
+        los = np.einsum("tji,tj->ti", dcm, tracks.pos_ned_m[f] - tracks.pos_ned_m[j])
+        az = np.arctan2(los[:, 1], los[:, 0])
+        el = np.arctan2(-los[:, 2], np.hypot(los[:, 0], los[:, 1]))
+        out[fid] = (az, el)
+    return out
+
+
 def frontal_out_of_view(
     tracks: Tracks, formation: Formation, fov_h_deg: float, fov_v_deg: float
 ) -> dict[int, np.ndarray]:
@@ -281,19 +304,11 @@ def frontal_out_of_view(
     for name, v in (("fov_h_deg", fov_h_deg), ("fov_v_deg", fov_v_deg)):
         if not (math.isfinite(v) and 0.0 < v <= 360.0):
             raise ValueError(f"{name} must be within (0, 360] degrees, got {v!r}")
-    if tracks.roll_rad is None or tracks.pitch_rad is None:
-        raise ValueError("the field of view needs Tracks.roll_rad and Tracks.pitch_rad")
     half_h, half_v = math.radians(fov_h_deg) / 2.0, math.radians(fov_v_deg) / 2.0
-    out: dict[int, np.ndarray] = {}
-    for fid, slot in formation.slots.items():
-        _require_tracked(tracks, fid, slot.frontal_id, "frontal")
-        j, f = tracks.index(fid), tracks.index(slot.frontal_id)
-        dcm = euler_to_dcm(tracks.roll_rad[j], tracks.pitch_rad[j], tracks.yaw_rad[j])
-        los = np.einsum("tji,tj->ti", dcm, tracks.pos_ned_m[f] - tracks.pos_ned_m[j])
-        az = np.arctan2(los[:, 1], los[:, 0])
-        el = np.arctan2(-los[:, 2], np.hypot(los[:, 0], los[:, 1]))
-        out[fid] = (np.abs(az) > half_h) | (np.abs(el) > half_v)
-    return out
+    return {
+        fid: (np.abs(az) > half_h) | (np.abs(el) > half_v)
+        for fid, (az, el) in frontal_in_camera(tracks, formation).items()
+    }
 
 
 # --------------------------------------------------------------------------- separation

@@ -25,7 +25,9 @@ made here (the README, "Tables 1-3: the laws under noise"):
 - Table 3: every peer state's position moved by N(0, (σ·d)²) on each NED axis, per sample,
   with d the nominal distance to the frontal UAV (the slot offset's length, 42.4 m), and the
   metric the share of samples in which the true frontal UAV is outside a nose camera's view
-  (``fov_h_deg`` × ``fov_v_deg``, `metrics.frontal_out_of_view`), with a 0 % row;
+  (``fov_h_deg`` × ``fov_v_deg``, `metrics.frontal_out_of_view`), with a 0 % row, and
+  beside it the SD of the frontal UAV's azimuth in that camera (`metrics.frontal_in_camera`:
+  how much the nose swings about the line of sight);
 - the air: light turbulence (``turbulence``), one shared field of ``field_modes`` Fourier
   modes (256, as `swarm-sim montecarlo`'s);
 - run k draws its turbulence seed, its coefficient variates and its sensor-noise stream from
@@ -274,7 +276,7 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
     task, in the order of `tasks` within each run; ``scenario`` is the pair's, already read
     (None: read from its path). A run's figures do not depend on the chunk it is flown in."""
     from .batch import BatchOptions, BatchRun
-    from .metrics import frontal_out_of_view, slot_errors
+    from .metrics import frontal_in_camera, frontal_out_of_view, slot_errors
 
     base = scenario if scenario is not None else load(chunk.scenario_path)
     todo: list[tuple[Task, RunDraw]] = []
@@ -302,6 +304,7 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
         since = tracks.since(settings.settle_s)
         errors = slot_errors(since, sc.formation, sc.formation.guidance.slot_frame)
         hidden = frontal_out_of_view(since, sc.formation, settings.fov_h_deg, settings.fov_v_deg)
+        seen = frontal_in_camera(since, sc.formation)
         rms = [float(np.sqrt(np.mean(e * e))) for e in errors.values()]
         out.append(
             {
@@ -313,6 +316,9 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
                 "slot_error_rms_m": float(np.mean(rms)),
                 "slot_error_max_m": float(max(np.max(e) for e in errors.values())),
                 "out_of_view_pct": float(100.0 * np.mean([np.mean(h) for h in hidden.values()])),
+                "frontal_azimuth_sd_deg": float(
+                    np.mean([np.degrees(np.std(az)) for az, _ in seen.values()])
+                ),
                 "min_separation_m": rep["min_separation_m"],
                 "aircraft": len(sc.uavs),
                 "wall_time_s": share,
@@ -433,6 +439,9 @@ def summarise(results: Sequence[dict[str, Any]], settings: Settings) -> list[dic
             row["out_of_view_pct"] = {
                 law: mean((source, pct, law), "out_of_view_pct") for law in settings.laws
             }
+            row["frontal_azimuth_sd_deg"] = {
+                law: mean((source, pct, law), "frontal_azimuth_sd_deg") for law in settings.laws
+            }
             row["runs"] = len(cells[(source, pct, settings.laws[0])])
             row["paper"] = PAPER[table].get(pct)
             rows.append(row)
@@ -458,9 +467,13 @@ def table_text(tables: Sequence[dict[str, Any]], settings: Settings) -> str:
     for t in tables:
         unit = "leader missing %" if t["name"] == "leader_location" else "tracking error %"
         lines.append("")
-        lines.append(f"{_TITLES[t['name']]} ({unit}; paper in brackets; rms slot error m)")
+        extra = "; SD of its azimuth in the camera, deg" if t["name"] == "leader_location" else ""
+        lines.append(f"{_TITLES[t['name']]} ({unit}; paper in brackets; rms slot error m{extra})")
         head = "".join(f"{law.upper():>16}" for law in laws)
-        lines.append(f"{'noise %':>8}{head}   rms m: " + " ".join(f"{x:>6}" for x in laws))
+        head = f"{'noise %':>8}{head}   rms m: " + " ".join(f"{x:>6}" for x in laws)
+        if t["name"] == "leader_location":
+            head += "   az SD: " + " ".join(f"{x:>5}" for x in laws)
+        lines.append(head)
         for row in t["rows"]:
             paper = row["paper"] or {}
             vals = "".join(
@@ -468,7 +481,12 @@ def table_text(tables: Sequence[dict[str, Any]], settings: Settings) -> str:
                 for law in laws
             )
             rms = " ".join(f"{row['slot_error_rms_m'][law]:>6.2f}" for law in laws)
-            lines.append(f"{row['noise_pct']:>8g}{vals}          {rms}")
+            line = f"{row['noise_pct']:>8g}{vals}          {rms}"
+            if t["name"] == "leader_location":
+                line += " " * 10 + " ".join(
+                    f"{row['frontal_azimuth_sd_deg'][law]:>5.1f}" for law in laws
+                )
+            lines.append(line)
     return "\n".join(lines)
 
 
