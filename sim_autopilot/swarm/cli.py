@@ -617,6 +617,20 @@ def _finish_study(
         print(f"wrote {a.json}")
 
 
+def _add_study_field_modes(p: argparse.ArgumentParser) -> None:
+    """--field-modes of a study (`montecarlo.STUDY_FIELD_MODES` by default)."""
+    from .montecarlo import STUDY_FIELD_MODES
+
+    p.add_argument(
+        "--field-modes",
+        type=field_modes_arg,
+        default=STUDY_FIELD_MODES,
+        metavar="M",
+        help=f"Fourier modes of each run's turbulence field (default {STUDY_FIELD_MODES}; "
+        "SITL uses 1024)",
+    )
+
+
 def run_montecarlo(argv: Sequence[str]) -> int:
     from .montecarlo import MANEUVERS, VARIANTS
 
@@ -630,13 +644,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     p.add_argument("--maneuvers", default=",".join(MANEUVERS), help="default: all four")
     p.add_argument("--variants", default=",".join(VARIANTS), help="default: priority,leader")
     p.add_argument("--duration-s", type=float, default=240.0, help="simulated s per run")
-    p.add_argument(
-        "--field-modes",
-        type=field_modes_arg,
-        default=256,
-        metavar="M",
-        help="Fourier modes of each run's turbulence field (default 256; SITL uses 1024)",
-    )
+    _add_study_field_modes(p)
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
     p.add_argument("--collision-m", type=float, default=3.0, help="collision distance, m")
     p.add_argument("--near-miss-m", type=float, default=10.0, help="near-miss distance, m")
@@ -724,13 +732,7 @@ def run_sensitivity(argv: Sequence[str]) -> int:
     p.add_argument("--duration-s", type=float, default=60.0, help="simulated s per run")
     p.add_argument("--settle-s", type=float, default=20.0, help="figures from this time on, s")
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
-    p.add_argument(
-        "--field-modes",
-        type=field_modes_arg,
-        default=256,
-        metavar="M",
-        help="Fourier modes of each run's turbulence field (default 256; SITL uses 1024)",
-    )
+    _add_study_field_modes(p)
     p.add_argument("--fov-h-deg", type=float, default=120.0, help="camera width, deg")
     p.add_argument("--fov-v-deg", type=float, default=70.0, help="camera height, deg")
     _add_scenarios_option(p, "v2_formed.toml is")

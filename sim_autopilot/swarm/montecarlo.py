@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .studies import load, run_tasks
+from .studies import check_field_modes, load, run_chunks
 
 if TYPE_CHECKING:  # the simulator is imported where a flight needs it (the sim extra)
     from .scenario import Scenario, UavStart
@@ -107,10 +107,7 @@ class Settings:
     field_modes: int = STUDY_FIELD_MODES  # Fourier modes of each run's turbulence field
 
     def check(self) -> None:
-        if isinstance(self.field_modes, bool) or not (
-            isinstance(self.field_modes, int) and self.field_modes >= 32
-        ):
-            raise ValueError(f"field_modes must be an integer >= 32, got {self.field_modes!r}")
+        check_field_modes(self.field_modes)
         if self.runs < 1:
             raise ValueError(f"runs must be >= 1, got {self.runs}")
         unknown = [m for m in self.maneuvers if m not in MANEUVERS]
@@ -317,7 +314,7 @@ def run_study(
     on_result: Callable[[dict[str, Any]], None] | None = None,
     scheduler: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Fly every run (`studies.run_tasks`: here, in ``workers`` local processes or on the Dask
+    """Fly every run (`studies.run_chunks`: here, in ``workers`` local processes or on the Dask
     cluster at ``scheduler``); the results in the order of `tasks`."""
     settings.check()
     todo = tasks(settings, scenarios_dir)
@@ -326,24 +323,16 @@ def run_study(
     scenarios = {path: load(path) for path in sorted({t.scenario_path for t in todo})}
     for sc in scenarios.values():
         sc.formation.guidance.merged(settings.guidance, "--guidance")
-    each = None
-    if on_result is not None:
-        report = on_result
-
-        def each(chunk_result: dict[str, Any]) -> None:
-            for r in chunk_result["results"]:
-                report(r)
-
-    parts = run_tasks(
+    flown = run_chunks(
         fly_chunk,
         chunks(settings, scenarios_dir, workers),
         settings,
         scenarios,
         workers,
-        each,
+        on_result,
         scheduler,
     )
-    by_key = {(r["maneuver"], r["run"], r["variant"]): r for p in parts for r in p["results"]}
+    by_key = {(r["maneuver"], r["run"], r["variant"]): r for r in flown}
     return [by_key[(t.maneuver, t.run, t.variant)] for t in todo]
 
 

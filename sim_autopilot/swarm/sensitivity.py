@@ -53,7 +53,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .montecarlo import STUDY_FIELD_MODES
-from .studies import load, run_tasks
+from .studies import check_field_modes, load, run_chunks
 
 if TYPE_CHECKING:
     from .engine import PeerNoise
@@ -151,10 +151,7 @@ class Settings:
             raise ValueError(
                 f"turbulence must be none, light, moderate or severe, got {self.turbulence!r}"
             )
-        if isinstance(self.field_modes, bool) or not (
-            isinstance(self.field_modes, int) and self.field_modes >= 32
-        ):
-            raise ValueError(f"field_modes must be an integer >= 32, got {self.field_modes!r}")
+        check_field_modes(self.field_modes)
         for name in ("fov_h_deg", "fov_v_deg"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 < v <= 360.0):
@@ -376,22 +373,16 @@ def run_study(
     sc = load(path)
     for law in settings.laws:
         law_scenario(sc, law, settings.guidance)
-    each = None
-    if on_result is not None:
-        report = on_result
-
-        def each(chunk_result: dict[str, Any]) -> None:
-            for r in chunk_result["results"]:
-                report(r)
-
-    parts = run_tasks(
-        fly_chunk, chunks(settings, path, workers), settings, {path: sc}, workers, each, scheduler
+    flown = run_chunks(
+        fly_chunk,
+        chunks(settings, path, workers),
+        settings,
+        {path: sc},
+        workers,
+        on_result,
+        scheduler,
     )
-    by_key = {
-        (r["table"], float(r["noise_pct"]), r["law"], r["run"]): r
-        for p in parts
-        for r in p["results"]
-    }
+    by_key = {(r["table"], float(r["noise_pct"]), r["law"], r["run"]): r for r in flown}
     return [by_key[(t.table, float(t.noise_pct), t.law, t.run)] for t in tasks(settings, path)]
 
 

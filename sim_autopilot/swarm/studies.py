@@ -51,6 +51,12 @@ def load(path: str) -> Scenario:
     return load_scenario(path)
 
 
+def check_field_modes(n: object) -> None:
+    """A study's ``field_modes``: an integer >= 32, else ValueError naming it."""
+    if isinstance(n, bool) or not (isinstance(n, int) and n >= 32):
+        raise ValueError(f"field_modes must be an integer >= 32, got {n!r}")
+
+
 def _fly_packed(args: tuple[Callable[..., Result], Any, Any]) -> Result:
     fn, task, settings = args
     return fn(task, settings, None)
@@ -94,6 +100,29 @@ def run_tasks(
     ) as pool:
         results = pool.map(_fly_packed, [(fly, t, settings) for t in todo])
         return _collect(results, on_result)
+
+
+def run_chunks(
+    fly_chunk: Callable[[T, S, Scenario | None], Result],
+    todo: Sequence[T],
+    settings: S,
+    scenarios: Mapping[str, Scenario],
+    workers: int = 1,
+    on_result: Callable[[Result], None] | None = None,
+    scheduler: str | None = None,
+) -> list[Result]:
+    """`run_tasks` for chunks of runs: ``fly_chunk`` returns ``{"results": [...]}``; the
+    results of every chunk, in order, each handed to ``on_result`` as its chunk ends."""
+    each = None
+    if on_result is not None:
+        report = on_result
+
+        def each(chunk_result: Result) -> None:
+            for r in chunk_result["results"]:
+                report(r)
+
+    parts = run_tasks(fly_chunk, todo, settings, scenarios, workers, each, scheduler)
+    return [r for p in parts for r in p["results"]]
 
 
 def _run_on_dask(
