@@ -157,6 +157,40 @@ def test_swarm_sim_batch_prints_each_run_and_writes_the_reports(
     assert doc["aircraft_steps_per_s"] > 0
 
 
+def test_swarm_sim_batch_plots_every_run_from_its_kept_tracks(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["batch", str(SCENARIOS / "v2_formed.toml"), "--runs", "2", "--duration-s", "10"]
+    assert main([*argv, "--plot", str(tmp_path), "--no-progress"]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == [
+        f"v2_formed_run{k}_{kind}.png" for k in (0, 1) for kind in ("errors", "tracks")
+    ]
+    assert all((tmp_path / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names)
+    assert "plots:" in capsys.readouterr().out
+
+
+def test_the_kept_tracks_are_every_tenth_cycle_of_the_flight() -> None:
+    """At the default 5 Hz a 10 s run keeps 51 samples, 0.2 s apart; at 50 Hz all 501, and
+    the 5 Hz ones are every tenth of them (the same flight)."""
+    sc = load_scenario(SCENARIOS / "v2_formed.toml")
+    five = BatchRun([sc], BatchOptions(duration_s=10.0))
+    five.run()
+    every = BatchRun([sc], BatchOptions(duration_s=10.0, track_hz=50.0))
+    every.run()
+    (a,), (b,) = five.tracks, every.tracks
+    assert len(a.t_s) == 51 and a.t_s[1] == pytest.approx(0.2)
+    assert len(b.t_s) == 501
+    assert (a.pos_ned_m == b.pos_ned_m[:, ::10]).all()
+    none = BatchRun([sc], BatchOptions(duration_s=10.0, track_hz=0.0))
+    none.run()
+    assert none.tracks == []
+    with pytest.raises(ValueError, match="track_hz must be 0 or divide rate_hz"):
+        BatchRun([sc], BatchOptions(track_hz=7.0))
+    with pytest.raises(ValueError, match="under one companion cycle"):
+        BatchRun([sc], BatchOptions(duration_s=0.01)).run()
+
+
 def test_merge_and_age_carry_the_last_states_along_their_velocity() -> None:
     """Hand-worked: of two followers only the first hears its frontal this cycle; the second
     keeps the state it had, carried 0.1 s along its velocity (20 m/s north: 2 m)."""
@@ -278,7 +312,10 @@ def test_runs_of_other_laws_and_noise_fly_as_the_in_process_engine() -> None:
     guidance = [g for g, _ in _STUDY_RUNS]
     noise = [PeerNoise(**n) if n else None for _, n in _STUDY_RUNS]
     batch = BatchRun(
-        scs, BatchOptions(duration_s=30.0), guidance_per_uav=guidance, peer_noise=noise
+        scs,
+        BatchOptions(duration_s=30.0, track_hz=50.0),
+        guidance_per_uav=guidance,
+        peer_noise=noise,
     )
     assert batch.compiled
     mine = batch.run()

@@ -31,10 +31,11 @@ code with the per-vehicle Python loop taken out:
   The engagement sequence is the cores': at t = 0 the leader is armed and put in AUTO; each
   follower is armed and put in GUIDED at its first cycle with its neighbours' states.
 
-Every run's report is `metrics.build_report`'s, ``mode`` "batch", the same fields as the
-SITL and in-process reports (plus ``transport``); the tracks are kept at the companion rate
-(float32) and the report is built per run at the end. Each run is independent of the others in the batch: a
-run gives the same report in a batch of 1 as of 100.
+Every run's report has `metrics.build_report`'s fields, ``mode`` "batch" (plus ``transport``
+and ``environment``, as the in-process report), measured while the runs fly by
+`online.OnlineMetrics` at every companion cycle; tracks are kept only for plots, every
+``rate_hz / track_hz``-th cycle. Each run is independent of the others in the batch: a run
+gives the same report in a batch of 1 as of 100.
 """
 
 from __future__ import annotations
@@ -63,8 +64,16 @@ from ..params import ParamStore
 from ..turbulence_field import _LEVEL_INDEX, _unit_at
 from ..vehicle import SimVehicle
 from . import follow_kernel
-from .engine import DEFAULT_RATE_HZ, PeerNoise, flight_report, vehicle_config
+from .engine import (
+    DEFAULT_RATE_HZ,
+    PeerNoise,
+    environment,
+    report_radii,
+    top_speed_mps,
+    vehicle_config,
+)
 from .metrics import Tracks
+from .online import OnlineMetrics, RunPlan, Window
 from .scenario import Scenario
 from .sitl import progress_bar
 
@@ -84,6 +93,8 @@ class BatchOptions:
     # the followers' cycle compiled (`follow_kernel`) where it applies (pure pursuit and the
     # stock controller); False: the companion's numpy array code (`FollowerBatch`) always
     compiled: bool = True
+    # tracks kept for plots (`BatchRun.tracks`) at this rate, a divisor of rate_hz; 0: none
+    track_hz: float = 5.0
 
 
 LOSS_STREAM = 0x1055
@@ -222,7 +233,8 @@ class _AirGroup:
 
 class BatchRun:
     """R runs flown together; `run()` returns their reports, in the order of ``scenarios``,
-    and keeps their `tracks`.
+    and keeps their `tracks` (at ``BatchOptions.track_hz``; none at 0) and, given a
+    ``window`` (`online.Window`), each run's `window_figures` (per follower).
 
     Every scenario must have the same UAV ids (the runs of one study: starts, seeds, air,
     tracking mode, guidance and autopilot parameters may differ) and, unless ``duration_s``
@@ -252,6 +264,7 @@ class BatchRun:
         *,
         guidance_per_uav: Sequence[Mapping[int, Mapping[str, Any]]] | None = None,
         peer_noise: Sequence[PeerNoise | None] | None = None,
+        window: Window | None = None,
     ) -> None:
         if not scenarios:
             raise ValueError("BatchRun: no scenarios")
@@ -262,6 +275,13 @@ class BatchRun:
             raise ValueError(f"latency_cycles must be >= 0, got {opt.latency_cycles}")
         if not (math.isfinite(opt.loss) and 0.0 <= opt.loss <= 1.0):
             raise ValueError(f"loss must be within 0..1, got {opt.loss}")
+        stride = opt.rate_hz / opt.track_hz if opt.track_hz > 0 else 1.0
+        if not (opt.track_hz == 0 or (opt.track_hz > 0 and abs(stride - round(stride)) < 1e-9)):
+            raise ValueError(
+                f"track_hz must be 0 or divide rate_hz ({opt.rate_hz:g}), got {opt.track_hz}"
+            )
+        self._track_stride = round(stride) if opt.track_hz > 0 else 0
+        self.window = window
         self.scenarios = list(scenarios)
         first = self.scenarios[0]
         self.ids = first.ids
@@ -412,6 +432,7 @@ class BatchRun:
             [(nz.position_sd_m if (nz := self._noise[i // n_uav]) else 0.0) for i in followers]
         )
         self.tracks: list[Tracks] = []
+        self.window_figures: list[dict[int, dict[str, float]]] = []
         self.rejected_setpoints = 0
 
     def _air_groups(self) -> list[_AirGroup]:
@@ -600,15 +621,40 @@ class BatchRun:
         vs = self.vehicles
         n = len(vs)
         n_cycles = math.floor(self.duration_s * opt.rate_hz + 1e-9) + 1
+        if n_cycles < 2:
+            raise ValueError(
+                f"BatchRun: a duration of {self.duration_s:g} s is under one companion cycle "
+                f"({1.0 / opt.rate_hz:g} s)"
+            )
         dt_cycle = 1.0 / opt.rate_hz
-        # the tracks, cycle-major (each cycle's rows written in one contiguous block)
-        pos_log = np.empty((n_cycles, n, 3), dtype=np.float32)
-        vel_log = np.empty((n_cycles, n, 3), dtype=np.float32)
-        eul_log = np.empty((n_cycles, n, 3), dtype=np.float64)
-        va_log = np.empty((n_cycles, n), dtype=np.float32)
-        mode_log = np.empty((n_cycles, n), dtype=np.int16)
+        n_uav = len(self.ids)
+        metrics = OnlineMetrics(
+            [
+                RunPlan(
+                    sc.formation,
+                    tuple(range(r * n_uav, (r + 1) * n_uav)),
+                    self.ids,
+                    sc.formation.guidance.slot_frame,
+                    top_speed_mps(sc),
+                )
+                for r, sc in enumerate(self.scenarios)
+            ],
+            n,
+            setpoint_period_s=dt_cycle,
+            window=self.window,
+            **report_radii(opt),
+        )
+        self.metrics = metrics
+        # the tracks kept for plots, every `stride`-th cycle, cycle-major
+        stride = self._track_stride
+        n_keep = (n_cycles - 1) // stride + 1 if stride else 0
+        pos_log = np.empty((n_keep, n, 3))
+        vel_log = np.empty((n_keep, n, 3))
+        eul_log = np.empty((n_keep, n, 3))
+        va_log = np.empty((n_keep, n))
+        mode_log = np.empty((n_keep, n), dtype=np.int16)
         modes = np.array([int(v.mode) for v in vs], dtype=np.int16)
-        sent_log = np.zeros((n_cycles, len(self._followers)), dtype=bool)
+        got_rows = np.zeros(n, dtype=bool)
         leaders = [vs[i] for i in self._leaders]
         queue: deque[np.ndarray] = deque()
         b = len(self._followers)
@@ -723,7 +769,7 @@ class BatchRun:
                         states[self._followers], aged_f, aged_l, dt_cycle, active, leader_ok
                     )
                     sent = self._command(sp, active)
-                    sent_log[cycle] = sent
+                    got_rows[self._followers] = sent
                     last_sp = np.where(sent, t, last_sp)
                     # the autopilot's GUIDED timeout (checked per cycle here, per step there)
                     for k in np.flatnonzero(engaged & (t - last_sp > guided_timeout)):
@@ -737,11 +783,17 @@ class BatchRun:
                         failed[k] = True
                         engaged[k] = False  # the core sees its autopilot leave GUIDED
                 modes[self._leaders] = self._leader_modes
-                pos_log[cycle] = self._x[:, PN : PD + 1]
-                vel_log[cycle] = true_vel
-                eul_log[cycle] = states[:, 14:17]
-                va_log[cycle] = states[:, 13]
-                mode_log[cycle] = modes
+                pos = self._x[:, PN : PD + 1]
+                metrics.update(t, pos, true_vel, states[:, 14:17], modes)
+                if delivered is not None:
+                    metrics.arrive(t, got_rows)
+                if stride and cycle % stride == 0:
+                    c = cycle // stride
+                    pos_log[c] = pos
+                    vel_log[c] = true_vel
+                    eul_log[c] = states[:, 14:17]
+                    va_log[c] = states[:, 13]
+                    mode_log[c] = modes
                 if bar is not None and cycle % int(opt.rate_hz) == 0:
                     bar.update(1.0 if cycle else 0.0)
         finally:
@@ -750,50 +802,74 @@ class BatchRun:
         wall = time.perf_counter() - wall0
         self.wall_time_s = wall
         self.aircraft_steps = n * (n_cycles - 1) * self._steps_per_cycle
-        t_s = np.arange(n_cycles) * dt_cycle
-        n_uav = len(self.ids)
+        t_keep = np.arange(n_keep) * (stride * dt_cycle)
         follower_pos = {int(i): k for k, i in enumerate(self._followers)}
         reports = []
-        for r in range(self.n_runs):
+        for r, sc in enumerate(self.scenarios):
             sl = slice(r * n_uav, (r + 1) * n_uav)
-            euler = np.unwrap(np.ascontiguousarray(eul_log[:, sl].transpose(1, 0, 2)), axis=1)
-            tracks = Tracks(
-                ids=self.ids,
-                t_s=t_s,
-                pos_ned_m=np.ascontiguousarray(pos_log[:, sl].transpose(1, 0, 2), np.float64),
-                vel_ned_mps=np.ascontiguousarray(vel_log[:, sl].transpose(1, 0, 2), np.float64),
-                yaw_rad=euler[:, :, 2],
-                airspeed_mps=np.ascontiguousarray(va_log[:, sl].T, np.float64),
-                mode=np.ascontiguousarray(mode_log[:, sl].T, np.int64),
-                roll_rad=euler[:, :, 0],
-                pitch_rad=euler[:, :, 1],
+            if stride:
+                self.tracks.append(
+                    self._kept(sl, t_keep, pos_log, vel_log, eul_log, va_log, mode_log)
+                )
+            if self.window is not None:
+                self.window_figures.append(metrics.window_figures(r))
+            heard = {
+                str(uid): int(self.frontal_states_received[follower_pos[r * n_uav + j]])
+                for j, uid in enumerate(self.ids)
+                if r * n_uav + j in follower_pos
+            }
+            nz = self._noise[r]
+            report = metrics.report(
+                r,
+                scenario=sc.name,
+                mode="batch",
+                seed=sc.seed,
+                wall_time_s=wall / self.n_runs,
+                guidance=sc.formation.guidance.describe(),
+                per_vehicle={
+                    uid: {"guidance": spec.describe()} for uid, spec in self._specs[r].items()
+                },
             )
-            arr = {}
-            heard = {}
-            for j, uid in enumerate(self.ids):
-                fk = follower_pos.get(r * n_uav + j)
-                arr[uid] = t_s[sent_log[:, fk]] if fk is not None else np.array([])
-                if fk is not None:
-                    heard[str(uid)] = int(self.frontal_states_received[fk])
-            transport = {
+            report["environment"] = environment(sc)
+            report["transport"] = {
                 "latency_cycles": opt.latency_cycles,
                 "loss": opt.loss,
                 "states_delivered": self.deliveries,
                 "frontal_states_received": heard,
-            }
-            nz = self._noise[r]
-            transport["peer_noise"] = (
-                None
+                "peer_noise": None
                 if nz is None
                 else {
                     "distance_sd": nz.distance_sd,
                     "position_sd_m": nz.position_sd_m,
                     "seed": nz.seed,
-                }
-            )
-            self.tracks.append(tracks)
-            reports.append(self._report(r, tracks, arr, wall / self.n_runs, transport))
+                },
+            }
+            reports.append(report)
         return reports
+
+    def _kept(
+        self,
+        sl: slice,
+        t_s: np.ndarray,
+        pos_log: np.ndarray,
+        vel_log: np.ndarray,
+        eul_log: np.ndarray,
+        va_log: np.ndarray,
+        mode_log: np.ndarray,
+    ) -> Tracks:
+        """One run's kept tracks (vehicles ``sl`` of the cycle-major logs)."""
+        euler = np.unwrap(np.ascontiguousarray(eul_log[:, sl].transpose(1, 0, 2)), axis=1)
+        return Tracks(
+            ids=self.ids,
+            t_s=t_s,
+            pos_ned_m=np.ascontiguousarray(pos_log[:, sl].transpose(1, 0, 2)),
+            vel_ned_mps=np.ascontiguousarray(vel_log[:, sl].transpose(1, 0, 2)),
+            yaw_rad=euler[:, :, 2],
+            airspeed_mps=np.ascontiguousarray(va_log[:, sl].T),
+            mode=np.ascontiguousarray(mode_log[:, sl].T, np.int64),
+            roll_rad=euler[:, :, 0],
+            pitch_rad=euler[:, :, 1],
+        )
 
     def _measured(self, s: np.ndarray, own_pos: np.ndarray, z: np.ndarray) -> np.ndarray:
         """State rows as the followers measure them (`engine.perturbed_los` from each one's
@@ -804,27 +880,6 @@ class BatchRun:
             own_pos + (s[:, 0:3] - own_pos) * k[:, None] + self._noise_pos_sd[:, None] * z[:, 1:4]
         )
         return out
-
-    def _report(
-        self,
-        r: int,
-        tracks: Tracks,
-        arrivals: dict[int, np.ndarray],
-        wall_s: float,
-        transport: dict[str, Any],
-    ) -> dict[str, Any]:
-        sc = self.scenarios[r]
-        report = flight_report(
-            sc,
-            tracks,
-            self.opt,
-            mode="batch",
-            wall_time_s=wall_s,
-            arrivals_s=arrivals,
-            guidance_per_uav={uid: spec.describe() for uid, spec in self._specs[r].items()},
-        )
-        report["transport"] = transport
-        return report
 
 
 def _merge(got: np.ndarray, new: np.ndarray, old: np.ndarray) -> np.ndarray:

@@ -319,6 +319,12 @@ def run_batch(argv: Sequence[str]) -> int:
         "--converge-radius-m", type=float, default=None, help="the reports' convergence radius"
     )
     p.add_argument("--report", type=Path, help="write the JSON of every run's report here")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        metavar="DIR",
+        help="draw every run's tracks and errors (at 5 Hz) into DIR as <scenario>_run<k>_*.png",
+    )
     _add_guidance_option(p)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(join_negative_lists(argv))
@@ -384,6 +390,12 @@ def run_batch(argv: Sequence[str]) -> int:
         }
         atomic_write(a.report, json.dumps(doc, indent=2))
         print(f"report: {a.report}")
+    if a.plot is not None:
+        from .plots import plot_run
+
+        for k, (report, tracks) in enumerate(zip(reports, batch.tracks, strict=True)):
+            plot_run(tracks, sc.formation, report, a.plot, f"{sc.name}_run{k}")
+        print(f"plots: {a.plot}/{sc.name}_run<k>_tracks.png, _errors.png")
     return 0
 
 

@@ -147,6 +147,31 @@ class ReportOptions(Protocol):
     def near_miss_m(self) -> float | None: ...
 
 
+def top_speed_mps(sc: Scenario) -> float:
+    """The scenario's top ground speed for `metrics.convergence_bound_s`: its top airspeed
+    (ARSPD_MAX) plus the wind speed."""
+    return sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"]) + math.hypot(*sc.wind_ned_mps)
+
+
+def report_radii(options: ReportOptions) -> dict[str, Any]:
+    """The radii an engine's options set (the report's defaults where they are None)."""
+    kw: dict[str, Any] = {}
+    for name in ("converge_radius_m", "collision_radius_m", "near_miss_m"):
+        value = getattr(options, name)
+        if value is not None:
+            kw[name] = value
+    return kw
+
+
+def environment(sc: Scenario) -> dict[str, Any]:
+    """The report's ``environment``: the air the scenario flies in."""
+    return {
+        "wind_ned_mps": list(sc.wind_ned_mps),
+        "turbulence": sc.turbulence,
+        "gusts": sc.gusts,
+    }
+
+
 def flight_report(
     sc: Scenario,
     tracks: Tracks,
@@ -159,13 +184,7 @@ def flight_report(
 ) -> dict[str, Any]:
     """The run report of an in-process flight (`metrics.build_report` with the scenario's
     top speed, guidance and the options' radii), plus the ``environment`` flown."""
-    top_airspeed = sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
     spec = sc.formation.guidance
-    kw: dict[str, Any] = {}
-    for name in ("converge_radius_m", "collision_radius_m", "near_miss_m"):
-        value = getattr(options, name)
-        if value is not None:
-            kw[name] = value
     report = build_report(
         tracks,
         sc.formation,
@@ -173,19 +192,15 @@ def flight_report(
         mode=mode,
         seed=sc.seed,
         wall_time_s=wall_time_s,
-        top_speed_mps=top_airspeed + math.hypot(*sc.wind_ned_mps),
+        top_speed_mps=top_speed_mps(sc),
         slot_frame=spec.slot_frame,
         setpoint_arrivals_s=arrivals_s,
         setpoint_period_s=1.0 / options.rate_hz,
         guidance=spec.describe(),
         per_vehicle={u: {"guidance": g} for u, g in guidance_per_uav.items()},
-        **kw,
+        **report_radii(options),
     )
-    report["environment"] = {
-        "wind_ned_mps": list(sc.wind_ned_mps),
-        "turbulence": sc.turbulence,
-        "gusts": sc.gusts,
-    }
+    report["environment"] = environment(sc)
     return report
 
 

@@ -69,7 +69,7 @@ def fly_cells(sc: Scenario, cells: Sequence[Cell], duration_s: float) -> list[di
         idx = [k for k, c in enumerate(cells) if c.turbulence == turb]
         radius = CONVERGE_RADIUS_M[turb]
         runs = [_flown(sc, cells[k]) for k in idx]
-        opts = BatchOptions(duration_s=duration_s, converge_radius_m=radius)
+        opts = BatchOptions(duration_s=duration_s, converge_radius_m=radius, track_hz=0.0)
         for k, rep in zip(idx, BatchRun(runs, opts).run(), strict=True):
             f = rep["formation"]
             out[k] = {

@@ -685,35 +685,129 @@ def build_report(
     t = tracks.t_s
     if len(t) == 0:
         raise ValueError("build_report: the tracks have no samples at t >= 0")
-    sim_time = float(t[-1] - t[0])
-    leader = formation.leader_id
     errs = slot_errors(tracks, formation, slot_frame)
     shape_slots = shape_slot_positions(tracks, formation, slot_frame)
     shapes = _distances_to(tracks, shape_slots)
 
-    conv: dict[int, float | None] = {}
-    bounds: dict[int, float | None] = {}
+    followers: dict[int, dict[str, Any]] = {}
     for fid, e in errs.items():
-        conv[fid] = convergence_time(t, e, converge_radius_m, converge_hold_s)
-        bounds[fid] = convergence_bound_s(
-            t,
-            shape_slots[fid],
-            tracks.pos_ned_m[tracks.index(fid), 0],
-            top_speed_mps,
-            converge_radius_m,
-        )
+        followers[fid] = {
+            "convergence_time_s": convergence_time(t, e, converge_radius_m, converge_hold_s),
+            "convergence_bound_s": convergence_bound_s(
+                t,
+                shape_slots[fid],
+                tracks.pos_ned_m[tracks.index(fid), 0],
+                top_speed_mps,
+                converge_radius_m,
+            ),
+        }
+    conv = {fid: f["convergence_time_s"] for fid, f in followers.items()}
     converged = bool(errs) and all(c is not None for c in conv.values())
+    t_conv = max(c for c in conv.values() if c is not None) if converged else None
+
+    after = t >= t_conv - 1e-9 if t_conv is not None else np.zeros(len(t), dtype=bool)
+    all_after = np.concatenate([e[after] for e in errs.values()]) if errs else np.zeros(0)
+    shape_after = np.concatenate([e[after] for e in shapes.values()]) if shapes else np.zeros(0)
+    for fid, f in followers.items():
+        e, sh, c = errs[fid], shapes[fid], conv[fid]
+        own = t >= c - 1e-9 if c is not None else np.zeros(len(t), dtype=bool)
+        f.update(
+            slot_error_rms_m=_rms(e[own]),
+            slot_error_max_m=_max(e[own]),
+            shape_error_rms_m=_rms(sh[own]),
+            shape_error_max_m=_max(sh[own]),
+            initial_slot_distance_m=float(e[0]),
+        )
+        g0 = (guided_from_s or {}).get(fid)
+        if g0 is None:
+            g0 = guided_start_s(tracks, fid)
+        f["guided_from_s"] = g0
+        arrivals = (setpoint_arrivals_s or {}).get(fid)
+        if arrivals is not None and g0 is not None:
+            f.update(setpoint_stats(arrivals, g0, float(t[-1]), setpoint_period_s))
+    leader = formation.leader_id
+    failsafes = {
+        uid: _episodes(tracks.mode[tracks.index(uid)] == ArduPlaneMode.LOITER)
+        if uid != leader
+        else 0
+        for uid in tracks.ids
+    }
+    figures = Figures(
+        ids=tracks.ids,
+        sim_time_s=float(t[-1] - t[0]),
+        followers=followers,
+        failsafes=failsafes,
+        slot_after=(_rms(all_after), _max(all_after), _p95(all_after)),
+        shape_after=(_rms(shape_after), _max(shape_after)),
+        separation=separation_summary(tracks, t_conv, collision_radius_m, near_miss_m),
+    )
+    return report_from_figures(
+        figures,
+        formation,
+        scenario=scenario,
+        mode=mode,
+        seed=seed,
+        wall_time_s=wall_time_s,
+        slot_frame=slot_frame,
+        guidance=guidance,
+        per_vehicle=per_vehicle,
+        events=events,
+        collision_radius_m=collision_radius_m,
+        near_miss_m=near_miss_m,
+        converge_radius_m=converge_radius_m,
+        converge_hold_s=converge_hold_s,
+    )
+
+
+@dataclass(frozen=True)
+class Figures:
+    """What a run report is made of, however it was measured (`build_report` from tracks,
+    `online.OnlineMetrics` while the run flies).
+
+    ``followers``: per follower the `_FOLLOWER_FIELDS` it has (a missing one is None);
+    ``failsafes``: per vehicle; ``slot_after`` (rms, max, p95) and ``shape_after`` (rms, max)
+    of every follower's errors from the formation's convergence on (None when it never
+    forms); ``separation``: `separation_summary`'s dict, split at the formation's convergence.
+    """
+
+    ids: tuple[int, ...]
+    sim_time_s: float
+    followers: dict[int, dict[str, Any]]
+    failsafes: dict[int, int]
+    slot_after: tuple[float | None, float | None, float | None]
+    shape_after: tuple[float | None, float | None]
+    separation: dict[str, Any]
+
+
+def report_from_figures(
+    figures: Figures,
+    formation: Formation,
+    *,
+    scenario: str,
+    mode: str,
+    seed: int,
+    wall_time_s: float,
+    slot_frame: SlotFrame = SlotFrame.HEADING,
+    guidance: dict[str, Any] | None = None,
+    per_vehicle: dict[int, dict[str, Any]] | None = None,
+    events: list[dict[str, Any]] | None = None,
+    collision_radius_m: float = COLLISION_RADIUS_M,
+    near_miss_m: float = NEAR_MISS_M,
+    converge_radius_m: float = CONVERGE_RADIUS_M,
+    converge_hold_s: float = CONVERGE_HOLD_S,
+) -> dict[str, Any]:
+    """The run report (`build_report`'s keys) from its `Figures`."""
+    leader = formation.leader_id
+    fol = figures.followers
+    conv = {fid: f.get("convergence_time_s") for fid, f in fol.items()}
+    bounds = {fid: f.get("convergence_bound_s") for fid, f in fol.items()}
+    converged = bool(fol) and all(c is not None for c in conv.values())
     t_conv = max(c for c in conv.values() if c is not None) if converged else None
     if not bounds or any(b is None for b in bounds.values()):
         f_bound: float | None = None
     else:
         f_bound = max(b for b in bounds.values() if b is not None)
-
-    after = t >= t_conv - 1e-9 if t_conv is not None else np.zeros(len(t), dtype=bool)
-    all_after = np.concatenate([e[after] for e in errs.values()]) if errs else np.zeros(0)
-    shape_after = np.concatenate([e[after] for e in shapes.values()]) if shapes else np.zeros(0)
-
-    sep = separation_summary(tracks, t_conv, collision_radius_m, near_miss_m)
+    sep = figures.separation
 
     ev = [dict(e) for e in (events or [])]
     for ep in sep["episodes"]:
@@ -739,7 +833,7 @@ def build_report(
     ev.sort(key=lambda e: e["t_s"])
 
     vehicles: list[dict[str, Any]] = []
-    for uid in tracks.ids:
+    for uid in figures.ids:
         entry: dict[str, Any] = {
             "id": uid,
             "role": "leader" if uid == leader else "follower" if uid in formation else "other",
@@ -747,28 +841,11 @@ def build_report(
         slot = formation.slots.get(uid)
         entry["frontal_id"] = slot.frontal_id if slot is not None else None
         entry.update(dict.fromkeys(_FOLLOWER_FIELDS))  # None unless a follower's, below
-        if uid in errs:
-            e, sh, c = errs[uid], shapes[uid], conv[uid]
-            own = t >= c - 1e-9 if c is not None else np.zeros(len(t), dtype=bool)
-            entry.update(
-                convergence_time_s=c,
-                convergence_bound_s=bounds[uid],
-                convergence_ratio=_ratio(c, bounds[uid]),
-                slot_error_rms_m=_rms(e[own]),
-                slot_error_max_m=_max(e[own]),
-                shape_error_rms_m=_rms(sh[own]),
-                shape_error_max_m=_max(sh[own]),
-                initial_slot_distance_m=float(e[0]),
-            )
-            g0 = (guided_from_s or {}).get(uid)
-            if g0 is None:
-                g0 = guided_start_s(tracks, uid)
-            entry["guided_from_s"] = g0
-            arrivals = (setpoint_arrivals_s or {}).get(uid)
-            if arrivals is not None and g0 is not None:
-                entry.update(setpoint_stats(arrivals, g0, float(t[-1]), setpoint_period_s))
-        modes = tracks.mode[tracks.index(uid)]
-        entry["failsafes"] = _episodes(modes == ArduPlaneMode.LOITER) if uid != leader else 0
+        if uid in fol:
+            f = fol[uid]
+            entry.update({k: f[k] for k in _FOLLOWER_FIELDS if k in f})
+            entry["convergence_ratio"] = _ratio(conv[uid], bounds[uid])
+        entry["failsafes"] = figures.failsafes[uid]
         extras = (per_vehicle or {}).get(uid, {})
         clash = sorted(set(extras) & set(entry))
         if clash:
@@ -778,6 +855,8 @@ def build_report(
         entry.update(extras)
         vehicles.append(entry)
 
+    sim_time = figures.sim_time_s
+    rms, mx, p95 = figures.slot_after
     return {
         "scenario": scenario,
         "mode": mode,
@@ -799,11 +878,11 @@ def build_report(
             "convergence_ratio": _ratio(t_conv, f_bound),
             "converge_radius_m": converge_radius_m,
             "converge_hold_s": converge_hold_s,
-            "slot_error_rms_m": _rms(all_after),
-            "slot_error_max_m": _max(all_after),
-            "slot_error_p95_m": float(np.percentile(all_after, 95)) if all_after.size else None,
-            "shape_error_rms_m": _rms(shape_after),
-            "shape_error_max_m": _max(shape_after),
+            "slot_error_rms_m": rms,
+            "slot_error_max_m": mx,
+            "slot_error_p95_m": p95,
+            "shape_error_rms_m": figures.shape_after[0],
+            "shape_error_max_m": figures.shape_after[1],
             "min_separation_after_convergence_m": sep["holding"]["min_separation_m"],
             "tracking": formation.tracking.value,
             "slot_frame": slot_frame.value,
@@ -816,3 +895,7 @@ def build_report(
 
 def _rms(x: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else None
+
+
+def _p95(x: np.ndarray) -> float | None:
+    return float(np.percentile(x, 95)) if x.size else None

@@ -267,6 +267,7 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
         duration_s=settings.duration_s,
         collision_radius_m=settings.collision_m,
         near_miss_m=settings.near_miss_m,
+        track_hz=0.0,  # the reports are all the study reads
     )
     t0 = time.perf_counter()
     reports = BatchRun(flights, opts).run()
@@ -293,8 +294,7 @@ def chunks(settings: Settings, scenarios_dir: Path, workers: int) -> list[Chunk]
 
 
 CHUNK_RUNS = 25
-"""Runs per batch at most (x variants x UAVs aircraft: 250 for the paper's study), so that a
-chunk's tracks (kept at 50 Hz until its reports are built) stay within a few hundred MB."""
+"""Runs per batch at most (x variants x UAVs aircraft: 250 for the paper's study)."""
 
 
 def tasks(settings: Settings, scenarios_dir: Path) -> list[Task]:

@@ -273,7 +273,7 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
     task, in the order of `tasks` within each run; ``scenario`` is the pair's, already read
     (None: read from its path). A run's figures do not depend on the chunk it is flown in."""
     from .batch import BatchOptions, BatchRun
-    from .metrics import frontal_in_camera, frontal_out_of_view, slot_errors
+    from .online import Window
 
     base = scenario if scenario is not None else load(chunk.scenario_path)
     todo: list[tuple[Task, RunDraw]] = []
@@ -290,19 +290,16 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
     t0 = time.perf_counter()
     run = BatchRun(
         flights,
-        BatchOptions(duration_s=settings.duration_s),
+        BatchOptions(duration_s=settings.duration_s, track_hz=0.0),
         guidance_per_uav=per_uav,
         peer_noise=noise,
+        window=Window(settings.settle_s, settings.fov_h_deg, settings.fov_v_deg),
     )
     reports = run.run()
     share = (time.perf_counter() - t0) / len(flights)
     out = []
-    for (task, d), sc, rep, tracks in zip(todo, flights, reports, run.tracks, strict=True):
-        since = tracks.since(settings.settle_s)
-        errors = slot_errors(since, sc.formation, sc.formation.guidance.slot_frame)
-        hidden = frontal_out_of_view(since, sc.formation, settings.fov_h_deg, settings.fov_v_deg)
-        seen = frontal_in_camera(since, sc.formation)
-        rms = [float(np.sqrt(np.mean(e * e))) for e in errors.values()]
+    for (task, d), sc, rep, seen in zip(todo, flights, reports, run.window_figures, strict=True):
+        per = list(seen.values())  # per follower, from settle_s on
         out.append(
             {
                 "table": task.table,
@@ -310,11 +307,11 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
                 "law": task.law,
                 "run": task.run,
                 "turbulence_seed": d.turbulence_seed,
-                "slot_error_rms_m": float(np.mean(rms)),
-                "slot_error_max_m": float(max(np.max(e) for e in errors.values())),
-                "out_of_view_pct": float(100.0 * np.mean([np.mean(h) for h in hidden.values()])),
+                "slot_error_rms_m": float(np.mean([w["slot_error_rms_m"] for w in per])),
+                "slot_error_max_m": max(w["slot_error_max_m"] for w in per),
+                "out_of_view_pct": float(100.0 * np.mean([w["out_of_view_share"] for w in per])),
                 "frontal_azimuth_sd_deg": float(
-                    np.mean([np.degrees(np.std(az)) for az, _ in seen.values()])
+                    np.mean([math.degrees(w["frontal_azimuth_sd_rad"]) for w in per])
                 ),
                 "min_separation_m": rep["min_separation_m"],
                 "aircraft": len(sc.uavs),
@@ -326,7 +323,7 @@ def fly_chunk(chunk: Chunk, settings: Settings, scenario: Scenario | None = None
 
 CHUNK_FLIGHTS = 312
 """Flights per batch at most (whole runs: 6 runs of the default study's 52 tasks, 624
-aircraft), so that a chunk's tracks stay within a few hundred MB."""
+aircraft)."""
 
 
 def chunks(settings: Settings, scenario_path: str, workers: int) -> list[Chunk]:
