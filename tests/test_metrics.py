@@ -95,6 +95,14 @@ def test_pass_at_2m_on_a_sample_is_one_collision_and_one_near_miss() -> None:
     assert starts["near_miss"] == pytest.approx(5.0 - math.sqrt(96.0) / 20.0, abs=1e-12)
 
 
+def test_the_closest_approach_between_samples_is_placed_in_time() -> None:
+    # samples every 1 s, closest at 2.5 s (between them): 3 m apart, sqrt(9 + 10²) = 10.4 m
+    # on the samples either side
+    s = separation_summary(_pass(np.arange(6.0), 3.0, 2.5), split_s=None)
+    assert s["min_separation_m"] == pytest.approx(3.0, abs=1e-12)
+    assert s["closest"] == {"uav": 1, "other": 2, "t_s": pytest.approx(2.5, abs=1e-12)}
+
+
 def test_pass_at_2m_between_samples_10m_apart_counts_as_2m() -> None:
     t = np.arange(11.0)
     tracks = _pass(t, 2.0, 5.5)
@@ -566,6 +574,8 @@ def test_report_of_a_converging_flight() -> None:
     assert r["sim_time_s"] == 20.0  # t >= 0 only: 0 .. 20 s
     assert (r["wall_time_s"], r["realtime_factor"]) == (10.0, 2.0)
     assert r["min_separation_m"] == pytest.approx(2.0, abs=1e-12)
+    # 1-2 pass 2 m apart at 3.25 s, on a sample
+    assert r["closest_approach"] == {"uav": 1, "other": 2, "t_s": 3.25}
     assert (r["collisions"], r["near_misses"]) == (1, 1)
     assert (r["collision_radius_m"], r["near_miss_m"]) == (3.0, 10.0)
     assert r["gathering"] == {

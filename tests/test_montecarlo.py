@@ -41,7 +41,15 @@ def test_exact_mcnemar_on_hand_worked_counts() -> None:
     assert mc.mcnemar_exact_p(0, 0) == 1.0  # no discordant pair: no evidence either way
 
 
-def _run(man: str, var: str, k: int, sep: float, episodes: int = 0) -> dict[str, Any]:
+def _run(
+    man: str,
+    var: str,
+    k: int,
+    sep: float,
+    episodes: int = 0,
+    pair: tuple[int, int] = (1, 2),
+    phase: str = "gathering",
+) -> dict[str, Any]:
     return {
         "maneuver": man,
         "variant": var,
@@ -49,6 +57,8 @@ def _run(man: str, var: str, k: int, sep: float, episodes: int = 0) -> dict[str,
         "min_separation_m": sep,
         "collision_episodes": episodes,
         "converged": True,
+        "closest_pair": list(pair),
+        "closest_phase": phase,
     }
 
 
@@ -71,6 +81,29 @@ def test_a_cell_counts_runs_below_the_distances_and_takes_percentiles() -> None:
     assert c["collision_episodes_per_run"] == pytest.approx(0.4)
     assert c["collision_probability_ci95_pct"] == pytest.approx(list(mc.wilson_pct(1, 5)))
     assert c["paper_collision_probability_pct"] == 1.31
+    # the closest tenth of 5 runs is ceil(0.5) = 1 run: the 2 m one, pair 1-2; all gathering
+    assert (c["tail_runs"], c["tail_closest_pairs"], c["tail_in_gathering"]) == (1, {"1-2": 1}, 1)
+    assert c["closest_in_gathering_pct"] == 100.0
+
+
+def test_the_tail_counts_the_closest_pairs_of_the_closest_tenth() -> None:
+    # 20 runs: separations 20, 19, .., 1 m; the closest two (1 and 2 m, runs 19 and 18) came
+    # closest as 2-4 and 4-5; the others as 1-2; runs 0..4 came closest while holding
+    runs = [
+        _run(
+            "turn",
+            "priority",
+            k,
+            20.0 - k,
+            pair=(2, 4) if k == 19 else (4, 5) if k == 18 else (1, 2),
+            phase="holding" if k < 5 else "gathering",
+        )
+        for k in range(20)
+    ]
+    c = mc.cell(runs, 3.0, 10.0)
+    assert (c["tail_runs"], c["tail_closest_pairs"]) == (2, {"2-4": 1, "4-5": 1})
+    assert c["tail_in_gathering"] == 2
+    assert c["closest_in_gathering_pct"] == 75.0
 
 
 def test_the_paired_test_counts_the_discordant_runs() -> None:

@@ -784,9 +784,8 @@ class BatchRun:
                         engaged[k] = False  # the core sees its autopilot leave GUIDED
                 modes[self._leaders] = self._leader_modes
                 pos = self._x[:, PN : PD + 1]
-                metrics.update(t, pos, true_vel, states[:, 14:17], modes)
-                if delivered is not None:
-                    metrics.arrive(t, got_rows)
+                metrics.update(t, pos, true_vel, states[:, 14:17], modes, got_rows)
+                got_rows.fill(False)
                 if stride and cycle % stride == 0:
                     c = cycle // stride
                     pos_log[c] = pos

@@ -362,8 +362,10 @@ def separation_summary(
     """Separation over the whole run and split at `split_s` (the formation's convergence time).
 
     An interval [t_k, t_k+1] is in the gathering phase if t_k < split_s, else in holding
-    (split_s None: everything is gathering). Returns ``{"min_separation_m", "collisions",
-    "near_misses", "gathering": {...}, "holding": {...}, "episodes": [...]}``; each phase holds
+    (split_s None: everything is gathering). Returns ``{"min_separation_m", "closest",
+    "collisions", "near_misses", "gathering": {...}, "holding": {...}, "episodes": [...]}``;
+    ``closest`` is ``{"uav", "other", "t_s"}`` of the smallest distance (the first pair in
+    vehicle order, the earliest time, on a tie; None without pairs); each phase holds
     ``min_separation_m`` (None without intervals or pairs), ``collisions``, ``near_misses`` and
     ``duration_s``; each episode is ``{"kind": "collision" | "near_miss", "uav", "other",
     "t_s" (start), "min_m", "min_t_s", "phase"}``. See the module docstring.
@@ -380,10 +382,18 @@ def separation_summary(
     counts = {(p, k): 0 for p in phase_mask for k in ("collision", "near_miss")}
     episodes: list[dict[str, Any]] = []
     overall: float | None = None
+    closest: dict[str, Any] | None = None
     for a in range(n):
         for b in range(a + 1, n):
             rel = tracks.pos_ned_m[a] - tracks.pos_ned_m[b]
             mins, s_at = _closest_on_segments(rel)
+            k = int(np.argmin(mins))
+            if overall is None or float(mins[k]) < overall:
+                closest = {
+                    "uav": tracks.ids[a],
+                    "other": tracks.ids[b],
+                    "t_s": float(seg_t0[k] + s_at[k] * dt[k]),
+                }
             overall = float(mins.min()) if overall is None else min(overall, float(mins.min()))
             for p, m in phase_mask.items():
                 if m.any():
@@ -433,6 +443,7 @@ def separation_summary(
     episodes.sort(key=lambda e: (e["t_s"], e["kind"] != "near_miss"))
     return {
         "min_separation_m": overall,
+        "closest": closest,
         "collisions": sum(counts[(p, "collision")] for p in phase_mask),
         "near_misses": sum(counts[(p, "near_miss")] for p in phase_mask),
         "gathering": phases["gathering"],
@@ -666,7 +677,7 @@ def build_report(
     ``t_s``, ``kind``, ``uav``, ``detail``) join the computed ones.
 
     Keys: scenario, mode, seed, sim_time_s, wall_time_s, realtime_factor, min_separation_m,
-    collisions, near_misses, collision_radius_m, near_miss_m (whole run); gathering and holding
+    closest_approach {uav, other, t_s} (None without pairs), collisions, near_misses, collision_radius_m, near_miss_m (whole run); gathering and holding
     {min_separation_m, collisions, near_misses, duration_s}; formation {converged,
     convergence_time_s, convergence_bound_s, convergence_ratio, converge_radius_m,
     converge_hold_s, slot_error_rms_m, slot_error_max_m, slot_error_p95_m, shape_error_rms_m,
@@ -865,6 +876,7 @@ def report_from_figures(
         "wall_time_s": round(wall_time_s, 3),
         "realtime_factor": round(sim_time / wall_time_s, 3) if wall_time_s > 0 else None,
         "min_separation_m": sep["min_separation_m"],
+        "closest_approach": sep["closest"],
         "collisions": sep["collisions"],
         "near_misses": sep["near_misses"],
         "collision_radius_m": collision_radius_m,

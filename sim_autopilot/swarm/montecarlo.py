@@ -221,12 +221,21 @@ class Task:
 
 def _result(task: Task, d: Draw, rep: dict[str, Any], aircraft: int, wall_s: float) -> dict:
     f = rep["formation"]
+    near = rep["closest_approach"] or {}
+    t_conv = f["convergence_time_s"]
     return {
         "maneuver": task.maneuver,
         "variant": task.variant,
         "run": task.run,
         "turbulence_seed": d.turbulence_seed,
         "min_separation_m": rep["min_separation_m"],
+        "closest_pair": [near["uav"], near["other"]] if near else None,
+        "closest_t_s": near.get("t_s"),
+        "closest_phase": None
+        if not near
+        else "holding"
+        if t_conv is not None and near["t_s"] >= t_conv
+        else "gathering",
         "collision_episodes": rep["collisions"],
         "near_miss_episodes": rep["near_misses"],
         "converged": bool(f["converged"]),
@@ -353,14 +362,28 @@ def mcnemar_exact_p(b: int, c: int) -> float:
     return float(binomtest(min(b, c), b + c, 0.5).pvalue)
 
 
+TAIL_SHARE = 0.1
+"""The closest share of a cell's runs whose closest pairs are counted (`tail_closest_pairs`)."""
+
+
 def cell(runs: Sequence[dict[str, Any]], collision_m: float, near_miss_m: float) -> dict[str, Any]:
-    """A cell's figures from its runs (all of one maneuver and variant)."""
+    """A cell's figures from its runs (all of one maneuver and variant); ``tail_closest_pairs``
+    counts the pairs ("a-b") that came closest in the ``tail_runs`` runs (`TAIL_SHARE` of
+    them, ties in run order) of the smallest minimum separation."""
     n = len(runs)
     seps = np.array([r["min_separation_m"] for r in runs], dtype=float)
     collided = int(np.sum(seps < collision_m))
     near = int(np.sum(seps < near_miss_m))
     lo, hi = wilson_pct(collided, n)
     p01, p05, p50 = (float(x) for x in np.percentile(seps, [1.0, 5.0, 50.0]))
+    # who came closest in the closest tenth of the runs, and when
+    tail = [runs[k] for k in np.argsort(seps, kind="stable")[: math.ceil(TAIL_SHARE * n)]]
+    pairs: dict[str, int] = {}
+    for r in tail:
+        if r.get("closest_pair"):
+            key = "-".join(str(u) for u in r["closest_pair"])
+            pairs[key] = pairs.get(key, 0) + 1
+    phases = [r.get("closest_phase") for r in runs]
     return {
         "maneuver": runs[0]["maneuver"],
         "variant": runs[0]["variant"],
@@ -374,6 +397,10 @@ def cell(runs: Sequence[dict[str, Any]], collision_m: float, near_miss_m: float)
         "min_separation_m_p05": p05,
         "min_separation_m_p50": p50,
         "collision_episodes_per_run": float(np.mean([r["collision_episodes"] for r in runs])),
+        "tail_runs": len(tail),
+        "tail_closest_pairs": dict(sorted(pairs.items(), key=lambda kv: (-kv[1], kv[0]))),
+        "tail_in_gathering": sum(r.get("closest_phase") == "gathering" for r in tail),
+        "closest_in_gathering_pct": 100.0 * phases.count("gathering") / n,
         "converged_runs": sum(bool(r["converged"]) for r in runs),
         "paper_collision_probability_pct": PAPER_TABLE5_PCT[runs[0]["maneuver"]][
             runs[0]["variant"]
@@ -430,6 +457,17 @@ def table(cells: Sequence[dict[str, Any]], tests: Sequence[dict[str, Any]], s: S
             f"{c['paper_collision_probability_pct']:>9.2f}{c['near_miss_probability_pct']:>13.2f}"
             f"{c['min_separation_m_p01']:>10.1f}/{c['min_separation_m_p05']:.1f}"
             f"/{c['min_separation_m_p50']:.1f}{c['collision_episodes_per_run']:>10.3f}"
+        )
+    lines.append(
+        f"who came closest in the {100 * TAIL_SHARE:g} % closest runs (pair x runs; how many of "
+        "them in the gathering), and the share of all runs closest in the gathering:"
+    )
+    for c in cells:
+        pairs = ", ".join(f"{p} x{k}" for p, k in c["tail_closest_pairs"].items())
+        lines.append(
+            f"  {c['maneuver']:<9}{c['variant']:<10}{pairs or '-'} "
+            f"({c['tail_in_gathering']} of {c['tail_runs']}); all runs "
+            f"{c['closest_in_gathering_pct']:.0f} %"
         )
     for t in tests:
         lines.append(

@@ -93,8 +93,8 @@ _I_COLS = 4
 _F_P0, _F_QREL = 12, 15  # start position (3), last shape slot - start (3)
 _F_COLS = 18
 # run columns: integers (ri) and floats (rf)
-_R_START, _R_N = 0, 1
-_R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0, _R_MIN, _R_GATHER, _R_HOLD = range(8)
+_R_START, _R_N, _R_MIN_PAIR = 0, 1, 2
+_R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0, _R_MIN, _R_GATHER, _R_HOLD, _R_MIN_T = range(9)
 # setpoint columns: integers (si) and floats (sf)
 _S_COUNT, _S_FIRST, _S_HEAD, _S_LEN, _S_MIN, _S_MISSES = range(6)
 _S_PREV, _S_GAP = 0, 1
@@ -227,11 +227,18 @@ def _step(
     ep_end: np.ndarray,  # (P, 2) bool, ended in this step
     loiter: np.ndarray,  # (n, 2) int: in LOITER at the last sample, entries
     err: np.ndarray,  # (F, 2) scratch: slot and shape error at this sample
-) -> int:
-    """Sample ``k`` (time ``t``, the previous at ``t_prev``) of every run. Returns the number
-    of episodes that ended at it (flagged in ``ep_end``)."""
+    got: np.ndarray,  # (n,) bool: a setpoint reached this vehicle's autopilot at t
+    period: float,
+    si: np.ndarray,
+    sf: np.ndarray,
+    buf: np.ndarray,
+    counts: np.ndarray,  # (R, 2) out: episodes ended, rings overflowed
+) -> None:
+    """Sample ``k`` (time ``t``, the previous at ``t_prev``) of every run, and the setpoints
+    that arrived at ``t``. Counts per run the episodes that ended at it (flagged in
+    ``ep_end``) and the setpoint rings that overflowed."""
     n_runs = len(run_rule)
-    ended = np.zeros(n_runs, dtype=np.int64)
+    counts[:] = 0
     rc = radii[0]
     for r in numba.prange(n_runs):
         rule = run_rule[r]
@@ -248,7 +255,10 @@ def _step(
                     s = min(max(-(x0 * dx + y0 * dy + z0 * dz) / dd, 0.0), 1.0)
                 m = math.sqrt((x0 + s * dx) ** 2 + (y0 + s * dy) ** 2 + (z0 + s * dz) ** 2)
                 dt = t - t_prev
-                rf[r, _R_MIN] = min(rf[r, _R_MIN], m)
+                if m < rf[r, _R_MIN] or (m == rf[r, _R_MIN] and p < ri[r, _R_MIN_PAIR]):
+                    rf[r, _R_MIN] = m
+                    rf[r, _R_MIN_T] = t_prev + s * dt
+                    ri[r, _R_MIN_PAIR] = p
                 if k - 1 >= ri[r, _R_START]:
                     rf[r, _R_HOLD] = min(rf[r, _R_HOLD], m)
                 else:
@@ -269,7 +279,7 @@ def _step(
                     elif ep_on[p, kind]:
                         ep_on[p, kind] = False
                         ep_end[p, kind] = True
-                        ended[r] += 1
+                        counts[r, 0] += 1
             rel[p, 0], rel[p, 1], rel[p, 2] = x1, y1, z1
         # 2. every follower at sample k
         out = False
@@ -329,6 +339,9 @@ def _step(
             if fi[f, _I_GUIDED_K] < 0 and mode[me] == _GUIDED:
                 fi[f, _I_GUIDED_K] = k
                 ff[f, _F_GUIDED_T] = t
+                sf[f, _S_PREV] = t  # the first gap starts there
+            if got[me]:
+                counts[r, 1] += _arrive_one(f, t, period, fi, ff, si, sf, buf)
             if t >= window[0] - 1e-9:  # as `Tracks.since`
                 _window_sample(f, me, fr, e, pos, eul, window, fi, ff)
         # 3. the formation: sums over every follower since any last left its radius
@@ -360,7 +373,6 @@ def _step(
         if now and not loiter[i, 0]:
             loiter[i, 1] += 1
         loiter[i, 0] = now
-    return int(ended.sum())
 
 
 @numba.njit(cache=True, inline="always")
@@ -397,6 +409,46 @@ def _window_sample(
     ff[f, _F_W_AZ_M2] += delta * (az - ff[f, _F_W_AZ_MEAN])
 
 
+@numba.njit(cache=True, inline="always")
+def _arrive_one(
+    f: int,
+    a: float,
+    period: float,
+    fi: np.ndarray,
+    ff: np.ndarray,
+    si: np.ndarray,
+    sf: np.ndarray,
+    buf: np.ndarray,
+) -> int:
+    """A setpoint at follower row ``f``'s autopilot at ``a`` (`metrics.setpoint_stats` over
+    [its first GUIDED sample, end]). Returns 1 if its ring of the last second overflowed."""
+    if fi[f, _I_GUIDED_K] < 0:
+        return 0
+    start = ff[f, _F_GUIDED_T]
+    if a < start:
+        return 0
+    si[f, _S_COUNT] += 1
+    if a < start + 1.0:
+        si[f, _S_FIRST] += 1
+    gap = a - sf[f, _S_PREV]
+    sf[f, _S_GAP] = max(sf[f, _S_GAP], gap)
+    si[f, _S_MISSES] += max(0, math.ceil(gap / period - 1.5 - MISS_TOLERANCE))
+    sf[f, _S_PREV] = a
+    # the window (s, s + 1] of every arrival s is complete once an arrival passes s + 1
+    cap = buf.shape[1]
+    while si[f, _S_LEN] > 0 and a > buf[f, si[f, _S_HEAD]] + 1.0:
+        count = si[f, _S_LEN] - 1
+        if si[f, _S_MIN] < 0 or count < si[f, _S_MIN]:
+            si[f, _S_MIN] = count
+        si[f, _S_HEAD] = (si[f, _S_HEAD] + 1) % cap
+        si[f, _S_LEN] -= 1
+    if si[f, _S_LEN] == cap:
+        return 1
+    buf[f, (si[f, _S_HEAD] + si[f, _S_LEN]) % cap] = a
+    si[f, _S_LEN] += 1
+    return 0
+
+
 @numba.njit(cache=True, parallel=True)
 def _arrive(
     a: float,
@@ -409,36 +461,13 @@ def _arrive(
     sf: np.ndarray,
     buf: np.ndarray,  # (F, CAP) the arrivals of the last second, a ring
 ) -> int:
-    """One arrival time ``a`` at the followers flagged in ``got`` (`metrics.setpoint_stats`
-    over [first GUIDED sample, end]). Returns the followers whose ring overflowed (0)."""
-    overflow = 0
-    cap = buf.shape[1]
+    """One arrival time ``a`` at the followers flagged in ``got``. Returns the number of
+    followers whose ring overflowed."""
+    overflow = np.zeros(fol.shape[0], dtype=np.int64)
     for f in numba.prange(fol.shape[0]):
-        if not got[fol[f, 0]] or fi[f, _I_GUIDED_K] < 0:
-            continue
-        start = ff[f, _F_GUIDED_T]
-        if a < start:
-            continue
-        si[f, _S_COUNT] += 1
-        if a < start + 1.0:
-            si[f, _S_FIRST] += 1
-        gap = a - sf[f, _S_PREV]
-        sf[f, _S_GAP] = max(sf[f, _S_GAP], gap)
-        si[f, _S_MISSES] += max(0, math.ceil(gap / period - 1.5 - MISS_TOLERANCE))
-        sf[f, _S_PREV] = a
-        # the window (s, s + 1] of every arrival s is complete once an arrival passes s + 1
-        while si[f, _S_LEN] > 0 and a > buf[f, si[f, _S_HEAD]] + 1.0:
-            count = si[f, _S_LEN] - 1
-            if si[f, _S_MIN] < 0 or count < si[f, _S_MIN]:
-                si[f, _S_MIN] = count
-            si[f, _S_HEAD] = (si[f, _S_HEAD] + 1) % cap
-            si[f, _S_LEN] -= 1
-        if si[f, _S_LEN] == cap:
-            overflow += 1
-            continue
-        buf[f, (si[f, _S_HEAD] + si[f, _S_LEN]) % cap] = a
-        si[f, _S_LEN] += 1
-    return overflow
+        if got[fol[f, 0]]:
+            overflow[f] = _arrive_one(f, a, period, fi, ff, si, sf, buf)
+    return int(overflow.sum())
 
 
 class OnlineMetrics:
@@ -532,8 +561,8 @@ class OnlineMetrics:
         self._fi[:, _I_GUIDED_K] = -1
         self._ff = np.zeros((n_f, _F_COLS))
         self._ff[:, _F_BOUND] = np.nan
-        self._ri = np.zeros((n_r, 2), dtype=np.int64)
-        self._rf = np.zeros((n_r, 8))
+        self._ri = np.zeros((n_r, 3), dtype=np.int64)
+        self._rf = np.zeros((n_r, 9))
         self._rf[:, _R_MIN : _R_HOLD + 1] = math.inf
         self._hist = np.zeros((n_r, HIST_BINS), dtype=np.int32)
         self._rel = np.zeros((n_p, 3))
@@ -549,15 +578,24 @@ class OnlineMetrics:
         self._sf = np.zeros((n_f, 2))
         self._buf = np.zeros((n_f, cap))
         self._episodes: list[list[dict[str, Any]]] = [[] for _ in self.plans]
+        self._counts = np.zeros((n_r, 2), dtype=np.int64)
+        self._no_arrivals = np.zeros(n_rows, dtype=np.bool_)
         self._k = 0
         self._t: float | None = None
         self._t_first = 0.0
 
     def update(
-        self, t: float, pos: np.ndarray, vel: np.ndarray, eul: np.ndarray, mode: np.ndarray
+        self,
+        t: float,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        eul: np.ndarray,
+        mode: np.ndarray,
+        got: np.ndarray | None = None,
     ) -> None:
         """The sample at ``t`` s of every vehicle: position and velocity NED (n, 3), roll,
-        pitch, yaw (n, 3) rad, ArduPlane custom mode (n,)."""
+        pitch, yaw (n, 3) rad, ArduPlane custom mode (n,); ``got`` (n,) flags the vehicles
+        whose autopilots received a setpoint at ``t`` (as `arrive` after the sample)."""
         if self._t is not None and not t > self._t:
             raise ValueError(f"OnlineMetrics.update: time {t} after {self._t} does not increase")
         if self._t is None:
@@ -565,21 +603,28 @@ class OnlineMetrics:
                 raise ValueError(f"OnlineMetrics.update: samples start at t >= 0, got {t}")
             self._t_first = t
         t_prev = self._t if self._t is not None else t
-        ended = _step(
+        # one layout and type for every caller (one compiled kernel)
+        pos, vel, eul = (np.ascontiguousarray(a, dtype=np.float64) for a in (pos, vel, eul))
+        mode = np.ascontiguousarray(mode, dtype=np.int16)
+        if got is not None:
+            got = np.ascontiguousarray(got, dtype=np.bool_)
+        _step(
             self._k, t, t_prev, pos, vel, eul, mode, self._rule, self._speed,
             self._fol_lo, self._fol, self._off, self._loff, self._pair_lo, self._pairs,
             self.radii, self._window, self._fi, self._ff, self._ri, self._rf, self._hist,
             self._rel, self._ep_on, self._ep_k0, self._ep_f, self._ep_end, self._loiter,
-            self._err,
+            self._err, self._no_arrivals if got is None else got, self.setpoint_period_s,
+            self._si, self._sf, self._buf, self._counts,
         )  # fmt: skip
+        self._k += 1
+        self._t = t
+        ended, over = self._counts.sum(axis=0)
         if ended:
             for p, kind in np.argwhere(self._ep_end):
                 self._write_episode(int(p), int(kind))
             self._ep_end[:] = False
-        for f in np.flatnonzero(self._fi[:, _I_GUIDED_K] == self._k):
-            self._sf[f, _S_PREV] = self._ff[f, _F_GUIDED_T]  # the first gap starts there
-        self._k += 1
-        self._t = t
+        if over:
+            self._overflow(int(over))
 
     def arrive(self, t: float, got: np.ndarray) -> None:
         """Setpoints that reached the autopilots of the vehicles flagged in ``got`` (n,) at
@@ -589,10 +634,13 @@ class OnlineMetrics:
             self._buf,
         )  # fmt: skip
         if over:
-            raise ValueError(
-                f"OnlineMetrics.arrive: more than {self._buf.shape[1]} setpoints within 1 s at "
-                f"{over} followers (setpoint_period_s {self.setpoint_period_s:g})"
-            )
+            self._overflow(over)
+
+    def _overflow(self, followers: int) -> None:
+        raise ValueError(
+            f"OnlineMetrics: more than {self._buf.shape[1]} setpoints within 1 s at {followers} "
+            f"followers (setpoint_period_s {self.setpoint_period_s:g})"
+        )
 
     def _write_episode(self, p: int, kind: int) -> None:
         r = int(np.searchsorted(self._pair_lo, p, side="right")) - 1
@@ -737,8 +785,13 @@ class OnlineMetrics:
             }
             for p in ("gathering", "holding")
         }
+        closest = None
+        if math.isfinite(rf[_R_MIN]):
+            uav, other = self._pair_ids[int(self._ri[r, _R_MIN_PAIR])]
+            closest = {"uav": uav, "other": other, "t_s": float(rf[_R_MIN_T])}
         return {
             "min_separation_m": finite(rf[_R_MIN]),
+            "closest": closest,
             "collisions": counts[("gathering", "collision")] + counts[("holding", "collision")],
             "near_misses": counts[("gathering", "near_miss")] + counts[("holding", "near_miss")],
             "gathering": phases["gathering"],
@@ -860,7 +913,7 @@ def report_from_tracks(
             np.ascontiguousarray(tr.pos_ned_m[:, k]),
             np.ascontiguousarray(tr.vel_ned_mps[:, k]),
             np.ascontiguousarray(np.stack([roll[:, k], pitch[:, k], tr.yaw_rad[:, k]], axis=-1)),
-            np.ascontiguousarray(tr.mode[:, k], dtype=np.int64),
+            tr.mode[:, k],
         )
         while e < len(events) and events[e][0] <= t:
             got = np.zeros(n, dtype=np.bool_)
