@@ -26,8 +26,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
+# Two passes: the tests that start no real-time processes on both cores at once (pytest-xdist),
+# then the ones that do (marked sitl: autopilots and companions flying in wall-clock time) one
+# by one, alone on the machine.
 test: lint typecheck
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2 -m "not sitl"
+	$(BIN)/pytest -q -m sitl
 
 fmt: $(STAMP)
 	$(BIN)/ruff format .

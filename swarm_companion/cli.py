@@ -60,6 +60,7 @@ _CONFIG_KEYS = {
     "log_format": str,
     "cpu": int,
     "guidance": dict,
+    "event_log": str,
 }
 
 
@@ -116,7 +117,7 @@ def _apply_config_file(a: argparse.Namespace, parser: argparse.ArgumentParser) -
         attr = {"sysid": "sysid"}.get(key, key)
         cur = getattr(a, attr, None)
         if cur is None or cur is False or cur == []:  # (0 given on the command line wins)
-            if key in ("zenoh_config", "formation"):
+            if key in ("zenoh_config", "formation", "event_log"):
                 value = Path(str(value))
             setattr(a, attr, value)
 
@@ -158,6 +159,14 @@ def run_daemon(argv: Sequence[str]) -> int:
     )
     p.add_argument("--log-level", default=None, choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--log-format", default=None, choices=("text", "json"))
+    p.add_argument(
+        "--event-log",
+        type=Path,
+        dest="event_log",
+        default=None,
+        metavar="FILE",
+        help="append every peer transition and re-assignment to FILE as JSON lines",
+    )
     a = p.parse_args(argv)
     if a.config is not None:
         _apply_config_file(a, p)
@@ -201,6 +210,7 @@ def run_daemon(argv: Sequence[str]) -> int:
             autostart=a.autostart,
             new_leader_auto=a.new_leader_mode == "auto",
             guidance=getattr(a, "guidance", None),
+            event_log=a.event_log,
         )
     )
 

@@ -20,6 +20,7 @@ Engagement (when a follower's autopilot should be in GUIDED, and the leader's in
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,7 +45,11 @@ from swarm_companion.guidance import (
     layered_offset,
     widened_offset,
 )
-from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, HierarchyMonitor
+from swarm_companion.hierarchy import (
+    DEFAULT_STATE_TIMEOUT_S,
+    HierarchyMonitor,
+    HierarchyUpdate,
+)
 from swarm_companion.kinematics import KinematicState, ScalarKinematics, Vec3, scalar_kinematics
 from swarm_companion.laws import FLOAT_LAWS, PurePursuit, law_accel_floats
 from swarm_companion.modes import FLYING_LEADER_MODES, ModeWish, SwarmCommand, wish_mode_number
@@ -94,6 +99,11 @@ class CoreCounters:
     no_frontal_state: int = 0
     stale_frontal: int = 0
     commands: dict[str, int] = field(default_factory=dict)
+    events_dropped: int = 0  # hierarchy events pushed out of a full queue, unread
+
+
+EVENT_QUEUE = 1024
+"""Hierarchy events a core keeps until they are read (`CompanionCore.take_events`)."""
 
 
 class CompanionCore:
@@ -127,6 +137,7 @@ class CompanionCore:
         # partitioned every piece gets a leader, and leaders flying one mission would converge
         self.new_leader_wish = ModeWish.CRUISE if new_leader_wish is None else new_leader_wish
         self.counters = CoreCounters()
+        self._events: deque[dict[str, Any]] = deque()
         self._own: OwnSample | None = None
         self._peers: dict[int, tuple[VehicleState, float]] = {}
         self._origin: GeoOrigin | None = None
@@ -152,7 +163,7 @@ class CompanionCore:
         """Fly a new formation plan, and its guidance (raises `GuidanceSpecError`, keeping the
         old plan, when its guidance and this companion's overrides cannot be flown together)."""
         spec = formation.guidance.merged(self._guidance_overrides, "[guidance]")
-        self.monitor.set_formation(formation)
+        self._note(self.monitor.set_formation(formation), self._last_step_s)
         if spec != self.guidance_spec:
             self.guidance_spec = spec
             if self._fixed_guidance is None:
@@ -174,11 +185,58 @@ class CompanionCore:
         if s.uav_id == self.monitor.formation.leader_id:
             self._leader_seen = True
         self._peers[s.uav_id] = (s, rx_time_s)
-        self.monitor.on_state(s.uav_id, rx_time_s)
+        self._note(self.monitor.on_state(s.uav_id, rx_time_s), rx_time_s)
 
     def on_presence(self, uav_id: int, alive: bool, t_s: float) -> None:
         if uav_id != self.uav_id:
-            self.monitor.on_liveliness(uav_id, alive, t_s)
+            self._note(self.monitor.on_liveliness(uav_id, alive, t_s), t_s)
+
+    def _note(self, update: HierarchyUpdate, t_s: float | None) -> None:
+        """Keep what an input changed as events (`take_events`): every peer transition, and
+        this UAV's own new place when it moved."""
+        for tr in update.transitions:
+            self._event(
+                {
+                    "t_s": tr.t_s,
+                    "kind": "peer",
+                    "uav": tr.uav_id,
+                    "from": tr.old.value,
+                    "to": tr.new.value,
+                    "cause": tr.cause.value,
+                    "last_sample_t_s": tr.last_sample_t_s,
+                }
+            )
+        if self.uav_id in update.changed_ids:
+            own = update.assignment.get(self.uav_id)
+            if own is not None:
+                self._event(
+                    {
+                        "t_s": t_s,
+                        "kind": "assignment",
+                        "uav": self.uav_id,
+                        "role": own.role.name.lower(),
+                        "frontal_id": own.frontal_id,
+                        "leader_id": update.assignment.leader_id,
+                        "offset_frd_m": list(own.offset_frd_m),
+                        "reattached": own.reattached,
+                    }
+                )
+
+    def _event(self, event: dict[str, Any]) -> None:
+        if len(self._events) >= EVENT_QUEUE:
+            self._events.popleft()
+            self.counters.events_dropped += 1
+        self._events.append(event)
+
+    def take_events(self) -> list[dict[str, Any]]:
+        """The hierarchy events since the last call, oldest first: ``{"t_s", "kind": "peer",
+        "uav", "from", "to", "cause", "last_sample_t_s"}`` for a peer's transition (states
+        ``unknown``, ``alive``, ``lost``), ``{"t_s", "kind": "assignment", "uav", "role",
+        "frontal_id", "leader_id", "offset_frd_m", "reattached"}`` when this UAV's own place
+        changed; times on the core's clock (the own autopilot's, s)."""
+        out = list(self._events)
+        self._events.clear()
+        return out
 
     def on_command(self, cmd: SwarmCommand) -> None:
         self.counters.commands[cmd.value] = self.counters.commands.get(cmd.value, 0) + 1
@@ -204,7 +262,7 @@ class CompanionCore:
     def step(self, t_s: float) -> Decision:
         """Decide at own-autopilot time `t_s`: role, mode wish and (for an engaged follower) a setpoint."""
         self.counters.decisions += 1
-        self.monitor.tick(t_s)
+        self._note(self.monitor.tick(t_s), t_s)
         own_a = self.monitor.own()
         role = own_a.role if own_a is not None else Role.UNKNOWN
         frontal_id = own_a.frontal_id if own_a is not None else None

@@ -22,6 +22,7 @@ applies the core's wish; the loop never waits on it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -32,7 +33,7 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from swarm_companion.bus import SwarmBus
 from swarm_companion.clock import DeadlineMeter
@@ -79,6 +80,7 @@ class DaemonConfig:
     poll_s: float = 0.1  # wall s: the longest the loop sleeps when nothing arrives
     formation_wait_s: float = 30.0  # wall s to wait for a formation over Zenoh
     guidance: Mapping[str, Any] | None = None  # [guidance] laid over the formation's
+    event_log: Path | None = None  # JSON lines: every peer transition and re-assignment
 
 
 @dataclass
@@ -92,7 +94,39 @@ class DaemonCounters:
     setpoint_gap_max_s: float = 0.0  # longest gap while setpoints were due, autopilot s
     bad_commands: int = 0
     bad_formations: int = 0
+    events_logged: int = 0
+    event_log_failed: bool = False  # a write failed (a full disk): the log stopped there
     mode_requests: dict[str, int] = field(default_factory=dict)
+
+
+class EventLog:
+    """The daemon's event log: one JSON object per line (`CompanionCore.take_events`), each
+    line written and flushed as it comes. A failed write ends the log with an error in the
+    daemon's log, not the daemon."""
+
+    def __init__(self, path: Path, counters: DaemonCounters) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: IO[str] | None = path.open("a", buffering=1)
+        self._path = path
+        self._counters = counters
+
+    def write(self, events: list[dict[str, Any]]) -> None:
+        if self._f is None:
+            return
+        try:
+            for e in events:
+                self._f.write(json.dumps(e, separators=(",", ":")) + "\n")
+                self._counters.events_logged += 1
+        except OSError as e:
+            log.error("event log %s stopped: %s", self._path, e.strerror or e)
+            self._counters.event_log_failed = True
+            self.close()
+
+    def close(self) -> None:
+        if self._f is not None:
+            with contextlib.suppress(OSError):
+                self._f.close()
+            self._f = None
 
 
 class _ModeWorker(threading.Thread):
@@ -268,6 +302,23 @@ class CompanionDaemon:
         cfg = self.config
         core = self.core
         assert core is not None
+        events = EventLog(cfg.event_log, self.counters) if cfg.event_log is not None else None
+        try:
+            self._cycles(link, bus, worker, pending_formation, core, events)
+        finally:
+            if events is not None:
+                events.close()
+
+    def _cycles(
+        self,
+        link: AutopilotLink,
+        bus: SwarmBus,
+        worker: _ModeWorker,
+        pending_formation: list[bytes],
+        core: CompanionCore,
+        events: EventLog | None,
+    ) -> None:
+        cfg = self.config
         period = 1.0 / cfg.rate_hz
         last_own_rx = -1
         next_status = -math.inf
@@ -313,6 +364,10 @@ class CompanionDaemon:
             if not (frontal_updated or due):
                 continue
             d = core.step(now_ap)
+            if events is not None:
+                new = core.take_events()
+                if new:
+                    events.write(new)
             self.last_decision = d
             if d.frontal_id != wake_id:  # wake for the UAV this one follows (none: a leader)
                 wake_id = d.frontal_id

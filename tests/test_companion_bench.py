@@ -287,6 +287,7 @@ def test_process_cpu_seconds_agree_with_os_times() -> None:
 # --- small real runs ------------------------------------------------------------------------
 
 
+@pytest.mark.sitl  # a real daemon, timed: alone on the machine
 def test_run_bench_small_run_structure_counts_and_clean_up(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -298,6 +299,7 @@ def test_run_bench_small_run_structure_counts_and_clean_up(
     assert _bench_threads() == []
 
 
+@pytest.mark.sitl  # a real daemon, timed: alone on the machine
 def test_run_bench_with_a_swarm_of_five_wakes_for_the_frontal_uav_only(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -347,6 +349,7 @@ def test_bench_formation_of_a_swarm_puts_each_uav_in_its_slot() -> None:
     assert s == g.frontal_state(7, t) and s.role is Role.LEADER
 
 
+@pytest.mark.sitl  # a real daemon, timed: alone on the machine
 def test_bench_cli_prints_one_json_object() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "swarm_companion.cli", "bench", "--json", "--samples", "20"],
@@ -361,6 +364,7 @@ def test_bench_cli_prints_one_json_object() -> None:
     _check_result(json.loads(lines[0]), puts=20, warmup=100)  # the CLI's warm-up
 
 
+@pytest.mark.sitl  # a real daemon, timed: alone on the machine
 def test_bench_no_pin_leaves_the_daemon_every_cpu() -> None:
     proc = subprocess.run(
         [
@@ -384,6 +388,7 @@ def test_bench_no_pin_leaves_the_daemon_every_cpu() -> None:
     assert r["daemon_cpus"] == sorted(os.sched_getaffinity(0))
 
 
+@pytest.mark.sitl  # a real daemon, timed: alone on the machine
 def test_bench_failing_daemon_raises_with_its_exit_code_and_cleans_up(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -143,6 +143,74 @@ def test_lost_frontal_uav_reattaches_up_the_chain_keeping_the_slot() -> None:
     assert core.step(0.8).frontal_id == 1
 
 
+def test_peer_transitions_and_reassignments_become_events_on_the_core_clock() -> None:
+    """UAV 4 (behind 2, V5) hears 1 and 2 at 0 s, then only 1. 2's last state is 0 s old
+    until 0.5 s (the timeout, still fresh); the step at 0.52 s finds it stale: 2 lost
+    (state_timeout, last sample 0 s) and 4 re-attached to the leader at (-60, -60, 0)."""
+    core = CompanionCore(4, V5, autostart=True)
+    core.on_own(own(0.0, 0.0, -200.0))
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+    core.on_peer_state(peer(2, 1, 0.0, 30.0, -30.0), 0.0)
+    core.step(0.02)
+    first = core.take_events()
+    assert [(e["kind"], e.get("from"), e.get("to"), e["t_s"]) for e in first] == [
+        ("peer", "unknown", "alive", 0.0),  # UAV 1
+        ("assignment", None, None, 0.0),  # follower of 1 while 2 is unheard
+        ("peer", "unknown", "alive", 0.0),  # UAV 2
+        ("assignment", None, None, 0.0),  # behind 2, as planned
+    ]
+    assert first[3] | {"t_s": 0.0} == {
+        "t_s": 0.0,
+        "kind": "assignment",
+        "uav": 4,
+        "role": "follower",
+        "frontal_id": 2,
+        "leader_id": 1,
+        "offset_frd_m": [-30.0, -30.0, 0.0],
+        "reattached": False,
+    }
+    assert core.take_events() == []  # each event is taken once
+    for k in range(2, 30):
+        t = 0.02 * k
+        core.on_peer_state(peer(1, k, t, 0.0, 0.0), t)
+        core.step(t)
+        if k < 26:
+            assert core.take_events() == [], t
+        elif k == 26:
+            lost, moved = core.take_events()
+    assert lost == {
+        "t_s": pytest.approx(0.52),
+        "kind": "peer",
+        "uav": 2,
+        "from": "alive",
+        "to": "lost",
+        "cause": "state_timeout",
+        "last_sample_t_s": 0.0,
+    }
+    assert (moved["frontal_id"], moved["offset_frd_m"], moved["reattached"]) == (
+        1,
+        [-60.0, -60.0, 0.0],
+        True,
+    )
+    assert moved["t_s"] == pytest.approx(0.52)
+    assert core.counters.events_dropped == 0
+
+
+def test_a_full_event_queue_drops_the_oldest_and_counts_them(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(companion_module, "EVENT_QUEUE", 2)
+    core = CompanionCore(4, V5, autostart=True)
+    # three peers heard: three transitions, and UAV 4 placed twice (behind 1 while 2 is
+    # unheard, then behind 2; UAV 3 does not move it): five events, the oldest three dropped
+    for uid in (1, 2, 3):
+        core.on_peer_state(peer(uid, 1, 0.0, 0.0, 0.0), 0.0)
+    kept = core.take_events()
+    assert [(e["kind"], e["uav"]) for e in kept] == [("assignment", 4), ("peer", 3)]
+    assert kept[0]["frontal_id"] == 2
+    assert core.counters.events_dropped == 3
+
+
 @pytest.mark.parametrize(
     ("wish", "expected"), [(None, ModeWish.CRUISE), (ModeWish.AUTO, ModeWish.AUTO)]
 )

@@ -160,6 +160,26 @@ def test_killed_companion_means_loiter_then_restart_rejoins(run: SitlRun) -> Non
     assert ("kill_companion", 2) in events and ("start_companion", 2) in events
 
 
+def test_the_leader_notices_the_lost_follower_from_its_event_log(run: SitlRun) -> None:
+    """The leader's companion logs UAV 2 lost within the state timeout + 0.1 s of the kill
+    (its Zenoh link drops at once, or its states stop for 0.5 s), and alive again after the
+    restart; the restarted companion logs its own place behind the leader."""
+    events = run.report["events"]  # type: ignore[attr-defined]
+
+    def seen(kind: str, uav: int, about: str, after: float) -> list[float]:
+        return [
+            e["t_s"]
+            for e in events
+            if e["kind"] == kind and e["uav"] == uav and about in e["detail"] and e["t_s"] > after
+        ]
+
+    lost = seen("peer_lost", 1, "UAV 2 (", KILL_AT_S - 1.0)
+    assert lost and 0.0 <= lost[0] - KILL_AT_S <= 0.5 + 0.1, lost
+    assert seen("peer_alive", 1, "UAV 2 (", RESTART_AT_S)
+    placed = seen("reassigned", 2, "follower, frontal 1, leader 1", RESTART_AT_S)
+    assert placed and placed[0] - RESTART_AT_S < 30.0  # its start-up, at speed-up 3
+
+
 def test_the_setpoint_instrument_sees_the_outage(run: SitlRun) -> None:
     """As its autopilot received them: nothing from the kill until the restarted companion's
     first setpoint (its start-up and a START-free rejoin take a few simulated seconds)."""

@@ -9,11 +9,13 @@ the same summary and write the same JSON report.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -184,7 +186,10 @@ def run_sitl(argv: Sequence[str]) -> int:
     print(_summary(report))
     if a.report:
         print(f"report: {a.report}")
-    return 0
+    failed = [ev for ev in report["events"] if ev["kind"] == "tlog_failed"]
+    for ev in failed:
+        print(f"swarm-sim: error: UAV {ev['uav']}'s tlog stopped: {ev['detail']}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _add_environment_options(p: argparse.ArgumentParser, seed_help: str) -> None:
@@ -938,7 +943,50 @@ def run_plot(argv: Sequence[str]) -> int:
     return 0
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that whatever Ctrl-C stops and cleans up
+    (processes, worker pools, temporary files) is stopped and cleaned up the same way."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[list[int]]:
+    """SIGTERM raises `Terminated` once (a second one during the clean-up is ignored); the
+    list yielded holds the signal once it came. A no-op off the main thread."""
+    got: list[int] = []
+
+    def handler(signum: int, frame: Any) -> None:
+        if not got:
+            got.append(signum)
+            raise Terminated
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave the signal alone
+        yield got
+        return
+    try:
+        yield got
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """`swarm-sim`: exit 0 on success, 1 on a failed run or a file that cannot be written, 2
+    on bad input, 130 on Ctrl-C and 143 on SIGTERM (every child process stopped first)."""
+    with _sigterm_as_interrupt() as got:
+        try:
+            rc = _dispatch(argv)
+        except KeyboardInterrupt:
+            print("swarm-sim: interrupted", file=sys.stderr)
+            rc = 130
+        except OSError as e:  # a write that failed: a full disk, a read-only directory
+            where = f"{e.filename}: " if e.filename else ""
+            print(f"swarm-sim: error: {where}{e.strerror or e}", file=sys.stderr)
+            rc = 1
+    return 143 if got and rc == 130 else rc
+
+
+def _dispatch(argv: Sequence[str] | None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
         print(

@@ -3,7 +3,6 @@ slot error and separation over time, and the control surfaces (Fig. 12)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +11,7 @@ import numpy as np
 from swarm_companion.formation import Formation
 from swarm_companion.guidance import SlotFrame
 
+from .files import replaced
 from .metrics import Tracks, pair_distances, slot_errors
 
 
@@ -20,14 +20,11 @@ def save_png(fig: Any, path: Path) -> None:
     over it) and close the figure."""
     import matplotlib.pyplot as plt
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.png")
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        with replaced(path, "wb") as f:
+            fig.savefig(f, format="png", dpi=110)
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
 
 
 def pyplot() -> Any:

@@ -9,6 +9,8 @@ simulated time (`Tracks`, the input of `sim_autopilot.swarm.metrics`).
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 import struct
 import threading
@@ -25,6 +27,8 @@ from swarm_companion.frames import euler_from_unit_quat, unit_quat
 from ..mav import mavlink, mavutil
 from .metrics import Tracks
 from .scenario import Scenario
+
+log = logging.getLogger(__name__)
 
 RESAMPLE_HZ = 50.0
 """Rate of the common time grid, Hz: the rate of the position stream, so nothing is lost."""
@@ -62,11 +66,17 @@ class Recorder(threading.Thread):
             f"udpout:127.0.0.1:{port}", source_system=254, source_component=mavlink.MAV_COMP_ID_LOG
         )
         # tlog: each message as pymavlink's tools read it (8-byte big-endian Unix µs + frame);
-        # written here since pymavlink's UDP reader does not feed its own logfile
+        # written here since pymavlink's UDP reader does not feed its own logfile. Unbuffered,
+        # one write per record: whatever happens to this process, the file holds every record
+        # it received. A failed write (a full disk) ends the tlog, named in `tlog_error`, and
+        # not the recording of the tracks.
         self._tlog: BinaryIO | None = None
+        self.tlog_path = tlog
+        self.tlog_error: str | None = None
+        self.tlog_error_wall_s = math.nan  # time.monotonic() of the failed write
         if tlog is not None:
             tlog.parent.mkdir(parents=True, exist_ok=True)
-            self._tlog = tlog.open("wb")
+            self._tlog = tlog.open("wb", buffering=0)
         self.data = _Sample()
         self._halt = threading.Event()
         self._euler = (0.0, 0.0, 0.0)  # roll, pitch, yaw of the last ATTITUDE_QUATERNION, rad
@@ -116,12 +126,21 @@ class Recorder(threading.Thread):
                     continue
                 if self._tlog is not None:
                     usec = int(time.time() * 1e6)
-                    self._tlog.write(struct.pack(">Q", usec) + m.get_msgbuf())
+                    try:
+                        self._tlog.write(struct.pack(">Q", usec) + m.get_msgbuf())
+                    except OSError as e:
+                        self.tlog_error = f"{self.tlog_path}: {e.strerror or e}"
+                        self.tlog_error_wall_s = time.monotonic()
+                        log.error("UAV %d: tlog stopped: %s", self.uav_id, self.tlog_error)
+                        with contextlib.suppress(OSError):
+                            self._tlog.close()
+                        self._tlog = None
                 self._on(m, time.monotonic())
         finally:
             self.conn.close()
             if self._tlog is not None:
-                self._tlog.close()
+                with contextlib.suppress(OSError):
+                    self._tlog.close()
 
     def _on(self, m: Any, wall: float) -> None:
         t = m.get_type()

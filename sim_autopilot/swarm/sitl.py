@@ -22,7 +22,6 @@ import contextlib
 import json
 import logging
 import math
-import os
 import re
 import signal
 import socket
@@ -46,6 +45,7 @@ from swarm_companion.zenoh_config import make_config
 from ..mav import mavutil
 from ..params import ParamStore
 from ..setpoint_log import read_setpoint_log
+from .files import replaced
 from .metrics import Tracks, build_report
 from .recorder import Recorder, align_tracks
 from .scenario import Scenario
@@ -211,6 +211,7 @@ class SitlRun:
             "--mavlink", f"udpout:127.0.0.1:{self.mav_ports[uid]}",
             "--zenoh-listen", f"tcp/127.0.0.1:{self.zenoh_ports[uid]}",
             "--log-level", "INFO",
+            "--event-log", str(self._event_log(uid)),
         ]  # fmt: skip
         for e in earlier:
             argv += ["--zenoh-connect", f"tcp/127.0.0.1:{self.zenoh_ports[e]}"]
@@ -296,6 +297,13 @@ class SitlRun:
             self._fly(bus, boot0, statuses)
             wall_time = time.monotonic() - t_start_wall
             self._stop_all()
+            for uid, rec in self._recorders.items():
+                if rec.tlog_error is not None:  # in the report, and an error of the run
+                    t_s = (rec.tlog_error_wall_s - t_start_wall) * self.speedup
+                    self.action_log.append(
+                        {"t_s": round(t_s, 2), "kind": "tlog_failed", "uav": uid,
+                         "detail": rec.tlog_error}
+                    )  # fmt: skip
             counters = self._daemon_counters()
             report = self._report(t_start_wall, wall_time, counters)
             report["setup_wall_s"] = round(t_start_wall - wall0, 2)
@@ -434,13 +442,42 @@ class SitlRun:
             setpoint_period_s=1.0 / COMPANION_RATE_HZ,
             guidance=spec.describe(),
             per_vehicle=per,
-            events=list(self.action_log),
+            events=list(self.action_log) + self._daemon_events(clocks),
         )
         report["speedup"] = self.speedup
         return report
 
     def _setpoint_log(self, uid: int) -> Path:
         return self._log_dir / f"setpoints-{uid}.log"
+
+    def _event_log(self, uid: int) -> Path:
+        return self._log_dir / f"companion-{uid}.events.jsonl"
+
+    def _daemon_events(self, clocks: dict[int, Any]) -> list[dict[str, Any]]:
+        """Every companion's event log as report events on the common time base (a peer's
+        transition: ``peer_alive`` or ``peer_lost``, ``uav`` the one that saw it; a new place
+        in the hierarchy: ``reassigned``). A line that is not an event is skipped."""
+        out: list[dict[str, Any]] = []
+        for uid in self.sc.ids:
+            path = self._event_log(uid)
+            if not path.is_file():
+                continue
+            for line in path.read_text(errors="replace").splitlines():
+                try:
+                    e = json.loads(line)
+                    t = float(clocks[uid].common_s(np.array([float(e["t_s"])]))[0])
+                    if e["kind"] == "peer":
+                        kind = f"peer_{e['to']}"
+                        detail = f"UAV {e['uav']} ({e['cause']})"
+                    elif e["kind"] == "assignment":
+                        kind = "reassigned"
+                        detail = f"{e['role']}, frontal {e['frontal_id']}, leader {e['leader_id']}"
+                    else:
+                        continue
+                except (ValueError, KeyError, TypeError):
+                    continue  # a torn last line of a killed daemon
+                out.append({"t_s": round(t, 3), "kind": kind, "uav": uid, "detail": detail})
+        return out
 
 
 def progress_bar(
@@ -469,15 +506,6 @@ def progress_bar(
 
 
 def atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (a temp file renamed over it), mode 0644."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        os.fchmod(fd, 0o644)  # a report others read, not mkstemp's 0600
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """Write ``text`` to ``path`` whole or not at all (`files.replaced`), mode 0644."""
+    with replaced(path, "w") as f:
+        f.write(text)

@@ -92,14 +92,27 @@ def run_tasks(
     # spawned, not forked: the batch engine's kernels run on OpenMP threads, which a fork
     # cannot carry into the child; and each worker gets its share of the cores' threads
     threads = max(1, (os.cpu_count() or 1) // workers)
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=get_context("spawn"),
         initializer=worker_threads,
         initargs=(threads,),
-    ) as pool:
+    )
+    try:
         results = pool.map(_fly_packed, [(fly, t, settings) for t in todo])
-        return _collect(results, on_result)
+        out = _collect(results, on_result)
+    except BaseException:
+        # Ctrl-C, SIGTERM or a failed task: the workers are stopped now, not after their
+        # chunks (a pool's own shutdown waits for the running ones)
+        workers_now = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in workers_now:
+            proc.terminate()
+        for proc in workers_now:
+            proc.join(timeout=5.0)
+        raise
+    pool.shutdown(wait=True)
+    return out
 
 
 def run_chunks(

@@ -15,9 +15,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -25,6 +22,7 @@ import numpy as np
 
 from swarm_companion.formation import Formation, FormationError, loads
 
+from .files import replaced
 from .metrics import Tracks
 
 DEFAULT_MAX_RATE_HZ = 10.0
@@ -74,17 +72,8 @@ def save_tracks(
     if tracks.roll_rad is not None and tracks.pitch_rad is not None:
         arrays["roll_rad"] = np.asarray(tracks.roll_rad)[:, k]
         arrays["pitch_rad"] = np.asarray(tracks.pitch_rad)[:, k]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with replaced(path, "wb") as f:
+        np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
 
 
 def load_tracks(path: Path) -> tuple[Tracks, Formation]:
