@@ -4,6 +4,7 @@ error naming the file."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -97,6 +98,48 @@ def test_sigterm_stops_a_study_and_its_worker_processes(tmp_path: Path) -> None:
     argv = ["montecarlo", "--runs", "8", "--maneuvers", "cruise", "--workers", "2"]
     kids = _terminate_once_started([*argv, "--no-progress"], 2, tmp_path)
     _until(lambda: not [k for k in kids if _alive(k)], 10.0, "the workers gone")
+
+
+@pytest.mark.sitl
+def test_the_tlogs_of_a_killed_harness_hold_every_record_to_the_kill(tmp_path: Path) -> None:
+    """`swarm-sim sitl --tlog DIR` SIGKILLed (no clean-up at all) once both tlogs hold 200
+    records: each tlog reads to its end with pymavlink, every record whole, the last one
+    written within the last second before the kill."""
+    tlogs = tmp_path / "tlogs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_autopilot.swarm.cli", "sitl",
+         str(SCENARIOS / "v2_formed.toml"), "--tlog", str(tlogs), "--no-progress"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    kids: set[int] = set()
+    try:
+        paths = [tlogs / "uav1.tlog", tlogs / "uav2.tlog"]
+        _until(
+            lambda: all(p.is_file() and p.stat().st_size > 200 * 80 for p in paths),
+            120.0,
+            "both tlogs past 200 records",
+        )
+        kids = _children(proc.pid)
+        proc.kill()
+        proc.wait(timeout=10.0)
+        killed_unix = time.time()
+    finally:
+        for k in kids | _children(proc.pid):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(k, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    for path in paths:
+        log = mavutil.mavlink_connection(str(path))
+        n, bad, last = 0, 0, 0.0
+        while (m := log.recv_msg()) is not None:
+            n += 1
+            bad += m.get_type() == "BAD_DATA"
+            last = getattr(m, "_timestamp", last)
+        log.close()
+        assert n >= 200 and bad == 0, (path, n, bad)
+        assert killed_unix - 1.0 <= last <= killed_unix, (path, last, killed_unix)
 
 
 def test_a_full_disk_ends_the_tlog_not_the_recording(free_udp_port: Callable[[], int]) -> None:
