@@ -425,21 +425,7 @@ def separation_summary(
                             "phase": phase,
                         }
                     )
-    t_first, t_last = float(t[0]), float(t[-1])
-    if split_s is None:
-        durations = {"gathering": t_last - t_first, "holding": 0.0}
-    else:
-        cut = min(max(float(split_s), t_first), t_last)
-        durations = {"gathering": cut - t_first, "holding": t_last - cut}
-    phases = {
-        p: {
-            "min_separation_m": phase_min[p],
-            "collisions": counts[(p, "collision")],
-            "near_misses": counts[(p, "near_miss")],
-            "duration_s": durations[p],
-        }
-        for p in phase_mask
-    }
+    phases = phase_figures(phase_min, counts, float(t[0]), float(t[-1]), split_s)
     episodes.sort(key=lambda e: (e["t_s"], e["kind"] != "near_miss"))
     return {
         "min_separation_m": overall,
@@ -449,6 +435,32 @@ def separation_summary(
         "gathering": phases["gathering"],
         "holding": phases["holding"],
         "episodes": episodes,
+    }
+
+
+def phase_figures(
+    mins: dict[str, float | None],
+    counts: dict[tuple[str, str], int],
+    t_first: float,
+    t_last: float,
+    split_s: float | None,
+) -> dict[str, dict[str, Any]]:
+    """The ``gathering`` and ``holding`` blocks of `separation_summary`: each phase's
+    ``min_separation_m`` (``mins``), ``collisions`` and ``near_misses`` (``counts`` by
+    (phase, kind)) and ``duration_s`` (split at ``split_s``; None: all of it gathering)."""
+    if split_s is None:
+        durations = {"gathering": t_last - t_first, "holding": 0.0}
+    else:
+        cut = min(max(float(split_s), t_first), t_last)
+        durations = {"gathering": cut - t_first, "holding": t_last - cut}
+    return {
+        p: {
+            "min_separation_m": mins[p],
+            "collisions": counts[(p, "collision")],
+            "near_misses": counts[(p, "near_miss")],
+            "duration_s": durations[p],
+        }
+        for p in ("gathering", "holding")
     }
 
 

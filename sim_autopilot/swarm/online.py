@@ -55,6 +55,7 @@ from .metrics import (
     SETPOINT_PERIOD_S,
     Figures,
     Tracks,
+    phase_figures,
     report_from_figures,
 )
 
@@ -73,6 +74,8 @@ _GUIDED = int(ArduPlaneMode.GUIDED)
 _LOITER = int(ArduPlaneMode.LOITER)
 _FRAME_RULE = {SlotFrame.HEADING: 0, SlotFrame.COURSE: 1, SlotFrame.FORMATION: 1, SlotFrame.BODY: 2}
 
+# the sums of a stretch, in the same columns of a follower's floats (ff) and a run's (rf)
+_SUM2, _MAX, _SSUM2, _SMAX, _T0 = range(5)
 # follower columns, integers (fi) and floats (ff)
 _I_N_OWN, _I_GUIDED_K, _I_N_WIN, _I_HIDDEN = 0, 1, 2, 3
 _I_COLS = 4
@@ -95,6 +98,8 @@ _F_COLS = 18
 # run columns: integers (ri) and floats (rf)
 _R_START, _R_N, _R_MIN_PAIR = 0, 1, 2
 _R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0, _R_MIN, _R_GATHER, _R_HOLD, _R_MIN_T = range(9)
+assert (_F_SUM2, _F_MAX, _F_SSUM2, _F_SMAX, _F_T0) == (_SUM2, _MAX, _SSUM2, _SMAX, _T0)
+assert (_R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0) == (_SUM2, _MAX, _SSUM2, _SMAX, _T0)
 # setpoint columns: integers (si) and floats (sf)
 _S_COUNT, _S_FIRST, _S_HEAD, _S_LEN, _S_MIN, _S_MISSES = range(6)
 _S_PREV, _S_GAP = 0, 1
@@ -322,17 +327,8 @@ def _step(
             ff[f, _F_QREL], ff[f, _F_QREL + 1], ff[f, _F_QREL + 2] = q1x, q1y, q1z
             # convergence: sums since the follower last left its radius
             if e <= rc:
-                if fi[f, _I_N_OWN] == 0:
-                    ff[f, _F_T0] = t
-                    ff[f, _F_MAX] = 0.0
-                    ff[f, _F_SMAX] = 0.0
-                    ff[f, _F_SUM2] = 0.0
-                    ff[f, _F_SSUM2] = 0.0
+                _add_errors(ff[f], fi[f, _I_N_OWN], t, e, sh)
                 fi[f, _I_N_OWN] += 1
-                ff[f, _F_SUM2] += e * e
-                ff[f, _F_MAX] = max(ff[f, _F_MAX], e)
-                ff[f, _F_SSUM2] += sh * sh
-                ff[f, _F_SMAX] = max(ff[f, _F_SMAX], sh)
             else:
                 fi[f, _I_N_OWN] = 0
                 out = True
@@ -352,20 +348,12 @@ def _step(
             rf[r, _R_HOLD] = math.inf
         elif fol_lo[r + 1] > fol_lo[r]:
             if ri[r, _R_N] == 0:
-                rf[r, _R_T0] = t
-                rf[r, _R_SUM2] = 0.0
-                rf[r, _R_MAX] = 0.0
-                rf[r, _R_SSUM2] = 0.0
-                rf[r, _R_SMAX] = 0.0
                 hist[r, :] = 0
             nb = hist.shape[1]
             for f in range(fol_lo[r], fol_lo[r + 1]):
                 e, sh = err[f, 0], err[f, 1]
+                _add_errors(rf[r], ri[r, _R_N], t, e, sh)
                 ri[r, _R_N] += 1
-                rf[r, _R_SUM2] += e * e
-                rf[r, _R_MAX] = max(rf[r, _R_MAX], e)
-                rf[r, _R_SSUM2] += sh * sh
-                rf[r, _R_SMAX] = max(rf[r, _R_SMAX], sh)
                 hist[r, min(int(e / rc * nb), nb - 1)] += 1
     # 4. failsafes: LOITER entries of every vehicle
     for i in numba.prange(len(mode)):
@@ -373,6 +361,20 @@ def _step(
         if now and not loiter[i, 0]:
             loiter[i, 1] += 1
         loiter[i, 0] = now
+
+
+@numba.njit(cache=True, inline="always")
+def _add_errors(row: np.ndarray, n: int, t: float, e: float, sh: float) -> None:
+    """A sample's slot error ``e`` and shape error ``sh`` into the sums of a stretch (a
+    follower's or a run's: the same columns, `_SUM2` .. `_T0`) that has ``n`` samples; the
+    first one starts it at ``t``."""
+    if n == 0:
+        row[_SUM2] = row[_MAX] = row[_SSUM2] = row[_SMAX] = 0.0
+        row[_T0] = t
+    row[_SUM2] += e * e
+    row[_MAX] = max(row[_MAX], e)
+    row[_SSUM2] += sh * sh
+    row[_SMAX] = max(row[_SMAX], sh)
 
 
 @numba.njit(cache=True, inline="always")
@@ -771,20 +773,9 @@ class OnlineMetrics:
 
         if t_conv is None:
             mins = {"gathering": finite(min(rf[_R_GATHER], rf[_R_HOLD])), "holding": None}
-            durations = {"gathering": t_end - t_first, "holding": 0.0}
         else:
             mins = {"gathering": finite(rf[_R_GATHER]), "holding": finite(rf[_R_HOLD])}
-            cut = min(max(t_conv, t_first), t_end)
-            durations = {"gathering": cut - t_first, "holding": t_end - cut}
-        phases = {
-            p: {
-                "min_separation_m": mins[p],
-                "collisions": counts[(p, "collision")],
-                "near_misses": counts[(p, "near_miss")],
-                "duration_s": durations[p],
-            }
-            for p in ("gathering", "holding")
-        }
+        phases = phase_figures(mins, counts, t_first, t_end, t_conv)
         closest = None
         if math.isfinite(rf[_R_MIN]):
             uav, other = self._pair_ids[int(self._ri[r, _R_MIN_PAIR])]
