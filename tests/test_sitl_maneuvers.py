@@ -211,7 +211,7 @@ def test_light_turbulence_with_real_processes(tmp_path: Path) -> None:
     process by itself: the V forms within 1.5 x its lower bound + 60 s and holds at <= 1.5 m rms,
     with no collision and >= 10 m between any two UAVs over the whole run."""
     sc = load_scenario(SCENARIOS / "v5_level_turn_light.toml")
-    run = SitlRun(sc, SitlOptions(speedup=2.0, duration_s=260.0, progress=False))
+    run = SitlRun(sc, SitlOptions(speedup=2.5, duration_s=260.0, progress=False))
     report = run.run()
     f = report["formation"]
     assert f["converged"], report["vehicles"]
