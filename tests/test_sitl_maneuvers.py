@@ -37,7 +37,7 @@ MANEUVERS = [
     "v5_level_turn",
     "v5_helical",
 ]
-SPEEDUP = 2.5
+SPEEDUP = 2.75
 DURATION_S = 215.0  # the V forms by about 150 s: a minute and more of holding after it
 
 pytestmark = pytest.mark.sitl
