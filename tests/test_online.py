@@ -16,7 +16,7 @@ import pytest
 from test_metrics import ECHELON, P64, _arrivals, _flight, make_tracks, two_uav_formation
 
 from sim_autopilot.swarm.batch import BatchOptions, BatchRun
-from sim_autopilot.swarm.engine import environment, report_radii, top_speed_mps
+from sim_autopilot.swarm.engine import environment, report_radii
 from sim_autopilot.swarm.metrics import (
     build_report,
     frontal_in_camera,
@@ -25,7 +25,7 @@ from sim_autopilot.swarm.metrics import (
     slot_errors,
 )
 from sim_autopilot.swarm.online import HIST_BINS, OnlineMetrics, RunPlan, Window, report_from_tracks
-from sim_autopilot.swarm.scenario import load_scenario
+from sim_autopilot.swarm.scenario import load_scenario, top_speed_mps
 from swarm_companion.formation import Formation, Slot
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "mission_files" / "scenarios"

@@ -69,12 +69,11 @@ from .engine import (
     PeerNoise,
     environment,
     report_radii,
-    top_speed_mps,
     vehicle_config,
 )
 from .metrics import Tracks
 from .online import OnlineMetrics, RunPlan, Window
-from .scenario import Scenario
+from .scenario import Scenario, top_speed_mps
 from .sitl import progress_bar
 
 

@@ -42,7 +42,7 @@ from ..modes import FlightMode
 from ..params import ParamStore
 from ..vehicle import SimVehicle, VehicleConfig, VehicleSnapshot
 from .metrics import Tracks, build_report
-from .scenario import Scenario
+from .scenario import Scenario, top_speed_mps
 from .sitl import progress_bar
 
 DEFAULT_RATE_HZ = 50.0
@@ -145,12 +145,6 @@ class ReportOptions(Protocol):
     def collision_radius_m(self) -> float | None: ...
     @property
     def near_miss_m(self) -> float | None: ...
-
-
-def top_speed_mps(sc: Scenario) -> float:
-    """The scenario's top ground speed for `metrics.convergence_bound_s`: its top airspeed
-    (ARSPD_MAX) plus the wind speed."""
-    return sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"]) + math.hypot(*sc.wind_ned_mps)
 
 
 def report_radii(options: ReportOptions) -> dict[str, Any]:

@@ -290,6 +290,13 @@ def frontal_in_camera(
     return out
 
 
+def check_fov(fov_h_deg: float, fov_v_deg: float) -> None:
+    """A camera's field of view: each side within (0, 360] degrees, or ValueError naming it."""
+    for name, v in (("fov_h_deg", fov_h_deg), ("fov_v_deg", fov_v_deg)):
+        if not (math.isfinite(v) and 0.0 < v <= 360.0):
+            raise ValueError(f"{name} must be within (0, 360] degrees, got {v!r}")
+
+
 def frontal_out_of_view(
     tracks: Tracks, formation: Formation, fov_h_deg: float, fov_v_deg: float
 ) -> dict[int, np.ndarray]:
@@ -301,9 +308,7 @@ def frontal_out_of_view(
 
     Raises ValueError when the tracks have no roll and pitch, or a frontal UAV has no track.
     """
-    for name, v in (("fov_h_deg", fov_h_deg), ("fov_v_deg", fov_v_deg)):
-        if not (math.isfinite(v) and 0.0 < v <= 360.0):
-            raise ValueError(f"{name} must be within (0, 360] degrees, got {v!r}")
+    check_fov(fov_h_deg, fov_v_deg)
     half_h, half_v = math.radians(fov_h_deg) / 2.0, math.radians(fov_v_deg) / 2.0
     return {
         fid: (np.abs(az) > half_h) | (np.abs(el) > half_v)

@@ -55,6 +55,7 @@ from .metrics import (
     SETPOINT_PERIOD_S,
     Figures,
     Tracks,
+    check_fov,
     phase_figures,
     report_from_figures,
 )
@@ -510,9 +511,7 @@ class OnlineMetrics:
         if window is None:
             self._window = np.array([math.inf, 0.0, 0.0])
         else:
-            for name, fov in (("fov_h_deg", window.fov_h_deg), ("fov_v_deg", window.fov_v_deg)):
-                if not (math.isfinite(fov) and 0.0 < fov <= 360.0):
-                    raise ValueError(f"{name} must be within (0, 360] degrees, got {fov!r}")
+            check_fov(window.fov_h_deg, window.fov_v_deg)
             self._window = np.array(
                 [
                     window.from_s,

@@ -279,3 +279,10 @@ def load_scenario(path: str | Path) -> Scenario:
         params={k: float(v) for k, v in params.items()},
         description=str(doc.get("description", "")),
     )
+
+
+def top_speed_mps(sc: Scenario) -> float:
+    """The scenario's top ground speed for `metrics.convergence_bound_s`: its top airspeed
+    (ARSPD_MAX) plus the steady wind's speed (gusts average out over a join of a minute or
+    more)."""
+    return sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"]) + math.hypot(*sc.wind_ned_mps)

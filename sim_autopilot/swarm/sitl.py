@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import math
 import re
 import signal
 import socket
@@ -43,12 +42,11 @@ from swarm_companion.modes import SwarmCommand
 from swarm_companion.zenoh_config import make_config
 
 from ..mav import mavutil
-from ..params import ParamStore
 from ..setpoint_log import read_setpoint_log
 from .files import replaced
 from .metrics import Tracks, build_report
 from .recorder import Recorder, align_tracks
-from .scenario import Scenario
+from .scenario import Scenario, top_speed_mps
 
 log = logging.getLogger("swarm_sim.sitl")
 
@@ -424,10 +422,7 @@ class SitlRun:
                 if "guidance" in c:
                     entry["guidance"] = c["guidance"]
             per[uid] = entry
-        # the top ground speed: the top airspeed plus the steady wind (gusts average out over a
-        # join of a minute or more; the report's docs say so)
-        top_airspeed = self.sc.params.get("ARSPD_MAX", ParamStore()["ARSPD_MAX"])
-        top = top_airspeed + math.hypot(*self.sc.wind_ned_mps)
+        top = top_speed_mps(self.sc)
         spec = self.sc.formation.guidance
         report = build_report(
             tracks,
