@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint typecheck demo demo-single bench fmt clean
+.PHONY: install test lint typecheck warm demo demo-single bench fmt clean
 
 # MAVProxy is the independent ground station of the interoperability test; installed without
 # its GUI dependencies (OpenCV, VTK: hundreds of MB the headless test never loads).
@@ -26,11 +26,23 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-# Two passes: the tests that start no real-time processes on both cores at once (pytest-xdist),
-# then the ones that do (marked sitl: autopilots and companions flying in wall-clock time) one
+# numba compiles the batch engine's kernels on their first call (about 50 s on one core) and
+# caches them beside the sources: `warm` does it once, so that the test workers do not each
+# compile them; `test` runs it on one core while mypy runs on the other.
+WARM_SCENARIO := mission_files/scenarios/v5_straight_east_light.toml
+warm: $(STAMP)
+	$(BIN)/swarm-sim batch $(WARM_SCENARIO) --runs 2 --duration-s 2 --no-progress > /dev/null
+	$(BIN)/swarm-sim run $(WARM_SCENARIO) --duration-s 2 --no-progress > /dev/null
+
+# Three passes: the tests that start no real-time process, on both cores at once
+# (pytest-xdist; one numba thread per worker, as two workers with a thread per core each would
+# contend for the cores: 179 s against 316 s here); those that start one (marked process: an
+# autopilot, MAVProxy), two at a time; then the swarms and the timed daemons (marked sitl) one
 # by one, alone on the machine.
-test: lint typecheck
-	$(BIN)/pytest -q -n 2 -m "not sitl"
+test: lint
+	$(MAKE) --no-print-directory -j2 typecheck warm
+	NUMBA_NUM_THREADS=1 $(BIN)/pytest -q -n 2 -m "not sitl and not process"
+	NUMBA_NUM_THREADS=1 $(BIN)/pytest -q -n 2 -m process
 	$(BIN)/pytest -q -m sitl
 
 fmt: $(STAMP)

@@ -197,7 +197,7 @@ def test_bad_arguments_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
 # --- against sim-autopilot -------------------------------------------------------------------------
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_upload_download_clear(sim: str, tmp_path: Path) -> None:
     r = gcs("upload", str(HELICAL), "--mavlink", sim)
     assert r.returncode == 0, r.stderr
@@ -241,7 +241,7 @@ def test_upload_download_clear(sim: str, tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_listening_ground_station(free_udp_port: Callable[[], int], tmp_path: Path) -> None:
     """udpin: the autopilot streams to the ground station (`--out`), which answers back."""
     sim_port, gcs_port = free_udp_port(), free_udp_port()

@@ -26,7 +26,7 @@ from mavlink_helpers import Gcs, env_without_display, free_udp_port, sim_autopil
 from sim_autopilot.mav import mavlink
 from sim_autopilot.modes import FlightMode
 
-pytestmark = pytest.mark.sitl
+pytestmark = pytest.mark.process
 
 HOME_LAT, HOME_LON = -35.363262, 149.165237  # VehicleConfig's default home
 ALT_M = 1000.0  # the default start altitude above home

@@ -675,7 +675,7 @@ def _engage(link: AutopilotLink) -> None:
     assert link.engaged and link.mode() is FlightMode.GUIDED
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_sim_heartbeat_type_and_stream_rates(sim_link: AutopilotLink) -> None:
     link = sim_link
     assert link.autopilot_kind is AutopilotKind.ARDUPILOT
@@ -706,7 +706,7 @@ def test_sim_heartbeat_type_and_stream_rates(sim_link: AutopilotLink) -> None:
     assert c.heartbeats_sent >= 1
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_sim_guided_bank_20_deg(sim_link: AutopilotLink) -> None:
     link = sim_link
     _engage(link)
@@ -733,7 +733,7 @@ def test_sim_guided_bank_20_deg(sim_link: AutopilotLink) -> None:
     assert link.send_attitude_target(q, 0.6) is True
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_sim_operator_takeover(sim_link: AutopilotLink, start_sim: Callable[..., int]) -> None:
     link = sim_link
     _engage(link)
@@ -768,7 +768,7 @@ def test_sim_operator_takeover(sim_link: AutopilotLink, start_sim: Callable[...,
     assert link.send_attitude_target(q, 0.6) is True
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_sim_guided_timeout_falls_back_to_loiter(sim_link: AutopilotLink) -> None:
     from sim_autopilot.params import PARAM_SPECS  # the simulator's default, for the bound
 
@@ -818,7 +818,7 @@ def _timesync_probe(
                 return int(m.tc1), t_send, t_rx
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 @pytest.mark.parametrize("speedup", [1.0, 10.0])
 def test_sim_autopilot_time_tracks_time_boot(start_sim: Callable[..., int], speedup: float) -> None:
     """autopilot_time_s() against TIMESYNC replies (tc1 = the simulator's time, ns).
@@ -873,7 +873,7 @@ def test_sim_autopilot_time_tracks_time_boot(start_sim: Callable[..., int], spee
     )
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_close_stops_thread_and_wakes_waiters(start_sim: Callable[..., int]) -> None:
     port = start_sim(SIM_SPEEDUP)
     before = set(threading.enumerate())

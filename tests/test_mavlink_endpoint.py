@@ -89,7 +89,7 @@ def gcs(sitl: Sitl) -> Iterator[Gcs]:
         yield g
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_heartbeat_is_fixed_wing_ardupilot_with_named_modes(gcs: Gcs) -> None:
     hb = gcs.wait("HEARTBEAT", pred=lambda m: m.get_srcSystem() == SYSID)
     assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_FIXED_WING, 3)
@@ -101,7 +101,7 @@ def test_heartbeat_is_fixed_wing_ardupilot_with_named_modes(gcs: Gcs) -> None:
         assert names[int(mode)] == mode.name
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_start_position_maps_east_north_alt_to_ned(gcs: Gcs) -> None:
     lp = gcs.wait("LOCAL_POSITION_NED")
     t_s = lp.time_boot_ms / 1000.0
@@ -114,7 +114,7 @@ def test_start_position_maps_east_north_alt_to_ned(gcs: Gcs) -> None:
     assert gp.lat * 1e-7 == pytest.approx(HOME[0] + north / 111_000.0, abs=2e-4)
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_arm_mode_and_refusals(gcs: Gcs) -> None:
     c = mavlink
     assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == c.MAV_RESULT_ACCEPTED
@@ -178,7 +178,7 @@ def _download(gcs: Gcs) -> list[MissionItem]:
     return out
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_mission_round_trip_clear_and_set_current(gcs: Gcs) -> None:
     items = _items(450.0)
     ack = _upload(gcs, items)
@@ -191,7 +191,7 @@ def test_mission_round_trip_clear_and_set_current(gcs: Gcs) -> None:
     assert _download(gcs) == []
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_bad_item_gets_ack_code_and_old_mission_stays(gcs: Gcs) -> None:
     good = _items(300.0)
     assert _upload(gcs, good).type == 0
@@ -220,7 +220,7 @@ def _param_values(gcs: Gcs, n_expected: int) -> dict[str, Any]:
     return got
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_param_list_read_set_and_range_check(gcs: Gcs) -> None:
     store = ParamStore()
     gcs.mav.param_request_list_send(SYSID, 1)
@@ -259,7 +259,7 @@ def _rate_hz(msgs: list[Any]) -> float:
     return (len(t) - 1) / (t[-1] - t[0])
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_set_message_interval_rates_in_simulated_time(gcs: Gcs) -> None:
     c = mavlink
     ack = gcs.command(c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAVLINK_MSG_ID_SCALED_IMU, 20_000)
@@ -287,7 +287,7 @@ def test_set_message_interval_rates_in_simulated_time(gcs: Gcs) -> None:
     assert ack.result == c.MAV_RESULT_DENIED
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_request_message_and_unsupported_commands(gcs: Gcs) -> None:
     c = mavlink
     ack = gcs.command(c.MAV_CMD_REQUEST_MESSAGE, c.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
@@ -315,7 +315,7 @@ def test_request_message_and_unsupported_commands(gcs: Gcs) -> None:
     assert ack.result == c.MAV_RESULT_ACCEPTED
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_timesync_and_system_time_are_simulated_time(gcs: Gcs) -> None:
     gcs.mav.timesync_send(0, 123456789)
     ts = gcs.wait("TIMESYNC", pred=lambda m: m.ts1 == 123456789)
@@ -326,7 +326,7 @@ def test_timesync_and_system_time_are_simulated_time(gcs: Gcs) -> None:
     assert st.time_unix_usec > 1.6e15  # a unix epoch in microseconds (after 2020)
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs) -> None:
     with Gcs(sitl.port, sysid=254, compid=191, target=SYSID) as second:
         second.connect()
@@ -349,7 +349,7 @@ def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs)
     assert {"HEARTBEAT", "ATTITUDE"} <= kinds
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_guided_attitude_stream_then_timeout_to_loiter(gcs: Gcs) -> None:
     """The GUIDED acceptance check through the endpoint: 50 Hz SET_ATTITUDE_TARGET for 20 deg bank and
     thrust 0.7 gives ATTITUDE roll within 2 deg of 20 within 3 s of simulated time; when the
@@ -438,7 +438,7 @@ def test_bad_argument_exit_status_of_the_process() -> None:
     assert "argument --home: expected LAT,LON,ALT_M, got '-35,149'" in res.stderr
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_params_file_is_loaded(tmp_path: Path) -> None:
     good = tmp_path / "p.toml"
     good.write_text("[params]\nWP_RADIUS_M = 75.0\n")
@@ -462,7 +462,7 @@ def test_params_file_is_loaded(tmp_path: Path) -> None:
         assert proc.poll() is None
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_sigterm_exits_zero_and_releases_the_port(tmp_path: Path) -> None:
     port = free_udp_port()
     log = tmp_path / "log.txt"

@@ -278,7 +278,7 @@ def sitl_port(tmp_path: Path) -> Iterator[tuple[int, Callable[[], Any]]]:
         yield port, proc.poll
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_process_survives_fuzz_and_reports_exact_counts(
     sitl_port: tuple[int, Callable[[], Any]],
 ) -> None:

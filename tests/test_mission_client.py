@@ -366,7 +366,7 @@ def client(sim: int) -> Iterator[MissionClient]:
         conn.close()
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_upload_then_download_equals(client: MissionClient) -> None:
     for mission in (SQUARE, paper_mission("helical")):
         up = client.upload(mission, 10.0)
@@ -377,7 +377,7 @@ def test_upload_then_download_equals(client: MissionClient) -> None:
         assert mission_differences(mission, down.items, include_home=True) == []
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_clear_leaves_no_items(client: MissionClient) -> None:
     assert client.upload(SQUARE, 10.0).ok
     assert client.clear(10.0).ok
@@ -385,7 +385,7 @@ def test_clear_leaves_no_items(client: MissionClient) -> None:
     assert down.ok and down.items == ()
 
 
-@pytest.mark.sitl
+@pytest.mark.process
 def test_bad_item_gets_the_vehicles_code_and_old_mission_stays(client: MissionClient) -> None:
     assert client.upload(SQUARE, 10.0).ok
     bad = list(paper_mission("straight_east").items)

@@ -6,7 +6,9 @@ before the end) within 1.5 x its convergence lower bound, and no follower before
 convergence RMS slot error <= 2 m, max <= 6 m, minimum separation >= 10 m; no collision in the
 whole run; every follower's setpoint stream, as its autopilot received it, at >= 45 Hz on the
 mean once it was in GUIDED (50 Hz nominal; ten processes share two cores) with no gap as long
-as the autopilot's 1 s GUIDED timeout and no failsafe.
+as the autopilot's 1 s GUIDED timeout and no failsafe. In turbulence (the level turn, in light
+turbulence) also the floors of formation flight in real air: formed within 1.5 x the bound +
+60 s, slot rms <= 1.5 m, no two UAVs within 10 m over the whole run, gathering included.
 
 The report is then checked against the tlogs through an independent path: pymavlink's own log
 reader, each vehicle's stamps put on the tlogs' receive clock by a least-squares line (the
@@ -30,26 +32,31 @@ from sim_autopilot.swarm.scenario import Scenario, load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
-MANEUVERS = [
-    "v5_straight_east",
-    "v5_climb_east",
-    "v5_straight_north",
-    "v5_level_turn",
-    "v5_helical",
-]
+# scenario: (speed-up, duration); the V forms by about 150 s: a minute and more of holding
+# after it. The level turn is flown in light turbulence, the shared field evaluated by every
+# sim-autopilot process by itself (heavier: a lower speed-up); the calm level turn is flown by
+# the in-process and batch engines (tests/test_engine.py, tests/test_real_air.py).
 SPEEDUP = 2.75
-DURATION_S = 215.0  # the V forms by about 150 s: a minute and more of holding after it
+DURATION_S = 215.0
+MANEUVERS = {
+    "v5_straight_east": (SPEEDUP, DURATION_S),
+    "v5_climb_east": (SPEEDUP, DURATION_S),
+    "v5_straight_north": (SPEEDUP, DURATION_S),
+    "v5_level_turn_light": (2.5, 230.0),
+    "v5_helical": (SPEEDUP, DURATION_S),
+}
 
 pytestmark = pytest.mark.sitl
 
 
 def _fly(name: str, tmp: Path) -> tuple[SitlRun, dict[str, Any]]:
     sc = load_scenario(SCENARIOS / f"{name}.toml")
+    speedup, duration_s = MANEUVERS[name]
     run = SitlRun(
         sc,
         SitlOptions(
-            speedup=SPEEDUP,
-            duration_s=DURATION_S,
+            speedup=speedup,
+            duration_s=duration_s,
             progress=False,
             log_dir=tmp / "logs",
             tlog_dir=tmp / "tlogs",
@@ -59,7 +66,7 @@ def _fly(name: str, tmp: Path) -> tuple[SitlRun, dict[str, Any]]:
     return run, run.run()
 
 
-@pytest.fixture(scope="module", params=MANEUVERS)
+@pytest.fixture(scope="module", params=list(MANEUVERS))
 def flown(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[SitlRun, dict[str, Any], Path]:
@@ -69,7 +76,7 @@ def flown(
 
 
 def test_formation_bounds(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
-    _run, report, _ = flown
+    run, report, _ = flown
     f = report["formation"]
     assert f["converged"], report["vehicles"]
     followers = [v for v in report["vehicles"] if v["role"] == "follower"]
@@ -91,6 +98,10 @@ def test_formation_bounds(flown: tuple[SitlRun, dict[str, Any], Path]) -> None:
     # there was time to hold the V after it formed
     assert report["holding"]["duration_s"] >= 60.0
     assert report["formation"]["guidance"]["law"] == "pp"
+    if run.sc.turbulence != "none":  # the floors in real air
+        assert f["convergence_time_s"] <= 1.5 * f["convergence_bound_s"] + 60.0
+        assert f["slot_error_rms_m"] <= 1.5
+        assert report["min_separation_m"] >= 10.0  # the whole run, gathering included
 
 
 def _tlog_track(path: Path, home: tuple[float, float, float]) -> dict[str, np.ndarray]:
@@ -204,22 +215,3 @@ def test_the_in_process_engines_fly_as_the_processes_do(
     tol = max(0.2, 0.3 * f["slot_error_rms_m"])
     assert g["slot_error_rms_m"] == pytest.approx(f["slot_error_rms_m"], abs=tol)
     assert mine["min_separation_m"] == pytest.approx(report["min_separation_m"], abs=2.0)
-
-
-def test_light_turbulence_with_real_processes(tmp_path: Path) -> None:
-    """The level turn in light turbulence, the shared field evaluated by every sim-autopilot
-    process by itself: the V forms within 1.5 x its lower bound + 60 s and holds at <= 1.5 m rms,
-    with no collision and >= 10 m between any two UAVs over the whole run."""
-    sc = load_scenario(SCENARIOS / "v5_level_turn_light.toml")
-    run = SitlRun(sc, SitlOptions(speedup=2.5, duration_s=260.0, progress=False))
-    report = run.run()
-    f = report["formation"]
-    assert f["converged"], report["vehicles"]
-    assert f["convergence_time_s"] <= 1.5 * f["convergence_bound_s"] + 60.0
-    assert f["slot_error_rms_m"] <= 1.5
-    assert report["collisions"] == 0 and report["min_separation_m"] >= 10.0
-    for v in report["vehicles"]:
-        if v["role"] == "follower":
-            assert v["setpoint_rate_hz"] >= 45.0, v  # as in test_formation_bounds
-            assert v["setpoint_gap_max_s"] < 1.0, v
-            assert v["failsafes"] == 0, v
