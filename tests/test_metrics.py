@@ -630,6 +630,7 @@ def test_report_of_a_converging_flight() -> None:
         "setpoint_gap_max_s": None,
         "setpoint_deadline_misses": None,
         "failsafes": 0,
+        "lost_at_s": None,
     }
     initial = math.sqrt(28.0**2 + 62.5**2)  # |(28, 62.5)| = 68.485 m
     assert v2 == {
@@ -651,6 +652,7 @@ def test_report_of_a_converging_flight() -> None:
         "setpoint_gap_max_s": P64,
         "setpoint_deadline_misses": 0,
         "failsafes": 0,
+        "lost_at_s": None,
         "companion_setpoints_sent": 1234,
     }
     assert v3 == {
@@ -673,6 +675,7 @@ def test_report_of_a_converging_flight() -> None:
         "setpoint_gap_max_s": 129.0 / 64.0,  # 639/64 -> 768/64: 2.015625 s
         "setpoint_deadline_misses": 128,  # ceil(129 - 1.5)
         "failsafes": 1,  # one LOITER episode
+        "lost_at_s": None,
     }
     assert [(e["kind"], e["uav"]) for e in r["events"]] == [
         ("near_miss", 1),

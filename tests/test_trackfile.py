@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -67,6 +68,19 @@ def test_a_track_file_gives_back_the_decimated_tracks_and_the_formation(
         assert back.roll_rad is None and back.pitch_rad is None
     assert f2.priority == formation.priority and f2.slots == formation.slots
     assert list(tmp_path.iterdir()) == [path]  # no temp file left
+    assert back.alive is None
+
+
+def test_a_lost_vehicle_stays_lost_in_its_track_file(tmp_path: Path) -> None:
+    alive = np.ones((2, 11), dtype=bool)
+    alive[1, 7:] = False  # UAV 2 lost at t = 0.10 s
+    tr = dataclasses.replace(_tracks(), alive=alive)
+    path = tmp_path / "run.tracks.npz"
+    save_tracks(path, tr, v_formation(2, 30.0, 30.0, "alpha"), max_rate_hz=10.0)
+    back, _ = load_tracks(path)
+    assert back.alive is not None
+    assert back.alive.tolist() == [[True] * 3, [True, True, False]]  # samples 0, 5, 10
+    assert back.lost_at_s() == {2: pytest.approx(0.16)}
 
 
 def test_bad_track_files_are_named(tmp_path: Path) -> None:

@@ -118,6 +118,16 @@ def _load_checked(
         return 2
 
 
+_FAULT_FLAGS = (
+    ("--kill", "UAV@T", "lose UAV at T simulated s after START: SIGKILL its autopilot and "
+     "companion (repeatable)"),
+    ("--kill-companion", "UAV@T", "SIGKILL UAV's companion at T (repeatable)"),
+    ("--restart-companion", "UAV@T", "start a new companion for UAV at T (repeatable)"),
+    ("--freeze", "UAV@T:DURATION", "stop UAV's companion (SIGSTOP) at T for DURATION s, then "
+     "continue it: alive but silent (repeatable)"),
+)  # fmt: skip
+
+
 def run_sitl(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(
         prog="swarm-sim sitl",
@@ -147,6 +157,8 @@ def run_sitl(argv: Sequence[str]) -> int:
         "e.g. udp:127.0.0.1:14550 for QGroundControl (repeatable)",
     )
     _add_guidance_option(p)
+    for flag, form, text in _FAULT_FLAGS:
+        p.add_argument(flag, action="append", default=[], metavar=form, help=text)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     if a.speedup is not None and not 0.1 <= a.speedup <= 50:
@@ -162,6 +174,17 @@ def run_sitl(argv: Sequence[str]) -> int:
     )
     if isinstance(sc, int):
         return sc
+    from .faults import FaultError, check_faults, parse_fault_arg
+
+    try:
+        faults = tuple(
+            parse_fault_arg(flag, flag[2:].replace("-", "_"), v)
+            for flag, _, _ in _FAULT_FLAGS
+            for v in getattr(a, flag[2:].replace("-", "_"))
+        )
+        check_faults("swarm-sim sitl", (*sc.faults, *faults), sc.ids, a.duration_s or sc.duration_s)
+    except FaultError as e:
+        p.error(str(e))
     from .sitl import SitlOptions, SitlRun
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -174,6 +197,7 @@ def run_sitl(argv: Sequence[str]) -> int:
         log_dir=a.logs,
         progress=not a.no_progress,
         gcs=tuple(a.gcs),
+        faults=faults,
     )
     try:
         report = SitlRun(sc, opts).run()

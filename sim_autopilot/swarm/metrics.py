@@ -54,7 +54,13 @@ collision is also counted as a near miss. Counted over the whole run, and per ph
 (intervals that start before the formation's convergence time) and holding (from it on); an
 episode belongs to the phase in which it starts. Each phase also has its own `min_separation_m`
 and `duration_s`. When the V never forms, the whole run is gathering and holding is empty
-(min_separation_m None, no episodes, duration 0).
+(min_separation_m None, no episodes, duration 0). An interval counts only while both vehicles
+of the pair are alive at both its ends (`Tracks.alive`): a lost vehicle is no obstacle.
+
+Lost vehicles (`Tracks.alive` False from a time on): the slot, shape and convergence figures
+are those of the formation as planned, so they are measured up to the first loss (the samples
+before it); separation is measured over the whole run among the vehicles alive. Each vehicle
+entry says when it was lost (`lost_at_s`).
 
 Setpoint stream of a follower (`setpoint_stats`): from the times, on the common time base, at
 which its AUTOPILOT received each SET_ATTITUDE_TARGET, over the interval during which the follower
@@ -99,8 +105,10 @@ class Tracks:
 
     ``t_s`` (T,) strictly increasing, s since START; ``pos_ned_m``, ``vel_ned_mps`` (N, T, 3);
     ``yaw_rad``, ``airspeed_mps``, ``mode`` (ArduPlane custom mode, int) (N, T); ``roll_rad``
-    and ``pitch_rad`` (N, T) or None (needed only for the BODY slot frame); ``extra`` any other
-    (N, T, ...) arrays, e.g. control surfaces. Shapes are checked on construction.
+    and ``pitch_rad`` (N, T) or None (needed only for the BODY slot frame); ``alive`` (N, T)
+    bool or None (every vehicle alive throughout): False from a lost vehicle's loss on, where
+    its other arrays hold its last known state; ``extra`` any other (N, T, ...) arrays, e.g.
+    control surfaces. Shapes are checked on construction.
     """
 
     ids: tuple[int, ...]
@@ -113,6 +121,7 @@ class Tracks:
     roll_rad: np.ndarray | None = None  # (N, T), for the BODY slot frame
     pitch_rad: np.ndarray | None = None  # (N, T), for the BODY slot frame
     extra: dict[str, np.ndarray] = field(default_factory=dict)  # e.g. surfaces (N, T, 4)
+    alive: np.ndarray | None = None  # (N, T) bool; None: every vehicle alive throughout
 
     def __post_init__(self) -> None:
         n = len(self.ids)
@@ -132,7 +141,10 @@ class Tracks:
             "mode": self.mode,
             "roll_rad": self.roll_rad,
             "pitch_rad": self.pitch_rad,
+            "alive": self.alive,
         }
+        if self.alive is not None and np.asarray(self.alive).dtype != np.bool_:
+            raise ValueError(f"Tracks.alive: must be bool, got {np.asarray(self.alive).dtype}")
         for name, arr in shapes.items():
             if arr is None:
                 continue
@@ -150,19 +162,40 @@ class Tracks:
 
     def since(self, t0_s: float) -> Tracks:
         """The part of the tracks at t >= t0_s."""
-        k = int(np.searchsorted(self.t_s, t0_s - 1e-9))
+        return self._cut(int(np.searchsorted(self.t_s, t0_s - 1e-9)), len(self.t_s))
+
+    def before(self, t1_s: float) -> Tracks:
+        """The part of the tracks at t < t1_s (the first sample at least)."""
+        return self._cut(0, max(1, int(np.searchsorted(self.t_s, t1_s - 1e-9))))
+
+    def _cut(self, k0: int, k1: int) -> Tracks:
+        def part(a: np.ndarray | None) -> Any:
+            return None if a is None else a[:, k0:k1]
+
         return Tracks(
             ids=self.ids,
-            t_s=self.t_s[k:],
-            pos_ned_m=self.pos_ned_m[:, k:],
-            vel_ned_mps=self.vel_ned_mps[:, k:],
-            yaw_rad=self.yaw_rad[:, k:],
-            airspeed_mps=self.airspeed_mps[:, k:],
-            mode=self.mode[:, k:],
-            roll_rad=None if self.roll_rad is None else self.roll_rad[:, k:],
-            pitch_rad=None if self.pitch_rad is None else self.pitch_rad[:, k:],
-            extra={name: a[:, k:] for name, a in self.extra.items()},
+            t_s=self.t_s[k0:k1],
+            pos_ned_m=part(self.pos_ned_m),
+            vel_ned_mps=part(self.vel_ned_mps),
+            yaw_rad=part(self.yaw_rad),
+            airspeed_mps=part(self.airspeed_mps),
+            mode=part(self.mode),
+            roll_rad=part(self.roll_rad),
+            pitch_rad=part(self.pitch_rad),
+            extra={name: a[:, k0:k1] for name, a in self.extra.items()},
+            alive=part(self.alive),
         )
+
+    def lost_at_s(self) -> dict[int, float]:
+        """Each lost vehicle's loss: the time of its first sample not alive, s."""
+        if self.alive is None:
+            return {}
+        out = {}
+        for i, uid in enumerate(self.ids):
+            dead = np.flatnonzero(~self.alive[i])
+            if dead.size:
+                out[uid] = float(self.t_s[dead[0]])
+        return out
 
 
 # --------------------------------------------------------------------------- slots
@@ -388,10 +421,18 @@ def separation_summary(
     episodes: list[dict[str, Any]] = []
     overall: float | None = None
     closest: dict[str, Any] | None = None
+    alive = tracks.alive
     for a in range(n):
         for b in range(a + 1, n):
             rel = tracks.pos_ned_m[a] - tracks.pos_ned_m[b]
             mins, s_at = _closest_on_segments(rel)
+            if alive is not None:  # a lost vehicle is no obstacle: its intervals do not count
+                both = alive[a] & alive[b]
+                ok = both[:-1] & both[1:] if len(t) > 1 else both
+                if not ok.all():
+                    mins = np.where(ok, mins, np.inf)
+                if not ok.any():
+                    continue
             k = int(np.argmin(mins))
             if overall is None or float(mins[k]) < overall:
                 closest = {
@@ -401,8 +442,7 @@ def separation_summary(
                 }
             overall = float(mins.min()) if overall is None else min(overall, float(mins.min()))
             for p, m in phase_mask.items():
-                if m.any():
-                    v = float(mins[m].min())
+                if m.any() and np.isfinite(v := float(mins[m].min())):
                     cur = phase_min[p]
                     phase_min[p] = v if cur is None else min(cur, v)
             for kind, radius in (("collision", collision_radius_m), ("near_miss", near_miss_m)):
@@ -703,16 +743,20 @@ def build_report(
     frontal_id, guided_from_s, convergence_time_s, convergence_bound_s, convergence_ratio,
     slot_error_rms_m, slot_error_max_m, shape_error_rms_m, shape_error_max_m (t >= its own
     convergence), initial_slot_distance_m, setpoints_received, setpoint_rate_hz,
-    setpoint_rate_min_1s_hz, setpoint_gap_max_s, setpoint_deadline_misses, failsafes, extras}]
+    setpoint_rate_min_1s_hz, setpoint_gap_max_s, setpoint_deadline_misses, failsafes,
+    lost_at_s (None unless `Tracks.alive` has it lost), extras}]
     (the same keys in every entry, None where they do not apply: the leader has no slot and
     no setpoint stream);
     events [{t_s, kind, uav, detail}] sorted by t_s: collision and near_miss episode starts,
     converged, and the given ones.
     """
-    tracks = tracks.since(0.0)
-    t = tracks.t_s
-    if len(t) == 0:
+    whole = tracks.since(0.0)
+    if len(whole.t_s) == 0:
         raise ValueError("build_report: the tracks have no samples at t >= 0")
+    lost = whole.lost_at_s()
+    # the formation's figures are of the V as planned: up to the first loss, if any
+    tracks = whole.before(min(lost.values())) if lost else whole
+    t = tracks.t_s
     errs = slot_errors(tracks, formation, slot_frame)
     shape_slots = shape_slot_positions(tracks, formation, slot_frame)
     shapes = _distances_to(tracks, shape_slots)
@@ -751,23 +795,23 @@ def build_report(
             g0 = guided_start_s(tracks, fid)
         f["guided_from_s"] = g0
         arrivals = (setpoint_arrivals_s or {}).get(fid)
-        if arrivals is not None and g0 is not None:
-            f.update(setpoint_stats(arrivals, g0, float(t[-1]), setpoint_period_s))
+        end_s = lost.get(fid, float(whole.t_s[-1]))  # to the end of the run, or its loss
+        if arrivals is not None and g0 is not None and end_s > g0:
+            f.update(setpoint_stats(arrivals, g0, end_s, setpoint_period_s))
     leader = formation.leader_id
     failsafes = {
-        uid: _episodes(tracks.mode[tracks.index(uid)] == ArduPlaneMode.LOITER)
-        if uid != leader
-        else 0
+        uid: _episodes(whole.mode[whole.index(uid)] == ArduPlaneMode.LOITER) if uid != leader else 0
         for uid in tracks.ids
     }
     figures = Figures(
         ids=tracks.ids,
-        sim_time_s=float(t[-1] - t[0]),
+        sim_time_s=float(whole.t_s[-1] - whole.t_s[0]),
         followers=followers,
         failsafes=failsafes,
         slot_after=(_rms(all_after), _max(all_after), _p95(all_after)),
         shape_after=(_rms(shape_after), _max(shape_after)),
-        separation=separation_summary(tracks, t_conv, collision_radius_m, near_miss_m),
+        separation=separation_summary(whole, t_conv, collision_radius_m, near_miss_m),
+        lost_at_s=lost,
     )
     return report_from_figures(
         figures,
@@ -805,6 +849,7 @@ class Figures:
     slot_after: tuple[float | None, float | None, float | None]
     shape_after: tuple[float | None, float | None]
     separation: dict[str, Any]
+    lost_at_s: dict[int, float] = field(default_factory=dict)  # lost vehicles: when
 
 
 def report_from_figures(
@@ -874,6 +919,7 @@ def report_from_figures(
             entry.update({k: f[k] for k in _FOLLOWER_FIELDS if k in f})
             entry["convergence_ratio"] = _ratio(conv[uid], bounds[uid])
         entry["failsafes"] = figures.failsafes[uid]
+        entry["lost_at_s"] = figures.lost_at_s.get(uid)
         extras = (per_vehicle or {}).get(uid, {})
         clash = sorted(set(extras) & set(entry))
         if clash:

@@ -15,6 +15,7 @@ import math
 import struct
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -201,6 +202,7 @@ def align_tracks(
     t_start_wall: float,
     speedup: float,
     duration_s: float,
+    lost: Iterable[int] = (),
 ) -> tuple[Tracks, dict[int, BootClock]]:
     """Put every vehicle's samples on one grid of common simulated time since START.
 
@@ -208,7 +210,8 @@ def align_tracks(
     (receive wall time, time_boot) per vehicle maps its stamps onto the wall clock, and so onto
     the common time `speedup · (wall − t_start_wall)` (that vehicle's `BootClock`, returned
     too, for anything else it stamped). Samples are then interpolated on the grid by their own
-    stamps (not by the jittery receive times).
+    stamps (not by the jittery receive times). A vehicle in ``lost`` (its processes killed) is
+    alive (`Tracks.alive`) up to its last report and not after.
     """
     # the grid starts with the recording (before START, while the V had not begun to gather)
     first = []
@@ -227,6 +230,8 @@ def align_tracks(
     va = np.zeros((n, tn))
     mode = np.zeros((n, tn), dtype=int)
     surf = np.zeros((n, tn, 4))
+    alive = np.ones((n, tn), dtype=bool)
+    lost_set = set(lost)
     clocks: dict[int, BootClock] = {}
     h = sc.home
     for i, uid in enumerate(ids):
@@ -252,6 +257,8 @@ def align_tracks(
         for j in range(3):
             euler[j, i] = np.interp(grid, common, angles[j])
         va[i] = np.interp(grid, common, a)
+        if uid in lost_set:
+            alive[i] = grid <= common[-1] + 1e-9
         idx = np.clip(np.searchsorted(common, grid), 0, len(md) - 1)
         mode[i] = md[idx]
         surf[i] = sf[idx]
@@ -266,5 +273,6 @@ def align_tracks(
         roll_rad=euler[0],
         pitch_rad=euler[1],
         extra={"servo_pwm": surf},
+        alive=alive if lost_set else None,
     )
     return tracks, clocks

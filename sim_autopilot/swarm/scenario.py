@@ -33,6 +33,11 @@ A scenario is a TOML file (paths inside it are relative to the file)::
     heading_deg = 90.0                        # 90 = East (the paper's ψ = 0 along X = East)
     airspeed_mps = 20.0
 
+    [[fault]]                                 # optional, any number: `faults.py`
+    kind = "kill"                             # kill | kill_companion | restart_companion | freeze
+    uav = 3
+    at_s = 40.0                               # simulated s after START
+
 Errors name the file, the key and the reason (`ScenarioError`).
 """
 
@@ -52,6 +57,7 @@ from swarm_companion.guidance_config import GuidanceSpecError
 
 from ..atmosphere import Turbulence
 from ..params import ParamError, ParamStore
+from .faults import Fault, FaultError, check_faults, fault_from_table
 
 DEFAULT_HOME = (-35.363262, 149.165237, 0.0)
 
@@ -86,6 +92,7 @@ class Scenario:
     params: dict[str, float] = field(default_factory=dict)
     field_modes: int = 1024  # Fourier modes of the shared turbulence field
     description: str = ""
+    faults: tuple[Fault, ...] = ()  # in time order
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -138,6 +145,7 @@ def load_scenario(path: str | Path) -> Scenario:
         "params",
         "guidance",
         "uav",
+        "fault",
     }
     for k in doc:
         if k not in known:
@@ -261,6 +269,18 @@ def load_scenario(path: str | Path) -> Scenario:
         ParamStore().update({k: float(v) for k, v in params.items()})
     except (ParamError, TypeError, ValueError) as e:
         raise ScenarioError(f"{src}: params: {e}") from None
+    raw_faults = doc.get("fault", [])
+    if not isinstance(raw_faults, list):
+        raise ScenarioError(f"{src}: fault must be [[fault]] tables")
+    try:
+        faults = check_faults(
+            src,
+            (fault_from_table(f"{src}: fault #{i}", t) for i, t in enumerate(raw_faults, 1)),
+            ids,
+            float(duration),
+        )
+    except FaultError as e:
+        raise ScenarioError(str(e)) from None
     return Scenario(
         name=name,
         path=p,
@@ -278,6 +298,7 @@ def load_scenario(path: str | Path) -> Scenario:
         field_modes=modes,
         params={k: float(v) for k, v in params.items()},
         description=str(doc.get("description", "")),
+        faults=faults,
     )
 
 

@@ -11,7 +11,11 @@ What it does, in order:
    multicast) without a formation file, and publishes the formation to them over Zenoh as the
    ground station does (a queryable, so late joiners get it too);
 5. waits until every companion reports, then sends the swarm START command and records every
-   vehicle's state until `duration_s` of simulated time have passed;
+   vehicle's state until `duration_s` of simulated time have passed, injecting the scenario's
+   and the options' faults (`faults.py`) on the way; simulated time is the furthest any
+   autopilot still flying has got since START (no one vehicle's clock), and a wall-clock
+   deadline (twice the flight's wall time at the speed-up, plus a minute) ends a run whose
+   simulators fall behind or stop;
 6. stops every process it started (SIGTERM, then SIGKILL) on every path, Ctrl-C included,
    aligns the tracks on a common time base, and writes the report, plots and tlogs.
 """
@@ -21,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import re
 import signal
 import socket
@@ -43,6 +48,7 @@ from swarm_companion.zenoh_config import make_config
 
 from ..mav import mavutil
 from ..setpoint_log import read_setpoint_log
+from .faults import Fault, check_faults
 from .files import replaced
 from .metrics import Tracks, build_report
 from .recorder import Recorder, align_tracks
@@ -73,9 +79,13 @@ class SitlOptions:
     log_dir: Path | None = None  # process logs; default a temp dir removed at the end
     progress: bool = True
     startup_timeout_s: float = 60.0
-    # scripted faults at simulated times after START: (t_s, action, uav id), action one of
+    # scripted actions at simulated times after START: (t_s, action, uav id), action one of
     # "kill_companion" (SIGKILL, as a crash), "start_companion", "kill_autopilot"
     actions: tuple[tuple[float, str, int], ...] = ()
+    # faults injected besides the scenario's own (`faults.py`)
+    faults: tuple[Fault, ...] = ()
+    # wall-clock limit of the flight after START, s (None: 2 x duration / speed-up + 60 s)
+    wall_deadline_s: float | None = None
     # ground stations (host, UDP port) that every autopilot also streams to and hears from,
     # as ArduPilot SITL's --out: QGroundControl or MAVProxy sees the whole swarm live
     gcs: tuple[tuple[str, int], ...] = ()
@@ -99,6 +109,10 @@ class SitlRun:
         self._procs: list[_Proc] = []
         self._recorders: dict[int, Recorder] = {}
         self._expected_dead: set[str] = set()
+        self.faults = check_faults(
+            "swarm-sim sitl", (*scenario.faults, *options.faults), scenario.ids, self.duration_s
+        )
+        self.lost: dict[int, float] = {}  # UAVs killed: when, s after START
         self.action_log: list[dict[str, Any]] = []
         self._log_dir = Path(".")
         self.mav_ports = {u.uav_id: free_port(socket.SOCK_DGRAM) for u in scenario.uavs}
@@ -121,6 +135,9 @@ class SitlRun:
     def _stop_all(self) -> None:
         for r in self._recorders.values():
             r.stop()
+        for proc in self._procs:  # a frozen process would not act on SIGTERM until continued
+            if proc.popen.poll() is None:
+                proc.popen.send_signal(signal.SIGCONT)
         # companions first (their autopilots would fall back to LOITER), then autopilots
         for proc in sorted(self._procs, key=lambda p: not p.name.startswith("companion")):
             if proc.popen.poll() is None:
@@ -156,12 +173,25 @@ class SitlRun:
                 log_name=f"companion-{uid}.{n}",
             )
         elif action == "kill_autopilot":
-            proc = next(p for p in self._procs if p.name == f"autopilot-{uid}")
-            proc.popen.kill()
-            proc.popen.wait()
-            self._expected_dead.add(proc.name)
+            self._kill(f"autopilot-{uid}")
+        elif action == "kill":  # the UAV is lost: both its processes at once
+            self._kill(f"autopilot-{uid}", f"companion-{uid}")
+            self.lost[uid] = t_s
+        elif action in ("freeze", "thaw"):
+            proc = self._companion(uid)
+            if proc is not None and proc.popen.poll() is None:
+                proc.popen.send_signal(signal.SIGSTOP if action == "freeze" else signal.SIGCONT)
         else:
             raise ValueError(f"unknown action {action!r}")
+
+    def _kill(self, *names: str) -> None:
+        procs = [p for p in self._procs if p.name in names and p.popen.poll() is None]
+        for proc in procs:
+            proc.popen.kill()
+        for proc in procs:
+            proc.popen.wait()
+            self._expected_dead.add(proc.name)
+        self._expected_dead.update(names)
 
     def _check_alive(self) -> None:
         for proc in self._procs:
@@ -287,8 +317,7 @@ class SitlRun:
             }
             t_start_wall = time.monotonic()
             start_unix_s = time.time()  # the tlogs' clock (their records' receive stamps)
-            leader = self.sc.formation.leader_id
-            boot0 = self._recorders[leader].last_boot_s
+            boot0 = {uid: rec.last_boot_s for uid, rec in self._recorders.items()}
             pending = send_command(bus, SwarmCommand.START, 20.0, expect=frozenset(self.sc.ids))
             if pending:
                 raise RuntimeError(f"START not confirmed: {pending}")
@@ -320,27 +349,45 @@ class SitlRun:
             plot_run(self._full_tracks, self.sc.formation, report, self.opt.plot_dir, self.sc.name)
         return report
 
+    def _elapsed_s(self, boot0: dict[int, float]) -> float:
+        """Simulated s since START: the furthest any autopilot still flying has got."""
+        return max(
+            (rec.last_boot_s - boot0[uid] for uid, rec in self._recorders.items()
+             if uid not in self.lost and math.isfinite(boot0[uid])),
+            default=0.0,
+        )  # fmt: skip
+
     def _fly(
         self,
         bus: SwarmBus,
-        boot0: float,
+        boot0: dict[int, float],
         statuses: dict[int, list[tuple[float, int, float | None]]],
     ) -> None:
-        leader_rec = self._recorders[self.sc.formation.leader_id]
         bar = progress_bar(self.duration_s, self.opt.progress)
         seen_seq: dict[int, int] = {}
         last_shown = 0.0
-        actions = sorted(self.opt.actions)
+        actions = sorted([*self.opt.actions, *(a for f in self.faults for a in f.actions())])
+        limit = self.opt.wall_deadline_s
+        if limit is None:
+            limit = 2.0 * self.duration_s / self.speedup + 60.0
+        deadline = time.monotonic() + limit
         try:
             while True:
                 self._check_alive()
-                elapsed = leader_rec.last_boot_s - boot0
+                elapsed = self._elapsed_s(boot0)
+                if time.monotonic() > deadline:
+                    raise RuntimeError(
+                        f"the simulators fell behind: {elapsed:.1f} of {self.duration_s:g} "
+                        f"simulated s after {limit:.0f} s of wall time"
+                    )
                 while actions and elapsed >= actions[0][0]:
                     _, action, uid = actions.pop(0)
                     self._do(action, uid, elapsed)
                 if elapsed >= self.duration_s:
                     break
-                bus.wait_for_update(0.1)
+                # wake in time for the next action (to within a few ms of wall time)
+                due = min(actions[0][0] if actions else math.inf, self.duration_s)
+                bus.wait_for_update(min(0.1, max(0.002, (due - elapsed) / self.speedup)))
                 for uid, (m, _rx) in bus.latest_status().items():
                     if seen_seq.get(uid) != m.seq and uid in statuses:
                         seen_seq[uid] = m.seq
@@ -387,7 +434,7 @@ class SitlRun:
         counters: dict[int, dict[str, Any]],
     ) -> dict[str, Any]:
         full, clocks = align_tracks(
-            self._recorders, self.sc, t_start_wall, self.speedup, self.duration_s
+            self._recorders, self.sc, t_start_wall, self.speedup, self.duration_s, self.lost
         )
         self._full_tracks = full
         tracks = full.since(0.0)  # the metrics start at START

@@ -4,8 +4,8 @@
 ``.tracks.npz`` (numpy's compressed archive) and name it in the report (``tracks_file``):
 
 - ``ids`` (N,) int; ``t_s`` (T,) s since START; ``pos_ned_m``, ``vel_ned_mps`` (N, T, 3);
-  ``yaw_rad``, ``airspeed_mps``, ``mode`` (N, T); ``roll_rad``, ``pitch_rad`` (N, T) when the
-  tracks have them (as `metrics.Tracks`);
+  ``yaw_rad``, ``airspeed_mps``, ``mode`` (N, T); ``roll_rad``, ``pitch_rad`` (N, T) and
+  ``alive`` (N, T) bool when the tracks have them (as `metrics.Tracks`);
 - ``formation_toml``: the formation flown, as `Formation.to_toml` writes it;
 - ``max_rate_hz``: the decimation: samples are kept at most this often (the first sample of
   every 1/max_rate_hz; default 10 Hz, enough for the plots, a tenth of a 50 Hz run's size).
@@ -72,6 +72,8 @@ def save_tracks(
     if tracks.roll_rad is not None and tracks.pitch_rad is not None:
         arrays["roll_rad"] = np.asarray(tracks.roll_rad)[:, k]
         arrays["pitch_rad"] = np.asarray(tracks.pitch_rad)[:, k]
+    if tracks.alive is not None:
+        arrays["alive"] = np.asarray(tracks.alive)[:, k]
     with replaced(path, "wb") as f:
         np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
 
@@ -103,6 +105,7 @@ def load_tracks(path: Path) -> tuple[Tracks, Formation]:
             mode=data["mode"],
             roll_rad=data.get("roll_rad"),
             pitch_rad=data.get("pitch_rad"),
+            alive=data.get("alive"),
         )
     except (ValueError, TypeError) as e:
         raise TrackFileError(f"{path}: {e}") from None

@@ -1,0 +1,107 @@
+"""Faults injected into a SITL flight of real processes: the formed pair of v2_formed, its
+follower's companion frozen (SIGSTOP) at 10 s for 3 s, then the leader lost (both its
+processes SIGKILLed) at 25 s, in a 40 s flight at speed-up 4.
+
+The run must fly on to its end without the leader (simulated time is no one vehicle's clock);
+the lost leader is dead in the tracks from its last report on; the freeze costs the follower its
+GUIDED stream (its autopilot falls back by itself) and is seen by the leader's companion as a
+stale peer within the state timeout + 0.1 s; the leader's loss is seen by the follower within
+the same. Times are simulated seconds after START, from the report (events, tracks).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sim_autopilot.params import ParamStore
+from sim_autopilot.swarm.faults import Fault
+from sim_autopilot.swarm.scenario import load_scenario
+from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
+from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S as STATE_TIMEOUT_S
+from swarm_companion.modes import ArduPlaneMode
+
+SCENARIO = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios" / "v2_formed.toml"
+FREEZE_AT_S, FREEZE_S, KILL_AT_S, DURATION_S = 10.0, 3.0, 25.0, 40.0
+GUIDED_TIMEOUT_S = ParamStore()["GUIDED_TIMEOUT_S"]  # setpoints lost this long: LOITER
+GUIDED, LOITER = ArduPlaneMode.GUIDED, ArduPlaneMode.LOITER
+
+pytestmark = pytest.mark.sitl
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
+    run = SitlRun(
+        load_scenario(SCENARIO),
+        SitlOptions(
+            speedup=4.0,
+            duration_s=DURATION_S,
+            progress=False,
+            log_dir=tmp_path_factory.mktemp("faultlogs"),
+            faults=(Fault(FREEZE_AT_S, "freeze", 2, FREEZE_S), Fault(KILL_AT_S, "kill", 1)),
+        ),
+    )
+    return run, run.run()
+
+
+def _event(report: dict[str, Any], kind: str, uav: int, about: str = "") -> list[float]:
+    return [
+        e["t_s"]
+        for e in report["events"]
+        if e["kind"] == kind and e["uav"] == uav and about in e["detail"]
+    ]
+
+
+def test_the_run_flies_on_to_its_end_without_the_leader(
+    flown: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    run, report = flown
+    (kill_t,) = _event(report, "kill", 1)
+    assert KILL_AT_S <= kill_t <= KILL_AT_S + 0.1  # the harness wakes for it
+    assert report["sim_time_s"] == pytest.approx(DURATION_S, abs=0.5)
+    procs = {p.name: p.popen.returncode for p in run._procs}
+    assert procs["autopilot-1"] == procs["companion-1"] == -9  # SIGKILLed
+    assert procs["autopilot-2"] == procs["companion-2"] == 0  # stopped at the end, SIGTERM
+    lead = {v["id"]: v for v in report["vehicles"]}[1]
+    # its last position report left within a sample of the kill
+    assert lead["lost_at_s"] == pytest.approx(kill_t, abs=0.3)
+    tracks = run.tracks
+    assert tracks is not None and tracks.alive is not None
+    t = tracks.t_s
+    assert tracks.alive[tracks.index(2)].all()
+    assert not tracks.alive[tracks.index(1)][t >= kill_t + 0.3].any()
+    assert tracks.alive[tracks.index(1)][t < kill_t - 0.3].all()
+
+
+def test_the_follower_notices_the_lost_leader_within_the_state_timeout(
+    flown: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    _, report = flown
+    (kill_t,) = _event(report, "kill", 1)
+    lost = [t for t in _event(report, "peer_lost", 2, "UAV 1 (") if t > kill_t - 1.0]
+    assert lost and 0.0 <= lost[0] - kill_t <= STATE_TIMEOUT_S + 0.1, lost
+
+
+def test_a_frozen_companion_goes_stale_and_its_autopilot_falls_back(
+    flown: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    run, report = flown
+    (freeze_t,) = _event(report, "freeze", 2)
+    (thaw_t,) = _event(report, "thaw", 2)
+    assert thaw_t - freeze_t == pytest.approx(FREEZE_S, abs=0.5)
+    # alive to Zenoh but silent: the leader's companion marks it lost once its states stop
+    lost = [t for t in _event(report, "peer_lost", 1, "UAV 2 (") if t > freeze_t - 1.0]
+    assert lost and 0.0 <= lost[0] - freeze_t <= STATE_TIMEOUT_S + 0.1, lost
+    back = [t for t in _event(report, "peer_alive", 1, "UAV 2 (") if t > freeze_t]
+    assert back and thaw_t <= back[0] <= thaw_t + 1.0, back
+    tracks = run.tracks
+    assert tracks is not None
+    t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
+    assert (mode[(t > 5.0) & (t < freeze_t)] == GUIDED).all()
+    loiter = t[(t >= freeze_t) & (mode == LOITER)]
+    assert loiter.size and loiter[0] - freeze_t <= GUIDED_TIMEOUT_S + 0.2 + 0.1
+    # continued, the companion takes GUIDED back (its mode worker retries once a wall second)
+    regained = t[(t > thaw_t) & (mode == GUIDED)]
+    assert regained.size and regained[0] < KILL_AT_S
