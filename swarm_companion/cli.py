@@ -61,6 +61,9 @@ _CONFIG_KEYS = {
     "cpu": int,
     "guidance": dict,
     "event_log": str,
+    "zenoh_loss": str,
+    "mavlink_loss": str,
+    "loss_seed": int,
 }
 
 
@@ -167,6 +170,18 @@ def run_daemon(argv: Sequence[str]) -> int:
         metavar="FILE",
         help="append every peer transition and re-assignment to FILE as JSON lines",
     )
+    for side in ("zenoh", "mavlink"):
+        p.add_argument(
+            f"--{side}-loss",
+            dest=f"{side}_loss",
+            default=None,
+            metavar="P[:BURST]",
+            help=f"fault injection: lose a share P of the {side.capitalize() if side == 'zenoh' else 'MAVLink'} "
+            "packets in and out, in bursts of BURST on the mean (default 1: independent)",
+        )
+    p.add_argument(
+        "--loss-seed", type=int, dest="loss_seed", default=None, help="seed of the losses (0)"
+    )
     a = p.parse_args(argv)
     if a.config is not None:
         _apply_config_file(a, p)
@@ -177,6 +192,15 @@ def run_daemon(argv: Sequence[str]) -> int:
         p.error(f"--uav-id must be 1..65535, got {a.uav_id}")
     if a.formation is not None and not a.formation.is_file():
         p.error(f"--formation {a.formation}: no such file")
+    from .fault_layer import parse_loss
+
+    losses = {}
+    for side in ("zenoh", "mavlink"):
+        text = getattr(a, f"{side}_loss")
+        try:
+            losses[side] = None if text is None else parse_loss(text)
+        except ValueError as e:
+            p.error(f"--{side}-loss: {e}")
     rate = 50.0 if a.rate_hz is None else a.rate_hz
     if not 1.0 <= rate <= 400.0:
         p.error(f"--rate-hz must be within 1..400, got {rate}")
@@ -211,6 +235,9 @@ def run_daemon(argv: Sequence[str]) -> int:
             new_leader_auto=a.new_leader_mode == "auto",
             guidance=getattr(a, "guidance", None),
             event_log=a.event_log,
+            zenoh_loss=losses["zenoh"],
+            mavlink_loss=losses["mavlink"],
+            loss_seed=a.loss_seed or 0,
         )
     )
 
@@ -218,8 +245,16 @@ def run_daemon(argv: Sequence[str]) -> int:
         log.info("signal %d: stopping", signum)
         daemon.stop()
 
+    def _partition(signum: int, _frame: FrameType | None) -> None:  # fault injection
+        daemon.faults.partition(signum == signal.SIGUSR1)
+        log.warning(
+            "Zenoh links %s (signal %d)", "cut" if signum == signal.SIGUSR1 else "restored", signum
+        )
+
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGUSR1, _partition)  # cut every Zenoh link (SIGUSR2 restores them)
+    signal.signal(signal.SIGUSR2, _partition)
     try:
         return daemon.run()
     except (FormationError, GuidanceSpecError) as e:  # (the formation's and our [guidance])

@@ -38,6 +38,7 @@ from typing import IO, Any
 from swarm_companion.bus import SwarmBus
 from swarm_companion.clock import DeadlineMeter
 from swarm_companion.companion import CompanionCore, Decision, OwnSample
+from swarm_companion.fault_layer import FaultLayer, LossSpec
 from swarm_companion.formation import Formation, FormationError, from_bytes, load
 from swarm_companion.link import AutopilotLink
 from swarm_companion.link_types import LinkConfig, OwnState
@@ -81,6 +82,9 @@ class DaemonConfig:
     formation_wait_s: float = 30.0  # wall s to wait for a formation over Zenoh
     guidance: Mapping[str, Any] | None = None  # [guidance] laid over the formation's
     event_log: Path | None = None  # JSON lines: every peer transition and re-assignment
+    zenoh_loss: LossSpec | None = None  # the fault layer's loss on the Zenoh side, both ways
+    mavlink_loss: LossSpec | None = None  # ... and on the MAVLink side, both ways
+    loss_seed: int = 0
 
 
 @dataclass
@@ -96,6 +100,8 @@ class DaemonCounters:
     bad_formations: int = 0
     events_logged: int = 0
     event_log_failed: bool = False  # a write failed (a full disk): the log stopped there
+    setpoints_lost: int = 0  # setpoints the fault layer dropped on their way out
+    faults: dict[str, int] = field(default_factory=dict)  # the fault layer's counters, at the end
     mode_requests: dict[str, int] = field(default_factory=dict)
 
 
@@ -223,6 +229,7 @@ class CompanionDaemon:
         self._bus_version = -1
         self._bus: SwarmBus | None = None
         self._processing_s: deque[float] = deque(maxlen=20000)
+        self.faults = FaultLayer(config.zenoh_loss, config.mavlink_loss, config.loss_seed)
 
     def stop(self) -> None:
         self._stop.set()
@@ -265,7 +272,10 @@ class CompanionDaemon:
             pending_formation: list[bytes] = []
             bus.on_formation(pending_formation.append)
             self._bus = bus
-            with AutopilotLink(link_cfg, clock=self._clock, on_position=self._on_position) as link:
+            drop_in = None if cfg.mavlink_loss is None else lambda: self.faults.drop("mavlink_in")
+            with AutopilotLink(
+                link_cfg, clock=self._clock, on_position=self._on_position, drop=drop_in
+            ) as link:
                 self.core = CompanionCore(
                     cfg.uav_id,
                     formation,
@@ -283,6 +293,7 @@ class CompanionDaemon:
                     worker.stop()
                     worker.join(timeout=5.0)
                     self.counters.states_received = bus.counters().states_accepted
+                    self.counters.faults = self.faults.counters()
         out = asdict(self.counters)
         if self.core is not None:
             out["guidance"] = self.core.guidance_spec.describe()
@@ -350,6 +361,8 @@ class CompanionDaemon:
                 self._bus_version = bus.state_version
                 frontal_updated = self._feed_peers(bus, link, core)
             for data in bus.drain_cmds():
+                if self.faults.partitioned:  # cut off: it never arrived
+                    continue
                 cmd = SwarmCommand.parse(data)
                 if cmd is None:
                     self.counters.bad_commands += 1
@@ -380,7 +393,10 @@ class CompanionDaemon:
                 deadlines.due(now_ap)
             else:
                 deadlines.not_due(now_ap)
-            if d.setpoint is not None:
+            if d.setpoint is not None and self.faults.drop("mavlink_out"):
+                self.counters.setpoints_lost += 1  # sent, as far as this UAV can know
+                deadlines.sent(now_ap)
+            elif d.setpoint is not None:
                 sp = d.setpoint  # (thrust None: the autopilot holds its airspeed)
                 if link.send_attitude_target(sp.q_body_to_ned, sp.thrust, sp.body_rates_radps):
                     self.counters.setpoints_sent += 1
@@ -392,7 +408,8 @@ class CompanionDaemon:
             next_deadline = now_ap + (1.5 if frontal_updated else 1.0) * period
             if now_ap >= next_status:
                 next_status = now_ap + STATUS_PERIOD_S
-                self._publish_status(bus, link, d, now_ap)
+                if not self.faults.partitioned:
+                    self._publish_status(bus, link, d, now_ap)
         end_ap = link.autopilot_time_s()
         if math.isfinite(end_ap):
             deadlines.not_due(end_ap)  # a gap still open at the end counts too
@@ -407,6 +424,8 @@ class CompanionDaemon:
             if self._seen.get(uid) == s.seq:
                 continue
             self._seen[uid] = s.seq
+            if self.faults.drop("zenoh_in"):
+                continue
             core.on_peer_state(s, link.autopilot_time_at(rx_mono))
             updated = updated or uid == frontal_id
         return updated
@@ -437,6 +456,8 @@ class CompanionDaemon:
             self._publish_state(bus, own, core)
 
     def _publish_state(self, bus: SwarmBus, own: OwnState, core: CompanionCore) -> None:
+        if self.faults.drop("zenoh_out"):
+            return
         role = core.monitor.own()
         self._seq = seq = (self._seq + 1) % (1 << 32)
         airspeed = own.airspeed_mps

@@ -99,11 +99,13 @@ class AutopilotLink:
         config: LinkConfig,
         clock: Callable[[], float] = time.monotonic,
         on_position: Callable[[OwnState], None] | None = None,
+        drop: Callable[[], bool] | None = None,
     ) -> None:
         self.config = config
         self._now = clock
         # (the daemon publishes its state from there without waking its loop)
         self._on_position = on_position
+        self._drop = drop  # the fault layer's MAVLink-in loss: True drops the frame read
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
@@ -306,6 +308,8 @@ class AutopilotLink:
                     log.warning("MAVLink receive error #%d on %s: %s", errors, conn.address, e)
                 self._stop.wait(0.1)
                 continue
+            if batch and self._drop is not None:
+                batch = [item for item in batch if not self._drop()]
             if batch:
                 with self._cond:
                     for msg, rx_s in batch:

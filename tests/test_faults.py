@@ -31,6 +31,8 @@ def test_command_line_faults_parse_to_what_they_say() -> None:
     freeze = parse_fault_arg("--freeze", "freeze", "2@30:10")
     assert freeze == Fault(30.0, "freeze", 2, 10.0)
     assert freeze.actions() == [(30.0, "freeze", 2), (40.0, "thaw", 2)]
+    cut = parse_fault_arg("--partition", "partition", "4@60:10")
+    assert cut.actions() == [(60.0, "partition", 4), (70.0, "heal", 4)]
     restart = parse_fault_arg("--restart-companion", "restart_companion", "4@70")
     assert restart.actions() == [(70.0, "start_companion", 4)]
 
@@ -41,7 +43,7 @@ def test_command_line_faults_parse_to_what_they_say() -> None:
         ("--kill", "kill", "3", "--kill: expected UAV@T (e.g. 3@40), got '3'"),
         ("--kill", "kill", "x@40", "--kill: expected UAV@T"),
         ("--kill", "kill", "3@soon", "--kill: expected UAV@T with numbers, got '3@soon'"),
-        ("--kill", "kill", "3@40:5", "a duration is for --freeze"),
+        ("--kill", "kill", "3@40:5", "a duration is for --freeze and --partition"),
         ("--kill", "kill", "0@40", "--kill: uav must be a UAV id 1..250, got 0"),
         ("--kill", "kill", "3@-1", "--kill: at_s must be a number of seconds >= 0, got -1.0"),
         ("--kill", "kill", "3@nan", "--kill: at_s must be a number of seconds >= 0, got nan"),
@@ -95,7 +97,7 @@ def test_a_scenario_file_carries_its_faults(tmp_path: Path) -> None:
         ('kind = "kill"\nuav = 2', "fault #1: at_s is missing"),
         ('kind = "kill"\nuav = 7\nat_s = 1', "kill of UAV 7: no such UAV (ids [1, 2])"),
         ('kind = "kill"\nuav = 2\nat_s = 61', "after the run's end (60 s)"),
-        ('kind = "kill"\nuav = 2\nat_s = 1\nduration_s = 2', "duration_s is for a freeze only"),
+        ('kind = "kill"\nuav = 2\nat_s = 1\nduration_s = 2', "for a freeze or a partition, not"),
     ],
 )
 def test_bad_fault_tables_are_refused_naming_file_and_entry(

@@ -1,6 +1,7 @@
-"""Faults injected into a SITL flight of real processes: the formed pair of v2_formed, its
-follower's companion frozen (SIGSTOP) at 10 s for 3 s, then the leader lost (both its
-processes SIGKILLed) at 25 s, in a 40 s flight at speed-up 4.
+"""Faults injected into SITL flights of real processes, the formed pair of v2_formed, 40 s at
+speed-up 4: its follower's companion frozen (SIGSTOP) at 10 s for 3 s, then the leader lost
+(both its processes SIGKILLed) at 25 s; and, in a second flight, the follower's Zenoh links cut
+for 5 s at 10 s (its companion's fault layer).
 
 The run must fly on to its end without the leader (simulated time is no one vehicle's clock);
 the lost leader is dead in the tracks from its last report on; the freeze costs the follower its
@@ -18,6 +19,7 @@ import pytest
 
 from sim_autopilot.params import ParamStore
 from sim_autopilot.swarm.faults import Fault
+from sim_autopilot.swarm.metrics import slot_errors
 from sim_autopilot.swarm.scenario import load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
 from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S as STATE_TIMEOUT_S
@@ -105,3 +107,46 @@ def test_a_frozen_companion_goes_stale_and_its_autopilot_falls_back(
     # continued, the companion takes GUIDED back (its mode worker retries once a wall second)
     regained = t[(t > thaw_t) & (mode == GUIDED)]
     assert regained.size and regained[0] < KILL_AT_S
+
+
+PARTITION_AT_S, PARTITION_S = 10.0, 5.0
+
+
+@pytest.fixture(scope="module")
+def partitioned(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
+    run = SitlRun(
+        load_scenario(SCENARIO),
+        SitlOptions(
+            speedup=4.0,
+            duration_s=DURATION_S,
+            progress=False,
+            log_dir=tmp_path_factory.mktemp("partitionlogs"),
+            faults=(Fault(PARTITION_AT_S, "partition", 2, PARTITION_S),),
+        ),
+    )
+    return run, run.run()
+
+
+def test_a_partition_is_seen_from_both_sides_and_healed(
+    partitioned: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    """UAV 2's Zenoh links cut for 5 s by its companion's fault layer: each side loses the other
+    within the state timeout + 0.1 s and has it back within 1 s of the links' return; UAV 2 is
+    back in GUIDED and in its slot by the end."""
+    run, report = partitioned
+    (cut_t,) = _event(report, "partition", 2)
+    (heal_t,) = _event(report, "heal", 2)
+    assert PARTITION_AT_S <= cut_t <= PARTITION_AT_S + 0.1
+    assert heal_t - cut_t == pytest.approx(PARTITION_S, abs=0.2)
+    for seer, seen in ((1, 2), (2, 1)):
+        lost = [t for t in _event(report, "peer_lost", seer, f"UAV {seen} (") if t > cut_t - 1.0]
+        assert lost and 0.0 <= lost[0] - cut_t <= STATE_TIMEOUT_S + 0.1, (seer, lost)
+        back = [t for t in _event(report, "peer_alive", seer, f"UAV {seen} (") if t > cut_t]
+        # (the harness's clock and the event logs' common time differ by a few ms)
+        assert back and heal_t - 0.05 <= back[0] <= heal_t + 1.0, (seer, back)
+    tracks = run.tracks
+    assert tracks is not None
+    t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
+    assert (mode[t > heal_t + 5.0] == GUIDED).all()
+    err = slot_errors(tracks, run.sc.formation)[2]
+    assert err[t > DURATION_S - 5.0].max() < 5.0

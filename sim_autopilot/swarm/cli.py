@@ -125,6 +125,8 @@ _FAULT_FLAGS = (
     ("--restart-companion", "UAV@T", "start a new companion for UAV at T (repeatable)"),
     ("--freeze", "UAV@T:DURATION", "stop UAV's companion (SIGSTOP) at T for DURATION s, then "
      "continue it: alive but silent (repeatable)"),
+    ("--partition", "UAV@T:DURATION", "cut UAV's Zenoh links at T for DURATION s (its "
+     "companion's fault layer) (repeatable)"),
 )  # fmt: skip
 
 
@@ -159,6 +161,13 @@ def run_sitl(argv: Sequence[str]) -> int:
     _add_guidance_option(p)
     for flag, form, text in _FAULT_FLAGS:
         p.add_argument(flag, action="append", default=[], metavar=form, help=text)
+    for side, name in (("zenoh", "Zenoh"), ("mavlink", "MAVLink")):
+        p.add_argument(
+            f"--{side}-loss",
+            metavar="P[:BURST]",
+            help=f"every companion loses a share P of its {name} packets in and out, in bursts "
+            "of BURST on the mean (default 1)",
+        )
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     if a.speedup is not None and not 0.1 <= a.speedup <= 50:
@@ -185,6 +194,15 @@ def run_sitl(argv: Sequence[str]) -> int:
         check_faults("swarm-sim sitl", (*sc.faults, *faults), sc.ids, a.duration_s or sc.duration_s)
     except FaultError as e:
         p.error(str(e))
+    from swarm_companion.fault_layer import parse_loss
+
+    for side in ("zenoh", "mavlink"):
+        text = getattr(a, f"{side}_loss")
+        if text is not None:
+            try:
+                parse_loss(text)
+            except ValueError as e:
+                p.error(f"--{side}-loss: {e}")
     from .sitl import SitlOptions, SitlRun
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -198,6 +216,8 @@ def run_sitl(argv: Sequence[str]) -> int:
         progress=not a.no_progress,
         gcs=tuple(a.gcs),
         faults=faults,
+        zenoh_loss=a.zenoh_loss,
+        mavlink_loss=a.mavlink_loss,
     )
     try:
         report = SitlRun(sc, opts).run()
@@ -1015,6 +1035,8 @@ def _dispatch(argv: Sequence[str] | None) -> int:
     if not args or args[0] in ("-h", "--help"):
         print(
             "usage: swarm-sim sitl SCENARIO [--speedup K] [--duration-s S] [--report FILE] [--plot DIR] [--tlog DIR]\n"
+            "                 [--kill UAV@T] [--kill-companion UAV@T] [--restart-companion UAV@T]\n"
+            "                 [--freeze UAV@T:S] [--partition UAV@T:S] [--zenoh-loss P[:B]] [--mavlink-loss P[:B]]\n"
             "       swarm-sim run SCENARIO [--duration-s S] [--turbulence L] [--gusts field|streams]\n"
             "                 [--wind-ned-mps N,E,D] [--seed S] [--report FILE] [--plot DIR]\n"
             "       swarm-sim batch SCENARIO [--runs N] [--seed S] [--duration-s S] [--report FILE]\n"

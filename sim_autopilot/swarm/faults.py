@@ -1,6 +1,7 @@
 """Injected faults: what `swarm-sim sitl` does to a vehicle's processes, and when.
 
-A fault names a UAV, a simulated time after START and, for a freeze, how long it lasts:
+A fault names a UAV, a simulated time after START and, for a freeze or a partition, how long
+it lasts:
 
 - ``kill``: the UAV is lost: its autopilot and its companion are SIGKILLed at once (an
   aircraft that crashed or whose power failed). From then on the UAV is dead in the tracks and
@@ -10,16 +11,19 @@ A fault names a UAV, a simulated time after START and, for a freeze, how long it
 - ``restart_companion``: a new companion process is started for the UAV (after a kill).
 - ``freeze``: the companion is stopped (SIGSTOP) for ``duration_s`` and then continued
   (SIGCONT): a hung computer, alive to its peers' transports but sending nothing.
+- ``partition``: the companion's Zenoh links are cut for ``duration_s`` by its own fault layer
+  (SIGUSR1, then SIGUSR2: `swarm_companion.fault_layer`): nothing in or out, the session open.
 
 They come from a scenario's ``[[fault]]`` tables::
 
     [[fault]]
-    kind = "kill"          # kill | kill_companion | restart_companion | freeze
+    kind = "kill"          # kill | kill_companion | restart_companion | freeze | partition
     uav = 3
     at_s = 40.0            # simulated s after START
-    # duration_s = 10.0    # freeze only
+    # duration_s = 10.0    # freeze and partition only
 
-or from `swarm-sim sitl`'s flags (``--kill 3@40``, ``--freeze 2@30:10``), which add to them.
+or from `swarm-sim sitl`'s flags (``--kill 3@40``, ``--freeze 2@30:10``, ``--partition
+4@60:10``), which add to them.
 Errors name where they are and why (`FaultError`).
 """
 
@@ -31,7 +35,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-FAULT_KINDS = ("kill", "kill_companion", "restart_companion", "freeze")
+FAULT_KINDS = ("kill", "kill_companion", "restart_companion", "freeze", "partition")
+_LASTING = {"freeze": "thaw", "partition": "heal"}  # the kinds with a duration: their end
 _ARG = re.compile(r"^\s*(\d+)\s*@\s*([^:]+?)\s*(?::\s*(.+?)\s*)?$")
 
 
@@ -44,14 +49,14 @@ class Fault:
     at_s: float  # simulated s after START
     kind: str  # one of FAULT_KINDS
     uav: int
-    duration_s: float = 0.0  # freeze only: how long the companion stays stopped
+    duration_s: float = 0.0  # freeze and partition: how long it lasts
 
     def actions(self) -> list[tuple[float, str, int]]:
         """The harness's timed actions for this fault: (t_s, action, uav)."""
-        if self.kind == "freeze":
+        if self.kind in _LASTING:
             return [
-                (self.at_s, "freeze", self.uav),
-                (self.at_s + self.duration_s, "thaw", self.uav),
+                (self.at_s, self.kind, self.uav),
+                (self.at_s + self.duration_s, _LASTING[self.kind], self.uav),
             ]
         if self.kind == "restart_companion":
             return [(self.at_s, "start_companion", self.uav)]
@@ -71,14 +76,14 @@ def make_fault(where: str, kind: str, uav: Any, at_s: Any, duration_s: Any = Non
     if isinstance(uav, bool) or not isinstance(uav, int) or not 1 <= uav <= 250:
         raise FaultError(f"{where}: uav must be a UAV id 1..250, got {uav!r}")
     t = _time(where, "at_s", at_s)
-    if kind == "freeze":
+    if kind in _LASTING:
         if duration_s is None:
-            raise FaultError(f"{where}: a freeze needs duration_s (how long it lasts)")
+            raise FaultError(f"{where}: a {kind} needs duration_s (how long it lasts)")
         d = _time(where, "duration_s", duration_s)
         if d <= 0.0:
             raise FaultError(f"{where}: duration_s must be positive, got {duration_s!r}")
     elif duration_s is not None:
-        raise FaultError(f"{where}: duration_s is for a freeze only, not for {kind}")
+        raise FaultError(f"{where}: duration_s is for a freeze or a partition, not for {kind}")
     else:
         d = 0.0
     return Fault(t, kind, uav, d)
@@ -98,12 +103,12 @@ def fault_from_table(where: str, table: Any) -> Fault:
 
 
 def parse_fault_arg(flag: str, kind: str, text: str) -> Fault:
-    """A command-line fault: ``UAV@T`` (``UAV@T:DURATION`` for a freeze)."""
+    """A command-line fault: ``UAV@T`` (``UAV@T:DURATION`` for a freeze or a partition)."""
     m = _ARG.match(text)
-    form = "UAV@T:DURATION" if kind == "freeze" else "UAV@T"
+    form = "UAV@T:DURATION" if kind in _LASTING else "UAV@T"
     if m is None:
         raise FaultError(
-            f"{flag}: expected {form} (e.g. 3@40{':10' if kind == 'freeze' else ''}), got {text!r}"
+            f"{flag}: expected {form} (e.g. 3@40{':10' if kind in _LASTING else ''}), got {text!r}"
         )
     uav_s, t_s, d_s = m.groups()
     try:
@@ -111,8 +116,10 @@ def parse_fault_arg(flag: str, kind: str, text: str) -> Fault:
         d = float(d_s) if d_s is not None else None
     except ValueError:
         raise FaultError(f"{flag}: expected {form} with numbers, got {text!r}") from None
-    if kind != "freeze" and d is not None:
-        raise FaultError(f"{flag}: expected {form}, got {text!r} (a duration is for --freeze)")
+    if kind not in _LASTING and d is not None:
+        raise FaultError(
+            f"{flag}: expected {form}, got {text!r} (a duration is for --freeze and --partition)"
+        )
     return make_fault(flag, kind, int(uav_s), t, d)
 
 

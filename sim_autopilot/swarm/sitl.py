@@ -69,6 +69,16 @@ def free_port(kind: int) -> int:
         return int(s.getsockname()[1])
 
 
+# the fault actions carried out by a signal to the companion (its fault layer: SIGUSR1 cuts
+# its Zenoh links, SIGUSR2 restores them)
+_SIGNALS = {
+    "freeze": signal.SIGSTOP,
+    "thaw": signal.SIGCONT,
+    "partition": signal.SIGUSR1,
+    "heal": signal.SIGUSR2,
+}
+
+
 @dataclass(frozen=True)
 class SitlOptions:
     speedup: float | None = None  # default: the scenario's
@@ -86,6 +96,10 @@ class SitlOptions:
     faults: tuple[Fault, ...] = ()
     # wall-clock limit of the flight after START, s (None: 2 x duration / speed-up + 60 s)
     wall_deadline_s: float | None = None
+    # every companion's fault layer: packet loss "P" or "P:BURST" on its Zenoh and MAVLink
+    # sides, both ways (`swarm_companion.fault_layer`), seeded by the UAV id
+    zenoh_loss: str | None = None
+    mavlink_loss: str | None = None
     # ground stations (host, UDP port) that every autopilot also streams to and hears from,
     # as ArduPilot SITL's --out: QGroundControl or MAVProxy sees the whole swarm live
     gcs: tuple[tuple[str, int], ...] = ()
@@ -177,10 +191,10 @@ class SitlRun:
         elif action == "kill":  # the UAV is lost: both its processes at once
             self._kill(f"autopilot-{uid}", f"companion-{uid}")
             self.lost[uid] = t_s
-        elif action in ("freeze", "thaw"):
+        elif action in _SIGNALS:
             proc = self._companion(uid)
             if proc is not None and proc.popen.poll() is None:
-                proc.popen.send_signal(signal.SIGSTOP if action == "freeze" else signal.SIGCONT)
+                proc.popen.send_signal(_SIGNALS[action])
         else:
             raise ValueError(f"unknown action {action!r}")
 
@@ -243,6 +257,12 @@ class SitlRun:
         ]  # fmt: skip
         for e in earlier:
             argv += ["--zenoh-connect", f"tcp/127.0.0.1:{self.zenoh_ports[e]}"]
+        if self.opt.zenoh_loss is not None:
+            argv += ["--zenoh-loss", self.opt.zenoh_loss]
+        if self.opt.mavlink_loss is not None:
+            argv += ["--mavlink-loss", self.opt.mavlink_loss]
+        if self.opt.zenoh_loss is not None or self.opt.mavlink_loss is not None:
+            argv += ["--loss-seed", str(self.sc.seed * 1000 + uid)]
         return argv
 
     # --- steps --------------------------------------------------------------------------------
