@@ -16,6 +16,7 @@ from sim_autopilot.swarm.cli import main
 from sim_autopilot.swarm.faults import Fault, FaultError, check_faults, parse_fault_arg
 from sim_autopilot.swarm.metrics import build_report, separation_summary
 from sim_autopilot.swarm.scenario import ScenarioError, load_scenario
+from swarm_companion.formation import Formation, Slot
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
 
@@ -198,3 +199,35 @@ def test_the_formation_figures_stop_at_the_first_loss() -> None:
     # alive, the pair was never closer than the slot: |(30, 30)| = 42.43 m
     assert rep["min_separation_m"] == pytest.approx(math.hypot(30.0, 30.0), abs=1e-9)
     assert rep["collisions"] == 0
+
+
+def test_the_survivors_v_is_judged_as_the_companions_replan_it() -> None:
+    # leader 1 east at 20 m/s, UAV 2 in its slot 30 m back and 30 m left, UAV 3 30 m back and
+    # 30 m right; the leader is lost at 10 s. The companions re-plan: UAV 2 leads, UAV 3
+    # follows it 60 m to its right (the difference of their places in the old leader's frame)
+    t = np.round(np.arange(0.0, 60.0 + 1e-9, 0.1), 10)
+    east = 20.0 * t
+    z = np.zeros_like(t)
+    lead = np.stack([z, east, z], axis=-1)
+    k = int(np.searchsorted(t, 10.0))
+    lead[k:] = lead[k - 1]  # held after the loss
+    left = np.stack([z + 30.0, east - 30.0, z], axis=-1)
+    right = np.stack([z - 30.0, east - 30.0, z], axis=-1)
+    drift = right.copy()
+    drift[:, 0] -= np.where(t >= 40.0, 5.0, 0.0)  # 5 m further right (south) from 40 s on
+    form = Formation(
+        "t", (1, 2, 3), {2: Slot(2, 1, (-30.0, -30.0, 0.0)), 3: Slot(3, 1, (-30.0, 30.0, 0.0))}
+    )
+    yaw = {u: math.pi / 2 for u in (1, 2, 3)}
+    kw = {"scenario": "t", "mode": "test", "seed": 0, "wall_time_s": 1.0, "top_speed_mps": 30.0}
+    for pos3, want in ((right, 0.0), (drift, 5.0)):
+        tracks = make_tracks(t, {1: lead, 2: left, 3: pos3}, yaw=yaw)
+        tracks = dataclasses.replace(tracks, alive=_lost_from(t, 3, 0, 10.0))
+        rep = build_report(tracks, form, **kw)  # type: ignore[arg-type]
+        r = rep["replanned"]
+        assert (r["from_s"], r["leader_id"], r["frontal_ids"]) == (40.0, 2, {"3": 2})
+        assert r["duration_s"] == pytest.approx(20.0)
+        assert r["slot_error_rms_m"] == pytest.approx(want, abs=1e-9)
+        assert r["slot_error_max_m"] == pytest.approx(want, abs=1e-9)
+    no_loss = build_report(make_tracks(t, {1: lead, 2: left, 3: right}, yaw=yaw), form, **kw)  # type: ignore[arg-type]
+    assert no_loss["replanned"] is None

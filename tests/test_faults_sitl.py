@@ -1,7 +1,8 @@
 """Faults injected into SITL flights of real processes, the formed pair of v2_formed, 40 s at
 speed-up 4: its follower's companion frozen (SIGSTOP) at 10 s for 3 s, then the leader lost
 (both its processes SIGKILLed) at 25 s; and, in a second flight, the follower's Zenoh links cut
-for 5 s at 10 s (its companion's fault layer).
+for 5 s at 10 s (its companion's fault layer). Then the formed V5 of v5_formed (85 s at its
+speed-up, 2.75): a middle UAV lost at 15 s, the leader at 40 s.
 
 The run must fly on to its end without the leader (simulated time is no one vehicle's clock);
 the lost leader is dead in the tracks from its last report on; the freeze costs the follower its
@@ -150,3 +151,57 @@ def test_a_partition_is_seen_from_both_sides_and_healed(
     assert (mode[t > heal_t + 5.0] == GUIDED).all()
     err = slot_errors(tracks, run.sc.formation)[2]
     assert err[t > DURATION_S - 5.0].max() < 5.0
+
+
+V5_FORMED = SCENARIO.with_name("v5_formed.toml")
+MIDDLE_AT_S, LEADER_AT_S, V5_DURATION_S = 15.0, 40.0, 85.0
+
+
+@pytest.fixture(scope="module")
+def losses(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
+    """The formed V5: UAV 2 (row 1 left, UAV 4's frontal) lost at 15 s, the leader at 40 s."""
+    run = SitlRun(
+        load_scenario(V5_FORMED),
+        SitlOptions(
+            duration_s=V5_DURATION_S,
+            progress=False,
+            log_dir=tmp_path_factory.mktemp("losslogs"),
+            faults=(Fault(MIDDLE_AT_S, "kill", 2), Fault(LEADER_AT_S, "kill", 1)),
+        ),
+    )
+    return run, run.run()
+
+
+def test_the_uav_behind_a_lost_middle_uav_reattaches_at_once(
+    losses: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    _, report = losses
+    (kill_t,) = _event(report, "kill", 2)
+    moved = [
+        t
+        for t in _event(report, "reassigned", 4, "follower, frontal 1, leader 1")
+        if t > kill_t - 1.0
+    ]
+    assert moved and 0.0 <= moved[0] - kill_t <= STATE_TIMEOUT_S + 0.1, moved
+
+
+def test_a_lost_leader_is_noticed_by_all_and_the_v_reforms_behind_the_next(
+    losses: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    _, report = losses
+    (kill_t,) = _event(report, "kill", 1)
+    for uav in (3, 4, 5):
+        lost = [t for t in _event(report, "peer_lost", uav, "UAV 1 (") if t > kill_t - 1.0]
+        assert lost and 0.0 <= lost[0] - kill_t <= STATE_TIMEOUT_S + 0.1, (uav, lost)
+    r = report["replanned"]
+    # UAV 3 leads; 4, which followed 2 and then 1, now flies behind 3 with the offsets of the
+    # V summed (60 m to its left); 5 still follows 3
+    assert (r["leader_id"], r["frontal_ids"]) == (3, {"4": 3, "5": 3})
+    assert r["from_s"] == pytest.approx(kill_t + 30.0, abs=0.05)
+    assert r["duration_s"] >= 10.0
+    assert r["slot_error_rms_m"] <= 2.0
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
+    lost_at = {v["id"]: v["lost_at_s"] for v in report["vehicles"]}
+    assert lost_at[2] == pytest.approx(MIDDLE_AT_S, abs=0.3)
+    assert lost_at[1] == pytest.approx(kill_t, abs=0.3)
+    assert lost_at[3] is lost_at[4] is lost_at[5] is None

@@ -40,6 +40,18 @@ def _summary(report: dict[str, Any]) -> str:
         f" (< {report['near_miss_m']:g} m); gathering min {_fmt(g['min_separation_m'])} m"
         f" {g['collisions']}/{g['near_misses']}, holding min {_fmt(h['min_separation_m'])} m"
         f" {h['collisions']}/{h['near_misses']}",
+    ]
+    lost = {v["id"]: v["lost_at_s"] for v in report["vehicles"] if v.get("lost_at_s") is not None}
+    if lost:
+        r = report.get("replanned")
+        after = (
+            f"; the V of the rest behind UAV {r['leader_id']} from {r['from_s']:.1f} s: slot error"
+            f" rms {_fmt(r['slot_error_rms_m'])} m, max {_fmt(r['slot_error_max_m'])} m"
+            if r
+            else ""
+        )
+        lines.append("lost: " + ", ".join(f"UAV {u} at {t:.2f} s" for u, t in lost.items()) + after)
+    lines += [
         "",
         f"{'uav':>4} {'role':<9}{'frontal':>8}{'conv s':>8}{'bound s':>8}{'ratio':>7}"
         f"{'rms m':>7}{'shape m':>8}{'sp Hz':>7}{'min 1s':>7}{'gap s':>7}{'missed':>7}",

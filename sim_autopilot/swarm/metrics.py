@@ -60,7 +60,12 @@ of the pair are alive at both its ends (`Tracks.alive`): a lost vehicle is no ob
 Lost vehicles (`Tracks.alive` False from a time on): the slot, shape and convergence figures
 are those of the formation as planned, so they are measured up to the first loss (the samples
 before it); separation is measured over the whole run among the vehicles alive. Each vehicle
-entry says when it was lost (`lost_at_s`).
+entry says when it was lost (`lost_at_s`). The V the survivors fly after the last loss is judged
+in ``replanned``: each live follower behind its first live UAV up its planned chain with the
+offsets summed, the highest-priority survivor leading (`replanned_formation`, the companions'
+own re-planning), from `replan_settle_s` (30 s) after the last loss to the end: slot error rms
+and max over those followers (None without samples; the block is None without a loss, or with
+fewer than two survivors).
 
 Setpoint stream of a follower (`setpoint_stats`): from the times, on the common time base, at
 which its AUTOPILOT received each SET_ATTITUDE_TARGET, over the interval during which the follower
@@ -79,6 +84,7 @@ the gaps.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -86,9 +92,10 @@ from typing import Any
 import numpy as np
 
 from swarm_companion.clock import MISS_TOLERANCE, missed_deadlines
-from swarm_companion.formation import Formation
+from swarm_companion.formation import Formation, Slot
 from swarm_companion.frames import euler_to_dcm, heading_dcm
 from swarm_companion.guidance import SlotFrame
+from swarm_companion.hierarchy import assignment
 from swarm_companion.kinematics import MIN_COURSE_SPEED_MPS
 from swarm_companion.modes import ArduPlaneMode
 
@@ -96,6 +103,7 @@ COLLISION_RADIUS_M = 3.0
 NEAR_MISS_M = 10.0
 CONVERGE_RADIUS_M = 5.0
 CONVERGE_HOLD_S = 10.0
+REPLAN_SETTLE_S = 30.0
 SETPOINT_PERIOD_S = 0.02
 
 
@@ -694,7 +702,7 @@ def _episodes(mask: np.ndarray) -> int:
 
 
 def _ratio(num: float | None, den: float | None) -> float | None:
-    if num is None or den is None or den == 0.0:
+    if num is None or den is None or abs(den) < 1e-9:  # (a bound of 0: no ratio)
         return None
     return num / den
 
@@ -723,6 +731,7 @@ def build_report(
     near_miss_m: float = NEAR_MISS_M,
     converge_radius_m: float = CONVERGE_RADIUS_M,
     converge_hold_s: float = CONVERGE_HOLD_S,
+    replan_settle_s: float = REPLAN_SETTLE_S,
 ) -> dict[str, Any]:
     """The run report (JSON-ready dict) from resampled tracks; see the module docstring.
 
@@ -734,7 +743,7 @@ def build_report(
     ``t_s``, ``kind``, ``uav``, ``detail``) join the computed ones.
 
     Keys: scenario, mode, seed, sim_time_s, wall_time_s, realtime_factor, min_separation_m,
-    closest_approach {uav, other, t_s} (None without pairs), collisions, near_misses, collision_radius_m, near_miss_m (whole run); gathering and holding
+    closest_approach {uav, other, t_s} (None without pairs), collisions, near_misses, collision_radius_m, near_miss_m (whole run); replanned {from_s, leader_id, frontal_ids, duration_s, slot_error_rms_m, slot_error_max_m} or None; gathering and holding
     {min_separation_m, collisions, near_misses, duration_s}; formation {converged,
     convergence_time_s, convergence_bound_s, convergence_ratio, converge_radius_m,
     converge_hold_s, slot_error_rms_m, slot_error_max_m, slot_error_p95_m, shape_error_rms_m,
@@ -812,6 +821,7 @@ def build_report(
         shape_after=(_rms(shape_after), _max(shape_after)),
         separation=separation_summary(whole, t_conv, collision_radius_m, near_miss_m),
         lost_at_s=lost,
+        replanned=_replanned(whole, formation, lost, slot_frame, replan_settle_s) if lost else None,
     )
     return report_from_figures(
         figures,
@@ -829,6 +839,45 @@ def build_report(
         converge_radius_m=converge_radius_m,
         converge_hold_s=converge_hold_s,
     )
+
+
+def replanned_formation(formation: Formation, live_ids: Any) -> Formation:
+    """The formation the companions fly with only ``live_ids`` alive: each follower behind its
+    first live UAV up its chain, the offsets summed (`swarm_companion.hierarchy.assignment`)."""
+    a = assignment(formation, live_ids)
+    slots = {
+        u: Slot(u, e.frontal_id, e.offset_frd_m)
+        for u, e in a.uavs.items()
+        if e.frontal_id is not None
+    }
+    return dataclasses.replace(formation, priority=tuple(a.uavs), slots=slots)
+
+
+def _replanned(
+    tracks: Tracks,
+    formation: Formation,
+    lost: dict[int, float],
+    slot_frame: SlotFrame,
+    settle_s: float,
+) -> dict[str, Any] | None:
+    """The report's ``replanned`` block: the V of the UAVs still alive after the last loss,
+    ``settle_s`` after it, to the end (None when fewer than two are left)."""
+    live = [u for u in tracks.ids if u not in lost]
+    if len(live) < 2:
+        return None
+    rf = replanned_formation(formation, live)
+    from_s = max(lost.values()) + settle_s
+    after = tracks.since(from_s)
+    errs = slot_errors(after, rf, slot_frame) if len(after.t_s) else {}
+    e = np.concatenate(list(errs.values())) if errs else np.zeros(0)
+    return {
+        "from_s": from_s,
+        "leader_id": rf.leader_id,
+        "frontal_ids": {str(u): s.frontal_id for u, s in rf.slots.items()},
+        "duration_s": float(after.t_s[-1] - after.t_s[0]) if len(after.t_s) > 1 else 0.0,
+        "slot_error_rms_m": _rms(e),
+        "slot_error_max_m": _max(e),
+    }
 
 
 @dataclass(frozen=True)
@@ -850,6 +899,7 @@ class Figures:
     shape_after: tuple[float | None, float | None]
     separation: dict[str, Any]
     lost_at_s: dict[int, float] = field(default_factory=dict)  # lost vehicles: when
+    replanned: dict[str, Any] | None = None  # the V re-planned after the last loss
 
 
 def report_from_figures(
@@ -964,6 +1014,7 @@ def report_from_figures(
             "guidance": dict(guidance) if guidance is not None else None,
         },
         "vehicles": vehicles,
+        "replanned": figures.replanned,
         "events": ev,
     }
 

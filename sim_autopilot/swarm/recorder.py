@@ -221,7 +221,9 @@ def align_tracks(
             if d.wall:
                 first.append(speedup * (d.wall[0] - t_start_wall))
     t0 = min(0.0, max(first)) if first else 0.0
-    grid = np.arange(math.ceil(t0 * RESAMPLE_HZ) / RESAMPLE_HZ, duration_s, 1.0 / RESAMPLE_HZ)
+    # whole multiples of the period (no float drift: START is exactly t = 0)
+    k0, k1 = math.ceil(t0 * RESAMPLE_HZ), math.ceil(duration_s * RESAMPLE_HZ - 1e-9)
+    grid = np.arange(k0, k1) / RESAMPLE_HZ
     ids = sc.ids
     n, tn = len(ids), len(grid)
     pos = np.zeros((n, tn, 3))
