@@ -187,6 +187,11 @@ class CompanionCore:
         self._peers[s.uav_id] = (s, rx_time_s)
         self._note(self.monitor.on_state(s.uav_id, rx_time_s), rx_time_s)
 
+    def resume(self, t_s: float) -> None:
+        """The daemon did not run until ``t_s``: its peers get a state timeout to be heard
+        again before they are judged (`HierarchyMonitor.resume`)."""
+        self.monitor.resume(t_s)
+
     def on_presence(self, uav_id: int, alive: bool, t_s: float) -> None:
         if uav_id != self.uav_id:
             self._note(self.monitor.on_liveliness(uav_id, alive, t_s), t_s)

@@ -101,6 +101,7 @@ class DaemonCounters:
     events_logged: int = 0
     event_log_failed: bool = False  # a write failed (a full disk): the log stopped there
     setpoints_lost: int = 0  # setpoints the fault layer dropped on their way out
+    stalls: int = 0  # times the loop had not run for half a state timeout (stopped, suspended)
     faults: dict[str, int] = field(default_factory=dict)  # the fault layer's counters, at the end
     mode_requests: dict[str, int] = field(default_factory=dict)
 
@@ -336,6 +337,7 @@ class CompanionDaemon:
         deadlines = DeadlineMeter(period)
         next_deadline = -math.inf
         wake_id: int | None = -1  # (no UAV has id -1: the first step sets the wake-up filter)
+        last_ap = math.nan
         while not self._stop.is_set():
             rate = max(link.clock_rate(), 1e-3)
             now_ap = link.autopilot_time_s()
@@ -349,6 +351,16 @@ class CompanionDaemon:
             now_ap = link.autopilot_time_at(now_mono)
             if not math.isfinite(now_ap):
                 continue
+            if now_ap - last_ap > 0.5 * cfg.state_timeout_s:  # (it runs every period at most)
+                # this process was not running (SIGSTOP, a suspended computer): what it did not
+                # hear in that time is no evidence against its peers
+                self.counters.stalls += 1
+                log.warning(
+                    "the loop did not run for %.2f s: peers not judged until heard",
+                    now_ap - last_ap,
+                )
+                core.resume(now_ap)
+            last_ap = now_ap
             if link.position_count != last_own_rx:  # (the reader thread publishes it)
                 own = link.own_state()
                 if own is not None:

@@ -27,6 +27,10 @@ ALIVE     token DELETE                                LOST      TOKEN_DELETE
 ALIVE     tick with last sample older than timeout    LOST      STATE_TIMEOUT
 ========  ==========================================  ========  ==================
 
+When the own daemon has not run for a while (a stopped process, a suspended computer), the
+peers' silence over that time says nothing about them: `PeerTracker.resume` gives every ALIVE
+peer one state timeout from then to be heard again.
+
 A sample is fresh while ``t_s - last_sample_t_s <= state_timeout_s`` (so with the 0.5 s default a
 peer last heard at 0.0 s is ALIVE at 0.5 s and LOST at any later tick). After a token DELETE,
 samples alone do not revive the peer (a late sample in flight must not flap it back): the token has
@@ -181,6 +185,16 @@ class PeerTracker:
                 uav_id, self._peers[uav_id], t_s, TransitionCause.STATE_TIMEOUT
             )
         return events
+
+    def resume(self, t_s: float) -> None:
+        """This UAV's own daemon did not run until ``t_s`` (stopped, suspended): a peer's silence
+        over that time is no evidence, since nothing could be heard. Every ALIVE peer's last
+        arrival moves up to ``t_s``, so it is judged only if it stays silent for a state timeout
+        from now. No transitions."""
+        t_s = _check_time(t_s)
+        for peer in self._peers.values():
+            if peer.state is PeerState.ALIVE and peer.last_sample_t_s is not None:
+                peer.last_sample_t_s = max(peer.last_sample_t_s, t_s)
 
     def state_of(self, uav_id: int) -> PeerState:
         """Current state of a peer (UNKNOWN if never heard of)."""
@@ -388,6 +402,10 @@ class HierarchyMonitor:
     def on_liveliness(self, uav_id: int, alive: bool, t_s: float) -> HierarchyUpdate:
         """A peer's liveliness token appeared or went at ``t_s``, s."""
         return self._update(self._tracker.on_liveliness(uav_id, alive, t_s))
+
+    def resume(self, t_s: float) -> None:
+        """The own daemon did not run until ``t_s``: `PeerTracker.resume`."""
+        self._tracker.resume(t_s)
 
     def tick(self, t_s: float) -> HierarchyUpdate:
         """Advance the clock to ``t_s``, s (call at the control rate)."""

@@ -231,3 +231,29 @@ def test_the_survivors_v_is_judged_as_the_companions_replan_it() -> None:
         assert r["slot_error_max_m"] == pytest.approx(want, abs=1e-9)
     no_loss = build_report(make_tracks(t, {1: lead, 2: left, 3: right}, yaw=yaw), form, **kw)  # type: ignore[arg-type]
     assert no_loss["replanned"] is None
+
+
+def test_a_follower_promoted_for_good_is_judged_on_its_stream_until_then() -> None:
+    # setpoints at 50 Hz from 0 to 20 s, when the follower took the lead for good; the run
+    # goes on to 40 s. Judged to 40 s its stream has a 20 s gap; to 20 s none.
+    t = np.round(np.arange(0.0, 40.0 + 1e-9, 0.1), 10)
+    z = np.zeros_like(t)
+    tracks = make_tracks(
+        t, {1: np.stack([z, 20.0 * t, z], -1), 2: np.stack([z + 30.0, 20.0 * t - 30.0, z], -1)}
+    )
+    arrivals = {2: np.arange(0.0, 20.0, 0.02)}
+    kw = {"scenario": "t", "mode": "test", "seed": 0, "wall_time_s": 1.0, "top_speed_mps": 30.0}
+    form = two_uav_formation((-30.0, -30.0, 0.0))
+    whole = build_report(tracks, form, setpoint_arrivals_s=arrivals, **kw)  # type: ignore[arg-type]
+    until = build_report(
+        tracks,
+        form,
+        setpoint_arrivals_s=arrivals,
+        guided_until_s={2: 20.0},
+        **kw,  # type: ignore[arg-type]
+    )
+    v_whole, v_until = whole["vehicles"][1], until["vehicles"][1]
+    assert v_whole["setpoint_gap_max_s"] == pytest.approx(20.02, abs=1e-6)
+    assert v_until["setpoint_gap_max_s"] == pytest.approx(0.02, abs=1e-6)
+    assert v_until["setpoint_rate_hz"] == pytest.approx(50.0, abs=1e-6)
+    assert v_whole["setpoint_rate_hz"] == pytest.approx(25.0, abs=1e-6)

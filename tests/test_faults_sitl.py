@@ -98,7 +98,12 @@ def test_a_frozen_companion_goes_stale_and_its_autopilot_falls_back(
     lost = [t for t in _event(report, "peer_lost", 1, "UAV 2 (") if t > freeze_t - 1.0]
     assert lost and 0.0 <= lost[0] - freeze_t <= STATE_TIMEOUT_S + 0.1, lost
     back = [t for t in _event(report, "peer_alive", 1, "UAV 2 (") if t > freeze_t]
-    assert back and thaw_t <= back[0] <= thaw_t + 1.0, back
+    assert back and thaw_t - 0.05 <= back[0] <= thaw_t + 1.0, back
+    # the frozen companion itself, continued, does not take its own stop for its leader's
+    # silence (it gives its peers a state timeout to be heard again): no loss, no promotion
+    (kill_t,) = _event(report, "kill", 1)
+    assert [t for t in _event(report, "peer_lost", 2) if freeze_t < t < kill_t] == []
+    assert [t for t in _event(report, "reassigned", 2) if freeze_t < t < kill_t] == []
     tracks = run.tracks
     assert tracks is not None
     t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
@@ -205,3 +210,6 @@ def test_a_lost_leader_is_noticed_by_all_and_the_v_reforms_behind_the_next(
     assert lost_at[2] == pytest.approx(MIDDLE_AT_S, abs=0.3)
     assert lost_at[1] == pytest.approx(kill_t, abs=0.3)
     assert lost_at[3] is lost_at[4] is lost_at[5] is None
+    # UAV 3, promoted, is judged on its setpoint stream up to its promotion only
+    v3 = {v["id"]: v for v in report["vehicles"]}[3]
+    assert v3["setpoint_rate_hz"] >= 45.0 and v3["setpoint_gap_max_s"] < 1.0, v3

@@ -52,6 +52,34 @@ def test_stale_state_is_lost_just_after_the_timeout() -> None:
     assert tracker.alive_ids() == frozenset()
 
 
+def test_after_its_own_stall_a_uav_gives_its_peers_one_timeout_to_be_heard() -> None:
+    # this UAV's daemon stopped until 3.0 s: without resume its peers would be lost at the first
+    # tick after it; with it, each ALIVE one is judged only from 3.0 s on
+    tracker = PeerTracker()
+    tracker.on_state(2, 0.0)
+    tracker.on_state(3, 0.0)
+    assert tracker.tick(0.6) == [
+        PeerTransition(2, 0.6, ALIVE, LOST, TransitionCause.STATE_TIMEOUT, 0.0),
+        PeerTransition(3, 0.6, ALIVE, LOST, TransitionCause.STATE_TIMEOUT, 0.0),
+    ]  # both lost
+    tracker.on_state(2, 0.7)  # 2 back; 3 stays lost
+    tracker.resume(3.0)
+    assert tracker.tick(3.0) == [] and tracker.tick(3.5) == []
+    assert tracker.states() == {2: ALIVE, 3: LOST}  # a lost peer is not revived by it
+    assert tracker.on_state(2, 3.2) == []  # heard again within the grace: never lost
+    assert tracker.tick(3.7) == []
+    assert tracker.tick(3.71) == [
+        PeerTransition(2, 3.71, ALIVE, LOST, TransitionCause.STATE_TIMEOUT, 3.2)
+    ]  # silent from its last sample on, it is lost a timeout later as ever
+    quiet = PeerTracker()
+    quiet.on_state(5, 0.0)
+    quiet.resume(3.0)
+    assert quiet.tick(3.5) == [] and quiet.state_of(5) is ALIVE
+    assert quiet.tick(3.51) == [
+        PeerTransition(5, 3.51, ALIVE, LOST, TransitionCause.STATE_TIMEOUT, 3.0)
+    ]  # never heard after the stall: lost one timeout after it
+
+
 def test_a_sample_after_loss_makes_the_peer_alive_again() -> None:
     tracker = PeerTracker()
     tracker.on_state(4, 10.0)

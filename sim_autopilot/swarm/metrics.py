@@ -71,7 +71,8 @@ Setpoint stream of a follower (`setpoint_stats`): from the times, on the common 
 which its AUTOPILOT received each SET_ATTITUDE_TARGET, over the interval during which the follower
 was meant to be in GUIDED: from `guided_from_s` (by default its first sample at t >= 0 in
 ArduPlane GUIDED; a later fall to LOITER is a failure and still counts as meant-to-be-GUIDED) to
-the end of the recording. `setpoint_rate_hz`: arrivals in the interval / its duration.
+the end of the recording, or its own loss, or its promotion to leader for good (`guided_until_s`;
+in SITL from its companion's event log). `setpoint_rate_hz`: arrivals in the interval / its duration.
 `setpoint_rate_min_1s_hz`: the fewest arrivals in any window [t, t + 1 s) inside the interval
 (None if it is shorter than 1 s). `setpoint_gap_max_s`: the longest stretch of the interval
 without an arrival, the stretches before the first and after the last arrival included.
@@ -724,6 +725,7 @@ def build_report(
     setpoint_arrivals_s: dict[int, np.ndarray] | None = None,
     setpoint_period_s: float = SETPOINT_PERIOD_S,
     guided_from_s: dict[int, float] | None = None,
+    guided_until_s: dict[int, float] | None = None,
     guidance: dict[str, Any] | None = None,
     per_vehicle: dict[int, dict[str, Any]] | None = None,
     events: list[dict[str, Any]] | None = None,
@@ -735,29 +737,30 @@ def build_report(
 ) -> dict[str, Any]:
     """The run report (JSON-ready dict) from resampled tracks; see the module docstring.
 
-    Uses the samples at t >= 0. ``setpoint_arrivals_s`` maps a follower to the times its
-    autopilot received a setpoint (a follower missing from it has no setpoint figures, an empty
-    array means none arrived); ``guided_from_s`` overrides the start of a follower's
-    meant-to-be-GUIDED interval; ``guidance`` is recorded as flown; ``per_vehicle`` extras are
-    added to the vehicle entries and may not replace a computed field; ``events`` (dicts with
-    ``t_s``, ``kind``, ``uav``, ``detail``) join the computed ones.
+        Uses the samples at t >= 0. ``setpoint_arrivals_s`` maps a follower to the times its
+        autopilot received a setpoint (a follower missing from it has no setpoint figures, an empty
+        array means none arrived); ``guided_until_s`` ends it for the followers given (a follower
+    promoted to leader, whose stream stops by design); ``guided_from_s`` overrides the start of a follower's
+        meant-to-be-GUIDED interval; ``guidance`` is recorded as flown; ``per_vehicle`` extras are
+        added to the vehicle entries and may not replace a computed field; ``events`` (dicts with
+        ``t_s``, ``kind``, ``uav``, ``detail``) join the computed ones.
 
-    Keys: scenario, mode, seed, sim_time_s, wall_time_s, realtime_factor, min_separation_m,
-    closest_approach {uav, other, t_s} (None without pairs), collisions, near_misses, collision_radius_m, near_miss_m (whole run); replanned {from_s, leader_id, frontal_ids, duration_s, slot_error_rms_m, slot_error_max_m} or None; gathering and holding
-    {min_separation_m, collisions, near_misses, duration_s}; formation {converged,
-    convergence_time_s, convergence_bound_s, convergence_ratio, converge_radius_m,
-    converge_hold_s, slot_error_rms_m, slot_error_max_m, slot_error_p95_m, shape_error_rms_m,
-    shape_error_max_m (all followers, t >= the formation's convergence),
-    min_separation_after_convergence_m, tracking, slot_frame, guidance}; vehicles [{id, role,
-    frontal_id, guided_from_s, convergence_time_s, convergence_bound_s, convergence_ratio,
-    slot_error_rms_m, slot_error_max_m, shape_error_rms_m, shape_error_max_m (t >= its own
-    convergence), initial_slot_distance_m, setpoints_received, setpoint_rate_hz,
-    setpoint_rate_min_1s_hz, setpoint_gap_max_s, setpoint_deadline_misses, failsafes,
-    lost_at_s (None unless `Tracks.alive` has it lost), extras}]
-    (the same keys in every entry, None where they do not apply: the leader has no slot and
-    no setpoint stream);
-    events [{t_s, kind, uav, detail}] sorted by t_s: collision and near_miss episode starts,
-    converged, and the given ones.
+        Keys: scenario, mode, seed, sim_time_s, wall_time_s, realtime_factor, min_separation_m,
+        closest_approach {uav, other, t_s} (None without pairs), collisions, near_misses, collision_radius_m, near_miss_m (whole run); replanned {from_s, leader_id, frontal_ids, duration_s, slot_error_rms_m, slot_error_max_m} or None; gathering and holding
+        {min_separation_m, collisions, near_misses, duration_s}; formation {converged,
+        convergence_time_s, convergence_bound_s, convergence_ratio, converge_radius_m,
+        converge_hold_s, slot_error_rms_m, slot_error_max_m, slot_error_p95_m, shape_error_rms_m,
+        shape_error_max_m (all followers, t >= the formation's convergence),
+        min_separation_after_convergence_m, tracking, slot_frame, guidance}; vehicles [{id, role,
+        frontal_id, guided_from_s, convergence_time_s, convergence_bound_s, convergence_ratio,
+        slot_error_rms_m, slot_error_max_m, shape_error_rms_m, shape_error_max_m (t >= its own
+        convergence), initial_slot_distance_m, setpoints_received, setpoint_rate_hz,
+        setpoint_rate_min_1s_hz, setpoint_gap_max_s, setpoint_deadline_misses, failsafes,
+        lost_at_s (None unless `Tracks.alive` has it lost), extras}]
+        (the same keys in every entry, None where they do not apply: the leader has no slot and
+        no setpoint stream);
+        events [{t_s, kind, uav, detail}] sorted by t_s: collision and near_miss episode starts,
+        converged, and the given ones.
     """
     whole = tracks.since(0.0)
     if len(whole.t_s) == 0:
@@ -804,7 +807,9 @@ def build_report(
             g0 = guided_start_s(tracks, fid)
         f["guided_from_s"] = g0
         arrivals = (setpoint_arrivals_s or {}).get(fid)
-        end_s = lost.get(fid, float(whole.t_s[-1]))  # to the end of the run, or its loss
+        # to the end of the run, its loss, or its promotion to leader (`guided_until_s`)
+        end_s = min(lost.get(fid, math.inf), float(whole.t_s[-1]))
+        end_s = min(end_s, (guided_until_s or {}).get(fid, math.inf))
         if arrivals is not None and g0 is not None and end_s > g0:
             f.update(setpoint_stats(arrivals, g0, end_s, setpoint_period_s))
     leader = formation.leader_id

@@ -491,6 +491,7 @@ class SitlRun:
             per[uid] = entry
         top = top_speed_mps(self.sc)
         spec = self.sc.formation.guidance
+        daemon_events = self._daemon_events(clocks)
         report = build_report(
             tracks,
             self.sc.formation,
@@ -504,7 +505,8 @@ class SitlRun:
             setpoint_period_s=1.0 / COMPANION_RATE_HZ,
             guidance=spec.describe(),
             per_vehicle=per,
-            events=list(self.action_log) + self._daemon_events(clocks),
+            events=list(self.action_log) + daemon_events,
+            guided_until_s=_promoted_at(daemon_events),
         )
         report["speedup"] = self.speedup
         return report
@@ -540,6 +542,16 @@ class SitlRun:
                     continue  # a torn last line of a killed daemon
                 out.append({"t_s": round(t, 3), "kind": kind, "uav": uid, "detail": detail})
         return out
+
+
+def _promoted_at(events: list[dict[str, Any]]) -> dict[int, float]:
+    """Each UAV whose companion's last place in the hierarchy was leader: when it took it
+    (a follower promoted, whose setpoint stream then ends by design)."""
+    last: dict[int, dict[str, Any]] = {}
+    for e in sorted(events, key=lambda e: e["t_s"]):
+        if e["kind"] == "reassigned":
+            last[e["uav"]] = e
+    return {u: e["t_s"] for u, e in last.items() if e["detail"].startswith("leader,")}
 
 
 def progress_bar(
