@@ -36,14 +36,21 @@ pytestmark = pytest.mark.sitl
 
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
+    faults = (Fault(FREEZE_AT_S, "freeze", 2, FREEZE_S), Fault(KILL_AT_S, "kill", 1))
+    return _fly(SCENARIO, tmp_path_factory.mktemp("faultlogs"), faults, 4.0, DURATION_S)
+
+
+def _fly(
+    scenario: Path, logs: Path, faults: tuple[Fault, ...], speedup: float | None, duration_s: float
+) -> tuple[SitlRun, dict[str, Any]]:
     run = SitlRun(
-        load_scenario(SCENARIO),
+        load_scenario(scenario),
         SitlOptions(
-            speedup=4.0,
-            duration_s=DURATION_S,
+            speedup=speedup,
+            duration_s=duration_s,
             progress=False,
-            log_dir=tmp_path_factory.mktemp("faultlogs"),
-            faults=(Fault(FREEZE_AT_S, "freeze", 2, FREEZE_S), Fault(KILL_AT_S, "kill", 1)),
+            log_dir=logs,
+            faults=faults,
         ),
     )
     return run, run.run()
@@ -120,17 +127,8 @@ PARTITION_AT_S, PARTITION_S = 10.0, 5.0
 
 @pytest.fixture(scope="module")
 def partitioned(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
-    run = SitlRun(
-        load_scenario(SCENARIO),
-        SitlOptions(
-            speedup=4.0,
-            duration_s=DURATION_S,
-            progress=False,
-            log_dir=tmp_path_factory.mktemp("partitionlogs"),
-            faults=(Fault(PARTITION_AT_S, "partition", 2, PARTITION_S),),
-        ),
-    )
-    return run, run.run()
+    faults = (Fault(PARTITION_AT_S, "partition", 2, PARTITION_S),)
+    return _fly(SCENARIO, tmp_path_factory.mktemp("partitionlogs"), faults, 4.0, DURATION_S)
 
 
 def test_a_partition_is_seen_from_both_sides_and_healed(
@@ -164,17 +162,10 @@ MIDDLE_AT_S, LEADER_AT_S, V5_DURATION_S = 15.0, 40.0, 85.0
 
 @pytest.fixture(scope="module")
 def losses(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
-    """The formed V5: UAV 2 (row 1 left, UAV 4's frontal) lost at 15 s, the leader at 40 s."""
-    run = SitlRun(
-        load_scenario(V5_FORMED),
-        SitlOptions(
-            duration_s=V5_DURATION_S,
-            progress=False,
-            log_dir=tmp_path_factory.mktemp("losslogs"),
-            faults=(Fault(MIDDLE_AT_S, "kill", 2), Fault(LEADER_AT_S, "kill", 1)),
-        ),
-    )
-    return run, run.run()
+    """The formed V5 at its speed-up: UAV 2 (row 1 left, UAV 4's frontal) lost at 15 s, the
+    leader at 40 s."""
+    faults = (Fault(MIDDLE_AT_S, "kill", 2), Fault(LEADER_AT_S, "kill", 1))
+    return _fly(V5_FORMED, tmp_path_factory.mktemp("losslogs"), faults, None, V5_DURATION_S)
 
 
 def test_the_uav_behind_a_lost_middle_uav_reattaches_at_once(
