@@ -2,7 +2,8 @@
 speed-up 4: its follower's companion frozen (SIGSTOP) at 10 s for 3 s, then the leader lost
 (both its processes SIGKILLed) at 25 s; and, in a second flight, the follower's Zenoh links cut
 for 5 s at 10 s (its companion's fault layer). Then the formed V5 of v5_formed (85 s at its
-speed-up, 2.75): a middle UAV lost at 15 s, the leader at 40 s.
+speed-up, 2.75): a middle UAV lost at 15 s, the leader at 40 s; and the leader's companion
+killed at 15 s while its autopilot flies on.
 
 The run must fly on to its end without the leader (simulated time is no one vehicle's clock);
 the lost leader is dead in the tracks from its last report on; the freeze costs the follower its
@@ -204,3 +205,33 @@ def test_a_lost_leader_is_noticed_by_all_and_the_v_reforms_behind_the_next(
     # UAV 3, promoted, is judged on its setpoint stream up to its promotion only
     v3 = {v["id"]: v for v in report["vehicles"]}[3]
     assert v3["setpoint_rate_hz"] >= 45.0 and v3["setpoint_gap_max_s"] < 1.0, v3
+
+
+LEADER_COMPANION_AT_S, INVISIBLE_DURATION_S = 15.0, 60.0
+
+
+@pytest.fixture(scope="module")
+def invisible(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
+    """The formed V5 at its speed-up, the leader's companion killed at 15 s: its autopilot
+    flies its mission on, unseen by the swarm."""
+    faults = (Fault(LEADER_COMPANION_AT_S, "kill_companion", 1),)
+    logs = tmp_path_factory.mktemp("invisiblelogs")
+    return _fly(V5_FORMED, logs, faults, None, INVISIBLE_DURATION_S)
+
+
+def test_an_invisible_leader_flying_on_is_not_flown_into(
+    invisible: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    run, report = invisible
+    (kill_t,) = _event(report, "kill_companion", 1)
+    for uav in (2, 3, 4, 5):  # its token goes with its companion
+        lost = [t for t in _event(report, "peer_lost", uav, "UAV 1 (") if t > kill_t - 1.0]
+        assert lost and 0.0 <= lost[0] - kill_t <= STATE_TIMEOUT_S + 0.1, (uav, lost)
+    promoted = [t for t in _event(report, "reassigned", 2, "leader,") if t > kill_t - 1.0]
+    assert promoted and promoted[0] - kill_t <= STATE_TIMEOUT_S + 0.1
+    tracks = run.tracks
+    assert tracks is not None and tracks.alive is None  # nobody lost: UAV 1 still flies
+    t, mode = tracks.t_s, tracks.mode[tracks.index(1)]
+    assert (mode[t > kill_t + 1.0] == ArduPlaneMode.AUTO).all()  # on its mission, unseen
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
+    assert report["min_separation_m"] >= 10.0
