@@ -170,14 +170,14 @@ def run_daemon(argv: Sequence[str]) -> int:
         metavar="FILE",
         help="append every peer transition and re-assignment to FILE as JSON lines",
     )
-    for side in ("zenoh", "mavlink"):
+    for side, name in (("zenoh", "Zenoh"), ("mavlink", "MAVLink")):
         p.add_argument(
             f"--{side}-loss",
             dest=f"{side}_loss",
             default=None,
             metavar="P[:BURST]",
-            help=f"fault injection: lose a share P of the {side.capitalize() if side == 'zenoh' else 'MAVLink'} "
-            "packets in and out, in bursts of BURST on the mean (default 1: independent)",
+            help=f"fault injection: lose a share P of the {name} packets in and out, in bursts "
+            "of BURST on the mean (default 1: independent)",
         )
     p.add_argument(
         "--loss-seed", type=int, dest="loss_seed", default=None, help="seed of the losses (0)"

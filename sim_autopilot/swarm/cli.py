@@ -130,15 +130,16 @@ def _load_checked(
         return 2
 
 
-_FAULT_FLAGS = (
-    ("--kill", "UAV@T", "lose UAV at T simulated s after START: SIGKILL its autopilot and "
-     "companion (repeatable)"),
-    ("--kill-companion", "UAV@T", "SIGKILL UAV's companion at T (repeatable)"),
-    ("--restart-companion", "UAV@T", "start a new companion for UAV at T (repeatable)"),
-    ("--freeze", "UAV@T:DURATION", "stop UAV's companion (SIGSTOP) at T for DURATION s, then "
-     "continue it: alive but silent (repeatable)"),
-    ("--partition", "UAV@T:DURATION", "cut UAV's Zenoh links at T for DURATION s (its "
-     "companion's fault layer) (repeatable)"),
+_FAULT_FLAGS = (  # flag, fault kind (= its argparse dest), metavar, help
+    ("--kill", "kill", "UAV@T", "lose UAV at T simulated s after START: SIGKILL its autopilot "
+     "and companion (repeatable)"),
+    ("--kill-companion", "kill_companion", "UAV@T", "SIGKILL UAV's companion at T (repeatable)"),
+    ("--restart-companion", "restart_companion", "UAV@T", "start a new companion for UAV at T "
+     "(repeatable)"),
+    ("--freeze", "freeze", "UAV@T:DURATION", "stop UAV's companion (SIGSTOP) at T for DURATION "
+     "s, then continue it: alive but silent (repeatable)"),
+    ("--partition", "partition", "UAV@T:DURATION", "cut UAV's Zenoh links at T for DURATION s "
+     "(its companion's fault layer) (repeatable)"),
 )  # fmt: skip
 
 
@@ -171,8 +172,8 @@ def run_sitl(argv: Sequence[str]) -> int:
         "e.g. udp:127.0.0.1:14550 for QGroundControl (repeatable)",
     )
     _add_guidance_option(p)
-    for flag, form, text in _FAULT_FLAGS:
-        p.add_argument(flag, action="append", default=[], metavar=form, help=text)
+    for flag, kind, form, text in _FAULT_FLAGS:
+        p.add_argument(flag, dest=kind, action="append", default=[], metavar=form, help=text)
     for side, name in (("zenoh", "Zenoh"), ("mavlink", "MAVLink")):
         p.add_argument(
             f"--{side}-loss",
@@ -195,26 +196,16 @@ def run_sitl(argv: Sequence[str]) -> int:
     )
     if isinstance(sc, int):
         return sc
-    from .faults import FaultError, check_faults, parse_fault_arg
+    from .faults import FaultError, parse_fault_arg
 
     try:
         faults = tuple(
-            parse_fault_arg(flag, flag[2:].replace("-", "_"), v)
-            for flag, _, _ in _FAULT_FLAGS
-            for v in getattr(a, flag[2:].replace("-", "_"))
+            parse_fault_arg(flag, kind, v)
+            for flag, kind, _, _ in _FAULT_FLAGS
+            for v in getattr(a, kind)
         )
-        check_faults("swarm-sim sitl", (*sc.faults, *faults), sc.ids, a.duration_s or sc.duration_s)
     except FaultError as e:
         p.error(str(e))
-    from swarm_companion.fault_layer import parse_loss
-
-    for side in ("zenoh", "mavlink"):
-        text = getattr(a, f"{side}_loss")
-        if text is not None:
-            try:
-                parse_loss(text)
-            except ValueError as e:
-                p.error(f"--{side}-loss: {e}")
     from .sitl import SitlOptions, SitlRun
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -232,7 +223,11 @@ def run_sitl(argv: Sequence[str]) -> int:
         mavlink_loss=a.mavlink_loss,
     )
     try:
-        report = SitlRun(sc, opts).run()
+        run = SitlRun(sc, opts)  # checks the faults against the run, and the losses
+    except ValueError as e:
+        p.error(str(e))
+    try:
+        report = run.run()
     except KeyboardInterrupt:
         print("swarm-sim: interrupted; every process stopped", file=sys.stderr)
         return 130

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from swarm_companion.bus import SwarmBus
+from swarm_companion.fault_layer import parse_loss
 from swarm_companion.gcs.mission_client import LinkIds, MissionClient
 from swarm_companion.gcs.mission_file import mission_differences
 from swarm_companion.gcs.swarm import publish_formation, send_command
@@ -126,6 +127,15 @@ class SitlRun:
         self.faults = check_faults(
             "swarm-sim sitl", (*scenario.faults, *options.faults), scenario.ids, self.duration_s
         )
+        for flag, text in (
+            ("--zenoh-loss", options.zenoh_loss),
+            ("--mavlink-loss", options.mavlink_loss),
+        ):
+            if text is not None:  # (the companions parse it again; refused here, before them)
+                try:
+                    parse_loss(text)
+                except ValueError as e:
+                    raise ValueError(f"{flag}: {e}") from None
         self.lost: dict[int, float] = {}  # UAVs killed: when, s after START
         self.action_log: list[dict[str, Any]] = []
         self._log_dir = Path(".")
@@ -173,11 +183,7 @@ class SitlRun:
         log.info("t = %.1f s: %s %d", t_s, action, uid)
         self.action_log.append({"t_s": round(t_s, 2), "kind": action, "uav": uid, "detail": ""})
         if action == "kill_companion":
-            proc = self._companion(uid)
-            if proc is not None and proc.popen.poll() is None:
-                proc.popen.kill()
-                proc.popen.wait()
-                self._expected_dead.add(proc.name)
+            self._kill(f"companion-{uid}")
         elif action == "start_companion":
             n = sum(1 for p in self._procs if p.name.startswith(f"companion-{uid}"))
             self._spawn(
@@ -199,13 +205,12 @@ class SitlRun:
             raise ValueError(f"unknown action {action!r}")
 
     def _kill(self, *names: str) -> None:
+        self._expected_dead.update(names)
         procs = [p for p in self._procs if p.name in names and p.popen.poll() is None]
         for proc in procs:
             proc.popen.kill()
         for proc in procs:
             proc.popen.wait()
-            self._expected_dead.add(proc.name)
-        self._expected_dead.update(names)
 
     def _check_alive(self) -> None:
         for proc in self._procs:
