@@ -15,6 +15,17 @@ Engagement (when a follower's autopilot should be in GUIDED, and the leader's in
 - a follower promoted to leader (the leader is lost) holds course and altitude (CRUISE) unless
   told to fly the leader's mission (`new_leader_wish=ModeWish.AUTO`): if the swarm splits, every
   part gets a leader, and several leaders flying one mission would converge on one line.
+
+Isolation (`IsolationFallback`): a follower that hears no one at all, while the UAV it
+followed went silent (lost by the state timeout, its liveliness token not seen to go), is
+more likely cut off itself than the last one alive; so it does not take the lead. It stays in
+GUIDED and keeps flying its slot off its frontal UAV's last state carried along its last
+velocity (dead reckoning); ``dead_reckon_s`` (3 s) after that state its slot is raised by
+``layer_m`` (20 m) per priority rank, so that it flies straight on above the formation, at a
+height no other follower's fallback shares, without talking to anyone. When it hears the swarm
+again it takes its place in the hierarchy as before and the raise comes back down at
+``return_mps``. A follower whose frontal UAV's token went (its process ended: the link
+works) is promoted as before.
 """
 
 from __future__ import annotations
@@ -35,6 +46,7 @@ from swarm_companion.control import (
 )
 from swarm_companion.formation import Formation
 from swarm_companion.frames import GeoOrigin
+from swarm_companion.guard import GuardState, guard_step
 from swarm_companion.guidance import (
     GuidanceConfig,
     GuidanceState,
@@ -49,6 +61,8 @@ from swarm_companion.hierarchy import (
     DEFAULT_STATE_TIMEOUT_S,
     HierarchyMonitor,
     HierarchyUpdate,
+    PeerState,
+    TransitionCause,
 )
 from swarm_companion.kinematics import KinematicState, ScalarKinematics, Vec3, scalar_kinematics
 from swarm_companion.laws import FLOAT_LAWS, PurePursuit, law_accel_floats
@@ -100,10 +114,36 @@ class CoreCounters:
     stale_frontal: int = 0
     commands: dict[str, int] = field(default_factory=dict)
     events_dropped: int = 0  # hierarchy events pushed out of a full queue, unread
+    guard_yields: int = 0  # separation-guard yields begun (`swarm_companion.guard`)
+    guard_yield_s: float = (
+        0.0  # time spent yielding, s (cycles yielding x their dt; not the return)
+    )
 
 
 EVENT_QUEUE = 1024
 """Hierarchy events a core keeps until they are read (`CompanionCore.take_events`)."""
+
+
+@dataclass(frozen=True)
+class IsolationFallback:
+    """What a follower does when it hears no one at all (`CompanionCore`, module docstring).
+
+    ``dead_reckon_s``: how long after its frontal UAV's last state it keeps flying its slot
+    off that state carried along its last velocity; ``layer_m``: then its slot is raised by
+    this many metres per priority rank (rank 1 the first follower); ``return_mps``: the rate
+    at which the raise is taken back once it hears the swarm again.
+    """
+
+    dead_reckon_s: float = 3.0
+    layer_m: float = 20.0
+    return_mps: float = 1.5
+
+    def __post_init__(self) -> None:
+        values = (self.dead_reckon_s, self.layer_m, self.return_mps)
+        if not all(math.isfinite(v) for v in values) or min(values) < 0.0:
+            raise ValueError("IsolationFallback: every setting must be finite and >= 0")
+        if self.return_mps <= 0.0:
+            raise ValueError("IsolationFallback: return_mps must be > 0")
 
 
 class CompanionCore:
@@ -119,6 +159,7 @@ class CompanionCore:
         autostart: bool = False,
         new_leader_wish: ModeWish | None = None,
         guidance_overrides: Mapping[str, Any] | None = None,
+        fallback: IsolationFallback | None = None,
     ) -> None:
         """``guidance`` fixes the guidance whatever the formation says (tests, the batch
         engine); without it the core flies the formation's ``[guidance]`` with
@@ -157,6 +198,17 @@ class CompanionCore:
         self._hold_wish = ModeWish.NONE
         self._last_role: Role | None = None
         self._leader_seen = False  # a follower takes the lead only from a leader it has seen
+        self._guard = GuardState.zeros(1)
+        self._guard_threat: int | None = None  # the UAV the guard yields to
+        self.fallback = fallback if fallback is not None else IsolationFallback()
+        # the isolation fallback: the last place followed (frontal, offset, rank), the peers
+        # that went silent (lost by state timeout, not by a token that went), since when
+        # this UAV hears no one, and how far its slot is raised now
+        self._last_follow: tuple[int, tuple[float, float, float], int] | None = None
+        self._silent: set[int] = set()
+        self._isolated_since: float | None = None
+        self._fallback_started = False
+        self._raise_m = 0.0
 
     # --- inputs ---------------------------------------------------------------------------
     def set_formation(self, formation: Formation) -> None:
@@ -200,6 +252,10 @@ class CompanionCore:
         """Keep what an input changed as events (`take_events`): every peer transition, and
         this UAV's own new place when it moved."""
         for tr in update.transitions:
+            if tr.new is PeerState.LOST and tr.cause is TransitionCause.STATE_TIMEOUT:
+                self._silent.add(tr.uav_id)
+            else:
+                self._silent.discard(tr.uav_id)
             self._event(
                 {
                     "t_s": tr.t_s,
@@ -273,6 +329,9 @@ class CompanionCore:
         frontal_id = own_a.frontal_id if own_a is not None else None
         dt = 0.02 if self._last_step_s is None else min(0.1, max(1e-3, t_s - self._last_step_s))
         self._last_step_s = t_s
+        isolated = self._isolation(t_s, role)
+        if isolated is not None:
+            role, frontal_id = Role.FOLLOWER, isolated[0]
         own = self._own
         if own is None:
             return Decision(
@@ -288,20 +347,28 @@ class CompanionCore:
             self._last_role = role
         if not self._engaged or role is not Role.FOLLOWER:
             return Decision(t_s, role, frontal_id, self._engaged, wish, None, None)
-        fs = self.frontal_state()
+        fs = self.frontal_state() if isolated is None else self._peers.get(isolated[0])
         if fs is None:
             self.counters.no_frontal_state += 1
             return Decision(
                 t_s, role, frontal_id, True, wish, None, None, reason="no frontal state"
             )
         frontal, rx_s = fs
-        if t_s - rx_s > self.state_timeout_s:
+        if isolated is None and t_s - rx_s > self.state_timeout_s:
             self.counters.stale_frontal += 1
             return Decision(
                 t_s, role, frontal_id, True, wish, None, None, reason="frontal state stale"
             )
-        offset = own_a.offset_frd_m if own_a is not None else (0.0, 0.0, 0.0)
-        own_k, frontal_k = self._scalar_kinematics(own, frontal, rx_s, t_s)
+        if isolated is None:
+            offset = own_a.offset_frd_m if own_a is not None else (0.0, 0.0, 0.0)
+            rank = list(self.monitor.assignment.uavs).index(self.uav_id)
+            assert frontal_id is not None
+            self._last_follow = (frontal_id, offset, rank)
+            max_age = self.state_timeout_s
+        else:
+            _, offset, rank = isolated
+            max_age = math.inf  # dead reckoning: the frontal's last state carried on
+        own_k, frontal_k = self._scalar_kinematics(own, frontal, rx_s, t_s, max_age)
         frontal_k, self._rstate = reference_step(
             frontal_k, self._rstate, self.guidance.reference, dt
         )
@@ -310,16 +377,155 @@ class CompanionCore:
         join = self.guidance.join
         offset = widened_offset(own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join)
         if join.layer_m > 0.0:
-            rank = list(self.monitor.assignment.uavs).index(self.uav_id)
             offset = layered_offset(
                 own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join, rank
             )
+        offset = self._raised(offset, t_s, rx_s, rank, isolated is not None, dt)
+        if self.guidance.guard.enabled:
+            offset = self._guarded(offset, own_k, t_s, dt)
         if type(self.guidance.law) in FLOAT_LAWS and type(self.controller) is SetpointController:
             cmd, slot_error, slot = self._follow_floats(own_k, frontal_k, offset, dt)
         else:
             cmd, slot_error, slot = self._follow_arrays(own_k, frontal_k, offset, dt)
         self.counters.setpoints += 1
-        return Decision(t_s, role, frontal_id, True, wish, cmd, slot_error, slot_ned_m=slot)
+        return Decision(
+            t_s,
+            role,
+            frontal_id,
+            True,
+            wish,
+            cmd,
+            slot_error,
+            slot_ned_m=slot,
+            reason="" if isolated is None else "isolated",
+        )
+
+    def _isolation(
+        self, t_s: float, role: Role
+    ) -> tuple[int, tuple[float, float, float], int] | None:
+        """The place to keep flying (frontal, offset, rank) if this UAV is an engaged follower
+        that hears no one at all, while the UAV it followed went silent (lost by the state
+        timeout: a token that went says the UAV is gone and the link works); None otherwise,
+        logging when isolation begins and ends."""
+        last = self._last_follow
+        iso = (
+            last is not None
+            and self._engaged
+            and role is Role.LEADER
+            and self.monitor.assignment.new_leader
+            and not self.monitor.tracker.alive_ids()
+            and last[0] in self._silent
+            and last[0] in self._peers
+        )
+        if iso and self._isolated_since is None:
+            assert last is not None
+            self._isolated_since = t_s
+            self._fallback_started = False
+            self._event({"t_s": t_s, "kind": "isolated", "uav": self.uav_id, "frontal_id": last[0]})
+        elif not iso and self._isolated_since is not None:
+            self._isolated_since = None
+            self._event({"t_s": t_s, "kind": "rejoined", "uav": self.uav_id})
+        return last if iso else None
+
+    def _raised(
+        self,
+        offset: tuple[float, float, float],
+        t_s: float,
+        rx_s: float,
+        rank: int,
+        isolated: bool,
+        dt: float,
+    ) -> tuple[float, float, float]:
+        """The slot offset raised by the isolation fallback (`IsolationFallback`): once the
+        frontal's last state is older than ``dead_reckon_s``, ``rank × layer_m`` up at once;
+        back down at ``return_mps`` when the swarm is heard again."""
+        fb = self.fallback
+        target = 0.0
+        if isolated and t_s - rx_s > fb.dead_reckon_s:
+            target = rank * fb.layer_m
+            if not self._fallback_started:
+                self._fallback_started = True
+                self._event(
+                    {
+                        "t_s": t_s,
+                        "kind": "fallback",
+                        "uav": self.uav_id,
+                        "raise_m": target,
+                        "frontal_age_s": t_s - rx_s,
+                    }
+                )
+        if target >= self._raise_m:
+            self._raise_m = target
+        else:
+            self._raise_m = max(target, self._raise_m - fb.return_mps * dt)
+        if self._raise_m == 0.0:
+            return offset
+        return (offset[0], offset[1], offset[2] - self._raise_m)
+
+    def _guarded(
+        self, offset: tuple[float, float, float], own_k: ScalarKinematics, t_s: float, dt: float
+    ) -> tuple[float, float, float]:
+        """The slot offset with the separation guard's yield (`swarm_companion.guard`), from
+        every live neighbour heard within the state timeout (dead-reckoned to ``t_s``)."""
+        order = list(self.monitor.assignment.uavs)
+        ids = [
+            uid
+            for uid, (_, rx) in sorted(self._peers.items())
+            if uid in order and t_s - rx <= self.state_timeout_s
+        ]
+        k = len(ids)
+        pos = np.empty((1, k, 3))
+        vel = np.empty((1, k, 3))
+        for j, uid in enumerate(ids):
+            peer, rx = self._peers[uid]
+            pk = self._peer_kinematics(peer, rx, t_s)
+            pos[0, j], vel[0, j] = pk.pos_ned_m, pk.vel_ned_mps
+        ranks = np.array([[order.index(uid) for uid in ids]], dtype=float)
+        st = self._guard
+        st.threat[0] = ids.index(self._guard_threat) if self._guard_threat in ids else -1
+        out = guard_step(
+            self.guidance.guard,
+            st,
+            t_s,
+            dt,
+            np.array([own_k.pos_ned_m]),
+            np.array([own_k.vel_ned_mps]),
+            np.array([float(order.index(self.uav_id))]),
+            pos,
+            vel,
+            ranks,
+            np.ones((1, k), dtype=bool),
+        )
+        if out.started[0]:
+            self._guard_threat = ids[int(st.threat[0])]
+            self.counters.guard_yields += 1
+            self._event(
+                {
+                    "t_s": t_s,
+                    "kind": "guard",
+                    "uav": self.uav_id,
+                    "action": "yield",
+                    "threat": self._guard_threat,
+                    "sense": "up" if st.sense[0] > 0 else "down",
+                    "closest_m": float(out.closest_m[0]),
+                    "in_s": float(out.closest_in_s[0]),
+                }
+            )
+        elif out.ended[0]:
+            self._event(
+                {
+                    "t_s": t_s,
+                    "kind": "guard",
+                    "uav": self.uav_id,
+                    "action": "clear",
+                    "threat": self._guard_threat,
+                }
+            )
+            self._guard_threat = None
+        dz = float(out.offset_down_m[0])
+        if out.yielding[0]:
+            self.counters.guard_yield_s += dt
+        return offset if dz == 0.0 else (offset[0], offset[1], offset[2] + dz)
 
     def _in_formation_frame(
         self,
@@ -479,7 +685,12 @@ class CompanionCore:
         return ModeWish.NONE
 
     def _scalar_kinematics(
-        self, own: OwnSample, frontal: VehicleState, rx_s: float, t_s: float
+        self,
+        own: OwnSample,
+        frontal: VehicleState,
+        rx_s: float,
+        t_s: float,
+        max_age_s: float | None = None,
     ) -> tuple[ScalarKinematics, ScalarKinematics]:
         """Own and frontal state in local NED at `t_s`: each extrapolated along its velocity from
         its time (the frontal UAV's by its receive age, `_peer_kinematics`); checked."""
@@ -494,15 +705,18 @@ class CompanionCore:
             own.airspeed_mps,
             own.omega_body_radps,
         )
-        return own_k, self._peer_kinematics(frontal, rx_s, t_s)
+        return own_k, self._peer_kinematics(frontal, rx_s, t_s, max_age_s)
 
-    def _peer_kinematics(self, peer: VehicleState, rx_s: float, t_s: float) -> ScalarKinematics:
+    def _peer_kinematics(
+        self, peer: VehicleState, rx_s: float, t_s: float, max_age_s: float | None = None
+    ) -> ScalarKinematics:
         """A peer's state in local NED at `t_s`, extrapolated along its velocity by its receive
-        age (at most the state timeout); checked."""
+        age (at most ``max_age_s``, default the state timeout); checked."""
         assert self._origin is not None
         fn, fe, fd = self._origin.point_to_ned(peer.lat_deg, peer.lon_deg, peer.alt_m)
         vl = peer.vel_ned_mps
-        age_s = min(max(t_s - rx_s, 0.0), self.state_timeout_s)
+        cap = self.state_timeout_s if max_age_s is None else max_age_s
+        age_s = min(max(t_s - rx_s, 0.0), cap)
         return scalar_kinematics(
             (fn + vl[0] * age_s, fe + vl[1] * age_s, fd + vl[2] * age_s),
             vl,

@@ -103,6 +103,8 @@ class DaemonCounters:
     setpoints_lost: int = 0  # setpoints the fault layer dropped on their way out
     stalls: int = 0  # times the loop had not run for half a state timeout (stopped, suspended)
     faults: dict[str, int] = field(default_factory=dict)  # the fault layer's counters, at the end
+    bus_drops: dict[str, int] = field(default_factory=dict)  # neighbour states refused, by reason
+    seq_resyncs: int = 0  # peers whose state sequence restarted
     mode_requests: dict[str, int] = field(default_factory=dict)
 
 
@@ -293,8 +295,13 @@ class CompanionDaemon:
                 finally:
                     worker.stop()
                     worker.join(timeout=5.0)
-                    self.counters.states_received = bus.counters().states_accepted
+                    bc = bus.counters()
+                    self.counters.states_received = bc.states_accepted
                     self.counters.faults = self.faults.counters()
+                    # the bus's refusals by reason (a sequence number that wrapped and was
+                    # taken for an old one would show as old_seq)
+                    self.counters.bus_drops = {str(k.value): v for k, v in bc.drops.items()}
+                    self.counters.seq_resyncs = bc.seq_resyncs
         out = asdict(self.counters)
         if self.core is not None:
             out["guidance"] = self.core.guidance_spec.describe()

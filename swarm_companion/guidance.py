@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from swarm_companion.frames import FloatArray, heading_dcm, quat_to_dcm, unit_quat_to_dcm_rows
+from swarm_companion.guard import SeparationGuard
 from swarm_companion.kinematics import (
     EPS_SPEED_MPS,
     MIN_COURSE_SPEED_MPS,
@@ -647,6 +648,7 @@ class GuidanceConfig:
     coordination: AttitudeCoordination = field(default_factory=AttitudeCoordination)
     reference: ReferenceFilter = field(default_factory=ReferenceFilter)
     join: JoinRules = field(default_factory=JoinRules)
+    guard: SeparationGuard = field(default_factory=SeparationGuard)
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,9 @@ over the formation's, for that vehicle only)::
     kp_per_s = 0.3
     [guidance.coordination]  # attitude coordination, Eq. 20-22 (off by default)
     enabled = false
+    [guidance.guard]         # the separation guard (`swarm_companion.guard`, off by default)
+    enabled = true
+    radius_m = 15.0
 
 Every key is optional; what is left out keeps the default of the class it configures (the
 docstrings of `swarm_companion.laws` and `swarm_companion.guidance` give them and why).
@@ -40,6 +43,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from swarm_companion.guard import SeparationGuard
 from swarm_companion.guidance import (
     AttitudeCoordination,
     GuidanceConfig,
@@ -64,6 +68,7 @@ _COMPONENTS: Mapping[str, type] = {
     "coordination": AttitudeCoordination,
     "reference": ReferenceFilter,
     "join": JoinRules,
+    "guard": SeparationGuard,
 }
 _TOP_KEYS = ("law", "lead_time_s", "slot_frame", *_COMPONENTS)
 
@@ -176,6 +181,7 @@ class GuidanceSpec:
             coordination=self._component("coordination"),
             reference=self._component("reference"),
             join=self._component("join"),
+            guard=self._component("guard"),
         )
 
     def to_table(self) -> dict[str, Any]:
@@ -201,6 +207,7 @@ class GuidanceSpec:
             "coordination": dataclasses.asdict(self._component("coordination")),
             "reference": _fields_of(self._component("reference")),
             "join": _fields_of(self._component("join")),
+            "guard": _fields_of(self._component("guard")),
         }
 
     def toml_lines(self) -> list[str]:

@@ -245,15 +245,55 @@ def test_hold_and_rtl_override_and_stop_setpoints() -> None:
     assert core.counters.commands == {"hold": 1, "rtl": 1, "start": 1}
 
 
-def test_stale_frontal_state_gives_no_setpoint() -> None:
+def test_a_leader_whose_token_went_is_replaced_and_gives_no_setpoint() -> None:
     core = CompanionCore(2, V5, autostart=True, state_timeout_s=0.5)
     core.on_own(own(0.0, 0.0, -100.0))
     core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
     core.on_presence(1, True, 0.0)
     assert core.step(0.4).setpoint is not None
-    # 0.6 s later without a state: the leader is lost; uav 2 becomes the acting leader
+    # its token goes (its process ended): the link works, the leader is gone; uav 2 leads
+    core.on_presence(1, False, 0.45)
     d = core.step(0.6)
     assert d.setpoint is None and d.role is Role.LEADER
+    assert [e["kind"] for e in core.take_events() if e["kind"] in ("isolated", "fallback")] == []
+
+
+def test_a_follower_that_hears_no_one_dead_reckons_then_climbs_to_its_layer() -> None:
+    """UAV 2 (rank 1) hears its leader, then nothing: the leader's last state (t = 0, 20 m/s
+    east) is carried on; 3 s after it the slot is raised 20 m (rank 1 x 20 m); heard again,
+    the raise comes back down at 1.5 m/s."""
+    core = CompanionCore(2, V5, autostart=True, state_timeout_s=0.5)
+    core.on_own(own(0.0, 0.0, -100.0))
+    core.on_peer_state(peer(1, 1, 0.0, 0.0, 0.0), 0.0)
+    core.on_presence(1, True, 0.0)
+    z0 = core.step(0.4).slot_ned_m[2]  # type: ignore[index]
+    d = core.step(0.6)  # the leader's state is 0.6 s old: lost by the state timeout
+    assert (d.role, d.frontal_id, d.mode_wish, d.reason) == (
+        Role.FOLLOWER,
+        1,
+        ModeWish.GUIDED,
+        "isolated",
+    )
+    assert d.setpoint is not None and d.slot_ned_m is not None
+    # the slot off the leader carried 0.6 s x 20 m/s east: (30, -30 + 100 + 12) (the local
+    # frame centred on the own UAV's first report, (0, -100)); own and slot both move east at
+    # 20 m/s, so the join layer's share of the height stays the same
+    np.testing.assert_allclose(d.slot_ned_m[:2], [30.0, 82.0], atol=0.01)
+    assert d.slot_ned_m[2] == pytest.approx(z0, abs=1e-6)
+    assert core.step(2.98).slot_ned_m[2] == pytest.approx(z0, abs=1e-6)  # type: ignore[index]
+    d = core.step(3.02)
+    assert d.slot_ned_m[2] == pytest.approx(z0 - 20.0, abs=1e-6)  # type: ignore[index]
+    np.testing.assert_allclose(d.slot_ned_m[:2], [30.0, 70.0 + 60.4], atol=0.01)  # type: ignore[index]
+    events = [e for e in core.take_events() if e["kind"] in ("isolated", "fallback", "rejoined")]
+    assert [(e["kind"], e["t_s"]) for e in events] == [("isolated", 0.6), ("fallback", 3.02)]
+    assert events[1]["raise_m"] == 20.0
+    # heard again at 4 s: a plain follower, the raise going back at 1.5 m/s
+    core.on_peer_state(peer(1, 2, 4.0, 0.0, 80.0), 4.0)
+    d = core.step(4.0)
+    assert (d.role, d.reason) == (Role.FOLLOWER, "")
+    # (a 0.1 s step at most: 20 - 0.15 m; within 1 cm, the Earth's curvature over 80 m)
+    assert d.slot_ned_m[2] == pytest.approx(z0 - 20.0 + 1.5 * 0.1, abs=0.01)  # type: ignore[index]
+    assert [e["kind"] for e in core.take_events() if e["kind"] == "rejoined"] == ["rejoined"]
 
 
 def test_a_follower_does_not_take_the_lead_from_a_leader_it_never_heard() -> None:

@@ -1,7 +1,7 @@
 """Faults injected into SITL flights of real processes, the formed pair of v2_formed, 40 s at
 speed-up 4: its follower's companion frozen (SIGSTOP) at 10 s for 3 s, then the leader lost
 (both its processes SIGKILLed) at 25 s; and, in a second flight, the follower's Zenoh links cut
-for 5 s at 10 s (its companion's fault layer). Then the formed V5 of v5_formed (85 s at its
+for 10 s at 10 s (its companion's fault layer). Then the formed V5 of v5_formed (85 s at its
 speed-up, 2.75): a middle UAV lost at 15 s, the leader at 40 s; and the leader's companion
 killed at 15 s while its autopilot flies on.
 
@@ -123,7 +123,8 @@ def test_a_frozen_companion_goes_stale_and_its_autopilot_falls_back(
     assert regained.size and regained[0] < KILL_AT_S
 
 
-PARTITION_AT_S, PARTITION_S = 10.0, 5.0
+PARTITION_AT_S, PARTITION_S = 10.0, 10.0
+DEAD_RECKON_S, LAYER_M = 3.0, 20.0  # companion.IsolationFallback's defaults
 
 
 @pytest.fixture(scope="module")
@@ -135,10 +136,9 @@ def partitioned(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict
 def test_a_partition_is_seen_from_both_sides_and_healed(
     partitioned: tuple[SitlRun, dict[str, Any]],
 ) -> None:
-    """UAV 2's Zenoh links cut for 5 s by its companion's fault layer: each side loses the other
-    within the state timeout + 0.1 s and has it back within 1 s of the links' return; UAV 2 is
-    back in GUIDED and in its slot by the end."""
-    run, report = partitioned
+    """UAV 2's Zenoh links cut for 10 s by its companion's fault layer: each side loses the
+    other within the state timeout + 0.1 s and has it back within 1 s of the links' return."""
+    _, report = partitioned
     (cut_t,) = _event(report, "partition", 2)
     (heal_t,) = _event(report, "heal", 2)
     assert PARTITION_AT_S <= cut_t <= PARTITION_AT_S + 0.1
@@ -149,12 +149,38 @@ def test_a_partition_is_seen_from_both_sides_and_healed(
         back = [t for t in _event(report, "peer_alive", seer, f"UAV {seen} (") if t > cut_t]
         # (the harness's clock and the event logs' common time differ by a few ms)
         assert back and heal_t - 0.05 <= back[0] <= heal_t + 1.0, (seer, back)
+
+
+def test_a_partitioned_follower_dead_reckons_then_climbs_clear_and_rejoins(
+    partitioned: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    """Cut off, UAV 2 does not take the lead: it flies its slot off its leader's last state
+    carried on, stays in GUIDED, 3 s after that state climbs 20 m (its layer, rank 1) and,
+    heard again, comes back down into its slot."""
+    run, report = partitioned
+    (cut_t,) = _event(report, "partition", 2)
+    (heal_t,) = _event(report, "heal", 2)
+    (iso_t,) = _event(report, "isolated", 2, "UAV 1")
+    assert 0.0 <= iso_t - cut_t <= STATE_TIMEOUT_S + 0.1
+    (fb_t,) = _event(report, "fallback", 2, "raised 20 m")
+    # the leader's last state left at the cut, at most a 20 ms cycle before it
+    assert cut_t + DEAD_RECKON_S - 0.1 <= fb_t <= cut_t + DEAD_RECKON_S + 0.15
+    (back_t,) = _event(report, "rejoined", 2)
+    assert heal_t - 0.05 <= back_t <= heal_t + 1.0
+    assert _event(report, "reassigned", 2, "leader,") == []  # it never took the lead
     tracks = run.tracks
     assert tracks is not None
     t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
-    assert (mode[t > heal_t + 5.0] == GUIDED).all()
+    assert (mode[(t > PARTITION_AT_S - 5.0) & (t < heal_t + 5.0)] == GUIDED).all()
+    up = -(tracks.pos_ned_m[tracks.index(2), :, 2] - tracks.pos_ned_m[tracks.index(1), :, 2])
+    # clear of the formation's height: 20 m up, climbing from 3 s after the cut
+    high = up[(t > fb_t + 8.0) & (t < heal_t)]
+    assert high.size and high.min() >= LAYER_M - 3.0 and high.max() <= LAYER_M + 3.0
     err = slot_errors(tracks, run.sc.formation)[2]
+    assert err[(t > PARTITION_AT_S - 5.0) & (t < cut_t)].max() < 2.0
+    # in its slot by the end (20 m back down at 1.5 m/s: 13 s)
     assert err[t > DURATION_S - 5.0].max() < 5.0
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
 
 
 V5_FORMED = SCENARIO.with_name("v5_formed.toml")

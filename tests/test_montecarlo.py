@@ -187,7 +187,7 @@ def test_the_study_is_the_same_whatever_the_worker_count(
     common += ["--scenarios", str(SCEN)]
     assert main(["montecarlo", *common, "--workers", "1", "--json", str(out1)]) == 0
     text = capsys.readouterr().out
-    assert "cruise   priority      2" in text and "paper %" in text
+    assert "cruise   priority            2" in text and "paper %" in text
     assert main(["montecarlo", *common, "--workers", "2", "--json", str(out2)]) == 0
     a, b = json.loads(out1.read_text()), json.loads(out2.read_text())
     assert a["cells"] == b["cells"] and a["paired_tests"] == b["paired_tests"]

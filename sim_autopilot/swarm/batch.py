@@ -52,6 +52,7 @@ import numpy as np
 
 from swarm_companion.control import SetpointController
 from swarm_companion.follow_batch import FollowerBatch, PeerArrays
+from swarm_companion.guard import GuardState, SeparationGuard, guard_step
 from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, assignment
 from swarm_companion.state import Role
 
@@ -404,6 +405,28 @@ class BatchRun:
                 "BatchRun: followers flying different guidance need the compiled path "
                 "(the float laws and the stock controller, BatchOptions.compiled)"
             )
+        # the separation guard: on per follower; every follower that flies it, one setting
+        guards = {configs[spec].guard for spec in specs}
+        on_guards = {g for g in guards if g.enabled}
+        if len(on_guards) > 1:
+            raise ValueError("BatchRun: followers fly different separation-guard settings")
+        self._guard = next(iter(on_guards)) if on_guards else SeparationGuard()
+        self._guard_on = np.array([configs[spec].guard.enabled for spec in specs], dtype=bool)
+        vehicle_rank = np.zeros(n)
+        vehicle_rank[self._followers] = self._ranks
+        run_of_f = self._followers // n_uav
+        self._guard_peers = np.array(
+            [
+                [r * n_uav + j for j in range(n_uav) if r * n_uav + j != i]
+                for i, r in zip(self._followers, run_of_f, strict=True)
+            ],
+            dtype=np.int64,
+        ).reshape(len(followers), n_uav - 1)
+        self._guard_peer_rank = vehicle_rank[self._guard_peers]
+        self._run_of_follower = run_of_f
+        self._guard_state = GuardState.zeros(len(followers))
+        self.guard_yields = np.zeros(self.n_runs, dtype=np.int64)  # per run: yields begun
+        self.guard_yield_s = np.zeros(self.n_runs)  # ... and follower-seconds spent yielding
         guidance = next(iter(configs.values())) if configs else first.formation.guidance.config()
         self.companions = FollowerBatch(guidance, controller, self._ranks, self._far)
         self.compiled = self._kernel_p is not None
@@ -566,16 +589,17 @@ class BatchRun:
         dt_s: float,
         active: np.ndarray,
         leader_ok: np.ndarray,
+        offsets: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Every follower's cycle on state rows: (roll, pitch, thrust (< 0: none), body
-        rates (NaN: none))."""
+        """Every follower's cycle on state rows, to its slot ``offsets`` (B, 3): (roll,
+        pitch, thrust (< 0: none), body rates (NaN: none))."""
         b = own.shape[0]
         if self._kernel_p is None:
             out = self.companions.step(
                 _peers(own),
                 _peers(frontal),
                 _peers(leader),
-                self._offsets,
+                offsets,
                 dt_s,
                 active=active,
                 leader_ok=leader_ok,
@@ -590,7 +614,7 @@ class BatchRun:
             own,
             frontal,
             leader,
-            self._offsets,
+            offsets,
             self._ranks,
             self._far,
             active,
@@ -600,6 +624,34 @@ class BatchRun:
             o,
         )
         return o[:, 0], o[:, 1], o[:, 2], o[:, 3:6]
+
+    def _guarded(
+        self, t_s: float, states: np.ndarray, delivered: np.ndarray, dt_s: float
+    ) -> np.ndarray:
+        """The followers' slot offsets with the separation guard's yields (`swarm_companion.
+        guard`): each follower against every other UAV of its run, as last delivered."""
+        own = states[self._followers]
+        peers = delivered[self._guard_peers]
+        st = self._guard_state
+        out = guard_step(
+            self._guard,
+            st,
+            t_s,
+            dt_s,
+            own[:, 0:3],
+            own[:, 3:6],
+            self._ranks,
+            peers[..., 0:3],
+            peers[..., 3:6],
+            self._guard_peer_rank,
+            np.ones(self._guard_peers.shape, dtype=bool),
+            enabled=self._guard_on,
+        )
+        np.add.at(self.guard_yields, self._run_of_follower[out.started], 1)
+        np.add.at(self.guard_yield_s, self._run_of_follower[out.yielding], dt_s)
+        offsets = self._offsets.copy()
+        offsets[:, 2] += out.offset_down_m
+        return offsets
 
     def _command(
         self,
@@ -681,6 +733,7 @@ class BatchRun:
         last_sp = np.full(b, np.inf)
         guided_timeout = np.array([vs[i].params["GUIDED_TIMEOUT_S"] for i in self._followers])
         kernel = ap.fleet_step_parallel if n >= ap.PARALLEL_MIN_N else ap.fleet_step
+        guarding = bool(self._guard_on.any())
         t_phys = 0.0
         wall0 = time.perf_counter()
         bar = progress_bar(self.duration_s, opt.progress, f"batch of {self.n_runs} runs")
@@ -764,8 +817,17 @@ class BatchRun:
                         leader_ok = age_l <= timeout
                     else:
                         active, aged_f, aged_l, leader_ok = engaged.copy(), last_f, last_l, every
+                    offsets = self._offsets
+                    if guarding:
+                        offsets = self._guarded(t, states, delivered, dt_cycle)
                     sp = self._follow(
-                        states[self._followers], aged_f, aged_l, dt_cycle, active, leader_ok
+                        states[self._followers],
+                        aged_f,
+                        aged_l,
+                        dt_cycle,
+                        active,
+                        leader_ok,
+                        offsets,
                     )
                     sent = self._command(sp, active)
                     got_rows[self._followers] = sent
@@ -829,6 +891,12 @@ class BatchRun:
                 },
             )
             report["environment"] = environment(sc)
+            g_on = bool(self._guard_on[self._run_of_follower == r].any())
+            report["guard"] = {
+                "enabled": g_on,
+                "yields": int(self.guard_yields[r]),
+                "yield_s": round(float(self.guard_yield_s[r]), 3),
+            }
             report["transport"] = {
                 "latency_cycles": opt.latency_cycles,
                 "loss": opt.loss,

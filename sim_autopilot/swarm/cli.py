@@ -243,6 +243,73 @@ def run_sitl(argv: Sequence[str]) -> int:
     return 1 if failed else 0
 
 
+def run_soak(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim soak",
+        description="Fly a scenario in SITL for hours of simulated time and sample every "
+        "autopilot's and companion's memory and CPU as it flies.",
+    )
+    p.add_argument("scenario", type=Path)
+    p.add_argument("--hours", type=float, default=8.0, help="simulated hours (default 8)")
+    p.add_argument("--speedup", type=float, default=None, help="default: the scenario's")
+    p.add_argument(
+        "--sample-s", type=float, default=60.0, help="simulated s between samples (default 60)"
+    )
+    p.add_argument(
+        "--warmup-s",
+        type=float,
+        default=600.0,
+        help="simulated s before the memory growth is counted (default 600)",
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the soak's figures here")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write soak.png into DIR")
+    p.add_argument("--logs", type=Path, metavar="DIR", help="keep the processes' logs in DIR")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    if not (math.isfinite(a.hours) and 0 < a.hours <= 48):
+        p.error(f"--hours must be within 0..48, got {a.hours}")
+    if a.speedup is not None and not 0.1 <= a.speedup <= 50:
+        p.error(f"--speedup must be within 0.1..50, got {a.speedup}")
+    duration = a.hours * 3600.0
+    if not (math.isfinite(a.sample_s) and 1.0 <= a.sample_s <= duration / 2):
+        p.error(f"--sample-s must be within 1..{duration / 2:g} (half the run), got {a.sample_s}")
+    if not (math.isfinite(a.warmup_s) and 0.0 <= a.warmup_s < duration):
+        p.error(f"--warmup-s must be within 0..{duration:g} (the run), got {a.warmup_s}")
+    sc = _load_checked(a.scenario, "swarm-sim soak", "--plot", a.plot is not None)
+    if isinstance(sc, int):
+        return sc
+    from .sitl import SitlOptions, SitlRun, atomic_write
+    from .soak import plot, soak, table
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    run = SitlRun(
+        sc,
+        SitlOptions(
+            speedup=a.speedup,
+            duration_s=duration,
+            log_dir=a.logs,
+            progress=not a.no_progress,
+        ),
+    )
+    try:
+        result = soak(run, a.sample_s, a.warmup_s)
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted; every process stopped", file=sys.stderr)
+        return 130
+    except RuntimeError as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return 1
+    print(table(result))
+    if a.json:
+        import json
+
+        atomic_write(a.json, json.dumps(result, indent=1))
+        print(f"wrote {a.json}")
+    if a.plot:
+        print(f"wrote {plot(result, a.plot)}")
+    return 0
+
+
 def _add_environment_options(p: argparse.ArgumentParser, seed_help: str) -> None:
     """--turbulence, --gusts, --wind-ned-mps, --seed, --field-modes: the scenario's
     [environment] replaced from the command line (`_environment_overrides`)."""
@@ -700,7 +767,7 @@ def _add_study_field_modes(p: argparse.ArgumentParser) -> None:
 
 
 def run_montecarlo(argv: Sequence[str]) -> int:
-    from .montecarlo import MANEUVERS, VARIANTS
+    from .montecarlo import KNOWN_VARIANTS, MANEUVERS, VARIANTS
 
     p = argparse.ArgumentParser(
         prog="swarm-sim montecarlo",
@@ -710,7 +777,12 @@ def run_montecarlo(argv: Sequence[str]) -> int:
     p.add_argument("--runs", type=int, default=100, help="runs per cell (default 100)")
     p.add_argument("--seed", type=seed_arg, default=1, help="study seed (default 1)")
     p.add_argument("--maneuvers", default=",".join(MANEUVERS), help="default: all four")
-    p.add_argument("--variants", default=",".join(VARIANTS), help="default: priority,leader")
+    p.add_argument(
+        "--variants",
+        default=",".join(VARIANTS),
+        help=f"some of {','.join(KNOWN_VARIANTS)} (+guard: the separation guard on; "
+        "default: priority,leader)",
+    )
     p.add_argument("--duration-s", type=float, default=240.0, help="simulated s per run")
     _add_study_field_modes(p)
     p.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="light")
@@ -737,7 +809,7 @@ def run_montecarlo(argv: Sequence[str]) -> int:
             runs=a.runs,
             seed=a.seed,
             maneuvers=tuple(_name_list(p, "--maneuvers", a.maneuvers, tuple(MANEUVERS))),
-            variants=tuple(_name_list(p, "--variants", a.variants, VARIANTS)),
+            variants=tuple(_name_list(p, "--variants", a.variants, KNOWN_VARIANTS)),
             duration_s=a.duration_s,
             turbulence=a.turbulence,
             field_modes=a.field_modes,
@@ -1055,7 +1127,8 @@ def _dispatch(argv: Sequence[str] | None) -> int:
             "                 [--tables control_parameter,distance,leader_location] [--json FILE]\n"
             "       swarm-sim tracking line|circle [--laws pid,ngl,pn,pp] [--json FILE] [--plot DIR]\n"
             "       swarm-sim bench [--json FILE] [--quick] [--no-sitl] [--no-companion]\n"
-            "       swarm-sim plot REPORT [--out DIR]"
+            "       swarm-sim plot REPORT [--out DIR]\n"
+            "       swarm-sim soak SCENARIO [--hours 8] [--speedup K] [--sample-s 60] [--json FILE] [--plot DIR]"
         )
         return 0 if args else 2
     if args[0] == "sitl":
@@ -1076,9 +1149,11 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         return run_bench(args[1:])
     if args[0] == "plot":
         return run_plot(args[1:])
+    if args[0] == "soak":
+        return run_soak(args[1:])
     print(
         f"swarm-sim: error: unknown subcommand {args[0]!r} (known: sitl, run, batch, envelope, "
-        "montecarlo, sensitivity, tracking, bench, plot)",
+        "montecarlo, sensitivity, tracking, bench, plot, soak)",
         file=sys.stderr,
     )
     return 2

@@ -376,7 +376,7 @@ class InProcessRun:
             pitch_rad=euler[:, :, 1],
         )
         self.tracks = tracks
-        return flight_report(
+        report = flight_report(
             sc,
             tracks,
             self.opt,
@@ -385,3 +385,10 @@ class InProcessRun:
             arrivals_s={u: np.array(a) for u, a in arrivals.items()},
             guidance_per_uav={u: self.cores[u].guidance_spec.describe() for u in ids},
         )
+        cores = self.cores.values()
+        report["guard"] = {
+            "enabled": any(c.guidance.guard.enabled for c in cores),
+            "yields": sum(c.counters.guard_yields for c in cores),
+            "yield_s": round(sum(c.counters.guard_yield_s for c in cores), 3),
+        }
+        return report

@@ -57,6 +57,10 @@ MANEUVERS: dict[str, str] = {
 VARIANTS = ("priority", "leader")
 """Tracking modes: every follower on its frontal UAV (the paper's) or on the leader."""
 
+KNOWN_VARIANTS = (*VARIANTS, "priority+guard", "leader+guard")
+"""Every variant a study can fly: a tracking mode, alone or with the separation guard on
+(`swarm_companion.guard`, at its default settings)."""
+
 PAPER_TABLE5_PCT: dict[str, dict[str, float]] = {
     "cruise": {"priority": 1.31, "leader": 9.73},
     "climb": {"priority": 3.63, "leader": 15.41},
@@ -115,10 +119,10 @@ class Settings:
             raise ValueError(
                 f"maneuvers must be some of {', '.join(MANEUVERS)}, got {list(self.maneuvers)}"
             )
-        bad = [v for v in self.variants if v not in VARIANTS]
+        bad = [v for v in self.variants if v not in KNOWN_VARIANTS]
         if bad or not self.variants:
             raise ValueError(
-                f"variants must be some of {', '.join(VARIANTS)}, got {list(self.variants)}"
+                f"variants must be some of {', '.join(KNOWN_VARIANTS)}, got {list(self.variants)}"
             )
         if len(set(self.maneuvers)) != len(self.maneuvers) or len(set(self.variants)) != len(
             self.variants
@@ -197,7 +201,11 @@ def run_scenario(
     if guidance:
         spec = formation.guidance.merged(guidance, "--guidance")
         formation = dataclasses.replace(formation, guidance=spec)
-    if variant == "leader":
+    tracking, _, extra = variant.partition("+")
+    if extra == "guard":
+        spec = formation.guidance.merged({"guard": {"enabled": True}}, variant)
+        formation = dataclasses.replace(formation, guidance=spec)
+    if tracking == "leader":
         formation = formation.to_leader_tracking()
     return dataclasses.replace(
         sc,
@@ -237,6 +245,7 @@ def _result(task: Task, d: Draw, rep: dict[str, Any], aircraft: int, wall_s: flo
         if t_conv is not None and near["t_s"] >= t_conv
         else "gathering",
         "collision_episodes": rep["collisions"],
+        "guard_yields": rep.get("guard", {}).get("yields", 0),
         "near_miss_episodes": rep["near_misses"],
         "converged": bool(f["converged"]),
         "convergence_time_s": f["convergence_time_s"],
@@ -402,9 +411,9 @@ def cell(runs: Sequence[dict[str, Any]], collision_m: float, near_miss_m: float)
         "tail_in_gathering": sum(r.get("closest_phase") == "gathering" for r in tail),
         "closest_in_gathering_pct": 100.0 * phases.count("gathering") / n,
         "converged_runs": sum(bool(r["converged"]) for r in runs),
-        "paper_collision_probability_pct": PAPER_TABLE5_PCT[runs[0]["maneuver"]][
+        "paper_collision_probability_pct": PAPER_TABLE5_PCT[runs[0]["maneuver"]].get(
             runs[0]["variant"]
-        ],
+        ),
     }
 
 
@@ -441,20 +450,24 @@ def summarise(
     return cells, tests
 
 
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
 def table(cells: Sequence[dict[str, Any]], tests: Sequence[dict[str, Any]], s: Settings) -> str:
     lines = [
         f"Table 5: runs with a pair closer than {s.collision_m:g} m (collision) and "
         f"{s.near_miss_m:g} m (near miss); {s.duration_s:g} s per run, "
         f"{s.turbulence} turbulence, seed {s.seed}",
-        f"{'maneuver':<9}{'variant':<10}{'runs':>5}{'collision %':>13}{'95% CI':>16}"
+        f"{'maneuver':<9}{'variant':<16}{'runs':>5}{'collision %':>13}{'95% CI':>16}"
         f"{'paper %':>9}{'near miss %':>13}{'min sep p01/p05/p50 m':>24}{'coll/run':>10}",
     ]
     for c in cells:
         lo, hi = c["collision_probability_ci95_pct"]
         lines.append(
-            f"{c['maneuver']:<9}{c['variant']:<10}{c['runs']:>5}"
+            f"{c['maneuver']:<9}{c['variant']:<16}{c['runs']:>5}"
             f"{c['collision_probability_pct']:>13.2f}{f'[{lo:.1f}, {hi:.1f}]':>16}"
-            f"{c['paper_collision_probability_pct']:>9.2f}{c['near_miss_probability_pct']:>13.2f}"
+            f"{_pct(c['paper_collision_probability_pct']):>9}{c['near_miss_probability_pct']:>13.2f}"
             f"{c['min_separation_m_p01']:>10.1f}/{c['min_separation_m_p05']:.1f}"
             f"/{c['min_separation_m_p50']:.1f}{c['collision_episodes_per_run']:>10.3f}"
         )
@@ -465,7 +478,7 @@ def table(cells: Sequence[dict[str, Any]], tests: Sequence[dict[str, Any]], s: S
     for c in cells:
         pairs = ", ".join(f"{p} x{k}" for p, k in c["tail_closest_pairs"].items())
         lines.append(
-            f"  {c['maneuver']:<9}{c['variant']:<10}{pairs or '-'} "
+            f"  {c['maneuver']:<9}{c['variant']:<16}{pairs or '-'} "
             f"({c['tail_in_gathering']} of {c['tail_runs']}); all runs "
             f"{c['closest_in_gathering_pct']:.0f} %"
         )

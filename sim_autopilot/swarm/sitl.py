@@ -123,6 +123,10 @@ class SitlRun:
         self.duration_s = options.duration_s or scenario.duration_s
         self._procs: list[_Proc] = []
         self._recorders: dict[int, Recorder] = {}
+        # after `run`: each companion's counters at its stop, and each autopilot's setpoint
+        # arrivals (s on the common time base, START at 0)
+        self.daemon_counters: dict[int, dict[str, Any]] = {}
+        self.arrivals: dict[int, np.ndarray] = {}
         self._expected_dead: set[str] = set()
         self.faults = check_faults(
             "swarm-sim sitl", (*scenario.faults, *options.faults), scenario.ids, self.duration_s
@@ -357,6 +361,7 @@ class SitlRun:
                          "detail": rec.tlog_error}
                     )  # fmt: skip
             counters = self._daemon_counters()
+            self.daemon_counters = counters
             report = self._report(t_start_wall, wall_time, counters)
             report["setup_wall_s"] = round(t_start_wall - wall0, 2)
             report["start_unix_s"] = round(start_unix_s, 6)
@@ -483,6 +488,7 @@ class SitlRun:
             uid: clocks[uid].common_s(read_setpoint_log(self._setpoint_log(uid)))
             for uid in self.sc.ids
         }
+        self.arrivals = arrivals
         per: dict[int, dict[str, Any]] = {}
         for uid in self.sc.ids:
             c = counters.get(uid, {})
@@ -514,6 +520,9 @@ class SitlRun:
             guided_until_s=_promoted_at(daemon_events),
         )
         report["speedup"] = self.speedup
+        report["guard"] = guard_summary(
+            daemon_events, spec.config().guard.enabled, float(report["sim_time_s"])
+        )
         return report
 
     def _setpoint_log(self, uid: int) -> Path:
@@ -525,7 +534,9 @@ class SitlRun:
     def _daemon_events(self, clocks: dict[int, Any]) -> list[dict[str, Any]]:
         """Every companion's event log as report events on the common time base (a peer's
         transition: ``peer_alive`` or ``peer_lost``, ``uav`` the one that saw it; a new place
-        in the hierarchy: ``reassigned``). A line that is not an event is skipped."""
+        in the hierarchy: ``reassigned``; the separation guard's ``guard_yield`` and
+        ``guard_clear``; a follower that hears no one: ``isolated``, ``fallback``,
+        ``rejoined``). A line that is not an event is skipped."""
         out: list[dict[str, Any]] = []
         for uid in self.sc.ids:
             path = self._event_log(uid)
@@ -541,12 +552,45 @@ class SitlRun:
                     elif e["kind"] == "assignment":
                         kind = "reassigned"
                         detail = f"{e['role']}, frontal {e['frontal_id']}, leader {e['leader_id']}"
+                    elif e["kind"] == "guard" and e["action"] == "yield":
+                        kind = "guard_yield"
+                        detail = (
+                            f"to UAV {e['threat']}, {e['sense']}: {float(e['closest_m']):.1f} m"
+                            f" predicted in {float(e['in_s']):.1f} s"
+                        )
+                    elif e["kind"] == "guard":
+                        kind = "guard_clear"
+                        detail = f"UAV {e['threat']}"
+                    elif e["kind"] == "isolated":
+                        kind = "isolated"
+                        detail = f"dead-reckoning UAV {e['frontal_id']}"
+                    elif e["kind"] == "fallback":
+                        kind = "fallback"
+                        detail = f"slot raised {float(e['raise_m']):g} m"
+                    elif e["kind"] == "rejoined":
+                        kind, detail = "rejoined", ""
                     else:
                         continue
                 except (ValueError, KeyError, TypeError):
                     continue  # a torn last line of a killed daemon
                 out.append({"t_s": round(t, 3), "kind": kind, "uav": uid, "detail": detail})
         return out
+
+
+def guard_summary(events: list[dict[str, Any]], enabled: bool, end_s: float) -> dict[str, Any]:
+    """The report's ``guard`` block from the companions' ``guard_yield`` and ``guard_clear``
+    events: yields begun, and the time spent yielding (each yield to its UAV's next clear, or
+    to ``end_s``), summed over the UAVs, s."""
+    began: dict[int, float] = {}
+    yields, total = 0, 0.0
+    for e in sorted(events, key=lambda e: e["t_s"]):
+        if e["kind"] == "guard_yield":
+            yields += 1
+            began.setdefault(e["uav"], e["t_s"])
+        elif e["kind"] == "guard_clear" and e["uav"] in began:
+            total += e["t_s"] - began.pop(e["uav"])
+    total += sum(end_s - t for t in began.values())
+    return {"enabled": enabled, "yields": yields, "yield_s": round(total, 3)}
 
 
 def _promoted_at(events: list[dict[str, Any]]) -> dict[int, float]:
