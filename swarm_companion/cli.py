@@ -307,11 +307,18 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
         action="store_true",
         help="time the state codec instead, warm and after 20 ms idle (no daemon, no Zenoh)",
     )
+    p.add_argument(
+        "--guard",
+        action="store_true",
+        help="the daemon flies with the separation guard on ([guidance.guard])",
+    )
     a = p.parse_args(argv)
     from .bench import MAX_NEIGHBOURS, run_bench, run_codec_bench
 
-    if a.codec and (a.samples is not None or a.no_pin or a.neighbours is not None):
-        p.error("--codec runs no daemon: --samples, --no-pin and --neighbours do not apply")
+    if a.codec and (a.samples is not None or a.no_pin or a.neighbours is not None or a.guard):
+        p.error(
+            "--codec runs no daemon: --samples, --no-pin, --neighbours and --guard do not apply"
+        )
     samples = 1500 if a.samples is None else a.samples
     if samples < 10:
         p.error(f"--samples must be at least 10, got {samples}")
@@ -322,7 +329,9 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
         if a.codec:
             result = run_codec_bench()
         else:
-            result = run_bench(samples=samples, pin=not a.no_pin, neighbours=neighbours)
+            result = run_bench(
+                samples=samples, pin=not a.no_pin, neighbours=neighbours, guard=a.guard
+            )
     except (ValueError, RuntimeError, TimeoutError, OSError) as e:
         print(f"swarm-companion bench: error: {e}", file=sys.stderr)
         return 1

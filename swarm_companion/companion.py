@@ -46,7 +46,7 @@ from swarm_companion.control import (
 )
 from swarm_companion.formation import Formation
 from swarm_companion.frames import GeoOrigin
-from swarm_companion.guard import GuardState, guard_step
+from swarm_companion.guard import GuardState, guard_step_one
 from swarm_companion.guidance import (
     GuidanceConfig,
     GuidanceState,
@@ -473,30 +473,24 @@ class CompanionCore:
             for uid, (_, rx) in sorted(self._peers.items())
             if uid in order and t_s - rx <= self.state_timeout_s
         ]
-        k = len(ids)
-        pos = np.empty((1, k, 3))
-        vel = np.empty((1, k, 3))
-        for j, uid in enumerate(ids):
+        peers = []
+        for uid in ids:
             peer, rx = self._peers[uid]
             pk = self._peer_kinematics(peer, rx, t_s)
-            pos[0, j], vel[0, j] = pk.pos_ned_m, pk.vel_ned_mps
-        ranks = np.array([[order.index(uid) for uid in ids]], dtype=float)
+            peers.append((pk.pos_ned_m, pk.vel_ned_mps, float(order.index(uid))))
         st = self._guard
         st.threat[0] = ids.index(self._guard_threat) if self._guard_threat in ids else -1
-        out = guard_step(
+        out = guard_step_one(
             self.guidance.guard,
             st,
             t_s,
             dt,
-            np.array([own_k.pos_ned_m]),
-            np.array([own_k.vel_ned_mps]),
-            np.array([float(order.index(self.uav_id))]),
-            pos,
-            vel,
-            ranks,
-            np.ones((1, k), dtype=bool),
+            own_k.pos_ned_m,
+            own_k.vel_ned_mps,
+            float(order.index(self.uav_id)),
+            peers,
         )
-        if out.started[0]:
+        if out.started:
             self._guard_threat = ids[int(st.threat[0])]
             self.counters.guard_yields += 1
             self._event(
@@ -507,11 +501,11 @@ class CompanionCore:
                     "action": "yield",
                     "threat": self._guard_threat,
                     "sense": "up" if st.sense[0] > 0 else "down",
-                    "closest_m": float(out.closest_m[0]),
-                    "in_s": float(out.closest_in_s[0]),
+                    "closest_m": out.closest_m,
+                    "in_s": out.closest_in_s,
                 }
             )
-        elif out.ended[0]:
+        elif out.ended:
             self._event(
                 {
                     "t_s": t_s,
@@ -522,8 +516,8 @@ class CompanionCore:
                 }
             )
             self._guard_threat = None
-        dz = float(out.offset_down_m[0])
-        if out.yielding[0]:
+        dz = out.offset_down_m
+        if out.yielding:
             self.counters.guard_yield_s += dt
         return offset if dz == 0.0 else (offset[0], offset[1], offset[2] + dz)
 

@@ -28,15 +28,18 @@ it already receives, with no message of its own:
   made the follower dive at 6 m/s, overshoot its slot by 12 m and pass 13.5 m from the
   leader it had yielded to. A conflict during the return is a new yield, in the same sense.
 
-`guard_step` does this for a batch of followers at once (arrays, no Python loop over UAVs): the
-daemon calls it with a batch of one, the batch engine with every follower of every run.
+`guard_step` does this for a batch of followers at once (arrays, no Python loop over UAVs), for
+the batch engine's every follower of every run; `guard_step_one` is the same for one follower
+in plain floats, the daemon's path (tests/test_guard.py holds the two to each other).
 Pure: no I/O, no clock reads.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -213,10 +216,116 @@ def _path_clearance(
     """The smallest distance (n,) to any heard peer along the path a yield of ``sense`` would
     fly: straight on, the height changing at ``climb_mps`` up to ``yield_m``, over the horizon;
     +inf with no peer heard."""
-    tau = np.linspace(0.0, guard.horizon_s, PATH_POINTS)  # (M,)
+    tau = np.arange(PATH_POINTS) * (guard.horizon_s / (PATH_POINTS - 1))  # (M,)
     lift = np.minimum(guard.yield_m, guard.climb_mps * tau)  # (M,)
     # the peer relative to the yielding UAV at each point: r + v τ, less the own lift (z down)
     rel = rel_p[:, :, None, :] + rel_v[:, :, None, :] * tau[None, None, :, None]
     rel[..., 2] += sense * lift[None, None, :]
     d = np.linalg.norm(rel, axis=-1).min(axis=2)  # (n, K)
     return np.where(peer_ok, d, np.inf).min(axis=1, initial=np.inf)
+
+
+class GuardOne(NamedTuple):
+    """`GuardOutput` of one follower, in floats."""
+
+    offset_down_m: float
+    yielding: bool
+    started: bool
+    ended: bool
+    closest_m: float
+    closest_in_s: float
+
+
+def _closest_floats(
+    r: tuple[float, ...], v: tuple[float, ...], horizon_s: float
+) -> tuple[float, float]:
+    """`closest_approach` of one pair in floats."""
+    vv = sum(c * c for c in v)
+    t = 0.0
+    if vv > 1e-12:
+        t = min(max(-sum(a * b for a, b in zip(r, v, strict=True)) / vv, 0.0), horizon_s)
+    return t, math.sqrt(sum((a + b * t) ** 2 for a, b in zip(r, v, strict=True)))
+
+
+def guard_step_one(
+    guard: SeparationGuard,
+    state: GuardState,
+    t_s: float,
+    dt_s: float,
+    own_pos: tuple[float, float, float],
+    own_vel: tuple[float, float, float],
+    own_rank: float,
+    peers: list[tuple[tuple[float, float, float], tuple[float, float, float], float]],
+) -> GuardOne:
+    """`guard_step` for one follower in plain floats (the daemon's path: numpy's per-call cost
+    on a handful of 3-vectors is most of `guard_step`'s time), with the same formulas in the
+    same order; ``peers`` are (position, velocity, rank), every one heard. ``state`` is a
+    `GuardState` of one."""
+    r_m, h = guard.radius_m, guard.horizon_s
+    rel = []
+    best_k, best_d = -1, math.inf
+    conflict_start = conflict_keep = False
+    for k, (p, v, rank) in enumerate(peers):
+        rp = (p[0] - own_pos[0], p[1] - own_pos[1], p[2] - own_pos[2])
+        rv = (v[0] - own_vel[0], v[1] - own_vel[1], v[2] - own_vel[2])
+        t3, d3 = _closest_floats(rp, rv, h)
+        _, d2 = _closest_floats(rp[:2], rv[:2], h)
+        rel.append((rp, rv, t3, d3))
+        if rank < own_rank:
+            start, keep = d3 < r_m, d2 < r_m
+            conflict_start |= start
+            conflict_keep |= keep
+            if (start or keep) and d3 < best_d:
+                best_k, best_d = k, d3
+    yielding = bool(state.active[0])
+    conflict = (conflict_start or conflict_keep) if yielding else conflict_start
+    if conflict:
+        state.until_s[0] = t_s + guard.hold_s
+    new = conflict and not yielding
+    ended = yielding and not conflict and t_s >= state.until_s[0]
+    if new:
+        state.threat[0] = best_k
+        if state.sense[0] == 0.0:
+            below = -own_pos[2] < -peers[best_k][0][2] - guard.level_band_m
+            prefer = -1.0 if below else 1.0
+            clear_up = _path_clearance_floats(guard, 1.0, rel)
+            clear_down = _path_clearance_floats(guard, -1.0, rel)
+            pref_clear = clear_up if prefer > 0 else clear_down
+            other_clear = clear_down if prefer > 0 else clear_up
+            flip = pref_clear < r_m and other_clear > pref_clear
+            state.sense[0] = -prefer if flip else prefer
+    active = (yielding or new) and not ended
+    state.active[0] = active
+    if active:
+        state.level_m[0] = guard.yield_m
+    else:
+        state.level_m[0] = max(0.0, state.level_m[0] - guard.return_mps * dt_s)
+    if not (active or state.level_m[0] > 0.0):
+        state.sense[0] = 0.0
+    if ended:
+        state.threat[0] = -1
+    k = int(state.threat[0])
+    closest = rel[k][3] if 0 <= k < len(rel) else math.nan
+    closest_t = rel[k][2] if 0 <= k < len(rel) else math.nan
+    return GuardOne(
+        float(-state.sense[0] * state.level_m[0]), active, new, ended, closest, closest_t
+    )
+
+
+def _path_clearance_floats(
+    guard: SeparationGuard,
+    sense: float,
+    rel: Sequence[tuple[tuple[float, ...], tuple[float, ...], float, float]],
+) -> float:
+    """`_path_clearance` for one follower in floats."""
+    step = guard.horizon_s / (PATH_POINTS - 1)
+    best = math.inf
+    for j in range(PATH_POINTS):
+        tau = j * step
+        lift = min(guard.yield_m, guard.climb_mps * tau)
+        for rp, rv, _, _ in rel:
+            x = rp[0] + rv[0] * tau
+            y = rp[1] + rv[1] * tau
+            z = rp[2] + rv[2] * tau + sense * lift
+            best = min(best, math.sqrt(x * x + y * y + z * z))
+    return best

@@ -257,3 +257,17 @@ def test_a_follower_promoted_for_good_is_judged_on_its_stream_until_then() -> No
     assert v_until["setpoint_gap_max_s"] == pytest.approx(0.02, abs=1e-6)
     assert v_until["setpoint_rate_hz"] == pytest.approx(50.0, abs=1e-6)
     assert v_whole["setpoint_rate_hz"] == pytest.approx(25.0, abs=1e-6)
+
+
+def test_a_follower_made_leader_as_it_heard_no_one_is_not_promoted() -> None:
+    from sim_autopilot.swarm.sitl import _promoted_at
+
+    events = [
+        {"t_s": 10.48, "kind": "reassigned", "uav": 2, "detail": "leader, frontal None, leader 2"},
+        {"t_s": 10.48, "kind": "isolated", "uav": 2, "detail": "dead-reckoning UAV 1"},
+        {"t_s": 40.0, "kind": "reassigned", "uav": 3, "detail": "leader, frontal None, leader 3"},
+        {"t_s": 12.0, "kind": "reassigned", "uav": 4, "detail": "leader, frontal None, leader 4"},
+        {"t_s": 12.5, "kind": "isolated", "uav": 4, "detail": "dead-reckoning UAV 2"},
+    ]
+    # UAV 3 took the lead at 40 s; UAV 4's isolation came 0.5 s after its promotion: promoted
+    assert _promoted_at(events) == {3: 40.0, 4: 12.0}

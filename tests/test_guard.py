@@ -17,7 +17,13 @@ from sim_autopilot.swarm.sitl import guard_summary
 from swarm_companion.companion import CompanionCore, OwnSample
 from swarm_companion.formation import TrackingMode, v_formation
 from swarm_companion.frames import GeoOrigin
-from swarm_companion.guard import GuardState, SeparationGuard, closest_approach, guard_step
+from swarm_companion.guard import (
+    GuardState,
+    SeparationGuard,
+    closest_approach,
+    guard_step,
+    guard_step_one,
+)
 from swarm_companion.guidance_config import GuidanceSpec, GuidanceSpecError
 from swarm_companion.state import VehicleState
 
@@ -335,3 +341,42 @@ def test_the_sitl_report_sums_the_yields_from_the_event_logs() -> None:
     # UAV 2 yielded 6.5 s; UAV 3 from 10 s to the end, 20 s
     assert guard_summary(events, True, 20.0) == {"enabled": True, "yields": 2, "yield_s": 16.5}
     assert guard_summary([], False, 20.0) == {"enabled": False, "yields": 0, "yield_s": 0.0}
+
+
+def test_the_float_path_decides_as_the_array_path() -> None:
+    """`guard_step_one` (the daemon's) against `guard_step` (the batch engine's) on 200 random
+    encounters of 40 cycles each: the same yields, senses, offsets and closest approaches."""
+    rng = np.random.default_rng(7)
+    yields = 0
+    for _ in range(200):
+        k = int(rng.integers(1, 6))
+        a, b = GuardState.zeros(1), GuardState.zeros(1)
+        own = rng.normal(0.0, 30.0, 3)
+        vel = np.array([20.0, 0.0, 0.0]) + rng.normal(0.0, 3.0, 3)
+        ppos = own + rng.normal(0.0, 25.0, (k, 3))
+        pvel = np.array([20.0, 0.0, 0.0]) + rng.normal(0.0, 5.0, (k, 3))
+        rank = rng.permutation(6)[: k + 1].astype(float)
+        for c in range(40):
+            t = 0.1 * c
+            pos_now, own_now = ppos + pvel * t, own + vel * t
+            arr = guard_step(
+                G, a, t, 0.1, own_now[None], vel[None], rank[:1], pos_now[None], pvel[None],
+                rank[None, 1:], np.ones((1, k), dtype=bool),
+            )  # fmt: skip
+            one = guard_step_one(
+                G, b, t, 0.1, tuple(own_now), tuple(vel), float(rank[0]),
+                [(tuple(p), tuple(v), float(r)) for p, v, r in zip(pos_now, pvel, rank[1:], strict=True)],
+            )  # fmt: skip
+            for f in ("offset_down_m", "yielding", "started", "ended"):
+                assert getattr(one, f) == getattr(arr, f)[0], f
+            for f in ("closest_m", "closest_in_s"):
+                np.testing.assert_allclose(
+                    getattr(one, f), getattr(arr, f)[0], rtol=1e-12, atol=1e-9
+                )
+            assert (b.sense[0], b.threat[0], b.until_s[0]) == (
+                a.sense[0],
+                a.threat[0],
+                a.until_s[0],
+            )
+            yields += int(one.started)
+    assert yields >= 30  # the encounters do make the guard work

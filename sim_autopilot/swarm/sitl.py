@@ -595,12 +595,20 @@ def guard_summary(events: list[dict[str, Any]], enabled: bool, end_s: float) -> 
 
 def _promoted_at(events: list[dict[str, Any]]) -> dict[int, float]:
     """Each UAV whose companion's last place in the hierarchy was leader: when it took it
-    (a follower promoted, whose setpoint stream then ends by design)."""
+    (a follower promoted, whose setpoint stream then ends by design). A follower that heard
+    no one was made leader on paper but flew on as a follower (``isolated`` at the same
+    time): that is no promotion."""
     last: dict[int, dict[str, Any]] = {}
+    isolated = [(e["uav"], e["t_s"]) for e in events if e["kind"] == "isolated"]
     for e in sorted(events, key=lambda e: e["t_s"]):
         if e["kind"] == "reassigned":
             last[e["uav"]] = e
-    return {u: e["t_s"] for u, e in last.items() if e["detail"].startswith("leader,")}
+    return {
+        u: e["t_s"]
+        for u, e in last.items()
+        if e["detail"].startswith("leader,")
+        and not any(v == u and 0.0 <= t - e["t_s"] <= 0.1 for v, t in isolated)
+    }
 
 
 def progress_bar(

@@ -121,11 +121,11 @@ class Sampler(threading.Thread):
         self.sample_s = sample_s
         self.poll_wall_s = poll_wall_s
         self.series: dict[str, Series] = {}
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.errors = 0
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
         self.join(timeout=5.0)
 
     def _sim_now(self) -> float:
@@ -135,7 +135,7 @@ class Sampler(threading.Thread):
 
     def run(self) -> None:
         last = -math.inf
-        while not self._stop.wait(self.poll_wall_s):
+        while not self._halt.wait(self.poll_wall_s):
             now = self._sim_now()
             if not math.isfinite(now) or now - last < self.sample_s:
                 continue

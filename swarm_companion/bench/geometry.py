@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -30,14 +31,20 @@ class BenchGeometry:
     slot_side_m: float = 30.0
     behind_m: float = 5.0
 
-    def formation_toml(self, swarm: str, neighbours: int = 1) -> str:
+    def formation_toml(self, swarm: str, neighbours: int = 1, guard: bool = False) -> str:
         """The formation file of this geometry: the frontal UAV, the follower and, for
         ``neighbours`` > 1, UAVs 3, 4, ... in a line behind it, each in the same slot behind
-        and right of the one before (a swarm of ``neighbours + 1``)."""
+        and right of the one before (a swarm of ``neighbours + 1``); ``guard``: with the
+        separation guard on."""
         ids = tuple(range(FRONTAL_ID, FOLLOWER_ID + neighbours))
         offset = (-self.slot_back_m, self.slot_side_m, 0.0)
         slots = {u: Slot(u, frontal, offset) for u, frontal in zip(ids[1:], ids, strict=False)}
-        return Formation(swarm, ids, slots).to_toml()
+        f = Formation(swarm, ids, slots)
+        if guard:
+            f = dataclasses.replace(
+                f, guidance=f.guidance.merged({"guard": {"enabled": True}}, "bench")
+            )
+        return f.to_toml()
 
     def follower_ned_m(self, t_s: float) -> tuple[float, float, float]:
         return (0.0, self.speed_mps * t_s - self.behind_m, -self.alt_m)

@@ -177,12 +177,14 @@ def run_bench(
     python: str = sys.executable,
     pin: bool = True,
     neighbours: int = 1,
+    guard: bool = False,
 ) -> dict[str, Any]:
     """Run the latency + CPU benchmark (see the module docstring) and return its JSON object.
 
     ``neighbours``: how many UAVs put states at ``rate_hz``: the frontal UAV and, beyond one,
     UAVs 3, 4, ... behind the follower (a swarm of ``neighbours + 1``; the latency is the
-    frontal UAV's, the CPU the daemon's with all of them).
+    frontal UAV's, the CPU the daemon's with all of them). ``guard``: the daemon flies with
+    the separation guard on (it checks every neighbour each cycle).
 
     ``samples`` measured puts after ``warmup`` unmeasured ones, at ``rate_hz`` (the daemon's
     setpoint rate too); ``startup_timeout_s`` wall seconds for the daemon's first setpoint;
@@ -208,7 +210,7 @@ def run_bench(
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
         tmp_dir = Path(tmp)
         formation = tmp_dir / "formation.toml"
-        formation.write_text(geometry.formation_toml(swarm, neighbours))
+        formation.write_text(geometry.formation_toml(swarm, neighbours, guard))
         log_path = tmp_dir / "daemon.log"
         with FakeAutopilot(FOLLOWER_ID, geometry, rate_hz=50.0) as ap:
             bus, zenoh_port = _open_listening_bus(swarm)
@@ -253,6 +255,7 @@ def run_bench(
     )
     result["daemon_cpus"] = daemon_cpus  # the CPUs the daemon may run on (one when pinned)
     result["neighbours"] = neighbours
+    result["guard"] = guard
     return result
 
 
