@@ -27,6 +27,13 @@ class ParamSpec:
 PARAM_SPECS: tuple[ParamSpec, ...] = (
     # --- modes and failsafes
     ParamSpec("GUIDED_TIMEOUT_S", 1.0, 0.1, 30.0, "GUIDED setpoint loss -> LOITER after this, s"),
+    ParamSpec(
+        "FS_GUIDED_ALT_M",
+        0.0,
+        0.0,
+        500.0,
+        "GUIDED setpoint loss: the LOITER is flown this far above the height it began at, m",
+    ),
     # --- limits
     ParamSpec("LIM_ROLL_DEG", 45.0, 5.0, 60.0, "bank limit for every mode, deg"),
     ParamSpec("NAV_ROLL_DEG", 30.0, 5.0, 60.0, "bank limit of the navigation loops, deg"),

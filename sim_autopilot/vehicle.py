@@ -545,11 +545,21 @@ class SimVehicle:
         elif self.mode == FlightMode.AUTO:
             self._auto_logic()
 
+    def guided_lost(self) -> None:
+        """The GUIDED setpoint stream stopped for GUIDED_TIMEOUT_S: LOITER where the aircraft
+        is, FS_GUIDED_ALT_M above the height it had (a swarm gives each follower its own, so
+        that an aircraft whose companion died circles clear of the others' height)."""
+        self._set_mode_internal(FlightMode.LOITER, "GUIDED setpoints lost", severity=4)
+        raise_m = self.params["FS_GUIDED_ALT_M"]
+        if raise_m > 0.0 and self.mode == FlightMode.LOITER:
+            self._hold_alt_m += raise_m
+            self._cmd[0][ap.C_ALT] = self._hold_alt_m
+
     def _guided_logic(self, cmd: np.ndarray) -> None:
         t = self._target
         last = max(self._guided_since_s, t.time_s if t is not None else -math.inf)
         if self.time_s - last > self.params["GUIDED_TIMEOUT_S"]:
-            self._set_mode_internal(FlightMode.LOITER, "GUIDED setpoints lost", severity=4)
+            self.guided_lost()
             return
         if t is None or self.time_s - t.time_s > self.params["GUIDED_TIMEOUT_S"]:
             return  # no fresh setpoint yet: hold course and altitude (set on entry)

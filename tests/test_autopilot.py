@@ -137,6 +137,37 @@ def test_guided_bank_20_thrust_07_then_timeout_to_loiter() -> None:
     assert any("LOITER" in t for t in texts)
 
 
+def test_a_lost_guided_stream_loiters_fs_guided_alt_m_higher() -> None:
+    """FS_GUIDED_ALT_M = 30: the LOITER the lost stream leads to holds 30 m above the height
+    the aircraft had then, and the aircraft climbs to it (CLIMB_RATE_MPS, 2 m/s: 15 s)."""
+    p = ParamStore()
+    p.update({"FS_GUIDED_ALT_M": 30.0})
+    v = SimVehicle(CFG, params=p)
+    v.arm(True)
+    assert v.set_mode(FlightMode.GUIDED)
+    q = euler_to_quat(0.0, 0.05, 0.0)
+    for _ in range(50):  # 1 s of level setpoints
+        assert v.set_attitude_target(q, None, 0.6)
+        v.step(2)
+    t_last = v.time_s
+    while v.mode == FlightMode.GUIDED:
+        v.step()
+    h0 = v.snapshot().alt_rel_m
+    assert v.mode == FlightMode.LOITER and v.time_s - t_last <= v.params["GUIDED_TIMEOUT_S"] + 0.2
+    assert v._hold_alt_m == pytest.approx(h0 + 30.0, abs=0.5)
+    for _ in range(250):  # 25 s
+        v.step(10)
+    assert v.snapshot().alt_rel_m == pytest.approx(h0 + 30.0, abs=3.0)
+    # the default (0): at the height it had
+    w = SimVehicle(CFG)
+    w.arm(True)
+    assert w.set_mode(FlightMode.GUIDED)
+    assert w.set_attitude_target(q, None, 0.6)
+    while w.mode == FlightMode.GUIDED:
+        w.step()
+    assert w._hold_alt_m == pytest.approx(w.snapshot().alt_rel_m, abs=0.5)
+
+
 def test_guided_and_auto_need_arming() -> None:
     v = SimVehicle(CFG)
     v.set_mission(_mission([(0.0, 500.0, 1000.0)]))

@@ -837,9 +837,7 @@ class BatchRun:
                         v = vs[self._followers[k]]
                         v.time_s = t_phys
                         if v.mode == FlightMode.GUIDED:
-                            v._set_mode_internal(
-                                FlightMode.LOITER, "GUIDED setpoints lost", severity=4
-                            )
+                            v.guided_lost()
                         modes[self._followers[k]] = int(v.mode)
                         failed[k] = True
                         engaged[k] = False  # the core sees its autopilot leave GUIDED

@@ -40,10 +40,12 @@ from typing import Any
 import numpy as np
 
 from swarm_companion.bus import SwarmBus
+from swarm_companion.companion import IsolationFallback
 from swarm_companion.fault_layer import parse_loss
 from swarm_companion.gcs.mission_client import LinkIds, MissionClient
 from swarm_companion.gcs.mission_file import mission_differences
 from swarm_companion.gcs.swarm import publish_formation, send_command
+from swarm_companion.hierarchy import assignment
 from swarm_companion.modes import SwarmCommand
 from swarm_companion.zenoh_config import make_config
 
@@ -323,11 +325,11 @@ class SitlRun:
                 )
             self._log_dir = log_dir
             stack.callback(self._stop_all)
-            params_file = log_dir / "params.toml"
-            params = {**SITL_STREAM_PARAMS, **self.sc.params}
-            params_file.write_text("".join(f"{k} = {v}\n" for k, v in params.items()))
             wall0 = time.monotonic()
             for uid in self.sc.ids:
+                params_file = log_dir / f"params-{uid}.toml"
+                params = {**SITL_STREAM_PARAMS, **failsafe_params(self.sc, uid), **self.sc.params}
+                params_file.write_text("".join(f"{k} = {v}\n" for k, v in params.items()))
                 self._spawn(f"autopilot-{uid}", self._sim_argv(uid, params_file), log_dir)
             self._upload_missions()
             for uid in self.sc.ids:
@@ -575,6 +577,17 @@ class SitlRun:
                     continue  # a torn last line of a killed daemon
                 out.append({"t_s": round(t, 3), "kind": kind, "uav": uid, "detail": detail})
         return out
+
+
+def failsafe_params(sc: Scenario, uid: int) -> dict[str, float]:
+    """Each autopilot's failsafe setting as an operator would give it, by the UAV's planned
+    priority rank: FS_GUIDED_ALT_M, the height its GUIDED-loss LOITER climbs by, 20 m per rank
+    (the layer of `swarm_companion.companion.IsolationFallback`), so that a follower whose
+    companion dies circles above the formation at a height of its own; 0 for the leader. A
+    scenario's own ``FS_GUIDED_ALT_M`` wins."""
+    order = list(assignment(sc.formation, sc.ids).uavs)
+    rank = order.index(uid) if uid in order else 0
+    return {"FS_GUIDED_ALT_M": IsolationFallback().layer_m * rank}
 
 
 def guard_summary(events: list[dict[str, Any]], enabled: bool, end_s: float) -> dict[str, Any]:
