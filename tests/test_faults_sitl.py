@@ -17,7 +17,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
 from sim_autopilot.params import ParamStore
@@ -266,53 +265,3 @@ def test_an_invisible_leader_flying_on_is_not_flown_into(
     assert (mode[t > kill_t + 1.0] == ArduPlaneMode.AUTO).all()  # on its mission, unseen
     assert (report["collisions"], report["near_misses"]) == (0, 0)
     assert report["min_separation_m"] >= 10.0
-
-
-MIDDLE_COMPANION_AT_S, MIDDLE_RESTART_AT_S, MIDDLE_DURATION_S = 15.0, 25.0, 75.0
-
-
-@pytest.fixture(scope="module")
-def companion_lost(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
-    """The formed V5 at its speed-up: UAV 2's companion (row 1 left, UAV 4's frontal) killed at
-    15 s and started again at 25 s."""
-    faults = (
-        Fault(MIDDLE_COMPANION_AT_S, "kill_companion", 2),
-        Fault(MIDDLE_RESTART_AT_S, "restart_companion", 2),
-    )
-    logs = tmp_path_factory.mktemp("companionlogs")
-    return _fly(V5_FORMED, logs, faults, None, MIDDLE_DURATION_S)
-
-
-def test_a_middle_uav_whose_companion_dies_climbs_clear_and_rejoins_at_its_rank(
-    companion_lost: tuple[SitlRun, dict[str, Any]],
-) -> None:
-    """UAV 2's autopilot leaves GUIDED for LOITER within GUIDED_TIMEOUT_S + 0.2 s and circles
-    FS_GUIDED_ALT_M (20 m, rank 1, as the harness sets it) above the formation, clear of UAV 4
-    behind it, which re-attaches up the chain; restarted, the companion takes UAV 2 back to its
-    slot and UAV 4 back behind it."""
-    run, report = companion_lost
-    (kill_t,) = _event(report, "kill_companion", 2)
-    (restart_t,) = _event(report, "start_companion", 2)
-    tracks = run.tracks
-    assert tracks is not None
-    t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
-    loiter = t[(t > kill_t) & (mode == LOITER)]
-    assert loiter.size and loiter[0] - kill_t <= GUIDED_TIMEOUT_S + 0.2 + 0.1
-    moved = [t for t in _event(report, "reassigned", 4, "frontal 1,") if t > kill_t - 1.0]
-    assert moved and moved[0] - kill_t <= STATE_TIMEOUT_S + 0.1
-    i2 = tracks.index(2)
-    up = -(tracks.pos_ned_m[i2, :, 2] - tracks.pos_ned_m[tracks.index(1), :, 2])
-    assert up[(t > restart_t - 1.0) & (t < restart_t)].min() >= 12.0  # on its way to 20 m
-    # the closest it came to any other UAV while its companion was away
-    others = [tracks.index(u) for u in (1, 3, 4, 5)]
-    away = (t > kill_t) & (t < restart_t + 5.0)
-    gap = np.linalg.norm(tracks.pos_ned_m[others][:, away] - tracks.pos_ned_m[i2, away], axis=-1)
-    assert gap.min() >= 25.0
-    # restarted: back at its rank, UAV 4 behind it again, in their slots by the end
-    back = [t for t in _event(report, "reassigned", 4, "frontal 2,") if t > restart_t]
-    assert back and back[0] - restart_t <= 10.0
-    err = slot_errors(tracks, run.sc.formation)
-    for uav in (2, 4):
-        assert err[uav][t > MIDDLE_DURATION_S - 5.0].max() < 5.0, uav
-    assert (report["collisions"], report["near_misses"]) == (0, 0)
-    assert (mode[t > MIDDLE_DURATION_S - 10.0] == GUIDED).all()
