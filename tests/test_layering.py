@@ -36,6 +36,7 @@ PURE_CORE = {
     "formation",
     "hierarchy",
     "guidance",
+    "guard",
     "reference",
     "guidance_config",
     "laws",

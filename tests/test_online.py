@@ -231,6 +231,8 @@ def test_a_batch_reports_what_build_report_finds_in_its_tracks() -> None:
         theirs["realtime_factor"] = mine["realtime_factor"]  # of the unrounded wall time
         theirs["environment"] = environment(sc)
         theirs["transport"] = mine["transport"]
+        assert mine["guard"] == {"enabled": False, "yields": 0, "yield_s": 0.0}
+        theirs["guard"] = mine["guard"]  # the engine's own count, not the tracks'
         for v, w in zip(mine["vehicles"], theirs["vehicles"], strict=True):
             if v["role"] != "follower":
                 continue
