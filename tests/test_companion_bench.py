@@ -68,6 +68,7 @@ TOP_KEYS = {
     "cpu_count",
     "daemon_cpus",
     "neighbours",
+    "guard",
     "cpu_ratio_to_bare_subscriber",
 }
 
@@ -331,6 +332,11 @@ def test_bench_formation_of_a_swarm_puts_each_uav_in_its_slot() -> None:
         u: (u - 1, (-30.0, 30.0, 0.0)) for u in (2, 3, 4, 5)
     }
     assert load_formation(g.formation_toml("b"), source="bench").priority == (1, 2)
+    # --guard: the same plan with the separation guard on
+    plain = load_formation(g.formation_toml("b", 4), source="bench")
+    guarded = load_formation(g.formation_toml("b", 4, guard=True), source="bench")
+    assert guarded.guidance.config().guard.enabled and not plain.guidance.config().guard.enabled
+    assert (guarded.priority, guarded.slots) == (plain.priority, plain.slots)
     t = 3.0
     # heading east, the slot 30 m behind and 30 m right is 30 m west and 30 m south
     step = (-g.slot_side_m, -g.slot_back_m, 0.0)

@@ -174,9 +174,11 @@ def test_a_partitioned_follower_dead_reckons_then_climbs_clear_and_rejoins(
     t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
     assert (mode[(t > PARTITION_AT_S - 5.0) & (t < heal_t + 5.0)] == GUIDED).all()
     up = -(tracks.pos_ned_m[tracks.index(2), :, 2] - tracks.pos_ned_m[tracks.index(1), :, 2])
-    # dead reckoning a leader flying straight: still in its slot until the fallback
+    # dead reckoning a leader flying straight: as close to its slot until the fallback as in
+    # the second before the cut (measured: 0.1-0.3 m both)
     err = slot_errors(tracks, run.sc.formation)[2]
-    assert err[(t > PARTITION_AT_S - 5.0) & (t < fb_t)].max() < 2.0
+    before = err[(t > cut_t - 1.0) & (t < cut_t)].max()
+    assert err[(t >= cut_t) & (t < fb_t)].max() <= before + 1.0
     # then clear of the formation's height, climbing to 20 m up (measured: 17 m by the heal,
     # 7 s after the fallback began)
     assert up[(t > fb_t - 0.5) & (t < fb_t)].max() < 1.0
@@ -224,7 +226,8 @@ def test_a_lost_leader_is_noticed_by_all_and_the_v_reforms_behind_the_next(
     # UAV 3 leads; 4, which followed 2 and then 1, now flies behind 3 with the offsets of the
     # V summed (60 m to its left); 5 still follows 3
     assert (r["leader_id"], r["frontal_ids"]) == (3, {"4": 3, "5": 3})
-    assert r["from_s"] == pytest.approx(kill_t + 30.0, abs=0.05)
+    # (from the leader's last position report, within a sample of the kill)
+    assert r["from_s"] == pytest.approx(kill_t + 30.0, abs=0.3)
     assert r["duration_s"] >= 10.0
     assert r["slot_error_rms_m"] <= 2.0
     assert (report["collisions"], report["near_misses"]) == (0, 0)
