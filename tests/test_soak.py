@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim_autopilot.swarm.cli import main
-from sim_autopilot.swarm.soak import Series, read_cpu_s, read_rss_mb, summarise, window_rates
+from sim_autopilot.swarm.soak import Series, read_rss_mb, summarise, window_rates
 
 STATUS = """Name:\tsim-autopilot
 Umask:\t0022
@@ -26,15 +26,6 @@ def test_resident_memory_is_the_vmrss_line_in_mib() -> None:
     assert read_rss_mb(STATUS) == 95.0  # 97280 kB / 1024
     assert read_rss_mb("Name:\tx\nVmSize:\t1 kB\n") is None  # a kernel thread has none
     assert read_rss_mb("VmRSS:\t lots kB\n") is None
-
-
-def test_cpu_time_is_utime_plus_stime_counted_after_the_command_name() -> None:
-    # a command name with a space and a parenthesis in it; utime 250, stime 50 ticks
-    fields = ["S", "1", "2", "3", "0", "-1", "4194560", "10", "0", "0", "0", "250", "50"]
-    stat = "1234 (py (odd) name) " + " ".join([*fields, "0", "0", "20", "0", "4"])
-    assert read_cpu_s(stat, ticks_per_s=100.0) == pytest.approx(3.0)
-    assert read_cpu_s("1234 (x) S 1", ticks_per_s=100.0) is None  # cut short
-    assert read_cpu_s("no parenthesis at all", ticks_per_s=100.0) is None
 
 
 def test_growth_and_cpu_share_after_the_warm_up() -> None:

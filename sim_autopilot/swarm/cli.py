@@ -143,18 +143,40 @@ _FAULT_FLAGS = (  # flag, fault kind (= its argparse dest), metavar, help
 )  # fmt: skip
 
 
-def run_sitl(argv: Sequence[str]) -> int:
-    p = argparse.ArgumentParser(
-        prog="swarm-sim sitl",
-        description="Fly a scenario with real sim-autopilot and swarm-companion processes.",
-    )
-    p.add_argument("scenario", type=Path)
+def _add_speedup_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--speedup",
         type=float,
         default=None,
         help="simulated s per wall s (default: the scenario's)",
     )
+
+
+def _check_speedup(p: argparse.ArgumentParser, speedup: float | None) -> None:
+    if speedup is not None and not 0.1 <= speedup <= 50:
+        p.error(f"--speedup must be within 0.1..50, got {speedup}")
+
+
+def _fly_processes(fly: Callable[[], Any]) -> tuple[Any, int | None]:
+    """``fly()``'s result, or None and the exit code after a one-line message: 130 on Ctrl-C
+    (every process stopped), 1 on a run that failed."""
+    try:
+        return fly(), None
+    except KeyboardInterrupt:
+        print("swarm-sim: interrupted; every process stopped", file=sys.stderr)
+        return None, 130
+    except RuntimeError as e:
+        print(f"swarm-sim: error: {e}", file=sys.stderr)
+        return None, 1
+
+
+def run_sitl(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="swarm-sim sitl",
+        description="Fly a scenario with real sim-autopilot and swarm-companion processes.",
+    )
+    p.add_argument("scenario", type=Path)
+    _add_speedup_option(p)
     p.add_argument("--duration-s", type=float, default=None, help="simulated seconds after START")
     p.add_argument("--report", type=Path, help="write the JSON run report here")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write plots into DIR")
@@ -183,8 +205,7 @@ def run_sitl(argv: Sequence[str]) -> int:
         )
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
-    if a.speedup is not None and not 0.1 <= a.speedup <= 50:
-        p.error(f"--speedup must be within 0.1..50, got {a.speedup}")
+    _check_speedup(p, a.speedup)
     if a.duration_s is not None and not a.duration_s > 0:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
     sc = _load_checked(
@@ -226,14 +247,9 @@ def run_sitl(argv: Sequence[str]) -> int:
         run = SitlRun(sc, opts)  # checks the faults against the run, and the losses
     except ValueError as e:
         p.error(str(e))
-    try:
-        report = run.run()
-    except KeyboardInterrupt:
-        print("swarm-sim: interrupted; every process stopped", file=sys.stderr)
-        return 130
-    except RuntimeError as e:
-        print(f"swarm-sim: error: {e}", file=sys.stderr)
-        return 1
+    report, rc = _fly_processes(run.run)
+    if rc is not None:
+        return rc
     print(_summary(report))
     if a.report:
         print(f"report: {a.report}")
@@ -251,7 +267,7 @@ def run_soak(argv: Sequence[str]) -> int:
     )
     p.add_argument("scenario", type=Path)
     p.add_argument("--hours", type=float, default=8.0, help="simulated hours (default 8)")
-    p.add_argument("--speedup", type=float, default=None, help="default: the scenario's")
+    _add_speedup_option(p)
     p.add_argument(
         "--sample-s", type=float, default=60.0, help="simulated s between samples (default 60)"
     )
@@ -268,8 +284,7 @@ def run_soak(argv: Sequence[str]) -> int:
     a = p.parse_args(argv)
     if not (math.isfinite(a.hours) and 0 < a.hours <= 48):
         p.error(f"--hours must be within 0..48, got {a.hours}")
-    if a.speedup is not None and not 0.1 <= a.speedup <= 50:
-        p.error(f"--speedup must be within 0.1..50, got {a.speedup}")
+    _check_speedup(p, a.speedup)
     duration = a.hours * 3600.0
     if not (math.isfinite(a.sample_s) and 1.0 <= a.sample_s <= duration / 2):
         p.error(f"--sample-s must be within 1..{duration / 2:g} (half the run), got {a.sample_s}")
@@ -291,14 +306,9 @@ def run_soak(argv: Sequence[str]) -> int:
             progress=not a.no_progress,
         ),
     )
-    try:
-        result = soak(run, a.sample_s, a.warmup_s)
-    except KeyboardInterrupt:
-        print("swarm-sim: interrupted; every process stopped", file=sys.stderr)
-        return 130
-    except RuntimeError as e:
-        print(f"swarm-sim: error: {e}", file=sys.stderr)
-        return 1
+    result, rc = _fly_processes(lambda: soak(run, a.sample_s, a.warmup_s))
+    if rc is not None:
+        return rc
     print(table(result))
     if a.json:
         import json

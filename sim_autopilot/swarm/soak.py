@@ -11,14 +11,14 @@ sample window (from the autopilot's own setpoint log); per autopilot, the last
 the companions' drop counters at the end, in which a sequence number that wrapped and was
 taken for an old one would show.
 
-The pure parts (`read_rss_mb`, `read_cpu_s`, `summarise`, `window_rates`) are tested on
-hand-made files and series.
+CPU time is read by the companion bench's `swarm_companion.bench.procstat.daemon_cpu_seconds`.
+The pure parts (`read_rss_mb`, `summarise`, `window_rates`) are tested on hand-made files and
+series.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from .sitl import SitlRun
+from swarm_companion.bench.procstat import daemon_cpu_seconds
 
-CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+from .sitl import SitlRun
 
 
 def read_rss_mb(status_text: str) -> float | None:
@@ -41,20 +41,6 @@ def read_rss_mb(status_text: str) -> float | None:
             if len(parts) >= 2 and parts[1].isdigit():
                 return int(parts[1]) / 1024.0
     return None
-
-
-def read_cpu_s(stat_text: str, ticks_per_s: float = CLOCK_TICKS) -> float | None:
-    """User + system CPU time from the text of ``/proc/PID/stat``, s; None if unreadable. The
-    command name (field 2) may hold spaces and parentheses, so fields are counted after its
-    last ``)``: utime and stime are fields 14 and 15."""
-    end = stat_text.rfind(")")
-    if end < 0:
-        return None
-    fields = stat_text[end + 1 :].split()
-    # fields[0] is field 3 (state): utime (14) is fields[11], stime (15) fields[12]
-    if len(fields) < 13 or not (fields[11].isdigit() and fields[12].isdigit()):
-        return None
-    return (int(fields[11]) + int(fields[12])) / ticks_per_s
 
 
 @dataclass
@@ -147,10 +133,10 @@ class Sampler(threading.Thread):
                 pid = proc.popen.pid
                 try:
                     rss = read_rss_mb(Path(f"/proc/{pid}/status").read_text())
-                    cpu = read_cpu_s(Path(f"/proc/{pid}/stat").read_text())
-                except OSError:
+                except OSError:  # it ended since the poll above
                     self.errors += 1
                     continue
+                cpu = daemon_cpu_seconds(pid)
                 if rss is None or cpu is None:
                     self.errors += 1
                     continue
