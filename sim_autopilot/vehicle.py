@@ -51,6 +51,11 @@ from .turbulence_field import DEFAULT_N_MODES, MIN_N_MODES, TurbulenceField
 GUST_MODELS = ("field", "streams")
 """`VehicleConfig.gusts`: one shared `TurbulenceField`, or independent Dryden filter streams."""
 
+FS_CLIMB_DONE_M = 1.5
+"""`SimVehicle.guided_lost`: the straight climb ends this close to its height, m."""
+FS_CLIMB_MARGIN_S = 10.0
+"""... or this long after the climb at CLIMB_RATE_MPS would have reached it, s."""
+
 
 @dataclass(frozen=True)
 class VehicleConfig:
@@ -503,6 +508,7 @@ class SimVehicle:
 
     def _enter_mode(self, mode: FlightMode) -> None:
         x = self._x[0]
+        self._fs_climb_until_s = math.nan  # no failsafe climb under way (`guided_lost`)
         self._hold_alt_m = float(-x[PD])
         vel = _body_to_ned(x[E0 : E3 + 1], x[U : W + 1])
         self._hold_course_rad = math.atan2(vel[1], vel[0])
@@ -544,16 +550,38 @@ class SimVehicle:
             self._guided_logic(cmd)
         elif self.mode == FlightMode.AUTO:
             self._auto_logic()
+        elif self.mode == FlightMode.LOITER and not math.isnan(self._fs_climb_until_s):
+            self._failsafe_climb_logic()
 
     def guided_lost(self) -> None:
         """The GUIDED setpoint stream stopped for GUIDED_TIMEOUT_S: LOITER where the aircraft
-        is, FS_GUIDED_ALT_M above the height it had (a swarm gives each follower its own, so
-        that an aircraft whose companion died circles clear of the others' height)."""
+        is. With FS_GUIDED_ALT_M set (a swarm gives each follower its own), the LOITER first
+        climbs that far straight on, along the course and at the airspeed it had, and only
+        then circles, round the point where the climb ended: a circle begun at once would
+        sweep across the paths of the UAVs behind it before it was clear of their height,
+        while straight on it flies parallel to them."""
         self._set_mode_internal(FlightMode.LOITER, "GUIDED setpoints lost", severity=4)
         raise_m = self.params["FS_GUIDED_ALT_M"]
         if raise_m > 0.0 and self.mode == FlightMode.LOITER:
             self._hold_alt_m += raise_m
             self._cmd[0][ap.C_ALT] = self._hold_alt_m
+            self._path[0][:] = 0.0  # course hold (set on entry) until the climb is done
+            climb_s = raise_m / self.params["CLIMB_RATE_MPS"]
+            self._fs_climb_until_s = self.time_s + climb_s + FS_CLIMB_MARGIN_S
+            self._emit(
+                EventKind.STATUSTEXT,
+                f"Failsafe: climbing {raise_m:.0f} m straight on before loitering",
+                severity=4,
+            )
+
+    def _failsafe_climb_logic(self) -> None:
+        """End the straight climb of `guided_lost` when the height is reached (within
+        FS_CLIMB_DONE_M) or its time is up: the circle begins where the aircraft is."""
+        x = self._x[0]
+        done = abs(-float(x[PD]) - self._hold_alt_m) <= FS_CLIMB_DONE_M
+        if done or self.time_s >= self._fs_climb_until_s:
+            self._fs_climb_until_s = math.nan
+            self._set_orbit(float(x[PN]), float(x[PE]), self.params["WP_LOITER_RAD"], 1.0)
 
     def _guided_logic(self, cmd: np.ndarray) -> None:
         t = self._target

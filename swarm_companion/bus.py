@@ -249,7 +249,10 @@ class SwarmBus:
         presence_queue_len: int = 256,
         cmd_queue_len: int = 64,
         seq_resync_after: int = 25,
+        receive_drop: Callable[[int], bool] | None = None,
     ) -> None:
+        """``receive_drop(uav_id)``: a fault layer's say on each state sample as it arrives
+        (True: lost on the way, as if never received); called on Zenoh's thread."""
         self.swarm = check_swarm_name(swarm)
         self.uav_id = None if uav_id is None else check_uav_id(uav_id)
         for name, value in (
@@ -266,6 +269,7 @@ class SwarmBus:
         self._presence_queue_len = presence_queue_len
         self._cmd_queue_len = cmd_queue_len
         self._resync_after = seq_resync_after
+        self._receive_drop = receive_drop
 
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
@@ -527,6 +531,8 @@ class SwarmBus:
                 with self._lock:
                     self._drops[DropReason.BAD_KEY] += 1
                 return
+            if self._receive_drop is not None and self._receive_drop(key_id):
+                return  # lost on the link (the fault layer counts it)
             try:
                 s = decode_state(sample.payload.to_bytes())
             except PayloadError as exc:

@@ -146,6 +146,26 @@ class IsolationFallback:
             raise ValueError("IsolationFallback: return_mps must be > 0")
 
 
+@dataclass(frozen=True)
+class RejoinRule:
+    """When a UAV back from a loss leads others again (`swarm_companion.hierarchy`, returning).
+
+    Each core judges every returning peer from the states it hears: settled once it is within
+    ``radius_m`` of its slot (its frontal UAV's position and the slot offset turned by that
+    UAV's course, in 3-D), or ``timeout_s`` after it was heard again, whatever its place (so
+    that a returning planned leader flying a course of its own cannot keep the lead from
+    itself for ever).
+    """
+
+    radius_m: float = 5.0
+    timeout_s: float = 120.0
+
+    def __post_init__(self) -> None:
+        values = (self.radius_m, self.timeout_s)
+        if not all(math.isfinite(v) and v > 0.0 for v in values):
+            raise ValueError("RejoinRule: radius_m and timeout_s must be finite and > 0")
+
+
 class CompanionCore:
     """One UAV's hierarchy + guidance + control, stepped on the own autopilot's clock."""
 
@@ -160,6 +180,7 @@ class CompanionCore:
         new_leader_wish: ModeWish | None = None,
         guidance_overrides: Mapping[str, Any] | None = None,
         fallback: IsolationFallback | None = None,
+        rejoin: RejoinRule | None = None,
     ) -> None:
         """``guidance`` fixes the guidance whatever the formation says (tests, the batch
         engine); without it the core flies the formation's ``[guidance]`` with
@@ -201,6 +222,7 @@ class CompanionCore:
         self._guard = GuardState.zeros(1)
         self._guard_threat: int | None = None  # the UAV the guard yields to
         self.fallback = fallback if fallback is not None else IsolationFallback()
+        self.rejoin = rejoin if rejoin is not None else RejoinRule()
         # the isolation fallback: the last place followed (frontal, offset, rank), the peers
         # that went silent (lost by state timeout, not by a token that went), since when
         # this UAV hears no one, and how far its slot is raised now
@@ -294,7 +316,9 @@ class CompanionCore:
         "uav", "from", "to", "cause", "last_sample_t_s"}`` for a peer's transition (states
         ``unknown``, ``alive``, ``lost``), ``{"t_s", "kind": "assignment", "uav", "role",
         "frontal_id", "leader_id", "offset_frd_m", "reattached"}`` when this UAV's own place
-        changed; times on the core's clock (the own autopilot's, s)."""
+        changed; ``{"t_s", "kind": "settled", "uav", "peer", "slot_distance_m", "after_s",
+        "by"}`` when a peer back from a loss is taken to be in its slot again (`RejoinRule`);
+        times on the core's clock (the own autopilot's, s)."""
         out = list(self._events)
         self._events.clear()
         return out
@@ -324,6 +348,8 @@ class CompanionCore:
         """Decide at own-autopilot time `t_s`: role, mode wish and (for an engaged follower) a setpoint."""
         self.counters.decisions += 1
         self._note(self.monitor.tick(t_s), t_s)
+        if self.monitor.returning:
+            self._settle_returning(t_s)
         own_a = self.monitor.own()
         role = own_a.role if own_a is not None else Role.UNKNOWN
         frontal_id = own_a.frontal_id if own_a is not None else None
@@ -399,6 +425,65 @@ class CompanionCore:
             slot_ned_m=slot,
             reason="" if isolated is None else "isolated",
         )
+
+    def _settle_returning(self, t_s: float) -> None:
+        """Settle each returning peer that is back within `RejoinRule.radius_m` of its slot,
+        or whose `RejoinRule.timeout_s` is up (event ``settled``)."""
+        if self._origin is None:
+            return
+        for uav_id, since in list(self.monitor.returning.items()):
+            entry = self.monitor.assignment.get(uav_id)
+            distance = self._slot_distance(uav_id, t_s)
+            timed_out = t_s - since >= self.rejoin.timeout_s
+            if entry is None or not (
+                timed_out or (distance is not None and distance <= self.rejoin.radius_m)
+            ):
+                continue
+            self._event(
+                {
+                    "t_s": t_s,
+                    "kind": "settled",
+                    "uav": self.uav_id,
+                    "peer": uav_id,
+                    "slot_distance_m": distance,
+                    "after_s": t_s - since,
+                    "by": "timeout" if timed_out else "radius",
+                }
+            )
+            self._note(self.monitor.settle(uav_id), t_s)
+
+    def _slot_distance(self, uav_id: int, t_s: float) -> float | None:
+        """How far a peer is from its slot in the current assignment (its frontal UAV's
+        position plus the slot offset turned by that UAV's course), m; None unheard."""
+        entry = self.monitor.assignment.get(uav_id)
+        peer = self._peers.get(uav_id)
+        if entry is None or entry.frontal_id is None or peer is None:
+            return None
+        if entry.frontal_id == self.uav_id:
+            own = self._own
+            if own is None:
+                return None
+            assert self._origin is not None
+            pos = self._origin.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
+            dt = max(0.0, t_s - own.time_s)
+            v = own.vel_ned_mps
+            f_pos = (pos[0] + v[0] * dt, pos[1] + v[1] * dt, pos[2] + v[2] * dt)
+        else:
+            frontal = self._peers.get(entry.frontal_id)
+            if frontal is None:
+                return None
+            fk = self._peer_kinematics(frontal[0], frontal[1], t_s)
+            f_pos, v = fk.pos_ned_m, fk.vel_ned_mps
+        rk = self._peer_kinematics(peer[0], peer[1], t_s)
+        chi = math.atan2(v[1], v[0])
+        x, y, z = entry.offset_frd_m
+        slot = (
+            f_pos[0] + x * math.cos(chi) - y * math.sin(chi),
+            f_pos[1] + x * math.sin(chi) + y * math.cos(chi),
+            f_pos[2] + z,
+        )
+        r = rk.pos_ned_m
+        return math.dist(r, slot)
 
     def _isolation(
         self, t_s: float, role: Role

@@ -270,7 +270,14 @@ class CompanionDaemon:
             system_id=sysid,
             streams_hz=dict(DAEMON_STREAMS_HZ),
         )
-        with SwarmBus(cfg.swarm, cfg.uav_id, cfg.zenoh, clock=self._clock) as bus:
+        faults = self.faults
+        with SwarmBus(
+            cfg.swarm,
+            cfg.uav_id,
+            cfg.zenoh,
+            clock=self._clock,
+            receive_drop=lambda uid: faults.drop("zenoh_in", uid),
+        ) as bus:
             formation = self._formation(bus)
             pending_formation: list[bytes] = []
             bus.on_formation(pending_formation.append)
@@ -443,8 +450,6 @@ class CompanionDaemon:
             if self._seen.get(uid) == s.seq:
                 continue
             self._seen[uid] = s.seq
-            if self.faults.drop("zenoh_in"):
-                continue
             core.on_peer_state(s, link.autopilot_time_at(rx_mono))
             updated = updated or uid == frontal_id
         return updated

@@ -11,6 +11,12 @@ that the stationary share of bad packets is ``p`` and bursts are geometric with 
 ``b = 1`` is independent loss at rate ``p``; ``b`` must be at least ``p / (1 - p)`` (one packet at
 least gets through between two bursts).
 
+Zenoh loss is drawn where states arrive, on each link (each sending peer) apart: a state from
+A reaches B with the loss of the link A to B once, and B may get a state C does not, as each
+receiver of a radio broadcast misses packets of its own. (Drawn at the sender as well, a
+20 % loss would lose 1 - 0.8² = 36 % end to end.) MAVLink loss is drawn on each direction of
+the one link to the autopilot: setpoints out, telemetry in.
+
 A partition drops everything on the Zenoh side, both ways, while it lasts (the daemon turns it
 on at SIGUSR1 and off at SIGUSR2): the UAV's links are cut, its Zenoh session stays open.
 """
@@ -62,7 +68,7 @@ def parse_loss(text: str) -> LossSpec:
 class LossModel:
     """One direction of one link: `drop()` says whether the next packet is lost."""
 
-    def __init__(self, spec: LossSpec, seed: int | None = None) -> None:
+    def __init__(self, spec: LossSpec, seed: int | str | None = None) -> None:
         self.spec = spec
         self._rng = random.Random(seed)
         p, b = spec.rate, spec.burst
@@ -108,12 +114,16 @@ class FaultLayer:
         self._partitioned = threading.Event()
         self.partitions = 0  # how many times a partition began
         self.partition_dropped = 0  # Zenoh packets dropped by a partition
-        self._models: dict[str, LossModel | None] = {}
-        for k, name in enumerate(self.DIRECTIONS):
-            spec = zenoh if name.startswith("zenoh") else mavlink
-            self._models[name] = (
-                None if spec is None or spec.rate == 0.0 else LossModel(spec, seed * 4 + k)
-            )
+        self._seed = seed
+        self._specs: dict[str, LossSpec | None] = {
+            "zenoh_in": zenoh,
+            "zenoh_out": None,  # Zenoh loss is drawn on arrival, per link (module docstring)
+            "mavlink_in": mavlink,
+            "mavlink_out": mavlink,
+        }
+        # a loss model per direction and link (None: the one MAVLink link), made when first used
+        self._models: dict[tuple[str, int | None], LossModel] = {}
+        self._dropped = dict.fromkeys(self.DIRECTIONS, 0)
 
     def partition(self, on: bool) -> None:
         """Cut (True) or restore (False) the Zenoh side, both ways. Safe in a signal handler."""
@@ -125,22 +135,31 @@ class FaultLayer:
     def partitioned(self) -> bool:
         return self._partitioned.is_set()
 
-    def drop(self, direction: str) -> bool:
-        """Whether the next packet in ``direction`` is lost."""
+    def drop(self, direction: str, link: int | None = None) -> bool:
+        """Whether the next packet in ``direction`` is lost; ``link`` the sending peer's id
+        for ``zenoh_in`` (each link its own loss stream, seeded by the layer's seed, the
+        direction and the link, so that a link's losses do not depend on the others' traffic)."""
         if direction.startswith("zenoh") and self._partitioned.is_set():
             with self._lock:
                 self.partition_dropped += 1
             return True
-        model = self._models[direction]
-        if model is None:
+        spec = self._specs[direction]
+        if spec is None or spec.rate == 0.0:
             return False
         with self._lock:
-            return model.drop()
+            model = self._models.get((direction, link))
+            if model is None:
+                key = f"{self._seed}:{direction}:{link}"
+                model = self._models[direction, link] = LossModel(spec, key)
+            lost = model.drop()
+            if lost:
+                self._dropped[direction] += 1
+            return lost
 
     def counters(self) -> dict[str, int]:
-        """Packets seen and dropped by loss per direction, and the partition's."""
+        """Packets dropped by loss per direction (all links), and the partition's."""
         with self._lock:
             out = {"partitions": self.partitions, "partition_dropped": self.partition_dropped}
-            for name, m in self._models.items():
-                out[f"{name}_dropped"] = m.dropped if m is not None else 0
+            for name in self.DIRECTIONS:
+                out[f"{name}_dropped"] = self._dropped[name]
             return out

@@ -46,8 +46,22 @@ offsets along the skipped part of the chain summed, so its slot stays where it w
 frame. When the leader is lost, the highest-priority live UAV leads (``new_leader``) and every
 follower left without a live UAV up its chain attaches to it with an offset equal to the
 difference of their leader-frame positions, so the whole shape is kept, translated to the new
-leader. The assignment is a function of the live set alone: when a UAV comes back it takes its
-original slot and rank again, and everyone that had shifted moves back.
+leader. When a UAV comes back it takes its original rank and flies to its slot behind its
+planned frontal UAV again (or the first live one up its chain).
+
+A UAV that comes back after being lost (LOST to ALIVE: a restarted companion, a healed link)
+may be far from its slot, and a follower that re-attached to it at once would be pulled out
+of the formation after it. So a *returning* UAV leads no one until it is back: the others'
+chains skip it, as they did while it was lost, and its own frontal is its first settled
+ancestor (the acting leader, with the difference of the two leader-frame positions, when it is
+the planned leader). The monitor marks a peer returning on its LOST to ALIVE transition (unless the own UAV heard
+no one until a state timeout before: then it was the one cut off, and the others come back
+as they were); the
+caller, who knows where the aircraft are, says when it is *settled* (back within a radius of
+its slot, or after a time limit) with :meth:`HierarchyMonitor.settle`. Every UAV judges this
+from the same broadcast states, so they agree without talking, up to a sample's delay. The
+own UAV is always settled in its own view. A UAV seen for the first time (UNKNOWN to ALIVE, as
+at the start, when the formation is still to be gathered) is settled at once.
 """
 
 from __future__ import annotations
@@ -254,16 +268,24 @@ class Assignment:
     def positions_leader_frd_m(self) -> dict[int, Vec3]:
         """Each live UAV's slot in the acting leader's FRD frame, m, along the effective chains."""
         positions: dict[int, Vec3] = {}
-        for uav_id, entry in self.uavs.items():  # priority order: frontal UAVs come first
-            if entry.frontal_id is None:
-                positions[uav_id] = (0.0, 0.0, 0.0)
-            else:
-                base = positions[entry.frontal_id]
-                positions[uav_id] = (
-                    base[0] + entry.offset_frd_m[0],
-                    base[1] + entry.offset_frd_m[1],
-                    base[2] + entry.offset_frd_m[2],
-                )
+
+        def place(uav_id: int) -> Vec3:
+            # a returning planned leader follows a lower-priority UAV: not priority order
+            if uav_id not in positions:
+                entry = self.uavs[uav_id]
+                if entry.frontal_id is None:
+                    positions[uav_id] = (0.0, 0.0, 0.0)
+                else:
+                    base = place(entry.frontal_id)
+                    positions[uav_id] = (
+                        base[0] + entry.offset_frd_m[0],
+                        base[1] + entry.offset_frd_m[1],
+                        base[2] + entry.offset_frd_m[2],
+                    )
+            return positions[uav_id]
+
+        for uav_id in self.uavs:
+            place(uav_id)
         return positions
 
     def changed_ids(self, previous: Assignment | None) -> tuple[int, ...]:
@@ -273,7 +295,9 @@ class Assignment:
         return tuple(u for u, a in self.uavs.items() if previous.uavs.get(u) != a)
 
 
-def assignment(formation: Formation, live_ids: Iterable[int]) -> Assignment:
+def assignment(
+    formation: Formation, live_ids: Iterable[int], returning_ids: Iterable[int] = ()
+) -> Assignment:
     """Effective hierarchy for the live members of ``formation``.
 
     ``live_ids`` are the UAVs to plan for (the daemon passes its own id plus the ALIVE peers).
@@ -281,8 +305,18 @@ def assignment(formation: Formation, live_ids: Iterable[int]) -> Assignment:
     planned offsets summed along the skipped links; if no ancestor is live (the planned leader and
     everyone between are lost) it follows the acting leader with the difference of the two
     leader-frame positions. The acting leader is the highest-priority live member.
+
+    ``returning_ids`` (live UAVs back from a loss, not yet in their slots) are skipped in every
+    chain as if lost, and each follows its own first settled ancestor the same way, as a
+    follower, the planned leader included; ``uavs`` stays in priority order. If no live member
+    is settled, none is taken as returning.
     """
     live = frozenset(live_ids)
+    back = frozenset(u for u in returning_ids if u in live and u in formation)
+    if back and not any(u in live and u not in back for u in formation.priority):
+        back = frozenset()
+    if back:
+        return _with_returning(formation, live, back)
     members = [u for u in formation.priority if u in live]
     ignored = frozenset(u for u in live if u not in formation)
     lost = frozenset(u for u in formation.priority if u not in live)
@@ -301,26 +335,7 @@ def assignment(formation: Formation, live_ids: Iterable[int]) -> Assignment:
     }
     for uav in members[1:]:
         slot = formation.slots[uav]
-        if slot.frontal_id in live:
-            frontal, offset = slot.frontal_id, slot.offset_frd_m
-        else:
-            offset = slot.offset_frd_m
-            current = slot.frontal_id
-            while current != formation.leader_id and current not in live:
-                up = formation.slots[current]
-                offset = (
-                    offset[0] + up.offset_frd_m[0],
-                    offset[1] + up.offset_frd_m[1],
-                    offset[2] + up.offset_frd_m[2],
-                )
-                current = up.frontal_id
-            if current in live:
-                frontal = current
-            else:  # the whole chain above is lost, the planned leader included
-                frontal = acting
-                own = formation.offset_from_leader_frd_m(uav)
-                top = formation.offset_from_leader_frd_m(acting)
-                offset = (own[0] - top[0], own[1] - top[1], own[2] - top[2])
+        frontal, offset = _first_live_above(formation, uav, live, acting)
         entries[uav] = UavAssignment(
             uav,
             Role.FOLLOWER,
@@ -336,6 +351,51 @@ def assignment(formation: Formation, live_ids: Iterable[int]) -> Assignment:
         types.MappingProxyType(entries),
         lost,
         ignored,
+    )
+
+
+def _first_live_above(
+    formation: Formation, uav: int, live: frozenset[int], acting: int
+) -> tuple[int, Vec3]:
+    """The first UAV of ``live`` up ``uav``'s planned chain and the planned offsets summed
+    along the way; if there is none (the planned leader and everyone between are not in
+    ``live``, or ``uav`` is the planned leader), ``acting`` and the difference of the two
+    leader-frame positions."""
+    current, offset = uav, (0.0, 0.0, 0.0)
+    while current != formation.leader_id:
+        up = formation.slots[current]
+        offset = (
+            offset[0] + up.offset_frd_m[0],
+            offset[1] + up.offset_frd_m[1],
+            offset[2] + up.offset_frd_m[2],
+        )
+        current = up.frontal_id
+        if current in live:
+            return current, offset
+    own = formation.offset_from_leader_frd_m(uav)
+    top = formation.offset_from_leader_frd_m(acting)
+    return acting, (own[0] - top[0], own[1] - top[1], own[2] - top[2])
+
+
+def _with_returning(formation: Formation, live: frozenset[int], back: frozenset[int]) -> Assignment:
+    """`assignment` with the returning UAVs ``back`` out of everyone's chain."""
+    settled = assignment(formation, live - back)
+    acting = settled.leader_id
+    assert acting is not None
+    entries = dict(settled.uavs)
+    for uav in back:
+        current, offset = _first_live_above(formation, uav, frozenset(settled.uavs), acting)
+        entries[uav] = UavAssignment(
+            uav, Role.FOLLOWER, current, offset, formation.rank_of(uav), True
+        )
+    ordered = {u: entries[u] for u in formation.priority if u in entries}
+    return Assignment(
+        formation.swarm,
+        acting,
+        acting != formation.leader_id,
+        types.MappingProxyType(ordered),
+        settled.lost_ids - back,
+        settled.ignored_ids,
     )
 
 
@@ -366,6 +426,9 @@ class HierarchyMonitor:
         self._tracker = PeerTracker(state_timeout_s)
         self._formation = formation
         self._assignment = assignment(formation, {self._own_id})
+        self._returning: dict[int, float] = {}  # peers back from a loss: since when, s
+        self._alive: set[int] = set()  # the ALIVE peers after the last input
+        self._alone_end_s = -math.inf  # when this UAV last began to hear someone again, s
 
     @property
     def formation(self) -> Formation:
@@ -386,10 +449,34 @@ class HierarchyMonitor:
         """The own UAV's place, or None when it is not in the formation."""
         return self._assignment.get(self._own_id)
 
+    @property
+    def returning(self) -> Mapping[int, float]:
+        """Peers back from a loss and not yet settled in their slots: since when, s."""
+        return types.MappingProxyType(self._returning)
+
+    def settle(self, uav_id: int) -> HierarchyUpdate:
+        """A returning peer is back in its slot (the caller judges it): it leads again."""
+        if self._returning.pop(uav_id, None) is None:
+            return HierarchyUpdate((), self._assignment, ())
+        return self._update([], replan=True)
+
     def _update(self, transitions: list[PeerTransition], replan: bool = False) -> HierarchyUpdate:
         if not transitions and not replan:  # nobody came or went: the assignment stands
             return HierarchyUpdate((), self._assignment, ())
-        new = assignment(self._formation, self._tracker.alive_ids() | {self._own_id})
+        for tr in transitions:
+            if tr.new is PeerState.ALIVE:
+                if not self._alive:  # it heard no one: it was the one cut off, most likely
+                    self._alone_end_s = tr.t_s
+                self._alive.add(tr.uav_id)
+                recent = tr.t_s - self._alone_end_s <= self._tracker.state_timeout_s
+                if tr.old is PeerState.LOST and not recent:
+                    self._returning[tr.uav_id] = tr.t_s
+            else:
+                self._alive.discard(tr.uav_id)
+                self._returning.pop(tr.uav_id, None)
+        new = assignment(
+            self._formation, self._tracker.alive_ids() | {self._own_id}, self._returning
+        )
         changed = new.changed_ids(self._assignment)
         if new != self._assignment:
             self._assignment = new

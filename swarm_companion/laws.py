@@ -89,7 +89,15 @@ def pure_pursuit_accel(
 
     - zero range or zero speed: zero acceleration;
     - target in the rear hemisphere (λ > 90°): the full ``N·|V|`` toward the target, so the
-      follower turns round at once instead of creeping away from an unstable equilibrium;
+      follower turns round at once instead of creeping away from an unstable equilibrium.
+      The turn is made sideways, not through the vertical: in V's vertical plane the command
+      is ``N·|V|·sin(ε − γ)`` along V's upward normal, with ε the line of sight's elevation
+      and γ the flight-path angle (so the climb or descent steers V's slope to the sight
+      line's, and no further), and the rest of ``N·|V|``, ``N·|V|·cos(ε − γ)``, goes along
+      ``down × V`` to the target's side. Along ê⊥ itself, the rear hemisphere is unstable in
+      the vertical: for a target behind, ê⊥ points down as soon as the nose drops, and more
+      so the further it drops, a half loop (a follower 200 m from a slot 20 m below it,
+      flying away from it, pitched down 25° and lost 67 m before it had turned round);
     - target exactly behind: the full ``N·|V|`` to the right (``down × V``), deterministically.
     """
     if not math.isfinite(gain_per_s) or gain_per_s < 0.0:
@@ -99,9 +107,25 @@ def pure_pursuit_accel(
     tgt = as_vec3(target_ned_m, "target_ned_m")
     _, rng, speed, los_hat, vel_hat = los_and_speed(pos, vel, tgt)
     direction, sin_l, cos_l = perp_direction(vel_hat, los_hat)
-    mag = gain_per_s * speed * np.where(cos_l < 0.0, 1.0, sin_l)
+    front = gain_per_s * speed * sin_l
+    accel = front[..., None] * direction
+    # the rear hemisphere: sin(elevation - flight path) along V's upward normal, the rest of
+    # N|V| sideways toward the target
+    right = np.cross(np.array([0.0, 0.0, 1.0]), vel_hat)
+    right_n = norm(right)
+    level = right_n > EPS_SIN
+    right = right / np.where(level, right_n, 1.0)[..., None]
+    up = np.cross(right, vel_hat)
+    los_h = np.hypot(los_hat[..., 0], los_hat[..., 1])
+    # sin(elevation - flight path) = sin e cos g - cos e sin g, with cos g = |down x V|
+    sin_climb = np.clip(-los_hat[..., 2] * right_n + los_h * vel_hat[..., 2], -1.0, 1.0)
+    sign = np.where(dot(los_hat, right) < 0.0, -1.0, 1.0)
+    lateral = sign * np.sqrt(1.0 - sin_climb**2)
+    rear = gain_per_s * speed[..., None] * (sin_climb[..., None] * up + lateral[..., None] * right)
+    full = gain_per_s * speed[..., None] * direction  # V vertical: no side to turn to
+    accel = np.where((cos_l < 0.0)[..., None], np.where(level[..., None], rear, full), accel)
     live = (rng > EPS_RANGE_M) & (speed > EPS_SPEED_MPS)
-    return np.asarray(np.where(live[..., None], mag[..., None] * direction, 0.0), dtype=np.float64)
+    return np.asarray(np.where(live[..., None], accel, 0.0), dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- law protocol
@@ -243,13 +267,11 @@ class NonlinearGuidance:
     ) -> tuple[FloatArray, LawState]:
         check_dt(dt_s)
         aim = as_vec3(aim_ned_m, "aim_ned_m")
-        _, rng, speed, los_hat, vel_hat = los_and_speed(own.pos_ned_m, own.vel_ned_mps, aim)
-        direction, sin_eta, cos_eta = perp_direction(vel_hat, los_hat)
-        l1 = np.maximum(rng, self.l1_min_m)
-        mag = 2.0 * speed**2 / l1 * np.where(cos_eta < 0.0, 1.0, sin_eta)
-        live = (rng > EPS_RANGE_M) & (speed > EPS_SPEED_MPS)
-        accel = np.where(live[..., None], mag[..., None] * direction, 0.0)
-        return np.asarray(accel, dtype=np.float64), state
+        _, rng, speed, _, _ = los_and_speed(own.pos_ned_m, own.vel_ned_mps, aim)
+        # pure pursuit at unit gain (|a| = |V|·sin η, |V| behind) scaled to 2|V|²/L1·sin η
+        pp = pure_pursuit_accel(own.pos_ned_m, own.vel_ned_mps, aim, 1.0)
+        scale = 2.0 * speed / np.maximum(rng, self.l1_min_m)
+        return np.asarray(pp * scale[..., None], dtype=np.float64), state
 
 
 @dataclass(frozen=True)
@@ -302,11 +324,26 @@ def pure_pursuit_floats(pos: Vec3, vel: Vec3, tgt: Vec3, gain_per_s: float) -> V
     cos_l = lx * vx + ly * vy + lz * vz
     px, py, pz = lx - cos_l * vx, ly - cos_l * vy, lz - cos_l * vz
     sin_l = math.sqrt(px * px + py * py + pz * pz)
+    # right = down x v_hat = (-v_e, v_n, 0); north when V is vertical
+    right_n = math.sqrt(vy * vy + vx * vx)
+    if cos_l < 0.0 and right_n > EPS_SIN:  # rear hemisphere: see `pure_pursuit_accel`
+        rx, ry = -vy / right_n, vx / right_n
+        # up = right x v_hat, V's upward normal in its vertical plane
+        ux, uy, uz = ry * vz, -rx * vz, rx * vy - ry * vx
+        # sin(elevation - flight path): sin e cos g - cos e sin g
+        sin_c = min(1.0, max(-1.0, -lz * right_n + math.sqrt(lx * lx + ly * ly) * vz))
+        lateral = math.sqrt(1.0 - sin_c * sin_c)
+        if lx * rx + ly * ry < 0.0:
+            lateral = -lateral
+        k = gain_per_s * speed
+        return (
+            k * (sin_c * ux + lateral * rx),
+            k * (sin_c * uy + lateral * ry),
+            k * sin_c * uz,
+        )
     if sin_l > EPS_SIN:
         d = (px / sin_l, py / sin_l, pz / sin_l)
     else:
-        # right = down x v_hat = (-v_e, v_n, 0); north when V is vertical
-        right_n = math.sqrt(vy * vy + vx * vx)
         d = (-vy / right_n, vx / right_n, 0.0) if right_n > EPS_SIN else (1.0, 0.0, 0.0)
     mag = gain_per_s * speed * (1.0 if cos_l < 0.0 else sin_l)
     return (mag * d[0], mag * d[1], mag * d[2])

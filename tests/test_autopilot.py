@@ -152,11 +152,34 @@ def test_a_lost_guided_stream_loiters_fs_guided_alt_m_higher() -> None:
     t_last = v.time_s
     while v.mode == FlightMode.GUIDED:
         v.step()
-    h0 = v.snapshot().alt_rel_m
+    s0 = v.snapshot()
+    h0, t0 = s0.alt_rel_m, v.time_s
+    n0, e0 = s0.pos_ned_m[0], s0.pos_ned_m[1]
     assert v.mode == FlightMode.LOITER and v.time_s - t_last <= v.params["GUIDED_TIMEOUT_S"] + 0.2
     assert v._hold_alt_m == pytest.approx(h0 + 30.0, abs=0.5)
-    for _ in range(250):  # 25 s
-        v.step(10)
+    # straight on while it climbs: off the line of its course at loss by under 5 m, until
+    # it is within 1.5 m of the height (the ramp takes 28.5 m / 2 m/s = 14.25 s to get there,
+    # less what it was climbing at the loss; at 20 m/s some 280 m)
+    cn, ce = math.cos(s0.course_rad), math.sin(s0.course_rad)
+    while v.snapshot().alt_rel_m < h0 + 30.0 - 1.5:
+        s = v.snapshot()
+        assert abs(-(s.pos_ned_m[0] - n0) * ce + (s.pos_ned_m[1] - e0) * cn) < 5.0
+        assert v.time_s - t0 < 15.0 + 10.0 + 0.1  # the climb's time is up at the latest
+        v.step(5)
+    t_up, s_up = v.time_s, v.snapshot()
+    assert 13.5 <= t_up - t0
+    assert (s_up.pos_ned_m[0] - n0) * cn + (s_up.pos_ned_m[1] - e0) * ce > 0.9 * 20.0 * 13.5
+    # then it circles round where the climb ended (WP_LOITER_RAD 100 m): a full turn in 60 s
+    # (2 pi 100 m at 20 m/s: 31 s), never further than the circle's diameter and a margin
+    turned, last = 0.0, s_up.course_rad
+    while v.time_s - t_up < 60.0:
+        v.step(5)
+        s = v.snapshot()
+        turned += (s.course_rad - last + math.pi) % (2 * math.pi) - math.pi
+        last = s.course_rad
+        far = math.hypot(s.pos_ned_m[0] - s_up.pos_ned_m[0], s.pos_ned_m[1] - s_up.pos_ned_m[1])
+        assert far < 2 * 100.0 + 30.0
+    assert abs(turned) > 2 * math.pi
     assert v.snapshot().alt_rel_m == pytest.approx(h0 + 30.0, abs=3.0)
     # the default (0): at the height it had
     w = SimVehicle(CFG)

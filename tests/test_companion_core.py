@@ -520,3 +520,57 @@ def test_formation_frame_turns_a_second_row_slot_with_the_leader_not_the_frontal
     alone = CompanionCore(4, V5, autostart=True)
     alone.on_own(own(0.0, 0.0, -200.0))
     np.testing.assert_allclose(slot(alone, with_leader=False), [30.0, -30.0 - 60.0 * r], atol=0.01)
+
+
+def _hear(core: CompanionCore, t: float, where: dict[int, tuple[float, float]]) -> None:
+    for uid, (n, e) in where.items():
+        core.on_peer_state(peer(uid, int(t * 50) + 1, t, n, e), t)
+
+
+def test_a_returning_uav_leads_the_one_behind_it_only_once_back_in_its_slot() -> None:
+    """UAV 4's core, the V flying east (x forward = east, y right = south): UAV 2's slot is
+    30 m back (west) and 30 m left (north) of the leader at (0, 0), so at (30, -30). UAV 2's
+    companion ends and comes back 270 m behind its slot: 4 keeps following the leader at the
+    two rows' offsets summed; 6 m from the slot it still does; at 4.9 m (under the 5 m radius)
+    2 is settled and 4 follows it again. (States 0.4 s apart, within the state timeout.)"""
+    core = CompanionCore(4, V5, autostart=True)
+    core.on_own(own(0.0, 60.0, -60.0))
+    formed = {1: (0.0, 0.0), 2: (30.0, -30.0), 3: (-30.0, -30.0), 5: (-60.0, -60.0)}
+    _hear(core, 0.0, formed)
+    assert core.step(0.02).frontal_id == 2
+    core.on_presence(2, False, 0.1)
+    assert core.step(0.12).frontal_id == 1
+    others = {u: p for u, p in formed.items() if u != 2}
+    core.on_presence(2, True, 5.0)
+    for k, (n2, e2) in enumerate([(30.0, -300.0), (30.0, -36.0), (30.0, -34.9)]):
+        t = 5.0 + 0.4 * k
+        _hear(core, t, {**others, 2: (n2, e2)})
+        d = core.step(t)
+        assert d.frontal_id == (1 if k < 2 else 2), k
+    settled = [e for e in core.take_events() if e["kind"] == "settled"]
+    assert [(e["peer"], e["by"], e["t_s"]) for e in settled] == [(2, "radius", 5.8)]
+    assert settled[0]["after_s"] == pytest.approx(0.8, abs=1e-9)
+    assert settled[0]["slot_distance_m"] == pytest.approx(4.9, abs=0.01)
+
+
+def test_a_returning_uav_is_settled_by_the_timeout_wherever_it_is() -> None:
+    from swarm_companion.companion import RejoinRule
+
+    core = CompanionCore(4, V5, autostart=True, rejoin=RejoinRule(timeout_s=2.0))
+    core.on_own(own(0.0, 60.0, -60.0))
+    formed = {1: (0.0, 0.0), 2: (30.0, -30.0), 3: (-30.0, -30.0), 5: (-60.0, -60.0)}
+    _hear(core, 0.0, formed)
+    core.on_presence(2, False, 0.1)
+    far = {**formed, 2: (30.0, -300.0)}
+    frontals = []
+    core.on_presence(2, True, 5.0)
+    for k in range(5):  # 5 s to 7 s, every 0.5 s
+        t = 5.0 + 0.5 * k
+        _hear(core, t, far)
+        frontals.append(core.step(t).frontal_id)
+    assert frontals == [1, 1, 1, 1, 2]  # 2 s after it was heard again
+    (e,) = [e for e in core.take_events() if e["kind"] == "settled"]
+    assert (e["by"], e["after_s"]) == ("timeout", 2.0)
+    assert e["slot_distance_m"] == pytest.approx(270.0, abs=0.1)
+    with pytest.raises(ValueError, match="radius_m"):
+        RejoinRule(radius_m=0.0)

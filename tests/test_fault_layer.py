@@ -62,17 +62,25 @@ def test_no_loss_means_nothing_dropped_and_seeds_repeat() -> None:
     assert a == b and a != _draws(LossSpec(0.3, 2.0), 6, 5000)
 
 
-def test_the_layer_keeps_its_directions_apart_and_counts_them() -> None:
-    layer = FaultLayer(zenoh=LossSpec(0.5, 2.0), mavlink=None, seed=3)
-    zin = [layer.drop("zenoh_in") for _ in range(4000)]
-    zout = [layer.drop("zenoh_out") for _ in range(4000)]
-    assert zin != zout  # each direction its own stream
-    assert not any(layer.drop("mavlink_in") for _ in range(1000))  # no MAVLink loss set
+def test_the_layer_keeps_its_directions_and_links_apart_and_counts_them() -> None:
+    layer = FaultLayer(zenoh=LossSpec(0.5, 2.0), mavlink=LossSpec(0.2, 3.0), seed=3)
+    # Zenoh loss is drawn on arrival only, per sending peer: nothing is lost going out
+    zin2 = [layer.drop("zenoh_in", 2) for _ in range(4000)]
+    zin3 = [layer.drop("zenoh_in", 3) for _ in range(4000)]
+    assert not any(layer.drop("zenoh_out") for _ in range(4000))
+    assert zin2 != zin3  # each link its own stream
+    assert 0.45 < sum(zin2) / 4000 < 0.55 and 0.45 < sum(zin3) / 4000 < 0.55
+    mout = [layer.drop("mavlink_out") for _ in range(4000)]
+    min_ = [layer.drop("mavlink_in") for _ in range(4000)]
+    assert mout != min_ and 0.17 < sum(mout) / 4000 < 0.23
     c = layer.counters()
-    assert (c["zenoh_in_dropped"], c["zenoh_out_dropped"]) == (sum(zin), sum(zout))
-    assert c["mavlink_in_dropped"] == c["mavlink_out_dropped"] == 0
+    assert (c["zenoh_in_dropped"], c["zenoh_out_dropped"]) == (sum(zin2) + sum(zin3), 0)
+    assert (c["mavlink_out_dropped"], c["mavlink_in_dropped"]) == (sum(mout), sum(min_))
+    # a run repeats, and a link's losses do not depend on the other links' traffic
     again = FaultLayer(zenoh=LossSpec(0.5, 2.0), mavlink=None, seed=3)
-    assert [again.drop("zenoh_in") for _ in range(4000)] == zin  # a run repeats
+    both = [(again.drop("zenoh_in", 3), again.drop("zenoh_in", 2)) for _ in range(4000)]
+    assert [b for _, b in both] == zin2 and [a for a, _ in both] == zin3
+    assert not any(again.drop("mavlink_in") for _ in range(1000))  # no MAVLink loss set
 
 
 def test_a_partition_cuts_zenoh_both_ways_and_nothing_else() -> None:

@@ -2,8 +2,9 @@
 speed-up 4: its follower's companion frozen (SIGSTOP) at 10 s for 3 s, then the leader lost
 (both its processes SIGKILLed) at 25 s; and, in a second flight, the follower's Zenoh links cut
 for 10 s at 10 s (its companion's fault layer). Then the formed V5 of v5_formed (85 s at its
-speed-up, 2.75): a middle UAV lost at 15 s, the leader at 40 s; and the leader's companion
-killed at 15 s while its autopilot flies on.
+speed-up, 2.75): a middle UAV lost at 15 s, the leader at 40 s; the leader's companion
+killed at 15 s while its autopilot flies on; a middle UAV's companion killed and restarted;
+and 20 % loss in bursts on both transports for a minute.
 
 The run must fly on to its end without the leader (simulated time is no one vehicle's clock);
 the lost leader is dead in the tracks from its last report on; the freeze costs the follower its
@@ -17,11 +18,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from sim_autopilot.params import ParamStore
 from sim_autopilot.swarm.faults import Fault
-from sim_autopilot.swarm.metrics import slot_errors
+from sim_autopilot.swarm.metrics import replanned_formation, slot_errors
 from sim_autopilot.swarm.scenario import load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
 from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S as STATE_TIMEOUT_S
@@ -268,3 +270,124 @@ def test_an_invisible_leader_flying_on_is_not_flown_into(
     assert (mode[t > kill_t + 1.0] == ArduPlaneMode.AUTO).all()  # on its mission, unseen
     assert (report["collisions"], report["near_misses"]) == (0, 0)
     assert report["min_separation_m"] >= 10.0
+
+
+MIDDLE_COMPANION_AT_S, MIDDLE_RESTART_AT_S, MIDDLE_DURATION_S = 15.0, 25.0, 105.0
+
+
+@pytest.fixture(scope="module")
+def companion_lost(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
+    """The formed V5 at its speed-up: UAV 2's companion (row 1 left, UAV 4's frontal) killed at
+    15 s and started again at 25 s."""
+    faults = (
+        Fault(MIDDLE_COMPANION_AT_S, "kill_companion", 2),
+        Fault(MIDDLE_RESTART_AT_S, "restart_companion", 2),
+    )
+    logs = tmp_path_factory.mktemp("companionlogs")
+    return _fly(V5_FORMED, logs, faults, None, MIDDLE_DURATION_S)
+
+
+def test_a_middle_uav_whose_companion_dies_climbs_clear_and_rejoins_at_its_rank(
+    companion_lost: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    """UAV 2's autopilot leaves GUIDED for LOITER within GUIDED_TIMEOUT_S + 0.2 s and climbs
+    FS_GUIDED_ALT_M (20 m, rank 1, as the harness sets it) straight on before it circles, clear
+    of the UAVs behind it; UAV 4 re-attaches up the chain. Restarted, the companion takes UAV 2
+    back to its slot, and UAV 4 follows it again only once it is there (measured: 60 s after
+    it was heard again, 4.9-5.0 m from its slot by each UAV's judgement)."""
+    run, report = companion_lost
+    (kill_t,) = _event(report, "kill_companion", 2)
+    (restart_t,) = _event(report, "start_companion", 2)
+    tracks = run.tracks
+    assert tracks is not None
+    t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
+    loiter = t[(t > kill_t) & (mode == LOITER)]
+    assert loiter.size and loiter[0] - kill_t <= GUIDED_TIMEOUT_S + 0.2 + 0.1
+    moved = [t for t in _event(report, "reassigned", 4, "frontal 1,") if t > kill_t - 1.0]
+    assert moved and moved[0] - kill_t <= STATE_TIMEOUT_S + 0.1
+    i2, i1 = tracks.index(2), tracks.index(1)
+    up = -(tracks.pos_ned_m[i2, :, 2] - tracks.pos_ned_m[i1, :, 2])
+    # straight on while it climbs (10 s at 2 m/s): within 2 m of its slot's track sideways
+    climbing = (t > loiter[0]) & (t < loiter[0] + 8.0)
+    side = tracks.pos_ned_m[i2, climbing, 0] - tracks.pos_ned_m[i1, climbing, 0]
+    assert abs(side - 30.0).max() < 2.0  # 30 m north (left) of the leader, as in its slot
+    assert up[(t > restart_t - 1.0) & (t < restart_t)].min() >= 15.0  # on its way to 20 m
+    # the closest it came to any other UAV while its companion was away (measured 29.0 m, to
+    # UAV 5, 20 m above it as its circle began)
+    others = [tracks.index(u) for u in (1, 3, 4, 5)]
+    away = (t > kill_t) & (t < restart_t + 15.0)
+    gap = np.linalg.norm(tracks.pos_ned_m[others][:, away] - tracks.pos_ned_m[i2, away], axis=-1)
+    assert gap.min() >= 25.0
+    # restarted: it is heard again, and UAV 4 stays on the leader until 2 is in its slot
+    heard = [t for t in _event(report, "peer_alive", 4, "UAV 2 (") if t > restart_t]
+    settled = [t for t in _event(report, "settled", 4, "UAV 2 (radius") if t > restart_t]
+    back = [t for t in _event(report, "reassigned", 4, "frontal 2,") if t > restart_t]
+    assert heard and settled and back and back[0] == settled[0] > heard[0] + 20.0
+    err = slot_errors(tracks, run.sc.formation)
+    assert 4.0 <= err[2][np.searchsorted(t, settled[0])] <= 6.0
+    # meanwhile UAV 4 held its slot off the leader, the two rows' offsets summed
+    off_leader = slot_errors(tracks, replanned_formation(run.sc.formation, {1, 3, 4, 5}))
+    assert off_leader[4][(t > kill_t + 5.0) & (t < settled[0])].max() < 2.0
+    # and at the end both are in their slots
+    for uav in (2, 4):
+        assert err[uav][t > settled[0] + 3.0].max() < 3.0, uav
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
+    assert (mode[t > settled[0]] == GUIDED).all()
+
+
+LOSS, LOSS_DURATION_S, LOSS_TIMEOUT_S = "0.2:3", 60.0, 1.0
+
+
+@pytest.fixture(scope="module")
+def lossy(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, dict[str, Any]]:
+    """The formed V5 at its speed-up for 60 s, every companion losing 20 % of the states it
+    receives (each link apart) and 20 % of its MAVLink frames both ways, in bursts of 3 on the
+    mean, with a state timeout of 1 s."""
+    run = SitlRun(
+        load_scenario(V5_FORMED),
+        SitlOptions(
+            duration_s=LOSS_DURATION_S,
+            progress=False,
+            log_dir=tmp_path_factory.mktemp("losslinks"),
+            zenoh_loss=LOSS,
+            mavlink_loss=LOSS,
+            state_timeout_s=LOSS_TIMEOUT_S,
+        ),
+    )
+    return run, run.run()
+
+
+def test_the_v_holds_through_twenty_percent_loss_in_bursts(
+    lossy: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    """Slot rms within 3 m (measured 0.25-0.91 m), no peer taken for lost before the end, the
+    companions' setpoint streams at their 50 Hz and the autopilots getting what the lossy
+    link lets through (20 % less: 38-40 Hz measured); every loss the fault layer's own."""
+    run, report = lossy
+    end = report["sim_time_s"]
+    assert [e for e in report["events"] if e["kind"] == "peer_lost" and e["t_s"] < end - 1.0] == []
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
+    tracks = run.tracks
+    assert tracks is not None
+    err = slot_errors(tracks, run.sc.formation)
+    t = tracks.t_s
+    for uav in (2, 3, 4, 5):
+        e = err[uav][t > 5.0]
+        assert float(np.sqrt(np.mean(e**2))) <= 3.0, uav
+    for v in report["vehicles"]:
+        if v["id"] == 1:
+            continue
+        c = run.daemon_counters[v["id"]]
+        sent, lost = c["setpoints_sent"], c["setpoints_lost"]
+        assert (sent + lost) / LOSS_DURATION_S >= 48.0, v["id"]  # the companion's own rate
+        share = lost / (sent + lost)
+        assert 0.15 <= share <= 0.25, (v["id"], share)
+        # what reached the autopilot is what the link let through (the report counts from
+        # START to the end, the companion until it is stopped: rates, not counts)
+        assert v["setpoint_rate_hz"] == pytest.approx(50.0 * (1.0 - share), abs=1.5), v["id"]
+        assert v["setpoints_received"] <= sent, v["id"]
+    for uid, c in run.daemon_counters.items():
+        f = c["faults"]
+        states = c["states_received"] + f["zenoh_in_dropped"]
+        assert 0.15 <= f["zenoh_in_dropped"] / states <= 0.25, uid
+        assert f["zenoh_out_dropped"] == 0, uid  # drawn on arrival only

@@ -102,8 +102,23 @@ def test_pp_perpendicular_and_magnitude_random_batch() -> None:
     expected = 0.8 * speed * np.where(cos_l < 0, 1.0, sin_l)
     assert_allclose(np.sum(a * vel, axis=1) / speed, 0.0, atol=1e-9)
     assert_allclose(np.linalg.norm(a, axis=1), expected, rtol=1e-9)
-    # always toward the target side
-    assert np.all(np.sum(a * los, axis=1) >= -1e-9)
+    # in front, toward the target side
+    front = cos_l >= 0
+    assert np.all(np.sum(a * los, axis=1)[front] >= -1e-9)
+    # behind, toward the target's side along down x V, and in V's vertical plane toward the
+    # sight line's slope: up when its elevation is above the flight path, down when below
+    rear = ~front & (np.hypot(vel[:, 0], vel[:, 1]) > 1e-6)
+    assert 100 < rear.sum() < 300
+    right = np.cross([0.0, 0.0, 1.0], vel)
+    right /= np.linalg.norm(right, axis=1)[:, None]
+    up = np.cross(right, vel / speed[:, None])
+    elevation = np.arctan2(-los[:, 2], np.hypot(los[:, 0], los[:, 1]))
+    gamma = np.arctan2(-vel[:, 2], np.hypot(vel[:, 0], vel[:, 1]))
+    side = np.sign(np.sum(los * right, axis=1))
+    assert np.all((np.sum(a * right, axis=1) * side)[rear] >= -1e-9)
+    assert_allclose(
+        np.sum(a * up, axis=1)[rear], (0.8 * speed * np.sin(elevation - gamma))[rear], atol=1e-9
+    )
     # the batch equals the per-vehicle path
     single = np.array(
         [pure_pursuit_accel(p, v, t, 0.8) for p, v, t in zip(pos, vel, tgt, strict=True)]
@@ -128,6 +143,25 @@ def test_pp_singular_cases_are_finite_and_sign_stable() -> None:
     # rear hemisphere at 135° left: full N|V| = 30 toward the left
     assert_allclose(
         pure_pursuit_accel([0, 0, 0], [20, 0, 0], [-100, -100, 0], 1.5), [0, -30, 0], atol=1e-9
+    )
+    # behind, to the left and a little below (200 m back, 30 m left, 20 m down, heading north,
+    # level): the sight line's elevation sin e = -20/203.22 = -0.09841, so N|V| = 30 of which
+    # 30 x 0.09841 = 2.952 m/s2 down and 30 x cos e = 29.854 to the left. (Along perp =
+    # (0, -30, 20)/|..| the full 30 would be 16.6 m/s2 down.)
+    assert_allclose(
+        pure_pursuit_accel([0, 0, 0], [20, 0, 0], [-200, -30, 20], 1.5),
+        [0.0, -29.854, 2.952],
+        atol=1e-3,
+    )
+    # nose 26 deg down, the target dead behind at its height: along perp, 30 straight "down
+    # and back" (-13.15, 0, 26.96), the start of a half loop. Sideways instead: sin(0 - (-26
+    # deg)) = 0.4384 of 30 (13.15) along V's upward normal (sin 26, 0, -cos 26) = (5.765, 0,
+    # -11.82), and 30 cos 26 = 26.96 to the right (east)
+    c, s = math.cos(math.radians(26.0)), math.sin(math.radians(26.0))
+    assert_allclose(
+        pure_pursuit_accel([0, 0, 0], [20 * c, 0, 20 * s], [-300, 0, 0], 1.5),
+        [5.765, 26.96, -11.82],
+        atol=1e-2,
     )
     # vertical velocity, target straight below: falls back to north, finite
     a = pure_pursuit_accel([0, 0, 0], [0, 0, -10], [0, 0, 50], 1.0)

@@ -466,3 +466,101 @@ def test_monitor_takes_a_new_plan_and_keeps_peer_states() -> None:
     assert monitor.formation is V9
     assert monitor.own() == UavAssignment(6, Role.FOLLOWER, 4, (-30.0, -30.0, 0.0), 5, False)
     assert update.assignment.lost_ids == frozenset({3, 5, 7, 8, 9})
+
+
+# --- a UAV back from a loss leads no one until it is in its slot ---------------------------------
+
+
+def test_a_returning_middle_uav_is_skipped_by_the_one_behind_it() -> None:
+    """V5 (30 m back, 30 m out per row): UAV 2 back but not yet in its slot. It follows the
+    leader at its own slot; UAV 4, planned behind it, follows the leader at the two rows'
+    offsets summed, as while 2 was lost; priority order and ranks are kept."""
+    a = assignment(V5, {1, 2, 3, 4, 5}, returning_ids={2})
+    assert list(a.uavs) == [1, 2, 3, 4, 5] and (a.leader_id, a.new_leader) == (1, False)
+    assert a.uavs[2] == UavAssignment(2, Role.FOLLOWER, 1, (-30.0, -30.0, 0.0), 1, True)
+    assert a.uavs[4] == UavAssignment(4, Role.FOLLOWER, 1, (-60.0, -60.0, 0.0), 3, True)
+    assert a.uavs[5] == assignment(V5, {1, 2, 3, 4, 5}).uavs[5]
+    assert a.lost_ids == frozenset()
+    # settled: the plan
+    assert assignment(V5, {1, 2, 3, 4, 5}, returning_ids=()) == assignment(V5, {1, 2, 3, 4, 5})
+
+
+def test_a_returning_planned_leader_follows_the_acting_one_until_it_is_back() -> None:
+    """UAV 1 back: UAV 2 keeps the lead; 1 flies to where its place is in 2's frame, 30 m
+    ahead and 30 m to the right (the V's offsets of 2, negated); 3, planned behind 1, follows
+    2 at 60 m to its right; 4 behind 2 as planned."""
+    a = assignment(V5, {1, 2, 3, 4, 5}, returning_ids={1})
+    assert (a.leader_id, a.new_leader) == (2, True)
+    assert a.uavs[1] == UavAssignment(1, Role.FOLLOWER, 2, (30.0, 30.0, 0.0), 0, True)
+    assert a.uavs[2].role is Role.LEADER
+    assert a.uavs[3] == UavAssignment(3, Role.FOLLOWER, 2, (0.0, 60.0, 0.0), 2, True)
+    assert a.uavs[4] == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)
+    assert a.positions_leader_frd_m()[1] == (30.0, 30.0, 0.0)
+    # nobody settled (all returning): none is taken as returning
+    assert assignment(V5, {1, 2}, returning_ids={1, 2}) == assignment(V5, {1, 2})
+
+
+@settings(max_examples=300, deadline=None)
+@given(f=tree_formations(), data=st.data())
+def test_returning_uavs_are_in_no_chain_and_every_slot_stays_put(
+    f: Formation, data: st.DataObject
+) -> None:
+    """Any hierarchy, any live set, any returning subset of it: chains of settled UAVs pass
+    through settled UAVs only, returning UAVs follow a settled one, and every live UAV's place
+    in the acting leader's frame is its planned one, moved with the acting leader."""
+    live = set(data.draw(st.sets(st.sampled_from(f.priority))))
+    back = set(data.draw(st.sets(st.sampled_from(sorted(live)))) if live else set())
+    a = assignment(f, live, back)
+    if not live or not live - back:
+        assert a == assignment(f, live)
+        return
+    assert list(a.uavs) == [u for u in f.priority if u in live]
+    assert a.leader_id not in back
+    for uav, entry in a.uavs.items():
+        if uav != a.leader_id:
+            assert entry.role is Role.FOLLOWER and entry.frontal_id not in back
+    planned = f.positions_leader_frd_m()
+    got = a.positions_leader_frd_m()
+    for uav in live:
+        assert_allclose(got[uav], np.subtract(planned[uav], planned[a.leader_id]), atol=1e-9)
+
+
+def test_the_monitor_marks_a_peer_back_from_a_loss_as_returning_until_settled() -> None:
+    monitor = HierarchyMonitor(V5, own_id=4)
+    for peer in (1, 2, 3, 5):
+        monitor.on_state(peer, 0.0)
+    assert monitor.returning == {}  # first seen: settled at once (the gathering)
+    monitor.on_liveliness(2, False, 0.1)  # 2's companion ends; 4 re-attaches to 1
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 1, (-60.0, -60.0, 0.0), 3, True)
+    monitor.on_liveliness(2, True, 5.0)
+    back = monitor.on_state(2, 5.0)
+    assert monitor.returning == {2: 5.0}
+    assert back.changed_ids == (2,)  # 4 stays on the leader
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 1, (-60.0, -60.0, 0.0), 3, True)
+    settled = monitor.settle(2)
+    assert settled.changed_ids == (2, 4) and monitor.returning == {}
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)
+    assert monitor.settle(2).changed_ids == ()  # not returning: nothing to do
+    # lost again while returning: no longer returning
+    monitor.on_liveliness(2, False, 6.0)
+    monitor.on_liveliness(2, True, 7.0)
+    monitor.on_state(2, 7.0)
+    assert monitor.returning == {2: 7.0}
+    monitor.on_liveliness(2, False, 7.5)
+    assert monitor.returning == {}
+
+
+def test_peers_heard_again_by_a_uav_that_heard_no_one_are_not_returning() -> None:
+    """UAV 4 cut off (everyone lost by the state timeout at 0.51 s): when it hears them again
+    it was the one away, so those heard within a state timeout of the first are settled."""
+    monitor = HierarchyMonitor(V5, own_id=4)
+    for peer in (1, 2, 3, 5):
+        monitor.on_state(peer, 0.0)
+    assert len(monitor.tick(0.51).transitions) == 4
+    monitor.on_state(2, 3.0)
+    monitor.on_state(1, 3.1)
+    monitor.on_state(3, 3.5)  # a state timeout after the first: settled too
+    assert monitor.returning == {}
+    monitor.on_state(5, 3.51)  # later than that: the others were here, 5 was the one away
+    assert monitor.returning == {5: 3.51}
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)

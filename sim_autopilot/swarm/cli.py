@@ -196,16 +196,29 @@ def run_sitl(argv: Sequence[str]) -> int:
     _add_guidance_option(p)
     for flag, kind, form, text in _FAULT_FLAGS:
         p.add_argument(flag, dest=kind, action="append", default=[], metavar=form, help=text)
-    for side, name in (("zenoh", "Zenoh"), ("mavlink", "MAVLink")):
+    for side, what in (
+        ("zenoh", "of the neighbours' states it receives (each link apart)"),
+        ("mavlink", "of its MAVLink frames in and out"),
+    ):
         p.add_argument(
             f"--{side}-loss",
             metavar="P[:BURST]",
-            help=f"every companion loses a share P of its {name} packets in and out, in bursts "
-            "of BURST on the mean (default 1)",
+            help=f"every companion loses a share P {what}, in bursts of BURST on the mean "
+            "(default 1)",
         )
+    p.add_argument(
+        "--state-timeout-s",
+        type=float,
+        metavar="S",
+        help="every companion's --state-timeout-s (default: the daemon's, 0.5 s)",
+    )
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     _check_speedup(p, a.speedup)
+    if a.state_timeout_s is not None and not (
+        math.isfinite(a.state_timeout_s) and a.state_timeout_s > 0
+    ):
+        p.error(f"--state-timeout-s must be a positive number of seconds, got {a.state_timeout_s}")
     if a.duration_s is not None and not a.duration_s > 0:
         p.error(f"--duration-s must be positive, got {a.duration_s}")
     sc = _load_checked(
@@ -242,6 +255,7 @@ def run_sitl(argv: Sequence[str]) -> int:
         faults=faults,
         zenoh_loss=a.zenoh_loss,
         mavlink_loss=a.mavlink_loss,
+        state_timeout_s=a.state_timeout_s,
     )
     try:
         run = SitlRun(sc, opts)  # checks the faults against the run, and the losses

@@ -224,10 +224,20 @@ def _pursuit(r0: float, r1: float, r2: float, v0: float, v1: float, v2: float,
     cos_l = lx * vx + ly * vy + lz * vz
     px, py, pz = lx - cos_l * vx, ly - cos_l * vy, lz - cos_l * vz
     sin_l = math.sqrt(px * px + py * py + pz * pz)
+    right_n = math.sqrt(vy * vy + vx * vx)
+    if cos_l < 0.0 and right_n > EPS_SIN:  # the rear hemisphere: sideways, as the float law
+        rx, ry = -vy / right_n, vx / right_n
+        ux, uy, uz = ry * vz, -rx * vz, rx * vy - ry * vx
+        sin_c = min(1.0, max(-1.0, -lz * right_n + math.sqrt(lx * lx + ly * ly) * vz))
+        lateral = math.sqrt(1.0 - sin_c * sin_c)
+        if lx * rx + ly * ry < 0.0:
+            lateral = -lateral
+        k = gain * speed
+        return (k * (sin_c * ux + lateral * rx), k * (sin_c * uy + lateral * ry),
+                k * sin_c * uz)  # fmt: skip
     if sin_l > EPS_SIN:
         d0, d1, d2 = px / sin_l, py / sin_l, pz / sin_l
     else:
-        right_n = math.sqrt(vy * vy + vx * vx)
         if right_n > EPS_SIN:
             d0, d1, d2 = -vy / right_n, vx / right_n, 0.0
         else:

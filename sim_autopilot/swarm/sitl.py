@@ -99,10 +99,13 @@ class SitlOptions:
     faults: tuple[Fault, ...] = ()
     # wall-clock limit of the flight after START, s (None: 2 x duration / speed-up + 60 s)
     wall_deadline_s: float | None = None
-    # every companion's fault layer: packet loss "P" or "P:BURST" on its Zenoh and MAVLink
-    # sides, both ways (`swarm_companion.fault_layer`), seeded by the UAV id
+    # every companion's fault layer: packet loss "P" or "P:BURST" on its Zenoh side (as
+    # states arrive, per link) and its MAVLink side (both ways) (`swarm_companion.fault_layer`),
+    # seeded by the UAV id
     zenoh_loss: str | None = None
     mavlink_loss: str | None = None
+    # every companion's --state-timeout-s (None: the daemon's default, 0.5 s)
+    state_timeout_s: float | None = None
     # ground stations (host, UDP port) that every autopilot also streams to and hears from,
     # as ArduPilot SITL's --out: QGroundControl or MAVProxy sees the whole swarm live
     gcs: tuple[tuple[str, int], ...] = ()
@@ -274,6 +277,8 @@ class SitlRun:
             argv += ["--mavlink-loss", self.opt.mavlink_loss]
         if self.opt.zenoh_loss is not None or self.opt.mavlink_loss is not None:
             argv += ["--loss-seed", str(self.sc.seed * 1000 + uid)]
+        if self.opt.state_timeout_s is not None:
+            argv += ["--state-timeout-s", repr(float(self.opt.state_timeout_s))]
         return argv
 
     # --- steps --------------------------------------------------------------------------------
@@ -538,7 +543,8 @@ class SitlRun:
         transition: ``peer_alive`` or ``peer_lost``, ``uav`` the one that saw it; a new place
         in the hierarchy: ``reassigned``; the separation guard's ``guard_yield`` and
         ``guard_clear``; a follower that hears no one: ``isolated``, ``fallback``,
-        ``rejoined``). A line that is not an event is skipped."""
+        ``rejoined``; a UAV back from a loss taken to be in its slot again: ``settled``). A line
+        that is not an event is skipped."""
         out: list[dict[str, Any]] = []
         for uid in self.sc.ids:
             path = self._event_log(uid)
@@ -571,6 +577,14 @@ class SitlRun:
                         detail = f"slot raised {float(e['raise_m']):g} m"
                     elif e["kind"] == "rejoined":
                         kind, detail = "rejoined", ""
+                    elif e["kind"] == "settled":
+                        kind = "settled"
+                        far = e["slot_distance_m"]
+                        where = "unheard" if far is None else f"{float(far):.1f} m from its slot"
+                        detail = (
+                            f"UAV {e['peer']} ({e['by']}: {where},"
+                            f" {float(e['after_s']):.1f} s after it came back)"
+                        )
                     else:
                         continue
                 except (ValueError, KeyError, TypeError):
