@@ -260,7 +260,7 @@ def test_a_follower_promoted_for_good_is_judged_on_its_stream_until_then() -> No
 
 
 def test_a_follower_made_leader_as_it_heard_no_one_is_not_promoted() -> None:
-    from sim_autopilot.swarm.sitl import _promoted_at
+    from sim_autopilot.swarm.sitl import promoted_at
 
     events = [
         {"t_s": 10.48, "kind": "reassigned", "uav": 2, "detail": "leader, frontal None, leader 2"},
@@ -270,4 +270,4 @@ def test_a_follower_made_leader_as_it_heard_no_one_is_not_promoted() -> None:
         {"t_s": 12.5, "kind": "isolated", "uav": 4, "detail": "dead-reckoning UAV 2"},
     ]
     # UAV 3 took the lead at 40 s; UAV 4's isolation came 0.5 s after its promotion: promoted
-    assert _promoted_at(events) == {3: 40.0, 4: 12.0}
+    assert promoted_at(events) == {3: 40.0, 4: 12.0}

@@ -194,8 +194,7 @@ def run_sitl(argv: Sequence[str]) -> int:
         "e.g. udp:127.0.0.1:14550 for QGroundControl (repeatable)",
     )
     _add_guidance_option(p)
-    for flag, kind, form, text in _FAULT_FLAGS:
-        p.add_argument(flag, dest=kind, action="append", default=[], metavar=form, help=text)
+    _add_fault_options(p)
     for side, what in (
         ("zenoh", "of the neighbours' states it receives (each link apart)"),
         ("mavlink", "of its MAVLink frames in and out"),
@@ -230,16 +229,7 @@ def run_sitl(argv: Sequence[str]) -> int:
     )
     if isinstance(sc, int):
         return sc
-    from .faults import FaultError, parse_fault_arg
-
-    try:
-        faults = tuple(
-            parse_fault_arg(flag, kind, v)
-            for flag, kind, _, _ in _FAULT_FLAGS
-            for v in getattr(a, kind)
-        )
-    except FaultError as e:
-        p.error(str(e))
+    faults = _faults_given(p, a)
     from .sitl import SitlOptions, SitlRun
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -374,6 +364,26 @@ def _environment_overrides(a: argparse.Namespace, with_seed: bool = True) -> dic
     return {k: v for k, v in given.items() if v is not None}
 
 
+def _add_fault_options(p: argparse.ArgumentParser) -> None:
+    for flag, kind, form, text in _FAULT_FLAGS:
+        p.add_argument(flag, dest=kind, action="append", default=[], metavar=form, help=text)
+
+
+def _faults_given(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Any, ...]:
+    """The faults of the command line's fault flags (`_add_fault_options`); exits with the
+    parser's error for a bad one."""
+    from .faults import FaultError, parse_fault_arg
+
+    try:
+        return tuple(
+            parse_fault_arg(flag, kind, v)
+            for flag, kind, _, _ in _FAULT_FLAGS
+            for v in getattr(a, kind)
+        )
+    except FaultError as e:
+        p.error(str(e))
+
+
 def run_inprocess(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(
         prog="swarm-sim run",
@@ -391,6 +401,7 @@ def run_inprocess(argv: Sequence[str]) -> int:
     p.add_argument("--report", type=Path, help="write the JSON run report here")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write plots into DIR")
     _add_guidance_option(p)
+    _add_fault_options(p)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(join_negative_lists(argv))
     if a.duration_s is not None and not a.duration_s > 0:
@@ -407,17 +418,23 @@ def run_inprocess(argv: Sequence[str]) -> int:
     )
     if isinstance(sc, int):
         return sc
+    faults = _faults_given(p, a)
     from .engine import EngineOptions, InProcessRun
+    from .faults import FaultError
     from .sitl import atomic_write
 
-    run = InProcessRun(
-        sc,
-        EngineOptions(
-            duration_s=a.duration_s,
-            converge_radius_m=a.converge_radius_m,
-            progress=not a.no_progress,
-        ),
-    )
+    try:
+        run = InProcessRun(
+            sc,
+            EngineOptions(
+                duration_s=a.duration_s,
+                converge_radius_m=a.converge_radius_m,
+                progress=not a.no_progress,
+                faults=faults,
+            ),
+        )
+    except FaultError as e:  # a fault on no such UAV, or after the run's end
+        p.error(str(e))
     try:
         report = run.run()
     except KeyboardInterrupt:

@@ -18,6 +18,17 @@ The autopilots step at their own 100 Hz between cycles. START is given at t = 0 
 flies a few seconds in CRUISE before it; the report's clock starts at START in both).
 
 The report is the SITL report (`metrics.build_report`), ``mode`` "inprocess".
+
+Faults (`faults.py`: the scenario's ``[[fault]]`` tables and `EngineOptions.faults`) are
+injected as the SITL harness does to processes, at the first cycle at or after their time: a
+UAV killed stops (its vehicle is no longer stepped and is dead in the tracks from then) and
+its core with it; a companion killed stops its core alone, so its autopilot falls back when
+the setpoints stop; a restarted companion is a new core, with no START (it joins a swarm
+that is flying); a frozen one is not stepped and publishes nothing, then resumes; a
+partitioned one neither sends nor receives states. A core that ends takes its liveliness
+token with it (every other core is told at once); a frozen or partitioned one does not. The
+autopilots get the SITL harness's failsafe settings (`sitl.failsafe_params`). With faults, the
+cores' events go into the report's ``events`` as in SITL.
 """
 
 from __future__ import annotations
@@ -41,9 +52,10 @@ from ..mission import items_from_plan
 from ..modes import FlightMode
 from ..params import ParamStore
 from ..vehicle import SimVehicle, VehicleConfig, VehicleSnapshot
+from .faults import Fault, check_faults, core_event
 from .metrics import Tracks, build_report
 from .scenario import Scenario, top_speed_mps
-from .sitl import progress_bar
+from .sitl import failsafe_params, progress_bar, promoted_at
 
 DEFAULT_RATE_HZ = 50.0
 """The companions' cycle rate (the daemon's default `--rate-hz`)."""
@@ -64,6 +76,8 @@ class EngineOptions:
     guidance_per_uav: Mapping[int, Mapping[str, Any]] = field(default_factory=dict)
     # what the followers measure of their peers (None: the states as sent)
     peer_noise: PeerNoise | None = None
+    # faults injected besides the scenario's own (`faults.py`)
+    faults: tuple[Fault, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -175,6 +189,8 @@ def flight_report(
     wall_time_s: float,
     arrivals_s: dict[int, np.ndarray],
     guidance_per_uav: dict[int, dict[str, Any]],
+    events: list[dict[str, Any]] | None = None,
+    guided_until_s: dict[int, float] | None = None,
 ) -> dict[str, Any]:
     """The run report of an in-process flight (`metrics.build_report` with the scenario's
     top speed, guidance and the options' radii), plus the ``environment`` flown."""
@@ -192,6 +208,8 @@ def flight_report(
         setpoint_period_s=1.0 / options.rate_hz,
         guidance=spec.describe(),
         per_vehicle={u: {"guidance": g} for u, g in guidance_per_uav.items()},
+        events=events,
+        guided_until_s=guided_until_s,
         **report_radii(options),
     )
     report["environment"] = environment(sc)
@@ -249,6 +267,16 @@ def apply_wish(v: SimVehicle, d: Decision) -> None:
         v.set_mode(FlightMode.CRUISE)  # no mission: hold course (as the daemon does)
 
 
+@dataclass
+class _Cut:
+    """What the faults have done so far (`InProcessRun._inject`)."""
+
+    dead: dict[int, float] = field(default_factory=dict)  # killed UAVs: when, s
+    down: set[int] = field(default_factory=set)  # UAVs without a companion
+    frozen: set[int] = field(default_factory=set)
+    partitioned: set[int] = field(default_factory=set)
+
+
 class InProcessRun:
     """One formation flight of a scenario in this process; `run()` returns the report dict."""
 
@@ -260,22 +288,20 @@ class InProcessRun:
         if self.opt.latency_cycles < 0:
             raise ValueError(f"latency_cycles must be >= 0, got {self.opt.latency_cycles}")
         self.duration_s = float(self.opt.duration_s or scenario.duration_s)
+        self.faults = check_faults(
+            "swarm-sim run", (*scenario.faults, *self.opt.faults), scenario.ids, self.duration_s
+        )
         items = items_from_plan(scenario.mission.items)
         self.vehicles: dict[int, SimVehicle] = {}
         self.cores: dict[int, CompanionCore] = {}
         for uid in scenario.ids:
             p = ParamStore()
+            p.update(failsafe_params(scenario, uid))
             p.update(dict(scenario.params))
             v = SimVehicle(vehicle_config(scenario, uid), params=p)
             v.set_mission(items)
             self.vehicles[uid] = v
-            self.cores[uid] = CompanionCore(
-                uid,
-                scenario.formation,
-                controller=self.opt.controller,
-                autostart=True,
-                guidance_overrides=self.opt.guidance_per_uav.get(uid),
-            )
+            self.cores[uid] = self._core(uid, autostart=True)
         dt = next(iter(self.vehicles.values())).dt_s
         steps = (1.0 / self.opt.rate_hz) / dt
         if abs(steps - round(steps)) > 1e-6:
@@ -301,6 +327,39 @@ class InProcessRun:
         lat, lon, alt = o.point_to_geodetic(own[0] + los[0], own[1] + los[1], own[2] + los[2])
         return replace(s, lat_deg=lat, lon_deg=lon, alt_m=alt)
 
+    def _inject(self, action: str, uid: int, t: float, cut: _Cut) -> None:
+        """One fault action at cycle time ``t`` (`faults.Fault.actions`)."""
+        others = [u for u in self.sc.ids if u != uid and u not in cut.down]
+        if action in ("kill", "kill_companion"):
+            cut.down.add(uid)
+            if action == "kill":
+                cut.dead[uid] = t
+            for u in others:  # its liveliness token goes with its session
+                self.cores[u].on_presence(uid, False, t)
+        elif action == "start_companion":
+            cut.down.discard(uid)
+            self.cores[uid] = self._core(uid, autostart=False)
+            for u in others:
+                self.cores[u].on_presence(uid, True, t)
+        elif action == "freeze":
+            cut.frozen.add(uid)
+        elif action == "thaw":
+            cut.frozen.discard(uid)
+            self.cores[uid].resume(t)
+        elif action == "partition":
+            cut.partitioned.add(uid)
+        elif action == "heal":
+            cut.partitioned.discard(uid)
+
+    def _core(self, uid: int, autostart: bool) -> CompanionCore:
+        return CompanionCore(
+            uid,
+            self.sc.formation,
+            controller=self.opt.controller,
+            autostart=autostart,
+            guidance_overrides=self.opt.guidance_per_uav.get(uid),
+        )
+
     def run(self) -> dict[str, Any]:
         sc = self.sc
         ids = sc.ids
@@ -309,14 +368,22 @@ class InProcessRun:
         arrivals: dict[int, list[float]] = {u: [] for u in ids}
         queue: deque[list[VehicleState]] = deque()
         seq = 0
+        pending = deque(sorted(a for f in self.faults for a in f.actions()))
+        cut = _Cut()
+        events: list[dict[str, Any]] = []
         wall0 = time.perf_counter()
         bar = progress_bar(self.duration_s, self.opt.progress, "in-process flight")
         try:
             for cycle in range(n_cycles):
                 if cycle:
-                    for v in self.vehicles.values():
-                        v.step(self._steps_per_cycle)
+                    for u, v in self.vehicles.items():
+                        if u not in cut.dead:
+                            v.step(self._steps_per_cycle)
                 t = cycle / self.opt.rate_hz
+                while pending and pending[0][0] <= t + 1e-9:
+                    _, action, uid = pending.popleft()
+                    self._inject(action, uid, t, cut)
+                    events.append({"t_s": round(t, 2), "kind": action, "uav": uid, "detail": ""})
                 snaps = {u: self.vehicles[u].snapshot() for u in ids}
                 owns = {
                     u: own_sample(snaps[u], self.vehicles[u].armed, int(self.vehicles[u].mode))
@@ -325,11 +392,15 @@ class InProcessRun:
                 seq += 1
                 states = []
                 for u in ids:
+                    if u in cut.down or u in cut.frozen:
+                        continue  # no companion to publish it
                     a = self.cores[u].monitor.own()
                     states.append(_state(u, seq, owns[u], a.role if a else Role.UNKNOWN))
                 queue.append(states)
                 delivered = queue.popleft() if len(queue) > self.opt.latency_cycles else []
                 for u in ids:
+                    if u in cut.down or u in cut.frozen:
+                        continue
                     core = self.cores[u]
                     core.on_own(owns[u])
                     fix = None
@@ -337,10 +408,25 @@ class InProcessRun:
                         o = owns[u]
                         fix = self._origin.point_to_ned(o.lat_deg, o.lon_deg, o.alt_m)
                     for s in delivered:
+                        if cut.partitioned and (
+                            u in cut.partitioned or s.uav_id in cut.partitioned
+                        ):
+                            continue
+                        if s.uav_id in cut.down:
+                            continue  # it ended after it sent this: its token went first
                         if fix is not None and s.uav_id != u:
                             s = self._measured(s, fix)
                         core.on_peer_state(s, t)
                     d = core.step(t)
+                    if self.faults:
+                        for e in core.take_events():
+                            converted = core_event(e)
+                            if converted is not None:
+                                kind, detail = converted
+                                events.append(
+                                    {"t_s": round(float(e["t_s"]), 3), "kind": kind, "uav": u,
+                                     "detail": detail}
+                                )  # fmt: skip
                     v = self.vehicles[u]
                     apply_wish(v, d)
                     if d.setpoint is not None:
@@ -364,9 +450,13 @@ class InProcessRun:
                 bar.close()
         wall = time.perf_counter() - wall0
         euler = np.unwrap(np.stack(log.euler, axis=1), axis=1)  # (N, T, 3)
+        t_s = np.array(log.t)
+        alive = None
+        if cut.dead:  # dead from the cycle it was killed at
+            alive = np.array([t_s < cut.dead.get(u, math.inf) for u in ids])
         tracks = Tracks(
             ids=ids,
-            t_s=np.array(log.t),
+            t_s=t_s,
             pos_ned_m=np.stack(log.pos, axis=1),
             vel_ned_mps=np.stack(log.vel, axis=1),
             yaw_rad=euler[:, :, 2],
@@ -374,6 +464,7 @@ class InProcessRun:
             mode=np.stack(log.mode, axis=1),
             roll_rad=euler[:, :, 0],
             pitch_rad=euler[:, :, 1],
+            alive=alive,
         )
         self.tracks = tracks
         report = flight_report(
@@ -384,6 +475,8 @@ class InProcessRun:
             wall_time_s=wall,
             arrivals_s={u: np.array(a) for u, a in arrivals.items()},
             guidance_per_uav={u: self.cores[u].guidance_spec.describe() for u in ids},
+            events=events if self.faults else None,
+            guided_until_s=promoted_at(events) if self.faults else None,
         )
         cores = self.cores.values()
         report["guard"] = {

@@ -1,4 +1,5 @@
-"""Injected faults: what `swarm-sim sitl` does to a vehicle's processes, and when.
+"""Injected faults: what `swarm-sim sitl` does to a vehicle's processes (and `swarm-sim run` to
+its in-process vehicles and companion cores), and when.
 
 A fault names a UAV, a simulated time after START and, for a freeze or a partition, how long
 it lasts:
@@ -150,3 +151,46 @@ def check_faults(
 def killed_at(faults: Iterable[Fault]) -> Mapping[int, float]:
     """When each killed UAV was lost, s after START."""
     return {f.uav: f.at_s for f in faults if f.kind == "kill"}
+
+
+def core_event(e: Mapping[str, Any]) -> tuple[str, str] | None:
+    """A companion core's event (`swarm_companion.companion.CompanionCore.take_events`, or a
+    daemon's event log line) as the report's ``(kind, detail)``: a peer's transition
+    ``peer_alive`` or ``peer_lost``; a new place in the hierarchy ``reassigned``; the separation
+    guard's ``guard_yield`` and ``guard_clear``; a follower that hears no one ``isolated``,
+    ``fallback``, ``rejoined``; a UAV back from a loss taken to be in its slot ``settled``.
+    None for a kind the report does not carry. Raises KeyError, ValueError or TypeError for
+    a malformed event."""
+    if e["kind"] == "peer":
+        kind = f"peer_{e['to']}"
+        detail = f"UAV {e['uav']} ({e['cause']})"
+    elif e["kind"] == "assignment":
+        kind = "reassigned"
+        detail = f"{e['role']}, frontal {e['frontal_id']}, leader {e['leader_id']}"
+    elif e["kind"] == "guard" and e["action"] == "yield":
+        kind = "guard_yield"
+        detail = (
+            f"to UAV {e['threat']}, {e['sense']}: {float(e['closest_m']):.1f} m"
+            f" predicted in {float(e['in_s']):.1f} s"
+        )
+    elif e["kind"] == "guard":
+        kind = "guard_clear"
+        detail = f"UAV {e['threat']}"
+    elif e["kind"] == "isolated":
+        kind = "isolated"
+        detail = f"dead-reckoning UAV {e['frontal_id']}"
+    elif e["kind"] == "fallback":
+        kind = "fallback"
+        detail = f"slot raised {float(e['raise_m']):g} m"
+    elif e["kind"] == "rejoined":
+        kind, detail = "rejoined", ""
+    elif e["kind"] == "settled":
+        kind = "settled"
+        far = e["slot_distance_m"]
+        where = "unheard" if far is None else f"{float(far):.1f} m from its slot"
+        detail = (
+            f"UAV {e['peer']} ({e['by']}: {where}, {float(e['after_s']):.1f} s after it came back)"
+        )
+    else:
+        return None
+    return kind, detail

@@ -51,7 +51,7 @@ from swarm_companion.zenoh_config import make_config
 
 from ..mav import mavutil
 from ..setpoint_log import read_setpoint_log
-from .faults import Fault, check_faults
+from .faults import Fault, check_faults, core_event
 from .files import replaced
 from .metrics import Tracks, build_report
 from .recorder import Recorder, align_tracks
@@ -524,7 +524,7 @@ class SitlRun:
             guidance=spec.describe(),
             per_vehicle=per,
             events=list(self.action_log) + daemon_events,
-            guided_until_s=_promoted_at(daemon_events),
+            guided_until_s=promoted_at(daemon_events),
         )
         report["speedup"] = self.speedup
         report["guard"] = guard_summary(
@@ -554,39 +554,10 @@ class SitlRun:
                 try:
                     e = json.loads(line)
                     t = float(clocks[uid].common_s(np.array([float(e["t_s"])]))[0])
-                    if e["kind"] == "peer":
-                        kind = f"peer_{e['to']}"
-                        detail = f"UAV {e['uav']} ({e['cause']})"
-                    elif e["kind"] == "assignment":
-                        kind = "reassigned"
-                        detail = f"{e['role']}, frontal {e['frontal_id']}, leader {e['leader_id']}"
-                    elif e["kind"] == "guard" and e["action"] == "yield":
-                        kind = "guard_yield"
-                        detail = (
-                            f"to UAV {e['threat']}, {e['sense']}: {float(e['closest_m']):.1f} m"
-                            f" predicted in {float(e['in_s']):.1f} s"
-                        )
-                    elif e["kind"] == "guard":
-                        kind = "guard_clear"
-                        detail = f"UAV {e['threat']}"
-                    elif e["kind"] == "isolated":
-                        kind = "isolated"
-                        detail = f"dead-reckoning UAV {e['frontal_id']}"
-                    elif e["kind"] == "fallback":
-                        kind = "fallback"
-                        detail = f"slot raised {float(e['raise_m']):g} m"
-                    elif e["kind"] == "rejoined":
-                        kind, detail = "rejoined", ""
-                    elif e["kind"] == "settled":
-                        kind = "settled"
-                        far = e["slot_distance_m"]
-                        where = "unheard" if far is None else f"{float(far):.1f} m from its slot"
-                        detail = (
-                            f"UAV {e['peer']} ({e['by']}: {where},"
-                            f" {float(e['after_s']):.1f} s after it came back)"
-                        )
-                    else:
+                    converted = core_event(e)
+                    if converted is None:
                         continue
+                    kind, detail = converted
                 except (ValueError, KeyError, TypeError):
                     continue  # a torn last line of a killed daemon
                 out.append({"t_s": round(t, 3), "kind": kind, "uav": uid, "detail": detail})
@@ -620,7 +591,7 @@ def guard_summary(events: list[dict[str, Any]], enabled: bool, end_s: float) -> 
     return {"enabled": enabled, "yields": yields, "yield_s": round(total, 3)}
 
 
-def _promoted_at(events: list[dict[str, Any]]) -> dict[int, float]:
+def promoted_at(events: list[dict[str, Any]]) -> dict[int, float]:
     """Each UAV whose companion's last place in the hierarchy was leader: when it took it
     (a follower promoted, whose setpoint stream then ends by design). A follower that heard
     no one was made leader on paper but flew on as a follower (``isolated`` at the same
