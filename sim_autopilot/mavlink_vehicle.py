@@ -30,6 +30,7 @@ Frames: NED at the home position for LOCAL_POSITION_NED; quaternions [w, x, y, z
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import select
@@ -1020,6 +1021,11 @@ class MavlinkServer:
         """Serve until stop() or until the vehicle's time reaches max_sim_s."""
         core, v = self.core, self.core.vehicle
         dt = v.dt_s
+        # what start-up allocated is out of the cyclic collector's reach from here: a full
+        # collection over numpy's and numba's objects takes tens of ms, at a point fixed by
+        # the count of allocations, and at a speed-up that is a gap in the telemetry
+        gc.collect()
+        gc.freeze()
         self._wall0, self._sim0 = self.clock(), v.time_s
         busy_s, window_start = 0.0, self._wall0
         while not self._stop and v.time_s < max_sim_s - 0.5 * dt:

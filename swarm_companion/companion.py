@@ -46,7 +46,7 @@ from swarm_companion.control import (
 )
 from swarm_companion.formation import Formation
 from swarm_companion.frames import GeoOrigin
-from swarm_companion.guard import GuardState, guard_step_one
+from swarm_companion.guard import GuardState, guard_step_one, layer_share
 from swarm_companion.guidance import (
     GuidanceConfig,
     GuidanceState,
@@ -402,13 +402,16 @@ class CompanionCore:
             frontal_k = self._in_formation_frame(frontal_k, frontal_id, t_s, dt)
         join = self.guidance.join
         offset = widened_offset(own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join)
-        if join.layer_m > 0.0:
+        guard = self.guidance.guard
+        dz = self._guarded(own_k, t_s, dt) if guard.enabled else 0.0
+        if join.layer_m > 0.0:  # (a follower yielding down gives its layer up: `layer_share`)
+            share = layer_share(guard, dz) if dz > 0.0 else 1.0
             offset = layered_offset(
-                own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join, rank
+                own_k.pos_ned_m, frontal_k, self.guidance.slot_frame, offset, join, rank * share
             )
         offset = self._raised(offset, t_s, rx_s, rank, isolated is not None, dt)
-        if self.guidance.guard.enabled:
-            offset = self._guarded(offset, own_k, t_s, dt)
+        if dz != 0.0:
+            offset = (offset[0], offset[1], offset[2] + dz)
         if type(self.guidance.law) in FLOAT_LAWS and type(self.controller) is SetpointController:
             cmd, slot_error, slot = self._follow_floats(own_k, frontal_k, offset, dt)
         else:
@@ -460,14 +463,9 @@ class CompanionCore:
         if entry is None or entry.frontal_id is None or peer is None:
             return None
         if entry.frontal_id == self.uav_id:
-            own = self._own
-            if own is None:
+            if self._own is None:
                 return None
-            assert self._origin is not None
-            pos = self._origin.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
-            dt = max(0.0, t_s - own.time_s)
-            v = own.vel_ned_mps
-            f_pos = (pos[0] + v[0] * dt, pos[1] + v[1] * dt, pos[2] + v[2] * dt)
+            f_pos, v = self._own_position(self._own, t_s), self._own.vel_ned_mps
         else:
             frontal = self._peers.get(entry.frontal_id)
             if frontal is None:
@@ -547,10 +545,8 @@ class CompanionCore:
             return offset
         return (offset[0], offset[1], offset[2] - self._raise_m)
 
-    def _guarded(
-        self, offset: tuple[float, float, float], own_k: ScalarKinematics, t_s: float, dt: float
-    ) -> tuple[float, float, float]:
-        """The slot offset with the separation guard's yield (`swarm_companion.guard`), from
+    def _guarded(self, own_k: ScalarKinematics, t_s: float, dt: float) -> float:
+        """The separation guard's yield (`swarm_companion.guard`), m down of the slot, from
         every live neighbour heard within the state timeout (dead-reckoned to ``t_s``)."""
         order = list(self.monitor.assignment.uavs)
         ids = [
@@ -601,10 +597,9 @@ class CompanionCore:
                 }
             )
             self._guard_threat = None
-        dz = out.offset_down_m
         if out.yielding:
             self.counters.guard_yield_s += dt
-        return offset if dz == 0.0 else (offset[0], offset[1], offset[2] + dz)
+        return out.offset_down_m
 
     def _in_formation_frame(
         self,
@@ -773,18 +768,22 @@ class CompanionCore:
     ) -> tuple[ScalarKinematics, ScalarKinematics]:
         """Own and frontal state in local NED at `t_s`: each extrapolated along its velocity from
         its time (the frontal UAV's by its receive age, `_peer_kinematics`); checked."""
-        assert self._origin is not None
-        pn, pe, pd = self._origin.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
-        vo = own.vel_ned_mps
-        own_dt = max(0.0, t_s - own.time_s)
         own_k = scalar_kinematics(
-            (pn + vo[0] * own_dt, pe + vo[1] * own_dt, pd + vo[2] * own_dt),
-            vo,
+            self._own_position(own, t_s),
+            own.vel_ned_mps,
             own.q_body_to_ned,
             own.airspeed_mps,
             own.omega_body_radps,
         )
         return own_k, self._peer_kinematics(frontal, rx_s, t_s, max_age_s)
+
+    def _own_position(self, own: OwnSample, t_s: float) -> Vec3:
+        """The own position in local NED at `t_s`, carried along the own velocity."""
+        assert self._origin is not None
+        pn, pe, pd = self._origin.point_to_ned(own.lat_deg, own.lon_deg, own.alt_m)
+        vo = own.vel_ned_mps
+        dt = max(0.0, t_s - own.time_s)
+        return (pn + vo[0] * dt, pe + vo[1] * dt, pd + vo[2] * dt)
 
     def _peer_kinematics(
         self, peer: VehicleState, rx_s: float, t_s: float, max_age_s: float | None = None

@@ -23,6 +23,7 @@ applies the core's wish; the loop never waits on it.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -52,11 +53,22 @@ log = logging.getLogger("swarm_companion.daemon")
 STATUS_PERIOD_S = 0.5  # autopilot seconds between status messages (2 Hz)
 MODE_RETRY_S = 1.0  # wall seconds between attempts to reach a wished mode
 
+
 # What the loop needs from the autopilot: attitude and position (with its velocity, 1 cm/s
 # resolution) at the control rate, air data slower (airspeed changes slowly; it feeds the speed
 # loop). LOCAL_POSITION_NED is turned off (rate 0 = interval -1): ArduPilot's position stream
 # group and sim-autopilot send it beside GLOBAL_POSITION_INT, and parsing it would cost a
 # quarter of the link's CPU for nothing the loop uses.
+def quiet_collector() -> None:
+    """Move everything allocated so far (the imported modules, the sessions) out of the cyclic
+    garbage collector's reach (`gc.freeze`), so that a full collection in flight walks only
+    what the loop itself made. A full collection over the imports of numpy, pymavlink and
+    Zenoh takes tens of milliseconds, at a point fixed by the count of allocations; at a
+    simulator speed-up of 3 that is a tenth of a second of states not sent."""
+    gc.collect()
+    gc.freeze()
+
+
 DAEMON_STREAMS_HZ = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
@@ -329,6 +341,7 @@ class CompanionDaemon:
         core = self.core
         assert core is not None
         events = EventLog(cfg.event_log, self.counters) if cfg.event_log is not None else None
+        quiet_collector()
         try:
             self._cycles(link, bus, worker, pending_formation, core, events)
         finally:

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -245,6 +245,18 @@ def _closest_floats(
     if vv > 1e-12:
         t = min(max(-sum(a * b for a, b in zip(r, v, strict=True)) / vv, 0.0), horizon_s)
     return t, math.sqrt(sum((a + b * t) ** 2 for a, b in zip(r, v, strict=True)))
+
+
+def layer_share(guard: SeparationGuard, offset_down_m: Any) -> Any:
+    """How much of its join layer (`guidance.JoinRules.layer_m`) a follower keeps given its
+    yield ``offset_down_m`` (a float or an array): all of it unless it yields down; none while
+    it yields down in full, and back in step with the return. The layer lifts a follower far
+    from its slot by its rank's share of height; a follower yielding down to a UAV above it
+    that kept its layer would be lifted back toward it (two followers meeting head-on in a
+    gathering, each climbing to its layer, met 9.5 m apart that way)."""
+    down = np.maximum(np.asarray(offset_down_m, dtype=np.float64), 0.0)
+    share = np.clip(1.0 - down / guard.yield_m, 0.0, 1.0)
+    return float(share) if np.ndim(share) == 0 else share
 
 
 def guard_step_one(

@@ -614,9 +614,10 @@ def layered_offset(
     frame: SlotFrame,
     offset_frd_m: Vec3,
     rule: JoinRules,
-    rank: int,
+    rank: float,
 ) -> Vec3:
-    """The slot offset raised by the join layer of priority ``rank`` (`JoinRules`): ``z``
+    """The slot offset raised by the join layer of priority ``rank`` (`JoinRules`; a
+    fraction of a rank for a layer partly given up, `guard.layer_share`): ``z``
     less ``rank·layer_m·w``, where ``w`` is 1 at ``layer_far_m`` or more from the slot
     (horizontally), 0 within ``layer_near_m``, linear between."""
     ox, oy, oz = offset_frd_m

@@ -23,6 +23,7 @@ from swarm_companion.guard import (
     closest_approach,
     guard_step,
     guard_step_one,
+    layer_share,
 )
 from swarm_companion.guidance_config import GuidanceSpec, GuidanceSpecError
 from swarm_companion.state import VehicleState
@@ -231,9 +232,17 @@ def _geo(n: float, e: float) -> tuple[float, float, float]:
     return float(lat), float(lon), float(h)
 
 
-def _core(uid: int, guard: bool, n: float, e: float, others: dict[int, tuple[float, float]]):
+def _core(
+    uid: int,
+    guard: bool,
+    n: float,
+    e: float,
+    others: dict[int, tuple[float, float]],
+    up_m: float = 0.0,
+):
     core = CompanionCore(uid, V5, autostart=True, guidance_overrides={"guard": {"enabled": guard}})
     lat, lon, h = _geo(n, e)
+    h += up_m
     core.on_own(OwnSample(1.0, lat, lon, h, V_EAST, Q_EAST, (0.0, 0.0, 0.0), 20.0, True, 15))
     for pid, (pn, pe) in others.items():
         la, lo, hh = _geo(pn, pe)
@@ -262,6 +271,26 @@ def test_the_core_raises_the_slot_of_the_lower_priority_uav_and_logs_it() -> Non
     dh, dl = high.step(1.0), low.step(1.0)
     assert dh.slot_ned_m == dl.slot_ned_m
     assert [e for e in high.take_events() if e["kind"] == "guard"] == []
+
+
+def test_a_follower_yielding_down_gives_up_its_join_layer() -> None:
+    """The share of its join layer a follower keeps: all of it unless it yields down, none at
+    the full 25 m down, half at 12.5 m on the way back."""
+    g = SeparationGuard(enabled=True)
+    assert [layer_share(g, dz) for dz in (0.0, -25.0, 12.5, 25.0, 40.0)] == [1, 1, 0.5, 0, 0]
+    np.testing.assert_allclose(layer_share(g, np.array([0.0, 12.5, 25.0])), [1.0, 0.5, 0.0])
+    # UAV 5 some 560 m from its slot behind UAV 3 (its layer whole: third in line among the
+    # UAVs heard, 1, 2, 3 and itself, so 3 x 10 m up), 10 m behind and 5 m below UAV 2:
+    # 11.2 m, inside the radius; it yields down, and its slot is 25 m below the plain slot
+    # with the layer given up: 30 + 25 m lower
+    others = {1: (0.0, 600.0), 2: (50.0, 50.0), 3: (-50.0, 600.0)}
+    plain = _core(5, False, 50.0, 40.0, others, up_m=-5.0).step(1.0)
+    core = _core(5, True, 50.0, 40.0, others, up_m=-5.0)
+    d = core.step(1.0)
+    (ev,) = [e for e in core.take_events() if e["kind"] == "guard"]
+    assert (ev["threat"], ev["sense"]) == (2, "down")
+    assert plain.slot_ned_m is not None and d.slot_ned_m is not None
+    assert d.slot_ned_m[2] - plain.slot_ned_m[2] == pytest.approx(30.0 + 25.0, abs=1e-6)
 
 
 # --- the guard in the batch engine ----------------------------------------------------------

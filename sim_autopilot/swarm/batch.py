@@ -52,7 +52,7 @@ import numpy as np
 
 from swarm_companion.control import SetpointController
 from swarm_companion.follow_batch import FollowerBatch, PeerArrays
-from swarm_companion.guard import GuardState, SeparationGuard, guard_step
+from swarm_companion.guard import GuardState, SeparationGuard, guard_step, layer_share
 from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, assignment
 from swarm_companion.state import Role
 
@@ -389,6 +389,7 @@ class BatchRun:
         self._bank_limit = np.array([math.radians(vs[i].params["LIM_ROLL_DEG"]) for i in followers])
         controller = opt.controller if opt.controller is not None else SetpointController()
         self._ranks = np.array(ranks, dtype=np.float64)
+        self._layer_ranks = self._ranks  # the ranks the join layers are flown at this cycle
         # each follower's guidance (one config object per distinct choice)
         specs = [self._specs[i // n_uav][self.ids[i % n_uav]] for i in followers]
         configs = {spec: spec.config() for spec in dict.fromkeys(specs)}
@@ -595,6 +596,7 @@ class BatchRun:
         pitch, thrust (< 0: none), body rates (NaN: none))."""
         b = own.shape[0]
         if self._kernel_p is None:
+            self.companions.ranks = self._layer_ranks
             out = self.companions.step(
                 _peers(own),
                 _peers(frontal),
@@ -615,7 +617,7 @@ class BatchRun:
             frontal,
             leader,
             offsets,
-            self._ranks,
+            self._layer_ranks,
             self._far,
             active,
             leader_ok,
@@ -651,6 +653,9 @@ class BatchRun:
         np.add.at(self.guard_yield_s, self._run_of_follower[out.yielding], dt_s)
         offsets = self._offsets.copy()
         offsets[:, 2] += out.offset_down_m
+        # a follower yielding down gives up its join layer as far as it yields
+        # (`swarm_companion.guard.layer_share`): the layer would lift it back up
+        self._layer_ranks = self._ranks * layer_share(self._guard, out.offset_down_m)
         return offsets
 
     def _command(
