@@ -348,7 +348,7 @@ class CompanionCore:
         """Decide at own-autopilot time `t_s`: role, mode wish and (for an engaged follower) a setpoint."""
         self.counters.decisions += 1
         self._note(self.monitor.tick(t_s), t_s)
-        if self.monitor.returning:
+        if self.monitor.any_returning:
             self._settle_returning(t_s)
         own_a = self.monitor.own()
         role = own_a.role if own_a is not None else Role.UNKNOWN
@@ -435,12 +435,9 @@ class CompanionCore:
         if self._origin is None:
             return
         for uav_id, since in list(self.monitor.returning.items()):
-            entry = self.monitor.assignment.get(uav_id)
             distance = self._slot_distance(uav_id, t_s)
             timed_out = t_s - since >= self.rejoin.timeout_s
-            if entry is None or not (
-                timed_out or (distance is not None and distance <= self.rejoin.radius_m)
-            ):
+            if not (timed_out or (distance is not None and distance <= self.rejoin.radius_m)):
                 continue
             self._event(
                 {
@@ -480,8 +477,7 @@ class CompanionCore:
             f_pos[1] + x * math.sin(chi) + y * math.cos(chi),
             f_pos[2] + z,
         )
-        r = rk.pos_ned_m
-        return math.dist(r, slot)
+        return math.dist(rk.pos_ned_m, slot)
 
     def _isolation(
         self, t_s: float, role: Role

@@ -454,6 +454,11 @@ class HierarchyMonitor:
         """Peers back from a loss and not yet settled in their slots: since when, s."""
         return types.MappingProxyType(self._returning)
 
+    @property
+    def any_returning(self) -> bool:
+        """Whether any peer is returning (the per-cycle check: no mapping built)."""
+        return bool(self._returning)
+
     def settle(self, uav_id: int) -> HierarchyUpdate:
         """A returning peer is back in its slot (the caller judges it): it leads again."""
         if self._returning.pop(uav_id, None) is None:
@@ -469,7 +474,7 @@ class HierarchyMonitor:
                     self._alone_end_s = tr.t_s
                 self._alive.add(tr.uav_id)
                 recent = tr.t_s - self._alone_end_s <= self._tracker.state_timeout_s
-                if tr.old is PeerState.LOST and not recent:
+                if tr.old is PeerState.LOST and not recent and tr.uav_id in self._formation:
                     self._returning[tr.uav_id] = tr.t_s
             else:
                 self._alive.discard(tr.uav_id)
