@@ -252,6 +252,19 @@ def serve_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="write the simulated time of every accepted SET_ATTITUDE_TARGET here, one per line",
     )
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing: sign every frame with this key (64 hex digits, mode 0600; "
+        "swarm-gcs keygen makes one) and drop signed frames that fail the check",
+    )
+    p.add_argument(
+        "--require-signing",
+        action="store_true",
+        help="with --signing-key: also drop every unsigned frame that would change anything "
+        "(setpoints, commands, modes, mission, parameters); unsigned reads are answered",
+    )
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -358,6 +371,16 @@ def run_server(argv: Sequence[str]) -> int:
         format="%(asctime)s sim-autopilot %(levelname)s %(message)s",
     )
     sysid, bind = resolve_endpoint(args.instance, args.sysid, args.mavlink)
+    if args.require_signing and args.signing_key is None:
+        parser.error("--require-signing needs --signing-key FILE")
+    key = None
+    if args.signing_key is not None:
+        from swarm_companion.signing import SigningKeyError, read_key
+
+        try:
+            key = read_key(args.signing_key)
+        except SigningKeyError as e:
+            parser.error(f"--signing-key: {e}")
     if _missing("sim", "sim-autopilot"):
         return 2
 
@@ -377,7 +400,13 @@ def run_server(argv: Sequence[str]) -> int:
         vehicle = SimVehicle(vehicle_config(args), params)
     except ValueError as e:
         parser.error(str(e))
-    core = MavlinkVehicle(vehicle, sysid, boot_unix_us=round(time.time() * 1e6))
+    core = MavlinkVehicle(
+        vehicle,
+        sysid,
+        boot_unix_us=round(time.time() * 1e6),
+        signing_key=key,
+        require_signing=args.require_signing,
+    )
     try:
         server = MavlinkServer(core, bind, args.out, speedup=args.speedup)
     except OSError as e:
@@ -394,19 +423,22 @@ def run_server(argv: Sequence[str]) -> int:
         server.install_signal_handlers()
         outs = ", ".join(f"{h}:{p}" for h, p in server.outs) or "none"
         log.info(
-            "sysid %d listening on udp %s:%d, out: %s, speedup %g",
+            "sysid %d listening on udp %s:%d, out: %s, speedup %g, signing %s",
             sysid,
             *server.address,
             outs,
             args.speedup,
+            "required" if args.require_signing else "on" if key is not None else "off",
         )
         server.run()
         c = core.counters
         log.info(
-            "stopped at t=%.2f s simulated: %d datagrams in (%d bad), %d messages out",
+            "stopped at t=%.2f s simulated: %d datagrams in (%d bad), %d frames refused by"
+            " signing, %d messages out",
             vehicle.time_s,
             c.rx_datagrams,
             c.rx_bad_datagrams,
+            core.signing_refused,
             c.tx_messages,
         )
     return 0

@@ -19,12 +19,21 @@ the group rate; interval 0 goes back to the default, -1 turns the message off).
 Rejected input is dropped and counted (see `EndpointCounters`); the counts are reported in
 SYS_STATUS and, at most every `REPORT_PERIOD_S` of simulated time, in a STATUSTEXT:
   - errors_comm: datagrams that held bytes that are not a valid MAVLink frame (bad prefix,
-    bad CRC, unknown message id, truncated); drop_rate_comm: their share of all datagrams,
-    in c%;
+    bad CRC, unknown message id, truncated), plus the frames signing refused (below);
+    drop_rate_comm: the share of datagrams with a bad frame, in c%;
   - errors_count1: frames addressed to another system or component;
   - errors_count2: SET_ATTITUDE_TARGET setpoints the vehicle rejected (NaN, out of range);
   - errors_count3: PARAM_SET requests rejected (unknown name, NaN, out of range);
   - errors_count4: commands and messages with invalid values (answered DENIED, or dropped).
+
+Signing (a key given): every outgoing frame is signed, and an incoming signed frame whose
+signature is wrong, whose timestamp is not newer than its stream's last (a replay) or whose new
+stream is more than a minute old is dropped. With ``require_signing`` an unsigned frame is
+dropped too unless it only reads (`UNSIGNED_READS`: heartbeats, parameter and mission reads,
+time sync, and the commands that request a message or the capabilities): anything that would
+change a setpoint, a mode, a command, the mission or a parameter must be signed. ArduPilot
+refuses every unsigned frame on a signed channel but RADIO_STATUS; the simulator answers
+unsigned reads so that a monitor without the key still sees the vehicle.
 Frames: NED at the home position for LOCAL_POSITION_NED; quaternions [w, x, y, z] body->NED.
 """
 
@@ -44,6 +53,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from swarm_companion import signing
+
 from . import __version__
 from .mav import MAVLinkMessage, datagrams, mavlink
 from .mission_protocol import MissionProtocol, MissionTimeouts
@@ -58,6 +69,38 @@ Address = tuple[str, int]
 _CommandHandler = Callable[["MavlinkVehicle", tuple[float, ...]], tuple[int, list[Any]]]
 
 REPORT_PERIOD_S = 5.0  # simulated seconds between "input rejected" STATUSTEXT reports
+
+# What an unsigned frame may still do on a vehicle that requires signing: read.
+UNSIGNED_READS = frozenset(
+    {
+        "HEARTBEAT",
+        "PARAM_REQUEST_READ",
+        "PARAM_REQUEST_LIST",
+        "MISSION_REQUEST_LIST",
+        "MISSION_REQUEST",
+        "MISSION_REQUEST_INT",
+        "TIMESYNC",
+        "SYSTEM_TIME",
+        "RADIO_STATUS",
+    }
+)
+UNSIGNED_READ_COMMANDS = frozenset(
+    {
+        mavlink.MAV_CMD_REQUEST_MESSAGE,
+        mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+    }
+)
+
+
+def only_reads(msg: Any) -> bool:
+    """True when ``msg`` changes nothing on the vehicle (see `UNSIGNED_READS`)."""
+    kind = msg.get_type()
+    if kind in ("COMMAND_LONG", "COMMAND_INT"):
+        return int(msg.command) in UNSIGNED_READ_COMMANDS
+    return kind in UNSIGNED_READS
+
+
 UINT16_MAX = 65535
 
 MSG = mavlink  # short alias for message ids below
@@ -201,6 +244,8 @@ def parse_datagram(parser: Any, data: bytes) -> tuple[list[Any], int]:
             chunk = b""
         if m is None:
             break
+        if m.get_type() == "BAD_DATA" and getattr(m, "reason", "") == "Invalid signature":
+            continue  # a whole frame that signing refused: the signature check counted it
         if m.get_type() == "BAD_DATA" or m.get_type().startswith("UNKNOWN"):
             # a message id outside the dialect cannot have its CRC checked (no CRC_EXTRA):
             # as in the C library, such a frame counts as a bad one
@@ -309,9 +354,14 @@ class MavlinkVehicle:
         compid: int = 1,
         boot_unix_us: int = 0,
         mission_timeouts: MissionTimeouts | None = None,
+        signing_key: bytes | None = None,
+        require_signing: bool = False,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} outside 1..255")
+        if require_signing and signing_key is None:
+            raise ValueError("require_signing needs a signing key")
         self.vehicle = vehicle
         self.sysid = sysid
         self.compid = compid
@@ -321,6 +371,19 @@ class MavlinkVehicle:
         self._parser = mavlink.MAVLink(None, 0, 0)
         self._parser.robust_parsing = True
         self._packer = mavlink.MAVLink(None, sysid, compid)
+        self._wall_clock = wall_clock
+        self.require_signing = require_signing
+        # the check of incoming signatures (None: no key, signed frames pass unchecked)
+        self.signing: signing.SignatureCheck | None = None
+        if signing_key is not None:
+            self.signing = signing.install(
+                self._parser,
+                signing_key,
+                accept_unsigned=None,  # decided per message in receive()
+                sign_outgoing=False,
+                clock=wall_clock,
+            )
+            signing.enable_outgoing(self._packer, signing_key, clock=wall_clock)
         self.missions = MissionProtocol(vehicle, mission_timeouts)
         self.streams = StreamScheduler(vehicle.dt_s, lambda name: vehicle.params[name])
         self._params_version = vehicle.params.version
@@ -328,6 +391,7 @@ class MavlinkVehicle:
         self._statustext_id = 0
         self._report_due_s = REPORT_PERIOD_S
         self._reported_bad = 0
+        self._reported_refused = 0
         self._snapshot: VehicleSnapshot | None = None
         # called with the simulated time of every accepted SET_ATTITUDE_TARGET (a harness's
         # record of the setpoint stream as the autopilot received it); must not block
@@ -345,6 +409,8 @@ class MavlinkVehicle:
     # --- encoding -----------------------------------------------------------------------------
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Encode as MAVLink 2 from (sysid, compid), with this endpoint's sequence numbers."""
+        if self.signing is not None:
+            signing.refresh_timestamp(self._packer, self._wall_clock)
         buf: bytes = msg.pack(self._packer)
         self._packer.seq = (self._packer.seq + 1) % 256
         self.counters.tx_messages += 1
@@ -366,8 +432,14 @@ class MavlinkVehicle:
             c.rx_bad_datagrams += 1
             c.rx_bad_frames += bad
         out: list[MAVLinkMessage] = []
+        check = self.signing
         for m in msgs:
             c.rx_frames += 1
+            if check is not None and not m._signed:
+                accepted = not self.require_signing or only_reads(m)
+                check.count_unsigned(accepted)
+                if not accepted:
+                    continue
             try:
                 out += self.handle(m)
             except Exception:  # a bug reached by a peer's message must not end the daemon
@@ -464,14 +536,30 @@ class MavlinkVehicle:
         c = self.counters
         setpoints = self.vehicle.counters.rejected_setpoints
         total = c.bad_input_total(setpoints)
-        if total == self._reported_bad:
-            return []
-        self._reported_bad = total
-        return self.statustext(
-            f"input dropped: {c.rx_bad_datagrams} bad frames, {c.rx_other_target} not for us,"
-            f" {setpoints} setpoints, {c.rejected_params} params, {c.rejected_values} values",
-            mavlink.MAV_SEVERITY_WARNING,
-        )
+        out: list[Any] = []
+        if total != self._reported_bad:
+            self._reported_bad = total
+            out += self.statustext(
+                f"input dropped: {c.rx_bad_datagrams} bad frames, {c.rx_other_target} not for"
+                f" us, {setpoints} setpoints, {c.rejected_params} params,"
+                f" {c.rejected_values} values",
+                mavlink.MAV_SEVERITY_WARNING,
+            )
+        refused = self.signing_refused
+        if refused != self._reported_refused and self.signing is not None:
+            self._reported_refused = refused
+            s = self.signing.counters
+            out += self.statustext(
+                f"signing: refused {s.unsigned_refused} unsigned, {s.bad_signature} bad,"
+                f" {s.replayed + s.stale} replayed",
+                mavlink.MAV_SEVERITY_WARNING,
+            )
+        return out
+
+    @property
+    def signing_refused(self) -> int:
+        """Frames signing refused since start (0 without a key)."""
+        return 0 if self.signing is None else self.signing.counters.refused
 
     # --- telemetry builders ---------------------------------------------------------------------
     def _build(self, msg_id: int) -> Any:
@@ -503,7 +591,7 @@ class MavlinkVehicle:
             _u16(min(self.load_permille, 1000)),
             12600, -1, -1,
             _u16(drop),
-            _u16(c.rx_bad_datagrams),
+            _u16(c.rx_bad_datagrams + self.signing_refused),
             _u16(c.rx_other_target),
             _u16(self.vehicle.counters.rejected_setpoints),
             _u16(c.rejected_params),

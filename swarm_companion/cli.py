@@ -64,6 +64,7 @@ _CONFIG_KEYS = {
     "zenoh_loss": str,
     "mavlink_loss": str,
     "loss_seed": int,
+    "signing_key": str,
 }
 
 
@@ -120,7 +121,7 @@ def _apply_config_file(a: argparse.Namespace, parser: argparse.ArgumentParser) -
         attr = {"sysid": "sysid"}.get(key, key)
         cur = getattr(a, attr, None)
         if cur is None or cur is False or cur == []:  # (0 given on the command line wins)
-            if key in ("zenoh_config", "formation", "event_log"):
+            if key in ("zenoh_config", "formation", "event_log", "signing_key"):
                 value = Path(str(value))
             setattr(a, attr, value)
 
@@ -182,6 +183,16 @@ def run_daemon(argv: Sequence[str]) -> int:
     p.add_argument(
         "--loss-seed", type=int, dest="loss_seed", default=None, help="seed of the losses (0)"
     )
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        dest="signing_key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing with the autopilot: the shared key (64 hex digits, mode 0600; "
+        "swarm-gcs keygen makes one). Every frame sent is signed; unsigned, wrongly signed or "
+        "replayed frames from the autopilot are dropped and counted",
+    )
     a = p.parse_args(argv)
     if a.config is not None:
         _apply_config_file(a, p)
@@ -201,6 +212,14 @@ def run_daemon(argv: Sequence[str]) -> int:
             losses[side] = None if text is None else parse_loss(text)
         except ValueError as e:
             p.error(f"--{side}-loss: {e}")
+    key = None
+    if a.signing_key is not None:
+        from .signing import SigningKeyError, read_key
+
+        try:
+            key = read_key(a.signing_key)
+        except SigningKeyError as e:
+            p.error(f"--signing-key: {e}")
     rate = 50.0 if a.rate_hz is None else a.rate_hz
     if not 1.0 <= rate <= 400.0:
         p.error(f"--rate-hz must be within 1..400, got {rate}")
@@ -238,6 +257,7 @@ def run_daemon(argv: Sequence[str]) -> int:
             zenoh_loss=losses["zenoh"],
             mavlink_loss=losses["mavlink"],
             loss_seed=a.loss_seed or 0,
+            signing_key=key,
         )
     )
 
@@ -312,12 +332,21 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
         action="store_true",
         help="the daemon flies with the separation guard on ([guidance.guard])",
     )
+    p.add_argument(
+        "--signing",
+        action="store_true",
+        help="run the bench twice, one after the other: without MAVLink 2 signing and with it "
+        "(both results, and the signed figures over the unsigned ones)",
+    )
     a = p.parse_args(argv)
-    from .bench import MAX_NEIGHBOURS, run_bench, run_codec_bench
+    from .bench import MAX_NEIGHBOURS, compare_signing, run_bench, run_codec_bench
 
-    if a.codec and (a.samples is not None or a.no_pin or a.neighbours is not None or a.guard):
+    if a.codec and (
+        a.samples is not None or a.no_pin or a.neighbours is not None or a.guard or a.signing
+    ):
         p.error(
-            "--codec runs no daemon: --samples, --no-pin, --neighbours and --guard do not apply"
+            "--codec runs no daemon: --samples, --no-pin, --neighbours, --guard and --signing"
+            " do not apply"
         )
     samples = 1500 if a.samples is None else a.samples
     if samples < 10:
@@ -329,9 +358,8 @@ def run_bench_cmd(argv: Sequence[str]) -> int:
         if a.codec:
             result = run_codec_bench()
         else:
-            result = run_bench(
-                samples=samples, pin=not a.no_pin, neighbours=neighbours, guard=a.guard
-            )
+            bench = compare_signing if a.signing else run_bench
+            result = bench(samples=samples, pin=not a.no_pin, neighbours=neighbours, guard=a.guard)
     except (ValueError, RuntimeError, TimeoutError, OSError) as e:
         print(f"swarm-companion bench: error: {e}", file=sys.stderr)
         return 1

@@ -97,6 +97,8 @@ class DaemonConfig:
     zenoh_loss: LossSpec | None = None  # the fault layer's loss on the Zenoh side, both ways
     mavlink_loss: LossSpec | None = None  # ... and on the MAVLink side, both ways
     loss_seed: int = 0
+    # MAVLink 2 signing with the autopilot (`LinkConfig.signing_key`); kept out of the repr
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -118,6 +120,7 @@ class DaemonCounters:
     bus_drops: dict[str, int] = field(default_factory=dict)  # neighbour states refused, by reason
     seq_resyncs: int = 0  # peers whose state sequence restarted
     mode_requests: dict[str, int] = field(default_factory=dict)
+    mavlink_signing_refused: int = 0  # frames from the autopilot signing refused (at the end)
 
 
 class EventLog:
@@ -281,6 +284,7 @@ class CompanionDaemon:
             baud=cfg.baud,
             system_id=sysid,
             streams_hz=dict(DAEMON_STREAMS_HZ),
+            signing_key=cfg.signing_key,
         )
         faults = self.faults
         with SwarmBus(
@@ -307,6 +311,7 @@ class CompanionDaemon:
                     guidance_overrides=cfg.guidance,
                 )
                 log.info("guidance %s", json.dumps(self.core.guidance_spec.describe()))
+                log.info("MAVLink signing %s", "on" if cfg.signing_key is not None else "off")
                 worker = _ModeWorker(link, self.counters)
                 worker.start()
                 try:
@@ -321,6 +326,7 @@ class CompanionDaemon:
                     # taken for an old one would show as old_seq)
                     self.counters.bus_drops = {str(k.value): v for k, v in bc.drops.items()}
                     self.counters.seq_resyncs = bc.seq_resyncs
+                    self.counters.mavlink_signing_refused = link.counters().rx_signing_refused
         out = asdict(self.counters)
         if self.core is not None:
             out["guidance"] = self.core.guidance_spec.describe()

@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_companion import signing
 from swarm_companion.link_state import Engagement, LinkState, PendingCommand
 from swarm_companion.link_types import (
     CommandResult,
@@ -125,6 +126,7 @@ class AutopilotLink:
         self._setpoints_suppressed = 0
         self._setpoints_rejected = 0
         self._command_results: Counter[str] = Counter()
+        self._signing: signing.SignatureCheck | None = None  # set by open() with a key
 
     # --- lifetime -----------------------------------------------------------------------------
     def __enter__(self) -> AutopilotLink:
@@ -160,6 +162,14 @@ class AutopilotLink:
         except Exception as e:  # pymavlink raises OSError, ValueError, SerialException, ...
             self._closed = True
             raise LinkError(f"cannot open MAVLink connection {cfg.connection!r}: {e}") from e
+        if cfg.signing_key is not None:
+            # ArduPilot's rule on a signing channel: nothing unsigned is taken from it
+            self._signing = signing.install(
+                self._conn.mav,
+                cfg.signing_key,
+                accept_unsigned=lambda _msg_id: False,
+                link_id=cfg.signing_link_id,
+            )
         try:
             self._wake_r, self._wake_w = os.pipe()
             os.set_blocking(self._wake_r, False)
@@ -235,10 +245,18 @@ class AutopilotLink:
                 f" MAV_AUTOPILOT {unsupported}; only ArduPilot (3) and PX4 (12) are supported"
             )
         if not ok or self._s.kind is None:
+            hint = ""
+            if self._signing is not None and self._signing.counters.refused:
+                c = self._signing.counters
+                hint = (
+                    f"; signing refused {c.refused} frames ({c.unsigned_refused} unsigned,"
+                    f" {c.bad_signature} with a bad signature): does the autopilot sign with"
+                    " this key?"
+                )
             raise LinkError(
                 f"no HEARTBEAT from system {cfg.system_id} component"
                 f" {cfg.autopilot_component_id} on {cfg.connection!r}"
-                f" within {cfg.heartbeat_timeout_s:g} s"
+                f" within {cfg.heartbeat_timeout_s:g} s{hint}"
             )
 
     def _request_streams(self) -> None:
@@ -281,7 +299,7 @@ class AutopilotLink:
         conn = self._conn
         next_heartbeat = self._now()
         # one MAVLink frame per datagram: the 50 Hz streams skip pymavlink's parser
-        fast = control_rate_decoder() if isinstance(conn, mavutil.mavudp) else None
+        fast = control_rate_decoder(self._signing) if isinstance(conn, mavutil.mavudp) else None
         while not self._stop.is_set():
             now = self._now()
             if now >= next_heartbeat:
@@ -291,7 +309,7 @@ class AutopilotLink:
             more = False
             positions = self.position_count
             try:
-                if fast is not None and conn.mav.signing.secret_key is None:
+                if fast is not None:
                     more = self._read_datagrams(conn, fast, batch)
                 else:
                     for _ in range(64):
@@ -358,7 +376,7 @@ class AutopilotLink:
             if not data:
                 return False
             now = self._now()
-            for part in fast.split(data) if mav.buf_len() == 0 else (data,):
+            for part in fast.parts(data) if mav.buf_len() == 0 else (data,):
                 if type(part) is FastMessage:
                     batch.append((part, now))
                     continue
@@ -388,6 +406,8 @@ class AutopilotLink:
         if conn is None or self._closed:
             return False
         with self._send_lock:
+            if self._signing is not None:
+                signing.refresh_timestamp(conn.mav)
             try:
                 conn.mav.send(msg)
             except Exception as e:  # a full buffer or a dead port must not kill the caller
@@ -404,6 +424,8 @@ class AutopilotLink:
             return False
         with self._send_lock:
             mav = conn.mav
+            if self._signing is not None:
+                signing.refresh_timestamp(mav)
             frame = build(mav)
             if frame is None:
                 return None
@@ -470,6 +492,7 @@ class AutopilotLink:
                 command_results=MappingProxyType(dict(self._command_results)),
                 events_dropped=self._s.events_dropped,
                 clock_resets=self._s.clock.resets,
+                rx_signing_refused=0 if self._signing is None else self._signing.counters.refused,
             )
 
     def stream_results(self) -> Mapping[int, CommandResult]:
@@ -717,7 +740,7 @@ class AutopilotLink:
                 mav, time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, r, thr
             )
         )
-        if sent is None:  # signing or MAVLink 1: pymavlink builds it
+        if sent is None:  # MAVLink 1: pymavlink builds it
             sent = self._send(
                 mavlink.MAVLink_set_attitude_target_message(
                     time_boot_ms, cfg.system_id, cfg.autopilot_component_id, mask, q, *r, thr

@@ -126,7 +126,8 @@ class LinkState:
         """Fold in one message received at local time ``rx_s`` (bad ones are counted)."""
         mtype: str = msg.get_type()
         if mtype == "BAD_DATA":
-            self.rx_bad_frames += 1
+            if getattr(msg, "reason", "") != "Invalid signature":  # (signing counted those)
+                self.rx_bad_frames += 1
             return
         if mtype.startswith("UNKNOWN"):
             self.rx_unknown += 1

@@ -168,6 +168,7 @@ class LinkCounters:
     command_results: Mapping[str, int]  # "MAV_CMD_NAME:RESULT" -> count (RESULT may be TIMEOUT)
     events_dropped: int  # mode events lost because the daemon did not drain the queue
     clock_resets: int  # autopilot time jumped (reboot): the clock estimate started again
+    rx_signing_refused: int = 0  # signing on: unsigned, wrongly signed or replayed (dropped)
 
 
 @dataclass(frozen=True)
@@ -198,10 +199,22 @@ class LinkConfig:
     in_progress_timeout_s: float = 5.0  # wall s to wait after MAV_RESULT_IN_PROGRESS
     clock_window_s: float = 2.0  # wall s of time stamps behind the clock estimate
     event_queue_size: int = 256
+    # MAVLink 2 signing: the 32-byte secret shared with the autopilot (None: unsigned). Every
+    # frame sent is signed; every frame received must be signed with it, newer than its
+    # stream's last, or it is dropped and counted (`swarm_companion.signing`).
+    signing_key: bytes | None = field(default=None, repr=False)
+    signing_link_id: int = 0
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
             return ValueError(f"LinkConfig.{name}: {why}, got {getattr(self, name)!r}")
+
+        if self.signing_key is not None and (
+            not isinstance(self.signing_key, bytes) or len(self.signing_key) != 32
+        ):
+            raise ValueError("LinkConfig.signing_key: expected 32 bytes")
+        if not isinstance(self.signing_link_id, int) or not 0 <= self.signing_link_id <= 255:
+            raise bad("signing_link_id", "expected an integer 0..255")
 
         if not isinstance(self.connection, str) or not self.connection.strip():
             raise bad("connection", "expected a pymavlink connection string")

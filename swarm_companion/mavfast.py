@@ -11,8 +11,10 @@ unsigned MAVLink 2 frames of those messages itself: it checks the frame length a
 uses) and unpacks the payload with pymavlink's own generated struct layout, zero-filling a
 payload MAVLink 2 truncated. Every other
 frame (MAVLink 1, signed, a bad CRC, any other message) and anything that is not a whole frame
-comes back as bytes for pymavlink, unchanged and in order, so errors are counted and signing is
-enforced in one place.
+comes back as bytes for pymavlink, unchanged and in order, so errors are counted in one place.
+On a signing link (a `SignatureCheck` given) it is the other way round for signing: it decodes
+the signed frames of those messages once the check accepts them, drops the ones it refuses,
+and leaves every unsigned frame to pymavlink, whose signing hooks refuse it.
 
 The result, `FastMessage`, carries the fields as attributes and the few methods of a pymavlink
 message the link reads (``get_type``, ``get_msgId``, ``get_srcSystem``, ``get_srcComponent``).
@@ -22,12 +24,13 @@ message the link reads (``get_type``, ``get_msgId``, ``get_srcSystem``, ``get_sr
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 from fastcrc.crc16 import mcrf4xx as _crc16  # the C routine pymavlink itself uses
 
 from swarm_companion.mav import mavlink
+from swarm_companion.signing import SignatureCheck, Verdict, sign_frame
 
 __all__ = ["FastDecoder", "FastMessage", "control_rate_decoder", "encode_set_attitude_target"]
 
@@ -62,6 +65,9 @@ class FastMessage:
         return self._comp
 
 
+_REFUSED: Any = FastMessage("REFUSED", -1, 0, 0)  # a signed frame the check refused: dropped
+
+
 class _Layout:
     __slots__ = ("arrays", "crc_extra", "name", "scalars", "size", "unpack")
 
@@ -84,10 +90,17 @@ class _Layout:
 
 
 class FastDecoder:
-    """Decode unsigned MAVLink 2 frames of the given pymavlink message classes."""
+    """Decode unsigned MAVLink 2 frames of the given pymavlink message classes.
 
-    def __init__(self, classes: Iterable[Any]) -> None:
+    With a signature ``check`` (a signing link) it decodes signed frames instead: a frame of
+    one of its messages whose signature `check` refuses is dropped there (the check counts
+    it), and every unsigned frame goes to pymavlink, whose signing hooks refuse it.
+    """
+
+    def __init__(self, classes: Iterable[Any], check: SignatureCheck | None = None) -> None:
         self._layouts = {int(cls.id): _Layout(cls) for cls in classes}
+        self._check = check
+        self._flags = 0x01 if check is not None else 0  # the incompat flags decoded here
 
     def decode(self, data: bytes) -> FastMessage | None:
         """The message in ``data`` when it is exactly one such frame, else None."""
@@ -95,13 +108,22 @@ class FastDecoder:
         return parts[0] if len(parts) == 1 and isinstance(parts[0], FastMessage) else None
 
     def split(self, data: bytes) -> list[FastMessage | bytes]:
+        """`parts` as a list."""
+        return list(self.parts(data))
+
+    def parts(self, data: bytes) -> Iterator[FastMessage | bytes]:
         """``data`` (one datagram) as its frames, in order: a `FastMessage` for each frame
         decoded here, bytes for pymavlink for the others. A run of bytes that is not a whole
-        frame (garbage, a truncated frame) goes to pymavlink as it is, with all that follows."""
-        out: list[FastMessage | bytes] = []
+        frame (garbage, a truncated frame) goes to pymavlink as it is, with all that follows.
+
+        On a signing link the caller must parse each run of bytes before it asks for the next
+        part: a run is handed out before the next frame's signature is checked here, so that
+        pymavlink checks its frames' timestamps first, in the order they were sent.
+        """
         size = len(data)
         start = 0
         raw_from = -1  # start of a run of frames for pymavlink, -1 if none
+        layouts = self._layouts
         while start < size:
             magic = data[start]
             if magic == _MAGIC_V2 and start + _HEADER_LEN + 2 <= size:
@@ -109,7 +131,10 @@ class FastDecoder:
                 end = start + _HEADER_LEN + data[start + 1] + 2
                 if incompat & 0x01:
                     end += _SIGNATURE_LEN
-                ours = not incompat
+                ours = (
+                    incompat == self._flags
+                    and (data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16) in layouts
+                )
             elif magic == _MAGIC_V1 and start + _HEADER_LEN_V1 + 2 <= size:
                 end = start + _HEADER_LEN_V1 + data[start + 1] + 2
                 ours = False
@@ -117,32 +142,39 @@ class FastDecoder:
                 break
             if end > size:
                 break
-            m = self._frame(data, start, end) if ours else None
-            if m is None:
-                if raw_from < 0:
-                    raw_from = start
-            else:
+            if ours:
                 if raw_from >= 0:
-                    out.append(data[raw_from:start])
+                    yield data[raw_from:start]
                     raw_from = -1
-                out.append(m)
+                m = self._frame(data, start, end)
+                if m is None:
+                    raw_from = start
+                elif m is not _REFUSED:
+                    yield m
+            elif raw_from < 0:
+                raw_from = start
             start = end
         if raw_from >= 0:
             start = raw_from
         if start < size:
-            out.append(data[start:] if start else data)
-        return out
+            yield data[start:] if start else data
 
     def _frame(self, data: bytes, start: int, end: int) -> FastMessage | None:
-        """The unsigned MAVLink 2 frame ``data[start:end]`` decoded, or None (another message,
-        a bad CRC)."""
+        """The MAVLink 2 frame ``data[start:end]`` decoded, or None (another message, a bad
+        CRC: pymavlink's), or `_REFUSED` (signed, and the check refused it)."""
         msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
         layout = self._layouts.get(msg_id)
         if layout is None:
             return None
-        crc_at = end - 2
-        if _crc16(data[start + 1 : crc_at] + layout.crc_extra) != data[crc_at] | data[end - 1] << 8:
+        crc_end = end - _SIGNATURE_LEN if self._flags else end
+        crc_at = crc_end - 2
+        if (
+            _crc16(data[start + 1 : crc_at] + layout.crc_extra)
+            != data[crc_at] | data[crc_end - 1] << 8
+        ):
             return None  # pymavlink reports the bad CRC
+        if self._check is not None and self._check.verify(data[start:end]) is not Verdict.GOOD:
+            return _REFUSED
         payload = data[start + _HEADER_LEN : crc_at]
         n = crc_at - start - _HEADER_LEN
         size = layout.size
@@ -159,14 +191,16 @@ class FastDecoder:
         return m
 
 
-def control_rate_decoder() -> FastDecoder:
-    """The decoder for the companion's streams: attitude, position (50 Hz) and air data."""
+def control_rate_decoder(check: SignatureCheck | None = None) -> FastDecoder:
+    """The decoder for the companion's streams: attitude, position (50 Hz) and air data;
+    signed ones through ``check`` when given."""
     return FastDecoder(
         (
             mavlink.MAVLink_attitude_quaternion_message,
             mavlink.MAVLink_global_position_int_message,
             mavlink.MAVLink_vfr_hud_message,
-        )
+        ),
+        check,
     )
 
 
@@ -187,10 +221,12 @@ def encode_set_attitude_target(
 ) -> bytes | None:
     """The SET_ATTITUDE_TARGET frame pymavlink's ``mav.send`` would write, built directly.
 
-    Uses (and does not advance) ``mav.seq`` and the sender ids. None when pymavlink must build
-    it: signing on, or MAVLink 1. ``tests/test_mavfast.py`` compares the bytes with pymavlink's.
+    Uses (and does not advance) ``mav.seq`` and the sender ids; when ``mav`` signs, the frame
+    is signed from its link id and timestamp, and the timestamp advanced, as pymavlink's
+    ``sign_packet`` does. None when pymavlink must build it (MAVLink 1).
+    ``tests/test_mavfast.py`` and ``tests/test_signing.py`` compare the bytes with pymavlink's.
     """
-    if mav.signing.sign_outgoing or float(mavlink.WIRE_PROTOCOL_VERSION) != 2.0:
+    if float(mavlink.WIRE_PROTOCOL_VERSION) != 2.0:
         return None
     cls = _SET_ATTITUDE_TARGET
     payload = cls.unpacker.pack(
@@ -200,11 +236,13 @@ def encode_set_attitude_target(
     while n > 1 and payload[n - 1] == 0:  # MAVLink 2 drops trailing zero bytes, as pymavlink
         n -= 1
     msg_id = cls.id
+    signer = mav.signing
+    signed = signer.sign_outgoing
     frame = (
         _HEADER_V2.pack(
             _MAGIC_V2,
             n,
-            0,
+            0x01 if signed else 0,
             0,
             mav.seq,
             mav.srcSystem,
@@ -214,4 +252,8 @@ def encode_set_attitude_target(
         )
         + payload[:n]
     )
-    return frame + _CRC.pack(_crc16(frame[1:] + bytes((cls.crc_extra,))))
+    frame += _CRC.pack(_crc16(frame[1:] + bytes((cls.crc_extra,))))
+    if signed:
+        frame = sign_frame(frame, signer.secret_key, signer.link_id, signer.timestamp)
+        signer.timestamp += 1
+    return frame

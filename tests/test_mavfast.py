@@ -136,15 +136,6 @@ def test_set_attitude_target_bytes_equal_pymavlink(
     assert mav.seq == seq  # the caller advances it after writing
 
 
-def test_set_attitude_target_leaves_signed_links_to_pymavlink() -> None:
-    from swarm_companion.mavfast import encode_set_attitude_target
-
-    mav = _mav()
-    mav.signing.sign_outgoing = True
-    q = (1.0, 0.0, 0.0, 0.0)
-    assert encode_set_attitude_target(mav, 0, 1, 1, 7, q, (0.0, 0.0, 0.0), 0.5) is None
-
-
 @settings(max_examples=100, deadline=None)
 @given(
     st.lists(_F32, min_size=4, max_size=4), st.integers(-(2**15), 2**15 - 1), st.integers(0, 100)

@@ -30,6 +30,7 @@ import pytest
 from sim_autopilot.mav import mavutil
 from sim_autopilot.swarm.scenario import Scenario, load_scenario
 from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
+from swarm_companion import signing
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
 # scenario: (speed-up, duration); the V forms by about 150 s: a minute and more of holding
@@ -46,6 +47,10 @@ MANEUVERS = {
     "v5_helical": (SPEEDUP, DURATION_S),
 }
 
+# flown with MAVLink 2 signing (a key per vehicle, every autopilot requiring it): the same
+# bounds as the unsigned flights
+SIGNED = frozenset({"v5_straight_east"})
+
 pytestmark = pytest.mark.sitl
 
 
@@ -61,6 +66,7 @@ def _fly(name: str, tmp: Path) -> tuple[SitlRun, dict[str, Any]]:
             log_dir=tmp / "logs",
             tlog_dir=tmp / "tlogs",
             report=tmp / "report.json",
+            signing=name in SIGNED,
         ),
     )
     return run, run.run()
@@ -189,6 +195,33 @@ def test_report_agrees_with_the_tlogs(flown: tuple[SitlRun, dict[str, Any], Path
     # every follower is in its slot at the end, by the tlogs too
     for fid, e in errs.items():
         assert e[-20:].max() < 5.0, fid
+
+
+def test_signed_flights_sign_every_frame_and_refuse_none(
+    flown: tuple[SitlRun, dict[str, Any], Path],
+) -> None:
+    """Each autopilot's frames in its tlog: all signed with its key in a signed flight, as
+    pymavlink's own verifier finds, and none in an unsigned one; no companion refused a frame."""
+    run, _, tmp = flown
+    signed = run.opt.signing
+    for uid in run.sc.ids:
+        assert run.daemon_counters[uid]["mavlink_signing_refused"] == 0, uid
+        log = mavutil.mavlink_connection(str(tmp / "tlogs" / f"uav{uid}.tlog"))
+        try:
+            if signed:
+                log.mav.signing.secret_key = signing.read_key(tmp / "logs" / f"uav{uid}.key")
+            n = bad = 0
+            while (m := log.recv_msg()) is not None:
+                if m.get_type() == "BAD_DATA":
+                    bad += 1
+                elif m.get_srcSystem() == uid:
+                    n += 1
+            s = log.mav.signing
+            assert bad == 0 and n > 50 * 150, (uid, bad, n)
+            assert (s.goodsig_count, s.badsig_count) == ((n, 0) if signed else (0, 0)), uid
+            assert signed or s.sig_count == 0, uid  # (pymavlink's own count of signed frames)
+        finally:
+            log.close()
 
 
 @pytest.mark.parametrize("engine", ["inprocess", "batch"])

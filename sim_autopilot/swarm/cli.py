@@ -211,6 +211,12 @@ def run_sitl(argv: Sequence[str]) -> int:
         metavar="S",
         help="every companion's --state-timeout-s (default: the daemon's, 0.5 s)",
     )
+    p.add_argument(
+        "--signing",
+        action="store_true",
+        help="MAVLink 2 signing: a key per vehicle (in the log directory); every autopilot "
+        "requires signing, and its companion and the harness sign with its key",
+    )
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     _check_speedup(p, a.speedup)
@@ -246,6 +252,7 @@ def run_sitl(argv: Sequence[str]) -> int:
         zenoh_loss=a.zenoh_loss,
         mavlink_loss=a.mavlink_loss,
         state_timeout_s=a.state_timeout_s,
+        signing=a.signing,
     )
     try:
         run = SitlRun(sc, opts)  # checks the faults against the run, and the losses

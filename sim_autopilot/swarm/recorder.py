@@ -23,6 +23,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import pymap3d
 
+from swarm_companion import signing
 from swarm_companion.frames import euler_from_unit_quat, unit_quat
 
 from ..mav import mavlink, mavutil
@@ -60,11 +61,19 @@ class _Sample:
 class Recorder(threading.Thread):
     """Reads one autopilot's telemetry: positions for the tracks, everything into the tlog."""
 
-    def __init__(self, uav_id: int, port: int, tlog: Path | None) -> None:
+    def __init__(
+        self, uav_id: int, port: int, tlog: Path | None, signing_key: bytes | None = None
+    ) -> None:
         super().__init__(name=f"rec-{uav_id}", daemon=True)
         self.uav_id = uav_id
         self.conn = mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{port}", source_system=254, source_component=mavlink.MAV_COMP_ID_LOG
+        )
+        # with the vehicle's key its stream requests are signed and only its signed frames read
+        self.signing = (
+            None
+            if signing_key is None
+            else signing.install(self.conn.mav, signing_key, accept_unsigned=lambda _msg_id: False)
         )
         # tlog: each message as pymavlink's tools read it (8-byte big-endian Unix µs + frame);
         # written here since pymavlink's UDP reader does not feed its own logfile. Unbuffered,

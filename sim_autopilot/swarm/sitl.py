@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_companion import signing
 from swarm_companion.bus import SwarmBus
 from swarm_companion.companion import IsolationFallback
 from swarm_companion.fault_layer import parse_loss
@@ -109,6 +110,9 @@ class SitlOptions:
     # ground stations (host, UDP port) that every autopilot also streams to and hears from,
     # as ArduPilot SITL's --out: QGroundControl or MAVProxy sees the whole swarm live
     gcs: tuple[tuple[str, int], ...] = ()
+    # MAVLink 2 signing: a key per vehicle, made in the log directory; each autopilot requires
+    # signing, and its companion and the harness's own links sign with its key
+    signing: bool = False
 
 
 @dataclass
@@ -252,6 +256,8 @@ class SitlRun:
         argv += ["--seed", str(self.sc.turbulence_seed(uid))]
         for host, port in self.opt.gcs:
             argv += ["--out", f"udp:{host}:{port}"]
+        if self.opt.signing:
+            argv += ["--signing-key", str(self._key_path(uid)), "--require-signing"]
         if self.sc.gusts == "field":  # one field for the run: L from one reference height
             argv += ["--turbulence-ref-alt-m", str(self.sc.field_ref_alt_m)]
             argv += ["--field-modes", str(self.sc.field_modes)]
@@ -279,7 +285,15 @@ class SitlRun:
             argv += ["--loss-seed", str(self.sc.seed * 1000 + uid)]
         if self.opt.state_timeout_s is not None:
             argv += ["--state-timeout-s", repr(float(self.opt.state_timeout_s))]
+        if self.opt.signing:
+            argv += ["--signing-key", str(self._key_path(uid))]
         return argv
+
+    def _key_path(self, uid: int) -> Path:
+        return self._log_dir / f"uav{uid}.key"
+
+    def _key(self, uid: int) -> bytes | None:
+        return signing.read_key(self._key_path(uid)) if self.opt.signing else None
 
     # --- steps --------------------------------------------------------------------------------
     def _upload_missions(self) -> None:
@@ -288,6 +302,9 @@ class SitlRun:
                 f"udpout:127.0.0.1:{self.mav_ports[uid]}", source_system=255, source_component=190
             )
             try:
+                key = self._key(uid)
+                if key is not None:
+                    signing.install(conn.mav, key, accept_unsigned=lambda _msg_id: False)
                 client = MissionClient(conn, LinkIds(target_system=uid))
                 if not client.wait_vehicle(self.opt.startup_timeout_s):
                     raise RuntimeError(
@@ -331,6 +348,9 @@ class SitlRun:
             self._log_dir = log_dir
             stack.callback(self._stop_all)
             wall0 = time.monotonic()
+            if self.opt.signing:
+                for uid in self.sc.ids:
+                    signing.write_key(self._key_path(uid), force=True)
             for uid in self.sc.ids:
                 params_file = log_dir / f"params-{uid}.toml"
                 params = {**SITL_STREAM_PARAMS, **failsafe_params(self.sc, uid), **self.sc.params}
@@ -339,7 +359,7 @@ class SitlRun:
             self._upload_missions()
             for uid in self.sc.ids:
                 tlog = self.opt.tlog_dir / f"uav{uid}.tlog" if self.opt.tlog_dir else None
-                rec = Recorder(uid, self.mav_ports[uid], tlog)
+                rec = Recorder(uid, self.mav_ports[uid], tlog, signing_key=self._key(uid))
                 self._recorders[uid] = rec
                 rec.start()
             for uid in self.sc.ids:

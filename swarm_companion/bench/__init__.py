@@ -20,6 +20,7 @@ from .runner import (
     BOUND_DAEMON_ADDED_P50_MS,
     BOUND_DAEMON_ADDED_P99_MS,
     MAX_NEIGHBOURS,
+    compare_signing,
     run_bench,
 )
 
@@ -33,6 +34,7 @@ __all__ = [
     "MAX_NEIGHBOURS",
     "BenchGeometry",
     "FakeAutopilot",
+    "compare_signing",
     "daemon_cpu_seconds",
     "percentiles_ms",
     "run_bench",

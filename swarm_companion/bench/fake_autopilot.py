@@ -10,6 +10,7 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
+from swarm_companion import signing
 from swarm_companion.mav import datagrams, mavlink
 
 from .geometry import HOME, BenchGeometry
@@ -34,6 +35,7 @@ class FakeAutopilot:
         rate_hz: float = 50.0,
         heartbeat_period_s: float = 1.0,
         clock: Callable[[], float] = time.perf_counter,
+        signing_key: bytes | None = None,
     ) -> None:
         if not 0.0 < rate_hz <= 400.0:
             raise ValueError(f"FakeAutopilot rate_hz must be in (0, 400], got {rate_hz}")
@@ -60,6 +62,13 @@ class FakeAutopilot:
         self._tx_mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=1)
         self._rx_mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=1)
         self._rx_mav.robust_parsing = True
+        # with a key: every frame sent signed, only signed frames taken (ArduPilot's rule)
+        self.signing: signing.SignatureCheck | None = None
+        if signing_key is not None:
+            signing.enable_outgoing(self._tx_mav, signing_key)
+            self.signing = signing.install(
+                self._rx_mav, signing_key, accept_unsigned=lambda _msg_id: False
+            )
         self._setpoints: queue.SimpleQueue[float] = queue.SimpleQueue()
         self._lock = threading.Lock()
         self.custom_mode = 0  # MANUAL until the companion asks for GUIDED
@@ -140,6 +149,8 @@ class FakeAutopilot:
         if sock is None or peer is None:
             return
         with self._tx_lock:
+            if self.signing is not None:
+                signing.refresh_timestamp(self._tx_mav)
             for data in datagrams(bytes(m.pack(self._tx_mav)) for m in msgs):
                 try:
                     sock.sendto(data, peer)
@@ -195,7 +206,7 @@ class FakeAutopilot:
                     target_component=m.get_srcComponent(),
                 )
             )
-        elif kind == "BAD_DATA":
+        elif kind == "BAD_DATA" and getattr(m, "reason", "") != "Invalid signature":
             self.bad_datagrams += 1
 
     def _heartbeat(self) -> Any:

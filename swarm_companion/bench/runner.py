@@ -72,6 +72,7 @@ from typing import Any
 
 import zenoh
 
+from swarm_companion import signing
 from swarm_companion.bus import BusError, SwarmBus, declare_state_publisher
 from swarm_companion.state import encode_state
 from swarm_companion.zenoh_config import make_config
@@ -178,13 +179,16 @@ def run_bench(
     pin: bool = True,
     neighbours: int = 1,
     guard: bool = False,
+    signing_on: bool = False,
 ) -> dict[str, Any]:
     """Run the latency + CPU benchmark (see the module docstring) and return its JSON object.
 
     ``neighbours``: how many UAVs put states at ``rate_hz``: the frontal UAV and, beyond one,
     UAVs 3, 4, ... behind the follower (a swarm of ``neighbours + 1``; the latency is the
     frontal UAV's, the CPU the daemon's with all of them). ``guard``: the daemon flies with
-    the separation guard on (it checks every neighbour each cycle).
+    the separation guard on (it checks every neighbour each cycle). ``signing_on``: MAVLink 2
+    signing between the daemon and the fake autopilot, one key for both (`compare_signing`
+    runs the bench without it and with it, one after the other).
 
     ``samples`` measured puts after ``warmup`` unmeasured ones, at ``rate_hz`` (the daemon's
     setpoint rate too); ``startup_timeout_s`` wall seconds for the daemon's first setpoint;
@@ -212,7 +216,9 @@ def run_bench(
         formation = tmp_dir / "formation.toml"
         formation.write_text(geometry.formation_toml(swarm, neighbours, guard))
         log_path = tmp_dir / "daemon.log"
-        with FakeAutopilot(FOLLOWER_ID, geometry, rate_hz=50.0) as ap:
+        key_path = tmp_dir / "uav.key"
+        key = signing.write_key(key_path) if signing_on else None
+        with FakeAutopilot(FOLLOWER_ID, geometry, rate_hz=50.0, signing_key=key) as ap:
             bus, zenoh_port = _open_listening_bus(swarm)
             with closing(bus):
                 cmd = [
@@ -225,6 +231,8 @@ def run_bench(
                 ]  # fmt: skip
                 if cpu is not None:
                     cmd += ["--cpu", str(cpu)]
+                if signing_on:
+                    cmd += ["--signing-key", str(key_path)]
                 with _daemon(cmd, tmp_dir, log_path) as proc:
                     seq = _await_first_setpoint(
                         bus, ap, proc, log_path, geometry, period, startup_timeout_s
@@ -245,7 +253,10 @@ def run_bench(
                     hop, hop_cpu = measure_cross_process_hop(max(samples, 2), python, cpu)
                     _check_alive(proc, log_path, "during the hop measurement")
                 counters = _daemon_counters(log_path)
+            refused = None if ap.signing is None else ap.signing.counters.refused
     result = _result(m, hop, counters, rate_hz, warmup)
+    result["signing"] = signing_on
+    result["autopilot_signing_refused"] = refused  # the daemon's frames the autopilot refused
     result["zenoh_hop_in_process_ms"] = hop_in
     result["bare_subscriber_cpu_percent"] = hop_cpu
     daemon_pct = result["cpu_percent_at_50hz"]
@@ -257,6 +268,26 @@ def run_bench(
     result["neighbours"] = neighbours
     result["guard"] = guard
     return result
+
+
+def compare_signing(**kwargs: Any) -> dict[str, Any]:
+    """`run_bench` without signing, then with it, one after the other: both results and the
+    signed figures over the unsigned ones (latency percentiles and the daemon's CPU)."""
+    unsigned = run_bench(**kwargs, signing_on=False)
+    signed = run_bench(**kwargs, signing_on=True)
+
+    def ratio(a: float | None, b: float | None) -> float | None:
+        return None if a is None or not b else round(a / b, 3)
+
+    return {
+        "unsigned": unsigned,
+        "signed": signed,
+        "signed_over_unsigned": {
+            "latency_p50": ratio(signed["latency_ms"]["p50"], unsigned["latency_ms"]["p50"]),
+            "latency_p99": ratio(signed["latency_ms"]["p99"], unsigned["latency_ms"]["p99"]),
+            "cpu": ratio(signed["cpu_percent_at_50hz"], unsigned["cpu_percent_at_50hz"]),
+        },
+    }
 
 
 def _await_first_setpoint(

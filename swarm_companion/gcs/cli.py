@@ -3,6 +3,9 @@
     swarm-gcs upload FILE --mavlink CONN [--sysid N] [--timeout-s T] [--attempts K]
     swarm-gcs download [--out FILE] --mavlink CONN [--sysid N] [--timeout-s T]
     swarm-gcs clear --mavlink CONN [--sysid N] [--timeout-s T]
+    swarm-gcs keygen FILE [--force] [--from-passphrase]
+
+Each MAVLink command takes --signing-key FILE: MAVLink 2 signing with the vehicle's key.
 
 CONN is any pymavlink connection string: udpout:HOST:PORT (we send first, e.g. to a
 `sim-autopilot --mavlink udpin:HOST:PORT`), udpin:HOST:PORT (we listen), tcp:HOST:PORT, or a
@@ -22,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from swarm_companion import signing
 from swarm_companion.mav import mavlink
 
 from . import swarm as gcs_swarm
@@ -138,6 +142,13 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
         metavar="T",
         help="wall seconds to wait to hear the vehicle, and for each transfer (default 20)",
     )
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing: sign every frame with the vehicle's key, take only frames "
+        "signed with it (swarm-gcs keygen makes one)",
+    )
 
 
 # --- the link ------------------------------------------------------------------------------
@@ -147,10 +158,21 @@ class _Link:
     """An open connection with a MissionClient on it; closed on exit, on every path."""
 
     def __init__(self, args: argparse.Namespace) -> None:
+        key = None
+        if args.signing_key is not None:
+            try:
+                key = signing.read_key(args.signing_key)
+            except signing.SigningKeyError as e:
+                raise CliError(f"--signing-key: {e}", EXIT_USAGE) from None
         try:
             self.conn: Any = open_connection(args.mavlink, baud=args.baud)
         except (OSError, ValueError) as e:
             raise CliError(f"cannot open {args.mavlink!r}: {e}", EXIT_NO_LINK) from None
+        self.signing = None
+        if key is not None:
+            self.signing = signing.install(
+                self.conn.mav, key, accept_unsigned=lambda _msg_id: False
+            )
         ids = LinkIds(target_system=args.sysid, target_component=args.compid)
         self.client = MissionClient(self.conn, ids, TransferTimeouts())
         self.timeout_s: float = args.timeout_s
@@ -160,8 +182,15 @@ class _Link:
     def __enter__(self) -> _Link:
         try:
             if not self.client.wait_vehicle(self.timeout_s):
+                hint = ""
+                if self.signing is not None and self.signing.counters.refused:
+                    hint = (
+                        f" (signing refused {self.signing.counters.refused} frames:"
+                        " is the vehicle signing with this key?)"
+                    )
                 raise CliError(
-                    f"nothing heard from system {self.sysid} on {self.mavlink} in {self.timeout_s:g} s",
+                    f"nothing heard from system {self.sysid} on {self.mavlink}"
+                    f" in {self.timeout_s:g} s{hint}",
                     EXIT_NO_LINK,
                 )
         except BaseException:
@@ -175,12 +204,25 @@ class _Link:
     def close(self) -> None:
         conn, self.conn = self.conn, None
         if conn is not None:
+            self._signed_seen = conn.mav.signing.sig_count
             conn.close()
 
+    def signing_hint(self) -> str:
+        """Why a transfer may have failed: the vehicle signs, and we have no key."""
+        seen = self.conn.mav.signing.sig_count if self.conn is not None else self._signed_seen
+        if self.signing is None and seen:
+            return (
+                " (the vehicle signs its frames, so it may refuse unsigned ones:"
+                " give --signing-key FILE)"
+            )
+        return ""
 
-def _check(outcome: TransferOutcome, what: str) -> None:
+    _signed_seen = 0
+
+
+def _check(outcome: TransferOutcome, what: str, link: _Link) -> None:
     if not outcome.ok:
-        raise CliError(f"{what} failed: {outcome.reason}", EXIT_FAILED)
+        raise CliError(f"{what} failed: {outcome.reason}{link.signing_hint()}", EXIT_FAILED)
 
 
 def _retryable(outcome: TransferOutcome) -> bool:
@@ -215,9 +257,9 @@ def run_upload(args: argparse.Namespace) -> int:
         while not outcome.ok and _retryable(outcome) and attempt < args.attempts:
             attempt += 1
             outcome = link.client.upload(mission, link.timeout_s)
-        _check(outcome, f"upload of {args.file} (attempt {attempt} of {args.attempts})")
+        _check(outcome, f"upload of {args.file} (attempt {attempt} of {args.attempts})", link)
         readback = link.client.download(link.timeout_s)
-        _check(readback, "download to verify the upload")
+        _check(readback, "download to verify the upload", link)
         assert readback.items is not None
         # ArduPilot replaces item 0 with the vehicle's own home, so home is not compared.
         diffs = mission_differences(mission, readback.items, include_home=False)
@@ -276,7 +318,7 @@ def run_download(args: argparse.Namespace) -> int:
             raise CliError(f"--out: directory {out.parent} does not exist", EXIT_USAGE)
     with _Link(args) as link:
         outcome = link.client.download(link.timeout_s)
-    _check(outcome, f"download from system {args.sysid}")
+    _check(outcome, f"download from system {args.sysid}", link)
     assert outcome.items is not None
     items = outcome.items
     if out is None:
@@ -302,8 +344,48 @@ def _configure_clear(p: argparse.ArgumentParser) -> None:
 def run_clear(args: argparse.Namespace) -> int:
     with _Link(args) as link:
         outcome = link.client.clear(link.timeout_s)
-    _check(outcome, f"clear on system {args.sysid}")
+    _check(outcome, f"clear on system {args.sysid}", link)
     print(f"cleared the mission on system {args.sysid}")
+    return EXIT_OK
+
+
+# --- keygen ------------------------------------------------------------------------------------
+
+
+def _configure_keygen(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", metavar="FILE", type=Path, help="where to write the key (mode 0600)")
+    p.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    p.add_argument(
+        "--from-passphrase",
+        action="store_true",
+        help="derive the key from a passphrase read from standard input, as MAVProxy's "
+        "'signing setup PASSPHRASE' does (SHA-256 of it), instead of drawing a random one",
+    )
+
+
+def run_keygen(args: argparse.Namespace) -> int:
+    passphrase = None
+    if args.from_passphrase:
+        passphrase = sys.stdin.readline().rstrip("\r\n")
+        if not passphrase:
+            raise CliError("--from-passphrase: no passphrase on standard input", EXIT_USAGE)
+    try:
+        signing.write_key(args.file, force=args.force, passphrase=passphrase)
+    except signing.SigningKeyError as e:
+        raise CliError(str(e), EXIT_USAGE) from None
+    except OSError as e:
+        raise CliError(f"signing key {args.file}: {e.strerror or e}", EXIT_USAGE) from None
+    f = args.file
+    print(
+        f"wrote a MAVLink 2 signing key to {f} (mode 0600). Give the same file to the\n"
+        f"vehicle's autopilot, its companion and the ground station:\n"
+        f"  sim-autopilot ... --signing-key {f} --require-signing\n"
+        f'  swarm-companion ... --signing-key {f}   (or signing_key = "{f}" in --config)\n'
+        f"  swarm-gcs upload|download|clear ... --signing-key {f}\n"
+        f"On ArduPilot, install it over USB (SETUP_SIGNING): with --from-passphrase, MAVProxy's\n"
+        f"'signing setup PASSPHRASE' installs this same key. Copy it to the companion\n"
+        f"computer as /etc/swarm-companion/keys/ with mode 0600 (see deploy/README.md)."
+    )
     return EXIT_OK
 
 
@@ -313,6 +395,9 @@ COMMANDS: dict[str, Command] = {
     ),
     "download": Command("read the vehicle's mission", _configure_download, run_download),
     "clear": Command("delete the vehicle's mission", _configure_clear, run_clear),
+    "keygen": Command(
+        "write a new MAVLink 2 signing key for a vehicle", _configure_keygen, run_keygen
+    ),
 }
 COMMANDS.update(
     {
