@@ -20,6 +20,7 @@ def _parse(path: Path) -> argparse.Namespace:
         config=path, uav_id=None, swarm=None, mavlink=None, baud=None, sysid=None, zenoh_config=None,
         zenoh_listen=[], zenoh_connect=[], formation=None, rate_hz=None, state_timeout_s=None,
         autostart=False, new_leader_mode=None, log_level=None, log_format=None, cpu=None,
+        signing_key=None,
     )  # fmt: skip
     cli._apply_config_file(ns, argparse.ArgumentParser(prog="swarm-companion"))
     return ns
@@ -35,6 +36,7 @@ def test_deploy_example_config_loads() -> None:
         3,
     )
     assert ns.zenoh_config == Path("/etc/swarm-companion/peer-mesh.json5")
+    assert ns.signing_key == Path("/etc/swarm-companion/keys/uav3.key")
     assert (ns.rate_hz, ns.state_timeout_s, ns.new_leader_mode, ns.log_format, ns.cpu) == (
         50.0,
         0.5,
