@@ -4,6 +4,7 @@
     swarm-gcs download [--out FILE] --mavlink CONN [--sysid N] [--timeout-s T]
     swarm-gcs clear --mavlink CONN [--sysid N] [--timeout-s T]
     swarm-gcs keygen FILE [--force] [--from-passphrase]
+    swarm-gcs zenoh-config --swarm S --uavs 1-5 --identity uav-3 --layout mesh [--out FILE]
 
 Each MAVLink command takes --signing-key FILE: MAVLink 2 signing with the vehicle's key.
 
@@ -17,6 +18,7 @@ component 190. Each subcommand is one `Command` in `COMMANDS`; the swarm command
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -25,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from swarm_companion import signing
+from swarm_companion import signing, zenoh_security
 from swarm_companion.mav import mavlink
 
 from . import swarm as gcs_swarm
@@ -389,6 +391,80 @@ def run_keygen(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --- zenoh-config -------------------------------------------------------------------------------
+
+
+def _uav_list(text: str) -> list[int]:
+    """``1-5`` or ``1,2,7`` (or both: ``1-3,7``) as a list of ids."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.partition("-")
+            out += list(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected UAV ids such as 1-5 or 1,2,7, got {text!r}"
+        ) from None
+    return out
+
+
+def _configure_zenoh_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--swarm", required=True, help="swarm name (Zenoh key chunk)")
+    p.add_argument("--uavs", required=True, type=_uav_list, help="every UAV id: 1-5 or 1,2,7")
+    p.add_argument("--identity", required=True, help="whose configuration: uav-N, gcs or router")
+    p.add_argument(
+        "--layout",
+        required=True,
+        choices=zenoh_security.LAYOUTS,
+        help="mesh: peers on a radio mesh; loopback: peers on explicit endpoints; client: a "
+        "client of the router; router: the router",
+    )
+    p.add_argument(
+        "--keys",
+        default="/etc/swarm-companion/keys",
+        help="where ca.pem and IDENTITY.pem/.key are on that node (default %(default)s)",
+    )
+    p.add_argument("--listen", action="append", default=[], metavar="LOCATOR")
+    p.add_argument("--connect", action="append", default=[], metavar="LOCATOR")
+    p.add_argument(
+        "--interface", default="auto", help="mesh: the mesh network interface (bat0, wlan0)"
+    )
+    p.add_argument("--out", type=Path, metavar="FILE", help="write here (default: print)")
+
+
+def run_zenoh_config(args: argparse.Namespace) -> int:
+    try:
+        conf = zenoh_security.secure_config(
+            args.layout,
+            args.swarm,
+            args.uavs,
+            args.identity,
+            args.keys,
+            listen=args.listen,
+            connect=args.connect,
+            interface=args.interface,
+        )
+    except ValueError as e:
+        raise CliError(str(e), EXIT_USAGE) from None
+    uavs = ",".join(str(u) for u in args.uavs)
+    text = (
+        f"// Zenoh configuration of {args.identity} in swarm {args.swarm!r} (UAVs {uavs}),"
+        f" {args.layout} layout: swarm-gcs zenoh-config\n" + json.dumps(conf, indent=2) + "\n"
+    )
+    if args.out is None:
+        print(text, end="")
+        return EXIT_OK
+    tmp = args.out.with_name(f".{args.out.name}.tmp")
+    try:
+        tmp.write_text(text)
+        tmp.replace(args.out)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise CliError(f"--out {args.out}: {e.strerror or e}", EXIT_USAGE) from None
+    print(f"wrote {args.out}")
+    return EXIT_OK
+
+
 COMMANDS: dict[str, Command] = {
     "upload": Command(
         "upload a mission file, then read it back and compare", _configure_upload, run_upload
@@ -397,6 +473,11 @@ COMMANDS: dict[str, Command] = {
     "clear": Command("delete the vehicle's mission", _configure_clear, run_clear),
     "keygen": Command(
         "write a new MAVLink 2 signing key for a vehicle", _configure_keygen, run_keygen
+    ),
+    "zenoh-config": Command(
+        "write a member's Zenoh configuration: mutual TLS and access control",
+        _configure_zenoh_config,
+        run_zenoh_config,
     ),
 }
 COMMANDS.update(
