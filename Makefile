@@ -10,7 +10,10 @@ STAMP := $(VENV)/.installed
 # its GUI dependencies (OpenCV, VTK: hundreds of MB the headless test never loads).
 MAVPROXY := mavproxy==1.8.75 pynmeagps defusedxml
 
+# openssl makes the Zenoh TLS certificates (deploy/zenoh/make-certs.sh and its tests); Debian
+# ships it, and a machine without it gets it from apt.
 $(STAMP): pyproject.toml
+	@command -v openssl > /dev/null || { apt-get install -y -q openssl || sudo apt-get install -y -q openssl; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[sim,test,bench,plot,cluster]'

@@ -39,6 +39,7 @@ from typing import Any, Self
 
 import zenoh
 
+from swarm_companion.plausibility import Verdict, judge
 from swarm_companion.state import (
     UAV_ID_MAX,
     UAV_ID_MIN,
@@ -73,6 +74,11 @@ class DropReason(StrEnum):
     DUPLICATE_SEQ = "duplicate_seq"
     OLD_SEQ = "old_seq"
     """The sequence number is behind the last accepted one (out of order)."""
+    SEQ_JUMP = "seq_jump"
+    """The sequence number runs further ahead than the sender could have sent since."""
+    IMPLAUSIBLE = "implausible"
+    """Beyond the aircraft's performance since its last state (`swarm_companion.plausibility`):
+    its clock, position, altitude or velocity jumped."""
     TOO_MANY_PEERS = "too_many_peers"
     CALLBACK_ERROR = "callback_error"
     """An unexpected error inside the receive callback (a bug); the sample is dropped."""
@@ -234,8 +240,11 @@ class SwarmBus:
     None for Zenoh's defaults; ``clock`` a monotonic clock in seconds for receive times;
     ``max_peers`` bounds the per-peer tables; ``presence_queue_len`` and ``cmd_queue_len``
     bound the queues the daemon drains (overflow drops the newest event and is counted);
-    ``seq_resync_after`` consecutive old/duplicate sequence numbers from one peer are taken as
-    a restart and accepted.
+    ``seq_resync_after`` consecutive refused states from one peer (old or duplicate sequence
+    numbers, a sequence number too far ahead, a state beyond the aircraft's performance since
+    the last accepted one: `swarm_companion.plausibility`) are taken as a restart and the last
+    accepted; one accepted state in between starts the count again, so a spoofed state cannot
+    lock the genuine stream out.
     """
 
     def __init__(
@@ -569,8 +578,20 @@ class SwarmBus:
             self._peers[s.uav_id] = _Peer(s, now_s, s.seq)
             self.state_version += 1
             return True
-        if peer.last_seq is not None and not seq_newer(s.seq, peer.last_seq):
+        reason: DropReason | None = None
+        if peer.last_seq is None:
+            pass  # a peer that restarted (its token went and came back): a new stream
+        elif not seq_newer(s.seq, peer.last_seq):
             reason = DropReason.DUPLICATE_SEQ if s.seq == peer.last_seq else DropReason.OLD_SEQ
+        else:
+            verdict = judge(peer.state, peer.rx_time_s, s, now_s)
+            if verdict is Verdict.SEQ_JUMP:
+                reason = DropReason.SEQ_JUMP
+            elif verdict is not None:
+                reason = DropReason.IMPLAUSIBLE
+        if reason is not None:
+            # while the accepted stream goes on, each of its states ends such a run: only a
+            # stream that alone goes on (a real restart, a real jump) reaches the resync
             peer.stale_run += 1
             if peer.stale_run < self._resync_after:
                 self._drops[reason] += 1

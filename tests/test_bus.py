@@ -283,6 +283,8 @@ def test_malformed_payloads_are_counted_by_reason_and_never_crash(
         DropReason.KEY_MISMATCH: 2,
         DropReason.DUPLICATE_SEQ: 1,
         DropReason.OLD_SEQ: 1,
+        DropReason.SEQ_JUMP: 0,
+        DropReason.IMPLAUSIBLE: 0,
         DropReason.TOO_MANY_PEERS: 0,
         DropReason.CALLBACK_ERROR: 0,
     }
@@ -354,6 +356,52 @@ def test_restarted_peer_is_resynchronised_after_a_run_of_old_seqs(endpoint_b: st
         assert c.seq_resyncs == 1
 
 
+def test_a_spoofed_state_ahead_or_away_is_dropped_and_cannot_lock_out_the_genuine_stream(
+    endpoint_b: str,
+) -> None:
+    """Each spoof is newer than the genuine stream's last state, and put just before the
+    genuine stream's next one: each is dropped by its reason, every genuine state taken."""
+    with (
+        SwarmBus("t", 2, make_config(listen=[endpoint_b])) as b,
+        zenoh.open(make_config(connect=[endpoint_b])) as raw,
+    ):
+        key = state_key("t", 9)
+        g = put_until_seen(raw, b, 9, 100)
+        accepted0 = b.counters().states_accepted
+        spoofs: list[Callable[[int], VehicleState]] = [
+            lambda n: st(9, n + 1_000_000),  # its sequence a million ahead
+            lambda n: st(9, n, lat_deg=47.45),  # 5.8 km away at once
+            lambda n: st(9, n, alt_m=2000.0),  # 1500 m up at once
+            lambda n: st(9, n, vel_ned_mps=(80.0, 0.0, 0.0)),  # 60 m/s faster at once
+            lambda n: st(9, n, time_s=1e6),  # its clock days ahead
+        ]
+        for spoof in spoofs:
+            put(raw, key, encode_state(spoof(g + 1)))
+            g += 1
+            put(raw, key, encode_state(st(9, g)))
+        assert wait_until(lambda: b.latest()[9][0].seq == g, b)
+        c = b.counters()
+        assert c.states_accepted - accepted0 == len(spoofs)  # every genuine state
+        assert (c.drops[DropReason.SEQ_JUMP], c.drops[DropReason.IMPLAUSIBLE]) == (1, 4)
+        assert (c.drops[DropReason.OLD_SEQ], c.drops[DropReason.DUPLICATE_SEQ]) == (0, 0)
+        assert c.seq_resyncs == 0
+
+
+def test_a_stream_that_alone_goes_on_from_elsewhere_is_taken_after_the_resync_run(
+    endpoint_b: str,
+) -> None:
+    with (
+        SwarmBus("t", 2, make_config(listen=[endpoint_b]), seq_resync_after=5) as b,
+        zenoh.open(make_config(connect=[endpoint_b])) as raw,
+    ):
+        g = put_until_seen(raw, b, 9, 100)
+        for n in range(g + 1, g + 7):  # 5.8 km north, consecutive: its first four refused
+            put(raw, state_key("t", 9), encode_state(st(9, n, lat_deg=47.45 + 1e-6 * n)))
+        assert wait_until(lambda: b.latest()[9][0].seq == g + 6, b)
+        c = b.counters()
+        assert (c.drops[DropReason.IMPLAUSIBLE], c.seq_resyncs) == (4, 1)
+
+
 def test_peer_table_is_bounded(endpoint: str, endpoint_b: str) -> None:
     with (
         SwarmBus("t", 1, make_config(listen=[endpoint])) as a,
@@ -365,8 +413,8 @@ def test_peer_table_is_bounded(endpoint: str, endpoint_b: str) -> None:
         with zenoh.open(make_config(connect=[endpoint_b])) as raw:
             last = put_until_seen(raw, b, 3, 0)
             put(raw, state_key("t", 4), encode_state(st(4, 0)))
-            put(raw, state_key("t", 3), encode_state(st(3, last + 1000)))
-            assert wait_until(lambda: b.latest()[3][0].seq == last + 1000, b)
+            put(raw, state_key("t", 3), encode_state(st(3, last + 40)))
+            assert wait_until(lambda: b.latest()[3][0].seq == last + 40, b)
         assert set(b.latest()) == {1, 3}
         assert b.counters().drops[DropReason.TOO_MANY_PEERS] == 1
 
