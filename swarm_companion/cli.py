@@ -236,8 +236,10 @@ def run_daemon(argv: Sequence[str]) -> int:
 
     from swarm_companion.guidance_config import GuidanceSpecError
 
+    from .bus import BusError
     from .daemon import CompanionDaemon, DaemonConfig
     from .formation import FormationError
+    from .link_types import LinkError
 
     daemon = CompanionDaemon(
         DaemonConfig(
@@ -279,8 +281,9 @@ def run_daemon(argv: Sequence[str]) -> int:
         return daemon.run()
     except (FormationError, GuidanceSpecError) as e:  # (the formation's and our [guidance])
         print(f"swarm-companion: error: {e}", file=sys.stderr)
-        return 2
-    except (TimeoutError, OSError) as e:
+        return 2  # a configuration error: systemd does not restart it (RestartPreventExitStatus)
+    except (TimeoutError, OSError, LinkError, BusError) as e:
+        # the autopilot or the network is not there yet: worth a restart
         print(f"swarm-companion: error: {e}", file=sys.stderr)
         return 1
 

@@ -45,6 +45,7 @@ from swarm_companion.link import AutopilotLink
 from swarm_companion.link_types import LinkConfig, OwnState
 from swarm_companion.mav import mavlink
 from swarm_companion.modes import WISH_TO_MODE, FlightMode, ModeWish, SwarmCommand, wire_mode_number
+from swarm_companion.sdnotify import Notifier
 from swarm_companion.state import HealthFlags, Role, StatusMessage, encode_state_values
 from swarm_companion.zenoh_config import ConfigSource
 
@@ -232,11 +233,19 @@ def own_sample(s: OwnState, t_s: float) -> OwnSample:
 class CompanionDaemon:
     """Run one companion until `stop()` (or a signal handler that calls it)."""
 
-    def __init__(self, config: DaemonConfig, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        config: DaemonConfig,
+        clock: Callable[[], float] = time.monotonic,
+        notifier: Notifier | None = None,
+    ) -> None:
+        """``notifier``: systemd's notifications (READY once flying, the watchdog from the
+        loop, STOPPING); default one from the environment, a no-op outside systemd."""
         if not config.rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {config.rate_hz}")
         self.config = config
         self._clock = clock
+        self._notifier = Notifier() if notifier is None else notifier
         self._stop = threading.Event()
         self.counters = DaemonCounters()
         self.core: CompanionCore | None = None
@@ -312,6 +321,7 @@ class CompanionDaemon:
                 )
                 log.info("guidance %s", json.dumps(self.core.guidance_spec.describe()))
                 log.info("MAVLink signing %s", "on" if cfg.signing_key is not None else "off")
+                self._notifier.ready(f"UAV {cfg.uav_id}: flying with swarm {cfg.swarm}")
                 worker = _ModeWorker(link, self.counters)
                 worker.start()
                 try:
@@ -334,6 +344,7 @@ class CompanionDaemon:
             q = statistics.quantiles(self._processing_s, n=100, method="inclusive")
             out["processing_ms"] = {"p50": round(q[49] * 1e3, 4), "p99": round(q[98] * 1e3, 4)}
         log.info("stopped: %s", json.dumps(out))
+        self._notifier.stopping()
         return 0
 
     def _loop(
@@ -380,6 +391,7 @@ class CompanionDaemon:
             bus.wait_for_update(wait_wall)  # wakes on the frontal's state or a deadline
             t_wake = time.perf_counter()
             self.counters.loops += 1
+            self._notifier.watchdog()  # (a hung loop stops it: systemd restarts the daemon)
             now_mono = self._clock()
             now_ap = link.autopilot_time_at(now_mono)
             if not math.isfinite(now_ap):
