@@ -216,7 +216,7 @@ def secure_config(
     - ``mesh``: a peer on a radio mesh, finding the others by multicast scouting on
       ``interface``, listening on ``tls/0.0.0.0:7447`` unless ``listen`` says otherwise;
     - ``loopback``: a peer with exactly the ``listen`` and ``connect`` endpoints given (SITL,
-      tests); a member's own link fails its start-up rather than retry for ever;
+      tests), connecting as the peers it names come up;
     - ``client``: a client of the router at ``connect`` (its name is checked against its
       certificate);
     - ``router``: the router, listening on ``listen`` (``tls/0.0.0.0:7447``).
@@ -252,9 +252,6 @@ def secure_config(
             "ttl": 1,
         }
         conf["listen"]["exit_on_failure"] = True
-    if layout == "loopback":
-        conf["connect"]["exit_on_failure"] = bool(connect_list)
-        conf["connect"]["timeout_ms"] = 10000
     conf["transport"] = {
         "link": {
             "tls": tls_section(

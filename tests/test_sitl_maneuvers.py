@@ -47,8 +47,8 @@ MANEUVERS = {
     "v5_helical": (SPEEDUP, DURATION_S),
 }
 
-# flown with MAVLink 2 signing (a key per vehicle, every autopilot requiring it): the same
-# bounds as the unsigned flights
+# flown secured: MAVLink 2 signing (a key per vehicle, every autopilot requiring it) and Zenoh
+# with mutual TLS and access control; the same bounds as the open flights
 SIGNED = frozenset({"v5_straight_east"})
 
 pytestmark = pytest.mark.sitl
@@ -67,6 +67,7 @@ def _fly(name: str, tmp: Path) -> tuple[SitlRun, dict[str, Any]]:
             tlog_dir=tmp / "tlogs",
             report=tmp / "report.json",
             signing=name in SIGNED,
+            zenoh_tls=name in SIGNED,
         ),
     )
     return run, run.run()

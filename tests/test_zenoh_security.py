@@ -77,6 +77,8 @@ def _state(uav_id: int, seq: int) -> VehicleState:
 
 def _config(layout: zs.Layout, identity: str, keys: Path, **kw: Any) -> zenoh.Config:
     conf = zs.secure_config(layout, SWARM, UAVS, identity, keys, **kw)
+    if conf["connect"]["endpoints"]:  # open() returns once connected, or fails
+        conf["connect"] |= {"exit_on_failure": True, "timeout_ms": 10000}
     return zenoh.Config.from_json5(json.dumps(conf))
 
 

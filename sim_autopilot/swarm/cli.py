@@ -217,6 +217,12 @@ def run_sitl(argv: Sequence[str]) -> int:
         help="MAVLink 2 signing: a key per vehicle (in the log directory); every autopilot "
         "requires signing, and its companion and the harness sign with its key",
     )
+    p.add_argument(
+        "--zenoh-tls",
+        action="store_true",
+        help="Zenoh with mutual TLS and access control: a CA and a certificate per UAV (in the "
+        "log directory, with openssl) and each companion's configuration",
+    )
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     _check_speedup(p, a.speedup)
@@ -253,6 +259,7 @@ def run_sitl(argv: Sequence[str]) -> int:
         mavlink_loss=a.mavlink_loss,
         state_timeout_s=a.state_timeout_s,
         signing=a.signing,
+        zenoh_tls=a.zenoh_tls,
     )
     try:
         run = SitlRun(sc, opts)  # checks the faults against the run, and the losses

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from swarm_companion import signing
 from swarm_companion.bus import SwarmBus
@@ -49,6 +50,7 @@ from swarm_companion.gcs.swarm import publish_formation, send_command
 from swarm_companion.hierarchy import assignment
 from swarm_companion.modes import SwarmCommand
 from swarm_companion.zenoh_config import make_config
+from swarm_companion.zenoh_security import secure_config
 
 from ..mav import mavutil
 from ..setpoint_log import read_setpoint_log
@@ -113,6 +115,13 @@ class SitlOptions:
     # MAVLink 2 signing: a key per vehicle, made in the log directory; each autopilot requires
     # signing, and its companion and the harness's own links sign with its key
     signing: bool = False
+    # Zenoh with mutual TLS and access control: a CA and a certificate per UAV and for the
+    # harness (as the ground station) in the log directory (deploy/zenoh/make-certs.sh), and
+    # each companion's configuration from `zenoh_security.secure_config` (loopback layout)
+    zenoh_tls: bool = False
+
+
+MAKE_CERTS = Path(__file__).resolve().parents[2] / "deploy" / "zenoh" / "make-certs.sh"
 
 
 @dataclass
@@ -271,12 +280,15 @@ class SitlRun:
             "--uav-id", str(uid),
             "--swarm", self.sc.formation.swarm,
             "--mavlink", f"udpout:127.0.0.1:{self.mav_ports[uid]}",
-            "--zenoh-listen", f"tcp/127.0.0.1:{self.zenoh_ports[uid]}",
             "--log-level", "INFO",
             "--event-log", str(self._event_log(uid)),
         ]  # fmt: skip
-        for e in earlier:
-            argv += ["--zenoh-connect", f"tcp/127.0.0.1:{self.zenoh_ports[e]}"]
+        if self.opt.zenoh_tls:
+            argv += ["--zenoh-config", str(self._zenoh_config_path(uid))]
+        else:
+            argv += ["--zenoh-listen", f"tcp/127.0.0.1:{self.zenoh_ports[uid]}"]
+            for e in earlier:
+                argv += ["--zenoh-connect", f"tcp/127.0.0.1:{self.zenoh_ports[e]}"]
         if self.opt.zenoh_loss is not None:
             argv += ["--zenoh-loss", self.opt.zenoh_loss]
         if self.opt.mavlink_loss is not None:
@@ -288,6 +300,37 @@ class SitlRun:
         if self.opt.signing:
             argv += ["--signing-key", str(self._key_path(uid))]
         return argv
+
+    def _zenoh_config_path(self, uid: int) -> Path:
+        return self._log_dir / f"zenoh-uav{uid}.json5"
+
+    def _secure_zenoh(self, identity: str, uid: int | None) -> dict[str, Any]:
+        ids = list(self.sc.ids)
+        keys = self._log_dir / "zenoh-keys"
+        if uid is None:  # the harness, as the ground station: a link to every companion
+            listen, connect = [], [f"tls/127.0.0.1:{self.zenoh_ports[u]}" for u in ids]
+        else:
+            listen = [f"tls/127.0.0.1:{self.zenoh_ports[uid]}"]
+            connect = [f"tls/127.0.0.1:{self.zenoh_ports[e]}" for e in ids[: ids.index(uid)]]
+        return secure_config(
+            "loopback", self.sc.formation.swarm, ids, identity, keys, listen=listen,
+            connect=connect,
+        )  # fmt: skip
+
+    def _make_zenoh_tls(self) -> None:
+        """The CA, a certificate per UAV and the harness's, and each companion's config."""
+        if not MAKE_CERTS.is_file():
+            raise RuntimeError(f"--zenoh-tls needs {MAKE_CERTS} (a checkout of the project)")
+        names = [f"uav-{u}" for u in self.sc.ids] + ["gcs"]
+        res = subprocess.run(
+            ["bash", str(MAKE_CERTS), str(self._log_dir / "zenoh-keys"), *names],
+            capture_output=True, text=True, timeout=120, check=False,
+        )  # fmt: skip
+        if res.returncode != 0:
+            raise RuntimeError(f"making the Zenoh certificates failed: {res.stderr.strip()}")
+        for uid in self.sc.ids:
+            conf = self._secure_zenoh(f"uav-{uid}", uid)
+            self._zenoh_config_path(uid).write_text(json.dumps(conf, indent=1))
 
     def _key_path(self, uid: int) -> Path:
         return self._log_dir / f"uav{uid}.key"
@@ -351,6 +394,8 @@ class SitlRun:
             if self.opt.signing:
                 for uid in self.sc.ids:
                     signing.write_key(self._key_path(uid), force=True)
+            if self.opt.zenoh_tls:
+                self._make_zenoh_tls()
             for uid in self.sc.ids:
                 params_file = log_dir / f"params-{uid}.toml"
                 params = {**SITL_STREAM_PARAMS, **failsafe_params(self.sc, uid), **self.sc.params}
@@ -364,7 +409,12 @@ class SitlRun:
                 rec.start()
             for uid in self.sc.ids:
                 self._spawn(f"companion-{uid}", self._companion_argv(uid), log_dir)
-            zconf = make_config(connect=[f"tcp/127.0.0.1:{p}" for p in self.zenoh_ports.values()])
+            if self.opt.zenoh_tls:
+                zconf = zenoh.Config.from_json5(json.dumps(self._secure_zenoh("gcs", None)))
+            else:
+                zconf = make_config(
+                    connect=[f"tcp/127.0.0.1:{p}" for p in self.zenoh_ports.values()]
+                )
             bus = stack.enter_context(SwarmBus(self.sc.formation.swarm, None, zconf))
             publish_formation(bus, self.sc.formation)  # the ground station's code path
             self._wait_companions(bus)
