@@ -35,6 +35,11 @@ log = logging.getLogger("swarm_companion.link")
 _TIME_BOOT_WRAP_MS = 1 << 32
 
 
+LOCAL_VELOCITY_MAX_AGE_S = 0.25
+"""The newest LOCAL_POSITION_NED is used for the velocity only while its autopilot time stamp
+is at most this far behind GLOBAL_POSITION_INT's; after that the latter's velocity is."""
+
+
 class Engagement(enum.Enum):
     """Whether the autopilot flies the companion's setpoints."""
 
@@ -246,7 +251,11 @@ class LinkState:
             global_time_boot_s=stamp_s,
             global_rx_s=rx_s,
         )
-        if math.isnan(self.f["local_rx_s"]):  # no LOCAL_POSITION_NED: use the cm/s velocity
+        # LOCAL_POSITION_NED's float velocity while it is fresh; else this one's, in cm/s. (An
+        # autopilot whose default streams sent a few LOCAL_POSITION_NED before the daemon turned
+        # them off would otherwise leave the velocity frozen at their value.)
+        local_age_s = stamp_s - self.f["local_time_boot_s"]
+        if not local_age_s <= LOCAL_VELOCITY_MAX_AGE_S:  # (NaN: none came)
             self.f["vel_ned_mps"] = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
         self.position_count += 1
         return True

@@ -60,6 +60,34 @@ def test_messages_become_the_own_state_and_the_clock() -> None:
     assert s.rx_by_type == {"HEARTBEAT": 1, "ATTITUDE_QUATERNION": 1, "GLOBAL_POSITION_INT": 1}
 
 
+def test_the_velocity_of_a_local_position_is_used_only_while_it_is_fresh() -> None:
+    """A few LOCAL_POSITION_NED at start (an autopilot's default streams, before the daemon
+    turns them off) must not freeze the velocity: GLOBAL_POSITION_INT's takes over once the
+    local one is more than 0.25 s of autopilot time older."""
+    s = LinkState(LinkConfig("udpout:127.0.0.1:9", system_id=3))
+    s.handle(_heartbeat(7), 10.0)
+    q = (1.0, 0.0, 0.0, 0.0)
+    s.handle(_from(mavlink.MAVLink_attitude_quaternion_message(1000, *q, 0.0, 0.0, 0.0)), 10.0)
+
+    def gpi(ms: int, vn_cmps: int) -> Any:
+        return _from(
+            mavlink.MAVLink_global_position_int_message(
+                ms, -353632620, 1491652370, 1000000, 975000, vn_cmps, 0, 0, 9000
+            )
+        )
+
+    s.handle(_from(mavlink.MAVLink_local_position_ned_message(1000, 0, 0, 0, 1.5, 2.5, 0.5)), 10.0)
+    s.handle(gpi(1250, 2000), 10.25)  # 0.25 s after the local one: still the local velocity
+    own = s.own_state()
+    assert own is not None and own.vel_ned_mps == (1.5, 2.5, 0.5)
+    s.handle(gpi(1260, 2000), 10.26)  # 0.26 s: the global one's, 20 m/s north
+    own = s.own_state()
+    assert own is not None and own.vel_ned_mps == (20.0, 0.0, 0.0)
+    s.handle(gpi(5000, -700), 14.0)
+    own = s.own_state()
+    assert own is not None and own.vel_ned_mps == (-7.0, 0.0, 0.0)
+
+
 def test_bad_and_foreign_messages_are_counted_not_taken() -> None:
     s = LinkState(LinkConfig("udpout:127.0.0.1:9", system_id=3))
     s.handle(_heartbeat(7, sysid=4), 1.0)  # another vehicle

@@ -198,12 +198,21 @@ def configure_status(p: argparse.ArgumentParser) -> None:
     add_zenoh_args(p)
     p.add_argument("--once", action="store_true", help="print one table (after --wait-s) and exit")
     p.add_argument("--json", action="store_true", help="JSON rows instead of a table")
-    p.add_argument("--wait-s", type=float, default=2.0, help="how long to gather statuses first")
+    p.add_argument(
+        "--wait-s", type=float, default=2.0, help="how long to gather statuses first, at most"
+    )
+    p.add_argument(
+        "--count",
+        type=int,
+        default=None,
+        metavar="N",
+        help="gather until N companions report (within --wait-s; default: until the first)",
+    )
 
 
 def run_status(args: argparse.Namespace) -> int:
     with _open_bus(args) as bus:
-        wait_for_swarm(bus, None, args.wait_s)
+        wait_for_swarm(bus, args.count, args.wait_s)
         while True:
             rows = status_rows(bus)
             if args.json:
