@@ -103,14 +103,17 @@ def write_key(
     """Write a new secret to ``path`` (mode 0600) and return it: random, or with
     ``passphrase`` its SHA-256 (MAVProxy's ``signing setup PASSPHRASE`` derives its key so).
 
-    The file appears whole or not at all (written beside it, then renamed). An existing file
-    is kept, and `SigningKeyError` raised, unless ``force``.
+    The file appears whole or not at all (written beside it, then renamed); a missing
+    directory is made (mode 0700). An existing file is kept, and `SigningKeyError` raised,
+    unless ``force``.
     """
     p = Path(path)
     if p.exists() and not force:
         raise SigningKeyError(f"signing key {p}: the file exists; give --force to replace it")
-    if not p.parent.is_dir():
-        raise SigningKeyError(f"signing key {p}: directory {p.parent} does not exist")
+    try:
+        p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError as e:
+        raise SigningKeyError(f"signing key {p}: cannot make {p.parent}: {e.strerror}") from None
     if passphrase is None:
         key = secrets.token_bytes(KEY_BYTES)
     else:

@@ -35,7 +35,7 @@ def test_deploy_example_config_loads() -> None:
         921600,
         3,
     )
-    assert ns.zenoh_config == Path("/etc/swarm-companion/peer-mesh.json5")
+    assert ns.zenoh_config == Path("/etc/swarm-companion/uav3.json5")
     assert ns.signing_key == Path("/etc/swarm-companion/keys/uav3.key")
     assert (ns.rate_hz, ns.state_timeout_s, ns.new_leader_mode, ns.log_format, ns.cpu) == (
         50.0,

@@ -35,15 +35,7 @@ from swarm_companion.zenoh_security import secure_config
 
 ROOT = Path(__file__).resolve().parents[1]
 MAKE_CERTS = ROOT / "deploy" / "zenoh" / "make-certs.sh"
-# UAV 2 30 m behind and 30 m to the left of UAV 1, as in mission_files/scenarios/v2_formed.toml
-FORMATION_TOML = """swarm = "alpha2"
-priority = [1, 2]
-
-[[slot]]
-uav = 2
-frontal = 1
-offset_frd_m = [-30.0, -30.0, 0.0]
-"""
+FORMATION = ROOT / "mission_files" / "formations" / "v2.toml"  # 30 m back, 30 m left
 MISSION = ROOT / "mission_files" / "missions" / "straight_east.plan"
 SWARM = "alpha2"
 SPEEDUP = 2.0
@@ -179,8 +171,6 @@ def test_two_hosts_signed_and_over_tls_ride_out_a_cut_link(hosts: Hosts, tmp_pat
         (tmp_path / f"{name}.json5").write_text(json.dumps(conf))
     events = {u: tmp_path / f"events-{u}.jsonl" for u in (1, 2)}
     starts = {1: "0,0,1025", 2: "-30,30,1025"}  # east, north, altitude: UAV 2 in its slot
-    formation = tmp_path / "formation.toml"
-    formation.write_text(FORMATION_TOML)
     keys_mav = {u: tmp_path / f"uav{u}.key" for u in (1, 2)}
     for uid in (1, 2):  # both autopilots first: they fly from their starts at once
         _run(py, "-m", "swarm_companion.gcs.cli", "keygen", str(keys_mav[uid]))
@@ -207,7 +197,7 @@ def test_two_hosts_signed_and_over_tls_ride_out_a_cut_link(hosts: Hosts, tmp_pat
     gcs = ["--swarm", SWARM, "--zenoh-config", str(tmp_path / "gcs.json5")]
     hosts.start(
         0, tmp_path / "formation.log", py, "-m", "swarm_companion.gcs.cli", "formation",
-        str(formation), *gcs,
+        str(FORMATION), *gcs,
     )  # fmt: skip
     hosts.run(0, py, "-m", "swarm_companion.gcs.cli", "start", *gcs, "--timeout-s", "60")
     procs = hosts.procs
