@@ -70,6 +70,8 @@ TOP_KEYS = {
     "neighbours",
     "guard",
     "cpu_ratio_to_bare_subscriber",
+    "signing",
+    "autopilot_signing_refused",
 }
 
 
@@ -295,8 +297,25 @@ def test_run_bench_small_run_structure_counts_and_clean_up(
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     r = run_bench(samples=30, warmup=10)
     _check_result(r, puts=30, warmup=10)
+    assert r["signing"] is False and r["autopilot_signing_refused"] is None
     assert r["daemon_cpus"] == [max(os.sched_getaffinity(0))]  # pinned, as deployed
     assert list(tmp_path.iterdir()) == []  # the formation file and the daemon log are gone
+    assert _bench_threads() == []
+
+
+@pytest.mark.sitl  # a real daemon, timed: alone on the machine
+def test_run_bench_signed_refuses_nothing_either_way(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`swarm-companion bench --signing`'s signed half: the daemon and the fake autopilot
+    share a key; every frame each way is signed and taken (the setpoints counted as usual)."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    r = run_bench(samples=30, warmup=10, signing_on=True)
+    _check_result(r, puts=30, warmup=10)
+    assert r["signing"] is True and r["autopilot_signing_refused"] == 0
+    counters = r["daemon_counters"]
+    assert isinstance(counters, dict) and counters["mavlink_signing_refused"] == 0
+    assert list(tmp_path.iterdir()) == []  # the key went with the temporary directory
     assert _bench_threads() == []
 
 
@@ -556,7 +575,9 @@ def test_bench_cli_codec_prints_one_json_object(
     assert json.loads(lines[0])["rounds"] == 2
 
 
-@pytest.mark.parametrize("extra", [["--samples", "20"], ["--no-pin"], ["--neighbours", "2"]])
+@pytest.mark.parametrize(
+    "extra", [["--samples", "20"], ["--no-pin"], ["--neighbours", "2"], ["--guard"], ["--signing"]]
+)
 def test_bench_cli_codec_refuses_daemon_options(
     extra: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -578,3 +599,24 @@ def test_bench_cli_rejects_a_neighbour_count_out_of_range(
         main(["bench", "--neighbours", value])
     assert exc.value.code == 2
     assert f"--neighbours must be within 1..8, got {value}" in capsys.readouterr().err
+
+
+def test_compare_signing_runs_both_and_divides_side_by_side(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from swarm_companion.bench import runner
+
+    calls: list[bool] = []
+
+    def fake(**kwargs: object) -> dict[str, object]:
+        on = bool(kwargs["signing_on"])
+        calls.append(on)
+        lat = {"p50": 0.9, "p99": 1.8} if on else {"p50": 0.75, "p99": 2.0}
+        return {"latency_ms": lat, "cpu_percent_at_50hz": 6.0 if on else 5.0, "signing": on}
+
+    monkeypatch.setattr(runner, "run_bench", fake)
+    r = runner.compare_signing(samples=30, neighbours=4)
+    assert calls == [False, True]  # unsigned first, then signed
+    # 0.9 / 0.75 = 1.2, 1.8 / 2.0 = 0.9, 6.0 / 5.0 = 1.2
+    assert r["signed_over_unsigned"] == {"latency_p50": 1.2, "latency_p99": 0.9, "cpu": 1.2}
+    assert r["unsigned"]["signing"] is False and r["signed"]["signing"] is True
