@@ -83,6 +83,10 @@ _TIME_BOOT_WRAP_MS = 1 << 32
 # --------------------------------------------------------------------------------------------
 
 
+STREAM_REQUEST_ROUNDS = 3
+"""How many times `open` makes a stream request whose every resend went unanswered."""
+
+
 class AutopilotLink:
     """MAVLink link from the companion to its own flight controller (a context manager).
 
@@ -263,7 +267,14 @@ class AutopilotLink:
         failed = []
         for msg_id, hz in self.config.streams_hz.items():
             interval_us = 1e6 / hz if hz > 0 else -1.0
-            result = self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
+            # each request with its own resends; on a lossy link (a radio, the fault layer)
+            # every one of them may be lost, so the whole request is made again
+            for _ in range(STREAM_REQUEST_ROUNDS):
+                result = self.command_long(
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us)
+                )
+                if result is not CommandResult.TIMEOUT:
+                    break
             with self._lock:
                 self._stream_results[msg_id] = result
             if result is not CommandResult.ACCEPTED:

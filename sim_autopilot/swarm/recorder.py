@@ -96,6 +96,7 @@ class Recorder(threading.Thread):
         self.lock = threading.Lock()
         self.last_boot_s = -math.inf
         self.statustexts: list[tuple[float, str]] = []
+        self.foreign_frames = 0  # frames from other systems, dropped
 
     def stop(self) -> None:
         self._halt.set()
@@ -133,6 +134,11 @@ class Recorder(threading.Thread):
                     next_hb = now + 1.0
                 m = self.conn.recv_match(blocking=True, timeout=0.2)
                 if m is None or m.get_type() == "BAD_DATA":
+                    continue
+                if m.get_srcSystem() != self.uav_id:
+                    # another vehicle's stream, on a local port it still remembers as a peer's
+                    # (a closed connection's, handed to this socket again by the OS): not ours
+                    self.foreign_frames += 1
                     continue
                 if self._tlog is not None:
                     usec = int(time.time() * 1e6)
