@@ -41,8 +41,12 @@ def test_the_closing_follower_yields_up_and_keeps_15_m(tmp_path: Path) -> None:
     assert tracks is not None
     t = tracks.t_s
     up = -(tracks.pos_ned_m[1, :, 2] - tracks.pos_ned_m[0, :, 2])
-    # above the leader while it closes in (its slot 25 m up, reached at about 2.5 m/s)
-    assert up[(t > yields[0]["t_s"] + 10.0) & (t < clears[0]["t_s"])].min() >= 15.0
+    # above the leader while it closes in: its slot 25 m up, climbed to at about 2.5 m/s, so
+    # 15 m up after 6 s; from 8 s to the clear (a yield ended 9.6 s after it began in one CI
+    # run: the end depends on how fast the follower closes, which the seconds before START vary)
+    window = (t > yields[0]["t_s"] + 8.0) & (t < clears[0]["t_s"])
+    assert window.any(), (yields, clears)
+    assert up[window].min() >= 15.0
     assert report["min_separation_m"] >= 15.0
     assert (report["collisions"], report["near_misses"]) == (0, 0)
     follower_report = {v["id"]: v for v in report["vehicles"]}[2]
