@@ -37,13 +37,11 @@ class Notifier:
     ) -> None:
         env = os.environ if environ is None else environ
         self._clock = clock
-        self._sock: socket.socket | None = None
         self._address: str | bytes | None = None
         self._failed = False
         target = env.get("NOTIFY_SOCKET", "")
         if target:
             self._address = b"\0" + target[1:].encode() if target.startswith("@") else target
-            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
         self.watchdog_s: float | None = None  # the interval systemd asked for (None: none)
         usec = env.get("WATCHDOG_USEC", "")
         pid = env.get("WATCHDOG_PID", "")
@@ -53,14 +51,16 @@ class Notifier:
 
     @property
     def enabled(self) -> bool:
-        return self._sock is not None
+        return self._address is not None
 
     def notify(self, *lines: str) -> None:
-        sock = self._sock
-        if sock is None or self._address is None:
+        """Send ``lines`` as one datagram, on a socket of its own (as sd_notify(3) does: a
+        few a second at most, and nothing held open between them)."""
+        if self._address is None:
             return
         try:
-            sock.sendto("\n".join(lines).encode(), self._address)
+            with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as sock:
+                sock.sendto("\n".join(lines).encode(), self._address)
         except OSError as e:
             if not self._failed:
                 self._failed = True
@@ -82,8 +82,3 @@ class Notifier:
 
     def stopping(self) -> None:
         self.notify("STOPPING=1")
-
-    def close(self) -> None:
-        sock, self._sock = self._sock, None
-        if sock is not None:
-            sock.close()

@@ -27,12 +27,13 @@ import hmac
 import os
 import secrets
 import stat
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from swarm_companion.files import replaced
 
 __all__ = [
     "KEY_BYTES",
@@ -118,16 +119,8 @@ def write_key(
         key = secrets.token_bytes(KEY_BYTES)
     else:
         key = hashlib.sha256(passphrase.encode("utf-8")).digest()
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent)  # created 0600
-    try:
-        with os.fdopen(fd, "w", encoding="ascii") as f:
-            f.write(key.hex() + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with replaced(p, "w", file_mode=0o600) as f:
+        f.write(key.hex() + "\n")
     return key
 
 

@@ -101,27 +101,49 @@ def _acl(rules: list[dict[str, Any]], policies: list[tuple[str, list[str]]]) -> 
     }
 
 
+def _shared_rules(swarm: str) -> list[dict[str, Any]]:
+    """What every member may do, on every layout: subscribe, and ask for the formation."""
+    return [
+        {"id": "subscribe", "permission": "allow", "messages": _SUBSCRIBE,
+         "key_exprs": [f"swarm/{swarm}/**"]},
+        {"id": "ask-formation", "permission": "allow", "messages": ["query"],
+         "key_exprs": [f"swarm/{swarm}/formation"]},
+    ]  # fmt: skip
+
+
+def _from_gcs_rules(swarm: str) -> list[dict[str, Any]]:
+    """What comes in from the ground station: the plan and commands, the formation service."""
+    return [
+        {"id": "from-gcs", "permission": "allow", "flows": ["ingress"],
+         "messages": _GCS_SAYS, "key_exprs": _gcs_keys(swarm)},
+        {"id": "from-gcs-formation", "permission": "allow", "flows": ["ingress"],
+         "messages": _FORMATION_SERVICE, "key_exprs": [f"swarm/{swarm}/formation"]},
+    ]  # fmt: skip
+
+
+_FROM_GCS = ["from-gcs", "from-gcs-formation"]
+
+
+def _from_uav_rule(swarm: str, uav_id: int) -> dict[str, Any]:
+    """What comes in from UAV ``uav_id``: its own keys only."""
+    return {"id": f"from-uav-{uav_id}", "permission": "allow", "flows": ["ingress"],
+            "messages": _OWN, "key_exprs": _uav_keys(swarm, uav_id)}  # fmt: skip
+
+
 def member_acl(swarm: str, uav_ids: Sequence[int], identity: str) -> dict[str, Any]:
     """The ``access_control`` section of a peer (a UAV's companion or the ground station)."""
     _check(swarm, uav_ids)
     identity = parse_identity(identity)
     if identity == ROUTER:
         raise ValueError("a router's rules are router_acl's")
-    everything = [f"swarm/{swarm}/**"]
-    formation = [f"swarm/{swarm}/formation"]
-    rules: list[dict[str, Any]] = [
-        {"id": "subscribe", "permission": "allow", "messages": _SUBSCRIBE,
-         "key_exprs": everything},
-        {"id": "ask-formation", "permission": "allow", "messages": ["query"],
-         "key_exprs": formation},
-    ]  # fmt: skip
+    rules = _shared_rules(swarm)
     member_rules = ["subscribe", "ask-formation", "say-own"]
     if identity == GCS:
         rules += [
             {"id": "say-own", "permission": "allow", "flows": ["egress"],
              "messages": _GCS_SAYS, "key_exprs": _gcs_keys(swarm)},
             {"id": "serve-formation", "permission": "allow", "flows": ["egress"],
-             "messages": _FORMATION_SERVICE, "key_exprs": formation},
+             "messages": _FORMATION_SERVICE, "key_exprs": [f"swarm/{swarm}/formation"]},
         ]  # fmt: skip
         member_rules.append("serve-formation")
     else:
@@ -132,22 +154,12 @@ def member_acl(swarm: str, uav_ids: Sequence[int], identity: str) -> dict[str, A
         )  # fmt: skip
     policies: list[tuple[str, list[str]]] = [("member", member_rules)]
     for uid in uav_ids:
-        name = f"uav-{uid}"
-        if name == identity:
-            continue
-        rules.append(
-            {"id": f"from-{name}", "permission": "allow", "flows": ["ingress"],
-             "messages": _OWN, "key_exprs": _uav_keys(swarm, uid)}
-        )  # fmt: skip
-        policies.append((name, [f"from-{name}"]))
+        if f"uav-{uid}" != identity:  # (its own keys never come in)
+            rules.append(_from_uav_rule(swarm, uid))
+            policies.append((f"uav-{uid}", [f"from-uav-{uid}"]))
     if identity != GCS:
-        rules += [
-            {"id": "from-gcs", "permission": "allow", "flows": ["ingress"],
-             "messages": _GCS_SAYS, "key_exprs": _gcs_keys(swarm)},
-            {"id": "from-gcs-formation", "permission": "allow", "flows": ["ingress"],
-             "messages": _FORMATION_SERVICE, "key_exprs": formation},
-        ]  # fmt: skip
-        policies.append((GCS, ["from-gcs", "from-gcs-formation"]))
+        rules += _from_gcs_rules(swarm)
+        policies.append((GCS, _FROM_GCS))
     return _acl(rules, policies)
 
 
@@ -156,31 +168,19 @@ def router_acl(swarm: str, uav_ids: Sequence[int]) -> dict[str, Any]:
     clients of: what comes in is checked against the sender's certificate; what goes out may
     be anything of the swarm's (it was checked on the way in)."""
     _check(swarm, uav_ids)
-    everything = [f"swarm/{swarm}/**"]
-    formation = [f"swarm/{swarm}/formation"]
-    rules: list[dict[str, Any]] = [
-        {"id": "subscribe", "permission": "allow", "messages": _SUBSCRIBE,
-         "key_exprs": everything},
-        {"id": "ask-formation", "permission": "allow", "messages": ["query"],
-         "key_exprs": formation},
+    rules = _shared_rules(swarm)
+    rules.append(
         {"id": "relay", "permission": "allow", "flows": ["egress"],
-         "messages": [*_OWN, *_FORMATION_SERVICE], "key_exprs": everything},
-        {"id": "from-gcs", "permission": "allow", "flows": ["ingress"],
-         "messages": _GCS_SAYS, "key_exprs": _gcs_keys(swarm)},
-        {"id": "from-gcs-formation", "permission": "allow", "flows": ["ingress"],
-         "messages": _FORMATION_SERVICE, "key_exprs": formation},
-    ]  # fmt: skip
+         "messages": [*_OWN, *_FORMATION_SERVICE], "key_exprs": [f"swarm/{swarm}/**"]}
+    )  # fmt: skip
+    rules += _from_gcs_rules(swarm)
     policies: list[tuple[str, list[str]]] = [
         ("member", ["subscribe", "ask-formation", "relay"]),
-        (GCS, ["from-gcs", "from-gcs-formation"]),
+        (GCS, _FROM_GCS),
     ]
     for uid in uav_ids:
-        name = f"uav-{uid}"
-        rules.append(
-            {"id": f"from-{name}", "permission": "allow", "flows": ["ingress"],
-             "messages": _OWN, "key_exprs": _uav_keys(swarm, uid)}
-        )  # fmt: skip
-        policies.append((name, [f"from-{name}"]))
+        rules.append(_from_uav_rule(swarm, uid))
+        policies.append((f"uav-{uid}", [f"from-uav-{uid}"]))
     return _acl(rules, policies)
 
 

@@ -48,16 +48,13 @@ def test_ready_status_and_stopping_reach_the_socket(
 ) -> None:
     sock, path = systemd_socket
     n = Notifier({"NOTIFY_SOCKET": path})
-    try:
-        assert n.enabled and n.watchdog_s is None
-        n.ready("flying")
-        n.watchdog()  # no watchdog asked for: nothing
-        n.stopping()
-        got = _messages(sock)
-        assert next(got) == "READY=1\nSTATUS=flying"
-        assert next(got) == "STOPPING=1"
-    finally:
-        n.close()
+    assert n.enabled and n.watchdog_s is None
+    n.ready("flying")
+    n.watchdog()  # no watchdog asked for: nothing
+    n.stopping()
+    got = _messages(sock)
+    assert next(got) == "READY=1\nSTATUS=flying"
+    assert next(got) == "STOPPING=1"
 
 
 def test_the_watchdog_pings_at_most_every_half_interval() -> None:
@@ -75,7 +72,6 @@ def test_the_watchdog_pings_at_most_every_half_interval() -> None:
         n.stopping()
         got = _messages(server)
         assert [next(got) for _ in range(4)] == ["WATCHDOG=1"] * 3 + ["STOPPING=1"]
-        n.close()
     finally:
         server.close()
 
@@ -89,7 +85,6 @@ def test_outside_systemd_and_for_another_pid_it_does_nothing(tmp_path: Path) -> 
     assert other.watchdog_s is None  # meant for process 1, not us
     gone = Notifier({"NOTIFY_SOCKET": str(tmp_path / "nobody")})
     gone.ready()  # a socket nobody listens on: logged, not raised
-    gone.close()
 
 
 # --- the units ------------------------------------------------------------------------------

@@ -20,7 +20,6 @@ from typing import Any
 
 import pytest
 import zenoh
-from mavlink_helpers import free_udp_port
 
 from swarm_companion import zenoh_security as zs
 from swarm_companion.bus import SwarmBus, formation_key, state_key
@@ -221,8 +220,8 @@ def test_make_certs_signs_one_certificate_per_name_and_keeps_keys_private(keys: 
 
 
 @pytest.fixture
-def port() -> int:
-    return free_udp_port()  # TCP and UDP ports are separate spaces; free on loopback either way
+def port(free_tcp_port: Callable[[], int]) -> int:
+    return free_tcp_port()
 
 
 def _stranger(layout: zs.Layout, keys: Path, endpoint: str, *, cert: bool) -> zenoh.Config:

@@ -146,6 +146,7 @@ class SitlRun:
         self.daemon_counters: dict[int, dict[str, Any]] = {}
         self.arrivals: dict[int, np.ndarray] = {}
         self._expected_dead: set[str] = set()
+        self._keys: dict[int, bytes] = {}  # each vehicle's signing key (with opt.signing)
         self.faults = check_faults(
             "swarm-sim sitl", (*scenario.faults, *options.faults), scenario.ids, self.duration_s
         )
@@ -336,7 +337,7 @@ class SitlRun:
         return self._log_dir / f"uav{uid}.key"
 
     def _key(self, uid: int) -> bytes | None:
-        return signing.read_key(self._key_path(uid)) if self.opt.signing else None
+        return self._keys.get(uid)
 
     # --- steps --------------------------------------------------------------------------------
     def _upload_missions(self) -> None:
@@ -392,8 +393,9 @@ class SitlRun:
             stack.callback(self._stop_all)
             wall0 = time.monotonic()
             if self.opt.signing:
-                for uid in self.sc.ids:
-                    signing.write_key(self._key_path(uid), force=True)
+                self._keys = {
+                    uid: signing.write_key(self._key_path(uid), force=True) for uid in self.sc.ids
+                }
             if self.opt.zenoh_tls:
                 self._make_zenoh_tls()
             for uid in self.sc.ids:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm_companion import signing, zenoh_security
+from swarm_companion.files import replaced
 from swarm_companion.mav import mavlink
 
 from . import swarm as gcs_swarm
@@ -171,6 +172,7 @@ class _Link:
         except (OSError, ValueError) as e:
             raise CliError(f"cannot open {args.mavlink!r}: {e}", EXIT_NO_LINK) from None
         self.signing = None
+        self._signed_seen = 0  # the vehicle's signed frames heard, kept at close()
         if key is not None:
             self.signing = signing.install(
                 self.conn.mav, key, accept_unsigned=lambda _msg_id: False
@@ -218,8 +220,6 @@ class _Link:
                 " give --signing-key FILE)"
             )
         return ""
-
-    _signed_seen = 0
 
 
 def _check(outcome: TransferOutcome, what: str, link: _Link) -> None:
@@ -454,12 +454,10 @@ def run_zenoh_config(args: argparse.Namespace) -> int:
     if args.out is None:
         print(text, end="")
         return EXIT_OK
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
     try:
-        tmp.write_text(text)
-        tmp.replace(args.out)
+        with replaced(args.out) as f:
+            f.write(text)
     except OSError as e:
-        tmp.unlink(missing_ok=True)
         raise CliError(f"--out {args.out}: {e.strerror or e}", EXIT_USAGE) from None
     print(f"wrote {args.out}")
     return EXIT_OK
