@@ -84,6 +84,7 @@ UNSIGNED_READS = frozenset(
         "RADIO_STATUS",
     }
 )
+REPOSITION_ALT_MAX_M = 83000.0  # ArduPilot's LOCATION_ALT_MAX_M: a DO_REPOSITION above is DENIED
 UNSIGNED_READ_COMMANDS = frozenset(
     {
         mavlink.MAV_CMD_REQUEST_MESSAGE,
@@ -779,8 +780,52 @@ class MavlinkVehicle:
         return self._command(msg, int(msg.command), tuple(float(p) for p in params))
 
     def _on_command_int(self, msg: Any) -> list[Any]:
+        if int(msg.command) == mavlink.MAV_CMD_DO_REPOSITION:  # needs the frame: its own path
+            result = self._reposition(msg)
+            if result == mavlink.MAV_RESULT_DENIED:
+                self.counters.rejected_values += 1
+            return [
+                mavlink.MAVLink_command_ack_message(
+                    mavlink.MAV_CMD_DO_REPOSITION,
+                    result,
+                    0,
+                    0,
+                    msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                )
+            ]
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
         return self._command(msg, int(msg.command), tuple(float(p) for p in params))
+
+    def _reposition(self, msg: Any) -> int:
+        """MAV_CMD_DO_REPOSITION (COMMAND_INT), as ArduPlane takes it: lat/lon in x/y (degE7),
+        altitude z in the frame's reference (AMSL or above home); DENIED for a position that is
+        out of range or unset (0, 0), a terrain or local frame, or a non-finite altitude;
+        FAILED outside GUIDED unless param2 has MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (then it
+        enters GUIDED first); the loiter turns counter-clockwise if param4 is non-zero."""
+        lat, lon, z = int(msg.x) / 1e7, int(msg.y) / 1e7, float(msg.z)
+        if not (abs(lat) <= 90.0 and abs(lon) <= 180.0) or (msg.x == 0 and msg.y == 0):
+            return int(mavlink.MAV_RESULT_DENIED)
+        if not math.isfinite(z) or abs(z) > REPOSITION_ALT_MAX_M:
+            return int(mavlink.MAV_RESULT_DENIED)
+        frame = int(msg.frame)
+        if frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+            alt_rel = z - self.vehicle.config.home_alt_m
+        elif frame in (
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        ):
+            alt_rel = z
+        else:
+            return int(mavlink.MAV_RESULT_DENIED)
+        flags = int(msg.param2) if math.isfinite(msg.param2) else 0
+        if flags & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE and not self.vehicle.set_mode(
+            FlightMode.GUIDED
+        ):
+            return int(mavlink.MAV_RESULT_FAILED)
+        ccw = math.isfinite(msg.param4) and msg.param4 != 0.0
+        ok = self.vehicle.reposition(lat, lon, alt_rel, ccw)
+        return int(mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED)
 
     def _command(self, msg: Any, cmd: int, p: tuple[float, ...]) -> list[Any]:
         handler = self._COMMANDS.get(cmd)

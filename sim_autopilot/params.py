@@ -34,6 +34,14 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
         500.0,
         "GUIDED setpoint loss: the LOITER is flown this far above the height it began at, m",
     ),
+    ParamSpec(
+        "FS_GUIDED_ACT",
+        0.0,
+        0.0,
+        1.0,
+        "GUIDED setpoint loss: 0 LOITER (after the FS_GUIDED_ALT_M climb), 1 as ArduPlane:"
+        " stay in GUIDED and fly to the guided waypoint (DO_REPOSITION), loitering there",
+    ),
     # --- limits
     ParamSpec("LIM_ROLL_DEG", 45.0, 5.0, 60.0, "bank limit for every mode, deg"),
     ParamSpec("NAV_ROLL_DEG", 30.0, 5.0, 60.0, "bank limit of the navigation loops, deg"),

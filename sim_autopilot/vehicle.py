@@ -226,6 +226,12 @@ class SimVehicle:
         self._auto = _AutoState()
         self._target: AttitudeTarget | None = None
         self._guided_since_s = 0.0
+        # the guided waypoint (ArduPlane's guided_WP_loc): where GUIDED was entered, or the
+        # last DO_REPOSITION; flown to when the setpoints stop with FS_GUIDED_ACT = 1
+        self._guided_wp = _NavTarget(0.0, 0.0, 0.0)
+        self._guided_wp_dir = 1.0
+        self._guided_wp_flying = False
+        self._guided_wp_circling = False
         self.airspeed_target_mps = float(config.airspeed_mps)
         self._prm = aero.pack()
         self._geo = GeoOrigin(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
@@ -527,6 +533,9 @@ class SimVehicle:
             self._set_orbit(0.0, 0.0, self.params["WP_LOITER_RAD"], 1.0)
         elif mode == FlightMode.GUIDED:
             self._guided_since_s = self.time_s
+            self._guided_wp = _NavTarget(float(x[PN]), float(x[PE]), float(-x[PD]))
+            self._guided_wp_dir = 1.0
+            self._guided_wp_flying = False
         elif mode == FlightMode.AUTO:
             if self.mission_current < 1:
                 self.mission_current = 1
@@ -583,14 +592,76 @@ class SimVehicle:
             self._fs_climb_until_s = math.nan
             self._set_orbit(float(x[PN]), float(x[PE]), self.params["WP_LOITER_RAD"], 1.0)
 
+    def reposition(self, lat_deg: float, lon_deg: float, alt_rel_m: float, ccw: bool) -> bool:
+        """MAV_CMD_DO_REPOSITION in GUIDED: move the guided waypoint (False in any other mode,
+        as ArduPlane answers FAILED). Flown to only while no attitude setpoint holds
+        (`FS_GUIDED_ACT` = 1); the loiter there turns counter-clockwise if ``ccw``."""
+        if self.mode != FlightMode.GUIDED:
+            return False
+        c = self.config
+        n, e, _ = pymap3d.geodetic2ned(
+            lat_deg, lon_deg, c.home_alt_m, c.home_lat_deg, c.home_lon_deg, c.home_alt_m
+        )
+        self._guided_wp = _NavTarget(float(n), float(e), float(alt_rel_m))
+        self._guided_wp_dir = -1.0 if ccw else 1.0
+        self._guided_wp_circling = False
+        return True
+
+    @property
+    def guided_waypoint_ned(self) -> tuple[float, float, float]:
+        """The guided waypoint in local NED, m (down positive)."""
+        wp = self._guided_wp
+        return (wp.n_m, wp.e_m, -wp.alt_rel_m)
+
+    def _fly_to_guided_wp(self, cmd: np.ndarray) -> None:
+        """ArduPlane's GUIDED without an attitude override: head straight for the guided
+        waypoint (no cross-track: `set_guided_WP` turns it off), and from two loiter radii
+        off it, loiter round it at WP_LOITER_RAD."""
+        if not self._guided_wp_flying:
+            self._guided_wp_flying = True
+            self._guided_wp_circling = False
+            if self._target is not None:
+                self._emit(
+                    EventKind.STATUSTEXT,
+                    "GUIDED setpoints lost: flying to the guided waypoint",
+                    severity=4,
+                )
+        wp = self._guided_wp
+        cmd[ap.C_KIND] = ap.KIND_NAV
+        cmd[ap.C_ALT] = wp.alt_rel_m
+        cmd[ap.C_BANK_LIMIT] = math.radians(self.params["NAV_ROLL_DEG"])
+        cmd[ap.C_RATE_MODE] = 0.0
+        x = self._x[0]
+        dn, de = wp.n_m - float(x[PN]), wp.e_m - float(x[PE])
+        dist, rho = math.hypot(dn, de), self.params["WP_LOITER_RAD"]
+        if not self._guided_wp_circling and dist > 2.0 * rho:
+            path = self._path[0]  # a line from here through the point: straight at it
+            path[:] = 0.0
+            path[ap.PA_KIND] = ap.PATH_LINE
+            path[ap.PA_N], path[ap.PA_E] = float(x[PN]), float(x[PE])
+            path[ap.PA_QN], path[ap.PA_QE] = dn / dist, de / dist
+            return
+        self._guided_wp_circling = True
+        self._set_orbit(wp.n_m, wp.e_m, rho, self._guided_wp_dir)
+
     def _guided_logic(self, cmd: np.ndarray) -> None:
         t = self._target
+        if self.params["FS_GUIDED_ACT"] >= 0.5:  # as ArduPlane: no setpoint, the guided WP
+            if t is None or self.time_s - t.time_s > self.params["GUIDED_TIMEOUT_S"]:
+                self._fly_to_guided_wp(cmd)
+                return
+            self._guided_wp_flying = False
+            self._attitude_command(cmd, t)
+            return
         last = max(self._guided_since_s, t.time_s if t is not None else -math.inf)
         if self.time_s - last > self.params["GUIDED_TIMEOUT_S"]:
             self.guided_lost()
             return
         if t is None or self.time_s - t.time_s > self.params["GUIDED_TIMEOUT_S"]:
             return  # no fresh setpoint yet: hold course and altitude (set on entry)
+        self._attitude_command(cmd, t)
+
+    def _attitude_command(self, cmd: np.ndarray, t: AttitudeTarget) -> None:
         cmd[ap.C_KIND] = ap.KIND_ATTITUDE
         cmd[ap.C_BANK_LIMIT] = math.radians(self.params["LIM_ROLL_DEG"])
         if t.q_body_to_ned is not None:

@@ -65,6 +65,7 @@ _CONFIG_KEYS = {
     "mavlink_loss": str,
     "loss_seed": int,
     "signing_key": str,
+    "guided_escape": bool,
 }
 
 
@@ -193,6 +194,15 @@ def run_daemon(argv: Sequence[str]) -> int:
         "swarm-gcs keygen makes one). Every frame sent is signed; unsigned, wrongly signed or "
         "replayed frames from the autopilot are dropped and counted",
     )
+    p.add_argument(
+        "--guided-escape",
+        choices=("on", "off"),
+        dest="guided_escape",
+        default=None,
+        help="on ArduPilot, keep the guided waypoint at this UAV's escape point while it "
+        "follows (DO_REPOSITION once a second), where ArduPlane flies if the setpoints stop "
+        "(default on; never sent to PX4)",
+    )
     a = p.parse_args(argv)
     if a.config is not None:
         _apply_config_file(a, p)
@@ -238,6 +248,7 @@ def run_daemon(argv: Sequence[str]) -> int:
 
     from .bus import BusError
     from .daemon import CompanionDaemon, DaemonConfig
+    from .escape import GuidedEscape
     from .formation import FormationError
     from .link_types import LinkError
 
@@ -260,6 +271,7 @@ def run_daemon(argv: Sequence[str]) -> int:
             mavlink_loss=losses["mavlink"],
             loss_seed=a.loss_seed or 0,
             signing_key=key,
+            guided_escape=GuidedEscape(enabled=a.guided_escape not in (False, "off")),
         )
     )
 

@@ -479,6 +479,13 @@ class CompanionCore:
         )
         return math.dist(rk.pos_ned_m, slot)
 
+    @property
+    def rank(self) -> int | None:
+        """This UAV's priority rank in the current assignment (0 the leader, 1 the first
+        follower, ...; None if it is not a live member)."""
+        uavs = self.monitor.assignment.uavs
+        return list(uavs).index(self.uav_id) if self.uav_id in uavs else None
+
     def _isolation(
         self, t_s: float, role: Role
     ) -> tuple[int, tuple[float, float, float], int] | None:

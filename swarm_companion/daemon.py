@@ -39,12 +39,20 @@ from typing import IO, Any
 from swarm_companion.bus import SwarmBus
 from swarm_companion.clock import DeadlineMeter
 from swarm_companion.companion import CompanionCore, Decision, OwnSample
+from swarm_companion.escape import GuidedEscape, escape_point
 from swarm_companion.fault_layer import FaultLayer, LossSpec
 from swarm_companion.formation import Formation, FormationError, from_bytes, load
 from swarm_companion.link import AutopilotLink
-from swarm_companion.link_types import LinkConfig, OwnState
+from swarm_companion.link_types import CommandResult, LinkConfig, OwnState
 from swarm_companion.mav import mavlink
-from swarm_companion.modes import WISH_TO_MODE, FlightMode, ModeWish, SwarmCommand, wire_mode_number
+from swarm_companion.modes import (
+    WISH_TO_MODE,
+    AutopilotKind,
+    FlightMode,
+    ModeWish,
+    SwarmCommand,
+    wire_mode_number,
+)
 from swarm_companion.sdnotify import Notifier
 from swarm_companion.state import HealthFlags, Role, StatusMessage, encode_state_values
 from swarm_companion.zenoh_config import ConfigSource
@@ -100,6 +108,8 @@ class DaemonConfig:
     loss_seed: int = 0
     # MAVLink 2 signing with the autopilot (`LinkConfig.signing_key`); kept out of the repr
     signing_key: bytes | None = field(default=None, repr=False)
+    # ArduPlane's fallback when the setpoints stop: the guided waypoint, kept safe (`escape`)
+    guided_escape: GuidedEscape = field(default_factory=GuidedEscape)
 
 
 @dataclass
@@ -122,6 +132,7 @@ class DaemonCounters:
     seq_resyncs: int = 0  # peers whose state sequence restarted
     mode_requests: dict[str, int] = field(default_factory=dict)
     mavlink_signing_refused: int = 0  # frames from the autopilot signing refused (at the end)
+    escape_points: dict[str, int] = field(default_factory=dict)  # DO_REPOSITION answers
 
 
 class EventLog:
@@ -155,9 +166,17 @@ class EventLog:
 
 
 class _ModeWorker(threading.Thread):
-    """Applies the latest mode wish to the autopilot (arm first when needed), off the loop."""
+    """Applies the latest mode wish to the autopilot (arm first when needed), off the loop;
+    and, while the UAV follows in GUIDED on ArduPilot, moves the guided waypoint to its
+    escape point (`swarm_companion.escape`) every ``escape.period_s``."""
 
-    def __init__(self, link: AutopilotLink, counters: DaemonCounters) -> None:
+    def __init__(
+        self,
+        link: AutopilotLink,
+        counters: DaemonCounters,
+        escape: GuidedEscape | None = None,
+        layer_m: float = 20.0,
+    ) -> None:
         super().__init__(name="mode-worker", daemon=True)
         self._link = link
         self._counters = counters
@@ -165,6 +184,15 @@ class _ModeWorker(threading.Thread):
         self._wish = ModeWish.NONE
         self._halt = False
         self.auto_refused = False
+        self._escape = escape if escape is not None else GuidedEscape(enabled=False)
+        self._layer_m = layer_m
+        self._rank: int | None = None
+        self._escape_off = not self._escape.enabled
+        self._escape_warned: set[str] = set()
+
+    def set_escape_rank(self, rank: int | None) -> None:
+        """The priority rank to escape by while following (None: not following)."""
+        self._rank = rank  # (read by the worker on its next round: a plain attribute swap)
 
     def set_wish(self, wish: ModeWish) -> None:
         if wish is self._wish:  # the per-cycle case: no change, nothing to wake
@@ -180,15 +208,22 @@ class _ModeWorker(threading.Thread):
             self._cond.notify()
 
     def run(self) -> None:
-        last_try = -math.inf
+        last_try = last_escape = -math.inf
         while True:
             with self._cond:
                 self._cond.wait(timeout=0.2)
                 if self._halt:
                     return
                 wish = self._wish
+            rank = self._rank
+            if rank is not None and time.monotonic() - last_escape >= self._escape.period_s:
+                last_escape = time.monotonic()
+                try:
+                    self._send_escape(rank)
+                except Exception:  # an unanswered command must not kill the daemon
+                    log.exception("escape point not sent")
             target = WISH_TO_MODE.get(wish)
-            if target is None or self._link.mode() is target:
+            if target is None or (self._link.mode() is target and not self._adopt(target)):
                 continue
             if time.monotonic() - last_try < MODE_RETRY_S:
                 continue
@@ -197,6 +232,46 @@ class _ModeWorker(threading.Thread):
                 self._apply(wish, target)
             except Exception:  # a refused or failed command must not kill the daemon
                 log.exception("mode change to %s failed", target.name)
+
+    def _adopt(self, target: FlightMode) -> bool:
+        """Ask for GUIDED although the autopilot is in it already? Yes once, for a companion
+        (re)started beside an autopilot left in GUIDED (ArduPlane stays in it when the
+        setpoints stop): the request, which the autopilot accepts without a mode change, arms
+        the link's engagement and its take-over watch."""
+        link = self._link
+        return target is FlightMode.GUIDED and not link.engaged and not link.taken_over
+
+    def _send_escape(self, rank: int) -> None:
+        link = self._link
+        if self._escape_off or not link.engaged or link.mode() is not FlightMode.GUIDED:
+            return
+        if link.autopilot_kind is not AutopilotKind.ARDUPILOT:  # PX4 would leave Offboard
+            return
+        own = link.own_state()
+        if own is None:
+            return
+        point = escape_point(
+            own.lat_deg,
+            own.lon_deg,
+            own.alt_amsl_m,
+            own.vel_ned_mps,
+            rank,
+            self._layer_m,
+            self._escape,
+        )
+        if point is None:
+            return
+        r = link.reposition(*point)
+        got = self._counters.escape_points
+        got[r.name] = got.get(r.name, 0) + 1
+        if r is CommandResult.ACCEPTED or r.name in self._escape_warned:
+            return
+        self._escape_warned.add(r.name)
+        if r is CommandResult.UNSUPPORTED:
+            self._escape_off = True
+            log.warning("the autopilot does not take DO_REPOSITION: no escape point is kept")
+        else:
+            log.warning("escape point (DO_REPOSITION) -> %s (logged once)", r.name)
 
     def _apply(self, wish: ModeWish, target: FlightMode) -> None:
         own = self._link.own_state()
@@ -322,7 +397,9 @@ class CompanionDaemon:
                 log.info("guidance %s", json.dumps(self.core.guidance_spec.describe()))
                 log.info("MAVLink signing %s", "on" if cfg.signing_key is not None else "off")
                 self._notifier.ready(f"UAV {cfg.uav_id}: flying with swarm {cfg.swarm}")
-                worker = _ModeWorker(link, self.counters)
+                worker = _ModeWorker(
+                    link, self.counters, cfg.guided_escape, self.core.fallback.layer_m
+                )
                 worker.start()
                 try:
                     self._loop(link, bus, worker, pending_formation)
@@ -446,6 +523,8 @@ class CompanionDaemon:
             if wish is ModeWish.AUTO and worker.auto_refused:
                 wish = ModeWish.CRUISE
             worker.set_wish(wish)
+            following = d.engaged and d.role is Role.FOLLOWER and wish is ModeWish.GUIDED
+            worker.set_escape_rank(core.rank if following else None)
             if d.mode_wish is ModeWish.GUIDED:
                 deadlines.due(now_ap)
             else:

@@ -620,22 +620,88 @@ class AutopilotLink:
         if len(params) > 7:
             raise ValueError(f"COMMAND_LONG takes 7 parameters, got {len(params)}")
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
+
+        def build(attempt: int) -> Any:
+            return mavlink.MAVLink_command_long_message(
+                cfg.system_id, cfg.autopilot_component_id, int(command), min(attempt, 255), *p
+            )
+
+        return self._command(int(command), build, timeout_s, cfg.command_retries)
+
+    def command_int(
+        self,
+        command: int,
+        frame: int,
+        params: Sequence[float],
+        x: int,
+        y: int,
+        z: float,
+        timeout_s: float | None = None,
+        retries: int | None = None,
+        warn: bool = True,
+    ) -> CommandResult:
+        """Send COMMAND_INT (a command with a position: x, y in degE7, z in m in `frame`) and
+        wait for its COMMAND_ACK, as `command_long` (COMMAND_INT has no confirmation field, so
+        a resend is the same frame again); `params` are param1..param4."""
+        cfg = self.config
+        if len(params) > 4:
+            raise ValueError(f"COMMAND_INT takes 4 parameters, got {len(params)}")
+        p = [float(v) for v in params] + [0.0] * (4 - len(params))
+
+        def build(_attempt: int) -> Any:
+            return mavlink.MAVLink_command_int_message(
+                cfg.system_id,
+                cfg.autopilot_component_id,
+                int(frame),
+                int(command),
+                0,
+                0,
+                *p,
+                int(x),
+                int(y),
+                float(z),
+            )
+
+        n = cfg.command_retries if retries is None else retries
+        return self._command(int(command), build, timeout_s, n, warn)
+
+    def reposition(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float, timeout_s: float | None = None
+    ) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION in GUIDED: move the autopilot's guided waypoint (ArduPlane
+        flies there once no attitude setpoint holds), altitude above mean sea level; sent
+        once, without resends and without a warning in the log (the caller repeats it and
+        judges the answer)."""
+        return self.command_int(
+            mavlink.MAV_CMD_DO_REPOSITION,
+            mavlink.MAV_FRAME_GLOBAL,
+            (-1.0, 0.0, 0.0, 0.0),  # default speed, no mode change, default radius, clockwise
+            round(lat_deg * 1e7),
+            round(lon_deg * 1e7),
+            alt_amsl_m,
+            timeout_s,
+            retries=0,
+            warn=False,
+        )
+
+    def _command(
+        self,
+        command: int,
+        build: Callable[[int], Any],
+        timeout_s: float | None,
+        retries: int,
+        warn: bool = True,
+    ) -> CommandResult:
+        cfg = self.config
         ack_timeout = cfg.ack_timeout_s if timeout_s is None else timeout_s
         with self._command_lock:
-            pending = PendingCommand(int(command))
+            pending = PendingCommand(command)
             with self._lock:
                 self._s.pending = pending
             try:
                 result = CommandResult.TIMEOUT
-                for attempt in range(cfg.command_retries + 1):
-                    msg = mavlink.MAVLink_command_long_message(
-                        cfg.system_id,
-                        cfg.autopilot_component_id,
-                        int(command),
-                        min(attempt, 255),
-                        *p,
-                    )
-                    if not self._send(msg):
+                for attempt in range(retries + 1):
+                    if not self._send(build(attempt)):
                         break
                     with self._cond:
                         self._cond.wait_for(
@@ -660,7 +726,7 @@ class AutopilotLink:
                 with self._lock:
                     self._s.pending = None
                     self._command_results[f"{_cmd_name(int(command))}:{result.name}"] += 1
-        if result is not CommandResult.ACCEPTED:
+        if warn and result is not CommandResult.ACCEPTED:
             log.warning("%s -> %s", _cmd_name(int(command)), result.name)
         return result
 

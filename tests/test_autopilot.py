@@ -191,6 +191,86 @@ def test_a_lost_guided_stream_loiters_fs_guided_alt_m_higher() -> None:
     assert w._hold_alt_m == pytest.approx(w.snapshot().alt_rel_m, abs=0.5)
 
 
+def test_fs_guided_act_1_stays_in_guided_and_flies_to_the_repositioned_guided_waypoint() -> None:
+    """FS_GUIDED_ACT = 1, as ArduPlane: when the setpoints stop the aircraft stays in GUIDED
+    and flies to the guided waypoint last set by DO_REPOSITION, here 600 m straight ahead
+    (east) and 40 m up. The climb (40 m at 2 m/s: 20 s) is done before the point is reached
+    (600 m at 20 m/s: 30 s), on the straight line there; from two loiter radii off it, it
+    circles round it at WP_LOITER_RAD (100 m). Setpoints that come back take the aircraft again."""
+    p = ParamStore()
+    p.update({"FS_GUIDED_ACT": 1.0})
+    v = SimVehicle(CFG, params=p)
+    v.arm(True)
+    assert not v.reposition(CFG.home_lat_deg, CFG.home_lon_deg, 1000.0, False)  # not GUIDED
+    assert v.set_mode(FlightMode.GUIDED)
+    q = euler_to_quat(0.0, 0.05, 0.0)
+    for _ in range(50):  # 1 s of level setpoints
+        assert v.set_attitude_target(q, None, 0.6)
+        v.step(2)
+    s0 = v.snapshot()
+    n0, e0, h0 = s0.pos_ned_m[0], s0.pos_ned_m[1], s0.alt_rel_m
+    wp_n, wp_e = n0, e0 + 600.0
+    lat, lon, _ = pymap3d.ned2geodetic(
+        wp_n, wp_e, 0.0, CFG.home_lat_deg, CFG.home_lon_deg, CFG.home_alt_m
+    )
+    assert v.reposition(float(lat), float(lon), h0 + 40.0, False)
+    assert v.guided_waypoint_ned == pytest.approx((wp_n, wp_e, -(h0 + 40.0)), abs=0.01)
+    v.drain_events()
+    t_last = v.time_s
+    while v.time_s - t_last < v.params["GUIDED_TIMEOUT_S"] + 0.1:
+        v.step()
+    texts = [e.text for e in v.drain_events()]
+    assert texts == ["GUIDED setpoints lost: flying to the guided waypoint"]
+    # straight at the point, climbing, until two loiter radii short of it (400 m: 20 s):
+    # within 1 m of the line there (measured 0.4 m), and nearly up (the ramp starts from the
+    # height at the timeout, a metre below h0: 37.2 m measured)
+    while math.hypot(v.snapshot().pos_ned_m[0] - wp_n, v.snapshot().pos_ned_m[1] - wp_e) > 205.0:
+        s = v.snapshot()
+        assert abs(s.pos_ned_m[0] - n0) < 1.0
+        assert v.time_s - t_last < 22.0
+        v.step(5)
+    assert v.snapshot().alt_rel_m == pytest.approx(h0 + 40.0, abs=3.5)
+    # round the point: a full turn within 60 s, never further than where the circle began
+    turned, last, t_round = 0.0, v.snapshot().course_rad, v.time_s
+    while v.time_s - t_round < 60.0:
+        v.step(5)
+        s = v.snapshot()
+        turned += (s.course_rad - last + math.pi) % (2 * math.pi) - math.pi
+        last = s.course_rad
+        assert math.hypot(s.pos_ned_m[0] - wp_n, s.pos_ned_m[1] - wp_e) < 2 * 100.0 + 10.0
+    assert abs(turned) > 2 * math.pi
+    r = math.hypot(v.snapshot().pos_ned_m[0] - wp_n, v.snapshot().pos_ned_m[1] - wp_e)
+    assert r == pytest.approx(100.0, abs=15.0)
+    assert v.mode == FlightMode.GUIDED and not any(
+        e.kind == EventKind.MODE_CHANGED for e in v.drain_events()
+    )
+    # setpoints again: wings level within 3 s
+    for _ in range(150):
+        assert v.set_attitude_target(euler_to_quat(0.0, 0.05, 0.0), None, 0.6)
+        v.step(2)
+    assert abs(v.snapshot().roll_rad) < math.radians(3.0)
+
+
+def test_fs_guided_act_1_without_setpoints_loiters_round_where_guided_began() -> None:
+    """ArduPlane sets the guided waypoint where GUIDED is entered: with no setpoint at all,
+    the aircraft circles round that point at its height."""
+    p = ParamStore()
+    p.update({"FS_GUIDED_ACT": 1.0})
+    v = SimVehicle(CFG, params=p)
+    v.arm(True)
+    v.step(50)
+    assert v.set_mode(FlightMode.GUIDED)
+    s0 = v.snapshot()
+    assert v.guided_waypoint_ned == pytest.approx(tuple(s0.pos_ned_m), abs=0.01)
+    while v.time_s < 90.0:
+        v.step(5)
+        s = v.snapshot()
+        far = math.hypot(s.pos_ned_m[0] - s0.pos_ned_m[0], s.pos_ned_m[1] - s0.pos_ned_m[1])
+        assert far < 2 * 100.0 + 30.0
+    assert v.mode == FlightMode.GUIDED
+    assert v.snapshot().alt_rel_m == pytest.approx(s0.alt_rel_m, abs=3.0)
+
+
 def test_guided_and_auto_need_arming() -> None:
     v = SimVehicle(CFG)
     v.set_mission(_mission([(0.0, 500.0, 1000.0)]))

@@ -15,6 +15,7 @@ the same. Times are simulated seconds after START, from the report (events, trac
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -333,6 +334,79 @@ def test_a_middle_uav_whose_companion_dies_climbs_clear_and_rejoins_at_its_rank(
         assert err[uav][t > settled[0] + 3.0].max() < 3.0, uav
     assert (report["collisions"], report["near_misses"]) == (0, 0)
     assert (mode[t > settled[0]] == GUIDED).all()
+
+
+@pytest.fixture(scope="module")
+def companion_lost_arduplane(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[SitlRun, dict[str, Any]]:
+    """The flight of `companion_lost` with every autopilot set as ArduPlane behaves when the
+    setpoints stop (FS_GUIDED_ACT = 1: it stays in GUIDED and flies to the guided waypoint),
+    so that only the companions' escape points (`swarm_companion.escape`) keep it clear."""
+    sc = load_scenario(V5_FORMED)
+    sc = dataclasses.replace(sc, params={**sc.params, "FS_GUIDED_ACT": 1.0})
+    faults = (
+        Fault(MIDDLE_COMPANION_AT_S, "kill_companion", 2),
+        Fault(MIDDLE_RESTART_AT_S, "restart_companion", 2),
+    )
+    options = SitlOptions(
+        duration_s=MIDDLE_DURATION_S,
+        progress=False,
+        log_dir=tmp_path_factory.mktemp("arduplanelogs"),
+        faults=faults,
+    )
+    run = SitlRun(sc, options)
+    return run, run.run()
+
+
+def test_on_arduplane_a_middle_uav_whose_companion_dies_flies_on_to_its_escape_point(
+    companion_lost_arduplane: tuple[SitlRun, dict[str, Any]],
+) -> None:
+    """UAV 2 stays in GUIDED and, once its last setpoint has expired (GUIDED_TIMEOUT_S), flies
+    to the escape point its companion last set: straight on along its slot's track, 20 m up
+    (rank 1) in 10 s, 600 m ahead (20 m/s × (10 s + 10 s) + 2 × 100 m), so the loiter there
+    begins 20 s after the loss (measured: within 0.3 m of its slot's track sideways and 18.2 m
+    up at the restart, 29.6-32.3 m from the closest other UAV). Restarted, the companion
+    takes the aircraft back from GUIDED (the request that arms its take-over watch, accepted
+    without a mode change) and keeps its escape point again; UAV 4 follows 2 again only once
+    it is in its slot."""
+    run, report = companion_lost_arduplane
+    (kill_t,) = _event(report, "kill_companion", 2)
+    (restart_t,) = _event(report, "start_companion", 2)
+    tracks = run.tracks
+    assert tracks is not None
+    t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
+    assert (mode[t > 1.0] == GUIDED).all()  # never a mode change: ArduPlane's way
+    moved = [t for t in _event(report, "reassigned", 4, "frontal 1,") if t > kill_t - 1.0]
+    assert moved and moved[0] - kill_t <= STATE_TIMEOUT_S + 0.1
+    i2, i1 = tracks.index(2), tracks.index(1)
+    up = -(tracks.pos_ned_m[i2, :, 2] - tracks.pos_ned_m[i1, :, 2])
+    # straight on from the loss to the restart (and the companion's start-up after it)
+    straight = (t > kill_t) & (t < restart_t + 5.0)
+    side = tracks.pos_ned_m[i2, straight, 0] - tracks.pos_ned_m[i1, straight, 0]
+    assert abs(side - 30.0).max() < 2.0  # 30 m north (left) of the leader, as in its slot
+    # climbing from the timeout on at CLIMB_RATE_MPS (2 m/s) to 20 m
+    assert up[(t > restart_t - 1.0) & (t < restart_t)].min() >= 15.0
+    assert up[(t > kill_t) & (t < restart_t + 10.0)].max() <= 20.0 + 1.5
+    others = [tracks.index(u) for u in (1, 3, 4, 5)]
+    away = (t > kill_t) & (t < restart_t + 20.0)
+    gap = np.linalg.norm(tracks.pos_ned_m[others][:, away] - tracks.pos_ned_m[i2, away], axis=-1)
+    assert gap.min() >= 25.0
+    # restarted: heard again, back in its slot, and only then UAV 4's frontal again
+    heard = [t for t in _event(report, "peer_alive", 4, "UAV 2 (") if t > restart_t]
+    settled = [t for t in _event(report, "settled", 4, "UAV 2 (radius") if t > restart_t]
+    back = [t for t in _event(report, "reassigned", 4, "frontal 2,") if t > restart_t]
+    assert heard and settled and back and back[0] == settled[0] > heard[0]
+    err = slot_errors(tracks, run.sc.formation)
+    for uav in (2, 4):
+        assert err[uav][t > settled[0] + 3.0].max() < 3.0, uav
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
+    # the restarted companion asked for the GUIDED its autopilot was in, once, and then kept
+    # its escape point (about once a wall second: 25 in the measured run)
+    c = run.daemon_counters[2]
+    assert c["mode_requests"] == {"GUIDED": 1}
+    assert c["escape_points"].get("ACCEPTED", 0) >= 10
+    assert set(c["escape_points"]) <= {"ACCEPTED", "TIMEOUT"}
 
 
 LOSS, LOSS_DURATION_S, LOSS_TIMEOUT_S = "0.2:3", 60.0, 1.0

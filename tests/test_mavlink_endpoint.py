@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pymap3d
 import pytest
 from mavlink_helpers import (
     Gcs,
@@ -37,7 +38,7 @@ from sim_autopilot.cli import (
 )
 from sim_autopilot.cli import main as cli_main
 from sim_autopilot.mav import datagrams, mavlink, mavutil
-from sim_autopilot.mavlink_vehicle import MavlinkVehicle
+from sim_autopilot.mavlink_vehicle import MavlinkVehicle, only_reads
 from sim_autopilot.mission import MissionItem
 from sim_autopilot.mission_protocol import item_from_message
 from sim_autopilot.modes import FlightMode
@@ -307,7 +308,7 @@ def test_request_message_and_unsupported_commands(gcs: Gcs) -> None:
     assert gcs.command(c.MAV_CMD_DO_SET_SERVO, 1, 1500).result == c.MAV_RESULT_UNSUPPORTED
     gcs.mav.command_int_send(SYSID, 1, 0, c.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     ack = gcs.wait("COMMAND_ACK", pred=lambda m: m.command == c.MAV_CMD_DO_REPOSITION)
-    assert ack.result == c.MAV_RESULT_UNSUPPORTED
+    assert ack.result == c.MAV_RESULT_DENIED  # (0, 0): no position, as ArduPilot answers
     gcs.mav.command_int_send(
         SYSID, 1, 0, c.MAV_CMD_REQUEST_MESSAGE, 0, 0, c.MAVLINK_MSG_ID_SYSTEM_TIME, 0, 0, 0, 0, 0, 0
     )
@@ -655,3 +656,68 @@ def test_a_handler_bug_is_counted_not_raised(
     assert core.counters.handler_errors == 1
     (pv,) = _send(core, mavlink.MAVLink_param_request_read_message(SYSID, 1, b"THR_MIN", -1))
     assert pv.param_value == 0.0
+
+
+def _reposition(
+    core: MavlinkVehicle,
+    lat: float,
+    lon: float,
+    z: float,
+    frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    flags: float = 0.0,
+    ccw: float = 0.0,
+) -> int:
+    msg = mavlink.MAVLink_command_int_message(
+        SYSID, 1, frame, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1.0, flags, 0.0, ccw,
+        round(lat * 1e7), round(lon * 1e7), z,
+    )  # fmt: skip
+    (ack,) = _send(core, msg)
+    assert (ack.get_type(), ack.command) == ("COMMAND_ACK", mavlink.MAV_CMD_DO_REPOSITION)
+    return int(ack.result)
+
+
+def test_do_reposition_moves_the_guided_waypoint_as_arduplane(core: MavlinkVehicle) -> None:
+    """COMMAND_INT DO_REPOSITION: FAILED outside GUIDED (unless it asks for the mode change),
+    DENIED for bad positions and frames (each counted), ACCEPTED in GUIDED; the point is 500 m
+    north of home and 150 m up, above home (relative frames) or above sea level (global)."""
+    v, c = core.vehicle, core.vehicle.config
+    lat, lon, _ = pymap3d.ned2geodetic(500.0, 0.0, 0.0, c.home_lat_deg, c.home_lon_deg, 0.0)
+    assert _reposition(core, lat, lon, 150.0) == mavlink.MAV_RESULT_FAILED  # not armed, CRUISE
+    v.arm(True)
+    assert _reposition(core, lat, lon, 150.0) == mavlink.MAV_RESULT_FAILED  # armed, CRUISE
+    assert v.mode == FlightMode.CRUISE
+    rejected = core.counters.rejected_values
+    for bad in (
+        {"lat": 91.0},
+        {"lon": 181.0},
+        {"lat": 0.0, "lon": 0.0},
+        {"z": math.nan},
+        {"z": 90000.0},
+        {"frame": mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT},
+        {"frame": mavlink.MAV_FRAME_LOCAL_NED},
+    ):
+        args = {"lat": lat, "lon": lon, "z": 150.0, **bad}
+        frame = int(args.pop("frame", mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
+        assert _reposition(core, frame=frame, **args) == mavlink.MAV_RESULT_DENIED, bad
+    assert core.counters.rejected_values == rejected + 7
+    # the change-mode flag enters GUIDED first
+    flag = mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    assert _reposition(core, lat, lon, 150.0, flags=flag) == mavlink.MAV_RESULT_ACCEPTED
+    assert v.mode == FlightMode.GUIDED
+    n, e, d = v.guided_waypoint_ned
+    assert (n, e, d) == pytest.approx((500.0, 0.0, -150.0), abs=0.02)
+    # in GUIDED, the absolute frame: 150 m above home is home's altitude + 150 m
+    z_amsl = c.home_alt_m + 150.0
+    ok = _reposition(core, lat, lon, z_amsl, frame=mavlink.MAV_FRAME_GLOBAL, ccw=1.0)
+    assert ok == mavlink.MAV_RESULT_ACCEPTED
+    assert v.guided_waypoint_ned == pytest.approx((500.0, 0.0, -150.0), abs=0.02)
+    assert v._guided_wp_dir == -1.0  # param4 non-zero: counter-clockwise
+
+
+def test_unsigned_reposition_is_refused_on_a_signing_autopilot() -> None:
+    """DO_REPOSITION changes where the aircraft goes: with signing required, it is not one of
+    the reads an unsigned frame may make."""
+    msg = mavlink.MAVLink_command_int_message(
+        SYSID, 1, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 1, 1, 100.0
+    )
+    assert not only_reads(msg)

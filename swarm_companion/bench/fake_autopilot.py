@@ -23,7 +23,9 @@ class FakeAutopilot:
     first datagram, then streams the four state messages at ``rate_hz`` and a HEARTBEAT every
     ``heartbeat_period_s`` (and at once after a mode change). COMMAND_LONG gets COMMAND_ACK
     ACCEPTED; MAV_CMD_DO_SET_MODE sets the custom mode, MAV_CMD_COMPONENT_ARM_DISARM the armed
-    flag. Each SET_ATTITUDE_TARGET's arrival time (``clock``, s) goes to a queue read with
+    flag. COMMAND_INT is acknowledged ACCEPTED too; each MAV_CMD_DO_REPOSITION's point
+    (arrival on this autopilot's clock, lat, lon in degrees, altitude as sent, frame) is kept
+    in ``repositions``. Each SET_ATTITUDE_TARGET's arrival time (``clock``, s) goes to a queue read with
     `next_setpoint_after`. Bad datagrams are counted, never raised. A context manager; `close`
     stops both threads and closes the socket.
     """
@@ -76,6 +78,7 @@ class FakeAutopilot:
         self._mode_changed = threading.Event()
         self.setpoints_rx = 0
         self.commands_rx = 0
+        self.repositions: list[tuple[float, float, float, float, int]] = []
         self.bad_datagrams = 0
         self._threads = [
             threading.Thread(target=self._rx_loop, name="fake-ap-rx", daemon=True),
@@ -198,6 +201,20 @@ class FakeAutopilot:
             elif m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.armed = m.param1 > 0.5
                 self._mode_changed.set()
+            self._send(
+                mavlink.MAVLink_command_ack_message(
+                    m.command,
+                    mavlink.MAV_RESULT_ACCEPTED,
+                    target_system=m.get_srcSystem(),
+                    target_component=m.get_srcComponent(),
+                )
+            )
+        elif kind == "COMMAND_INT":
+            with self._lock:
+                self.commands_rx += 1
+                if m.command == mavlink.MAV_CMD_DO_REPOSITION:
+                    point = (m.x / 1e7, m.y / 1e7, float(m.z), int(m.frame))
+                    self.repositions.append((self.time_boot_s(t_rx), *point))
             self._send(
                 mavlink.MAVLink_command_ack_message(
                     m.command,
