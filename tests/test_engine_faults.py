@@ -144,3 +144,27 @@ def test_swarm_sim_run_takes_fault_flags_and_refuses_bad_ones(
         assert message in capsys.readouterr().err
     assert cli.main(["run", *base, "--kill", "2@2"]) == 0
     assert "lost: UAV 2 at 2.00 s" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("scenario", ["v5_level_turn.toml", "v5_helical.toml"])
+def test_an_invisible_leader_in_the_turns_is_not_flown_into(scenario: str) -> None:
+    """The leader's companion killed at 150 s into the paper's 4 km turns: its autopilot flies
+    its mission on (AUTO, turning), unseen; UAV 2 leads at once and holds its course and
+    height (CRUISE), so the V behind it flies straight out of the turn while the aircraft it
+    can no longer see keeps turning (measured: UAV 3, beside it in row 1, came within 29.0 m
+    of it in the level turn and 31.2 m in the helical turn after the kill, from 42.5 m in the
+    V; no other pair came closer)."""
+    run, report = _fly(scenario, 240.0, Fault(150.0, "kill_companion", 1))
+    assert _at(report, "reassigned", 2, "leader, frontal None, leader 2") == [150.0]
+    tracks = run.tracks
+    assert tracks is not None
+    t = tracks.t_s
+    after = t > 151.0
+    assert (tracks.mode[tracks.index(1)][after] == ArduPlaneMode.AUTO).all()
+    assert (tracks.mode[tracks.index(2)][after] == ArduPlaneMode.CRUISE).all()
+    pos = tracks.pos_ned_m
+    lead = tracks.index(1)
+    gap = [np.linalg.norm(pos[i, after] - pos[lead, after], axis=-1).min() for i in range(5)]
+    assert min(g for i, g in enumerate(gap) if i != lead) >= 25.0, gap
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
+    assert report["min_separation_m"] >= 25.0
