@@ -7,12 +7,14 @@ first cycle later than t + 0.5 s."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from sim_autopilot.modes import FlightMode
 from sim_autopilot.params import ParamStore
 from sim_autopilot.swarm import cli
 from sim_autopilot.swarm.engine import EngineOptions, InProcessRun
@@ -166,5 +168,62 @@ def test_an_invisible_leader_in_the_turns_is_not_flown_into(scenario: str) -> No
     lead = tracks.index(1)
     gap = [np.linalg.norm(pos[i, after] - pos[lead, after], axis=-1).min() for i in range(5)]
     assert min(g for i, g in enumerate(gap) if i != lead) >= 25.0, gap
+    assert (report["collisions"], report["near_misses"]) == (0, 0)
+    assert report["min_separation_m"] >= 25.0
+
+
+def _arduplane(name: str) -> Any:
+    sc = load_scenario(SCENARIOS / name)
+    return dataclasses.replace(sc, params={**sc.params, "FS_GUIDED_ACT": 1.0})
+
+
+def test_in_process_followers_keep_their_escape_points_as_the_daemon_does() -> None:
+    """v5_formed flying east at 20 m/s, every autopilot as ArduPlane (FS_GUIDED_ACT = 1): each
+    follower's guided waypoint is its escape point, set within the last second, worked by
+    hand as 20 m/s × (rank × 20 m / 2 m/s + 10 s) + 2 × 100 m ahead and rank × 20 m up:
+    UAV 2 (rank 1) 600 m, 20 m; UAV 3 (2) 800 m, 40 m; UAV 4 (3) 1000 m, 60 m; UAV 5 (4)
+    1200 m, 80 m. The leader (AUTO) keeps none."""
+    run = InProcessRun(_arduplane("v5_formed.toml"), EngineOptions(duration_s=10.0))
+    run.run()
+    for uav, rank in ((2, 1), (3, 2), (4, 3), (5, 4)):
+        v = run.vehicles[uav]
+        s = v.snapshot()
+        n, e, d = v.guided_waypoint_ned
+        ahead = 20.0 * (rank * 20.0 / 2.0 + 10.0) + 200.0
+        # set from a state at most 1 s old: up to 20 m of the way there flown since
+        assert ahead - 21.0 <= e - s.pos_ned_m[1] <= ahead + 0.5, uav
+        assert abs(n - s.pos_ned_m[0]) < 5.0, uav
+        assert -d - s.alt_rel_m == pytest.approx(rank * 20.0, abs=1.0), uav
+    lead = run.vehicles[1]
+    assert lead.mode == FlightMode.AUTO
+
+
+def test_in_process_a_dead_companion_on_arduplane_flies_on_to_its_escape_point() -> None:
+    """UAV 2's core stops at 15 s: its autopilot stays in GUIDED and, once its last setpoint
+    has expired, climbs straight on over its slot's track to 20 m up; a new core at 25 s
+    takes it back from GUIDED, and UAV 4 follows it again once it is in its slot."""
+    run = InProcessRun(
+        _arduplane("v5_formed.toml"),
+        EngineOptions(
+            duration_s=70.0,
+            faults=(Fault(15.0, "kill_companion", 2), Fault(25.0, "restart_companion", 2)),
+        ),
+    )
+    report = run.run()
+    tracks = run.tracks
+    assert tracks is not None
+    t, mode = tracks.t_s, tracks.mode[tracks.index(2)]
+    assert (mode[t > 1.0] == ArduPlaneMode.GUIDED).all()
+    i2, i1 = tracks.index(2), tracks.index(1)
+    up = -(tracks.pos_ned_m[i2, :, 2] - tracks.pos_ned_m[i1, :, 2])
+    away = (t > 15.0) & (t < 25.0)
+    side = tracks.pos_ned_m[i2, away, 0] - tracks.pos_ned_m[i1, away, 0]
+    assert abs(side - 30.0).max() < 2.0
+    # the last setpoint expires at 15.98 s; then the climb at 2 m/s: 18 m by 25 s at most
+    assert up[t < 16.0].max() < 1.0
+    assert 15.0 <= up[(t > 24.5) & (t < 25.0)].min() and up[away].max() <= 20.0 + 1.5
+    settled = _at(report, "settled", 4, "UAV 2 (radius")
+    back = _at(report, "reassigned", 4, "frontal 2,")
+    assert settled and back and back[-1] == settled[-1] > 25.0
     assert (report["collisions"], report["near_misses"]) == (0, 0)
     assert report["min_separation_m"] >= 25.0

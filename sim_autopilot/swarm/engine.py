@@ -44,6 +44,7 @@ import numpy as np
 
 from swarm_companion.companion import CompanionCore, Decision, OwnSample
 from swarm_companion.control import SetpointController
+from swarm_companion.escape import GuidedEscape, escape_point
 from swarm_companion.frames import GeoOrigin
 from swarm_companion.modes import WISH_TO_MODE
 from swarm_companion.state import Role, VehicleState
@@ -267,6 +268,26 @@ def apply_wish(v: SimVehicle, d: Decision) -> None:
         v.set_mode(FlightMode.CRUISE)  # no mission: hold course (as the daemon does)
 
 
+def keep_escape(
+    v: SimVehicle, core: CompanionCore, d: Decision, own: OwnSample, rule: GuidedEscape
+) -> bool:
+    """The daemon's escape point (`swarm_companion.escape`), kept as its mode worker keeps it:
+    an engaged follower in GUIDED moves the guided waypoint there; True if it did. Skipped for
+    an autopilot that never flies the guided waypoint (FS_GUIDED_ACT 0: same flight)."""
+    if not (d.engaged and d.role is Role.FOLLOWER and v.mode == FlightMode.GUIDED):
+        return False
+    rank = core.rank
+    if rank is None or v.params["FS_GUIDED_ACT"] < 0.5:
+        return False
+    point = escape_point(
+        own.lat_deg, own.lon_deg, own.alt_m, own.vel_ned_mps, rank, core.fallback.layer_m, rule
+    )
+    if point is None:
+        return False
+    lat, lon, alt_amsl = point
+    return v.reposition(lat, lon, alt_amsl - v.config.home_alt_m, False)
+
+
 @dataclass
 class _Cut:
     """What the faults have done so far (`InProcessRun._inject`)."""
@@ -371,6 +392,7 @@ class InProcessRun:
         pending = deque(sorted(a for f in self.faults for a in f.actions()))
         cut = _Cut()
         events: list[dict[str, Any]] = []
+        escape, next_escape = GuidedEscape(), dict.fromkeys(ids, 0.0)
         wall0 = time.perf_counter()
         bar = progress_bar(self.duration_s, self.opt.progress, "in-process flight")
         try:
@@ -429,6 +451,8 @@ class InProcessRun:
                                 )  # fmt: skip
                     v = self.vehicles[u]
                     apply_wish(v, d)
+                    if t >= next_escape[u] and keep_escape(v, core, d, owns[u], escape):
+                        next_escape[u] = t + escape.period_s
                     if d.setpoint is not None:
                         sp = d.setpoint
                         if v.set_attitude_target(sp.q_body_to_ned, sp.body_rates_radps, sp.thrust):
