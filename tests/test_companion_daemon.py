@@ -16,8 +16,10 @@ import signal
 import sys
 import tempfile
 import threading
+from collections.abc import Callable
 from contextlib import closing
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -36,62 +38,29 @@ FREEZE_S = 0.6
 PERIOD_S = 0.02
 
 
-def test_a_silent_frontal_uav_costs_every_deadline_of_the_outage() -> None:
+class _Flight:
+    """The frontal UAV's paced states to a daemon beside the fake ArduPlane (`_beside_fake`)."""
+
+    def __init__(self, bus: Any, ap: FakeAutopilot, proc: Any, geometry: BenchGeometry) -> None:
+        self.bus, self.ap, self.proc, self.geometry = bus, ap, proc, geometry
+        self.seq = 0
+        self._idle = threading.Event()  # never set: paced puts
+
+    def put_for(self, duration_s: float) -> None:
+        t_end = self.ap.time_boot_s() + duration_s
+        while (now := self.ap.time_boot_s()) < t_end:
+            self.bus.publish_state(self.geometry.frontal_state(self.seq, now))
+            self.seq += 1
+            self._idle.wait(PERIOD_S)
+
+
+def _beside_fake(
+    swarm: str, extra: list[str], fly: Callable[[_Flight], None]
+) -> tuple[FakeAutopilot, dict[str, Any]]:
+    """A follower daemon (`swarm-companion`, a real process) beside the bench's fake ArduPlane,
+    with this process as its frontal UAV: ``fly`` once its first setpoint came; the fake
+    (closed) and the daemon's counters from its last log line."""
     geometry = BenchGeometry()
-    swarm = "deadlines"
-    idle = threading.Event()  # never set: paced puts
-    with tempfile.TemporaryDirectory(prefix="swarm-daemon-test-") as tmp:
-        tmp_dir = Path(tmp)
-        formation = tmp_dir / "formation.toml"
-        formation.write_text(geometry.formation_toml(swarm))
-        log_path = tmp_dir / "daemon.log"
-        with FakeAutopilot(FOLLOWER_ID, geometry) as ap:
-            bus, port = _open_listening_bus(swarm)
-            with closing(bus):
-                cmd = [
-                    sys.executable, "-m", "swarm_companion.cli",
-                    "--uav-id", str(FOLLOWER_ID), "--swarm", swarm,
-                    "--mavlink", f"udpout:127.0.0.1:{ap.port}",
-                    "--zenoh-connect", f"tcp/127.0.0.1:{port}",
-                    "--formation", str(formation), "--autostart", "--log-format", "json",
-                ]  # fmt: skip
-                with _daemon(cmd, tmp_dir, log_path) as proc:
-                    seq = _await_first_setpoint(bus, ap, proc, log_path, geometry, PERIOD_S, 60.0)
-
-                    def put_for(duration_s: float) -> None:
-                        nonlocal seq
-                        t_end = ap.time_boot_s() + duration_s
-                        while (now := ap.time_boot_s()) < t_end:
-                            bus.publish_state(geometry.frontal_state(seq, now))
-                            seq += 1
-                            idle.wait(PERIOD_S)
-
-                    put_for(1.0)
-                    proc.send_signal(signal.SIGSTOP)
-                    try:
-                        put_for(FREEZE_S)  # the states keep coming; nobody answers
-                    finally:
-                        proc.send_signal(signal.SIGCONT)
-                    put_for(1.0)
-                    assert proc.poll() is None
-                counters = _daemon_counters(log_path)
-    assert counters is not None, "the daemon wrote no counters when it stopped"
-    # the longest gap is the freeze, give or take a period and the signals' delivery
-    gap = counters["setpoint_gap_max_s"]
-    assert FREEZE_S - PERIOD_S <= gap <= FREEZE_S + 0.15, gap
-    # that gap alone misses ceil(gap / period - 1.5) deadlines (29 for 0.6 s); the rest of the
-    # two seconds of flight a few more at most
-    assert missed_deadlines(FREEZE_S, PERIOD_S) == 29
-    assert missed_deadlines(gap, PERIOD_S) <= counters["deadline_misses"]
-    assert counters["deadline_misses"] <= missed_deadlines(gap, PERIOD_S) + 20
-
-
-def _follow_beside_fake(extra: list[str], seconds: float) -> tuple[FakeAutopilot, dict]:
-    """A follower daemon beside the fake ArduPlane for ``seconds`` of paced frontal states;
-    the fake (closed) and the daemon's counters."""
-    geometry = BenchGeometry()
-    swarm = "escape"
-    idle = threading.Event()  # never set: paced puts
     with tempfile.TemporaryDirectory(prefix="swarm-daemon-test-") as tmp:
         tmp_dir = Path(tmp)
         formation = tmp_dir / "formation.toml"
@@ -109,16 +78,36 @@ def _follow_beside_fake(extra: list[str], seconds: float) -> tuple[FakeAutopilot
                     *extra,
                 ]  # fmt: skip
                 with _daemon(cmd, tmp_dir, log_path) as proc:
-                    seq = _await_first_setpoint(bus, ap, proc, log_path, geometry, PERIOD_S, 60.0)
-                    t_end = ap.time_boot_s() + seconds
-                    while (now := ap.time_boot_s()) < t_end:
-                        bus.publish_state(geometry.frontal_state(seq, now))
-                        seq += 1
-                        idle.wait(PERIOD_S)
+                    flight = _Flight(bus, ap, proc, geometry)
+                    flight.seq = _await_first_setpoint(
+                        bus, ap, proc, log_path, geometry, PERIOD_S, 60.0
+                    )
+                    fly(flight)
                     assert proc.poll() is None
                 counters = _daemon_counters(log_path)
     assert counters is not None, "the daemon wrote no counters when it stopped"
     return ap, counters
+
+
+def test_a_silent_frontal_uav_costs_every_deadline_of_the_outage() -> None:
+    def fly(f: _Flight) -> None:
+        f.put_for(1.0)
+        f.proc.send_signal(signal.SIGSTOP)
+        try:
+            f.put_for(FREEZE_S)  # the states keep coming; nobody answers
+        finally:
+            f.proc.send_signal(signal.SIGCONT)
+        f.put_for(1.0)
+
+    _, counters = _beside_fake("deadlines", [], fly)
+    # the longest gap is the freeze, give or take a period and the signals' delivery
+    gap = counters["setpoint_gap_max_s"]
+    assert FREEZE_S - PERIOD_S <= gap <= FREEZE_S + 0.15, gap
+    # that gap alone misses ceil(gap / period - 1.5) deadlines (29 for 0.6 s); the rest of the
+    # two seconds of flight a few more at most
+    assert missed_deadlines(FREEZE_S, PERIOD_S) == 29
+    assert missed_deadlines(gap, PERIOD_S) <= counters["deadline_misses"]
+    assert counters["deadline_misses"] <= missed_deadlines(gap, PERIOD_S) + 20
 
 
 def test_a_follower_keeps_arduplanes_guided_waypoint_at_its_escape_point() -> None:
@@ -128,7 +117,7 @@ def test_a_follower_keeps_arduplanes_guided_waypoint_at_its_escape_point() -> No
     20 × (20 / 2 + 10) + 2 × 100 = 600 m ahead of where it was, due east (north 0, as it
     flies)."""
     geometry = BenchGeometry()
-    ap, counters = _follow_beside_fake([], 3.5)
+    ap, counters = _beside_fake("escape", [], lambda f: f.put_for(3.5))
     points = ap.repositions
     assert 3 <= len(points) <= 5, points  # 1 Hz over 3.5 s (and the wait for the first setpoint)
     assert counters["escape_points"] == {"ACCEPTED": len(points)}
@@ -145,7 +134,7 @@ def test_a_follower_keeps_arduplanes_guided_waypoint_at_its_escape_point() -> No
 
 
 def test_guided_escape_off_sends_no_reposition() -> None:
-    ap, counters = _follow_beside_fake(["--guided-escape", "off"], 1.5)
+    ap, counters = _beside_fake("escape", ["--guided-escape", "off"], lambda f: f.put_for(1.5))
     assert ap.repositions == []
     assert counters["escape_points"] == {}
     assert counters["setpoints_sent"] > 50  # it did follow

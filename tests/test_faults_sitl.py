@@ -288,6 +288,27 @@ def companion_lost(tmp_path_factory: pytest.TempPathFactory) -> tuple[SitlRun, d
     return _fly(V5_FORMED, logs, faults, None, MIDDLE_DURATION_S)
 
 
+def _closest_to_2(run: SitlRun, when: np.ndarray) -> float:
+    """The closest any other UAV of the V came to UAV 2 at the samples ``when``, m."""
+    tracks = run.tracks
+    assert tracks is not None
+    others = [tracks.index(u) for u in (1, 3, 4, 5)]
+    pos = tracks.pos_ned_m
+    return float(np.linalg.norm(pos[others][:, when] - pos[tracks.index(2), when], axis=-1).min())
+
+
+def _uav_2_back(
+    report: dict[str, Any], restart_t: float
+) -> tuple[list[float], list[float], list[float]]:
+    """After UAV 2's companion restarted, as UAV 4 saw it: heard again, settled in its slot,
+    and followed again (each list non-empty)."""
+    heard = [t for t in _event(report, "peer_alive", 4, "UAV 2 (") if t > restart_t]
+    settled = [t for t in _event(report, "settled", 4, "UAV 2 (radius") if t > restart_t]
+    back = [t for t in _event(report, "reassigned", 4, "frontal 2,") if t > restart_t]
+    assert heard and settled and back, (heard, settled, back)
+    return heard, settled, back
+
+
 def test_a_middle_uav_whose_companion_dies_climbs_clear_and_rejoins_at_its_rank(
     companion_lost: tuple[SitlRun, dict[str, Any]],
 ) -> None:
@@ -315,15 +336,10 @@ def test_a_middle_uav_whose_companion_dies_climbs_clear_and_rejoins_at_its_rank(
     assert up[(t > restart_t - 1.0) & (t < restart_t)].min() >= 15.0  # on its way to 20 m
     # the closest it came to any other UAV while its companion was away (measured 29.0 m, to
     # UAV 5, 20 m above it as its circle began)
-    others = [tracks.index(u) for u in (1, 3, 4, 5)]
-    away = (t > kill_t) & (t < restart_t + 15.0)
-    gap = np.linalg.norm(tracks.pos_ned_m[others][:, away] - tracks.pos_ned_m[i2, away], axis=-1)
-    assert gap.min() >= 25.0
+    assert _closest_to_2(run, (t > kill_t) & (t < restart_t + 15.0)) >= 25.0
     # restarted: it is heard again, and UAV 4 stays on the leader until 2 is in its slot
-    heard = [t for t in _event(report, "peer_alive", 4, "UAV 2 (") if t > restart_t]
-    settled = [t for t in _event(report, "settled", 4, "UAV 2 (radius") if t > restart_t]
-    back = [t for t in _event(report, "reassigned", 4, "frontal 2,") if t > restart_t]
-    assert heard and settled and back and back[0] == settled[0] > heard[0] + 20.0
+    heard, settled, back = _uav_2_back(report, restart_t)
+    assert back[0] == settled[0] > heard[0] + 20.0
     err = slot_errors(tracks, run.sc.formation)
     assert 4.0 <= err[2][np.searchsorted(t, settled[0])] <= 6.0
     # meanwhile UAV 4 held its slot off the leader, the two rows' offsets summed
@@ -388,15 +404,10 @@ def test_on_arduplane_a_middle_uav_whose_companion_dies_flies_on_to_its_escape_p
     # climbing from the timeout on at CLIMB_RATE_MPS (2 m/s) to 20 m
     assert up[(t > restart_t - 1.0) & (t < restart_t)].min() >= 15.0
     assert up[(t > kill_t) & (t < restart_t + 10.0)].max() <= 20.0 + 1.5
-    others = [tracks.index(u) for u in (1, 3, 4, 5)]
-    away = (t > kill_t) & (t < restart_t + 20.0)
-    gap = np.linalg.norm(tracks.pos_ned_m[others][:, away] - tracks.pos_ned_m[i2, away], axis=-1)
-    assert gap.min() >= 25.0
+    assert _closest_to_2(run, (t > kill_t) & (t < restart_t + 20.0)) >= 25.0
     # restarted: heard again, back in its slot, and only then UAV 4's frontal again
-    heard = [t for t in _event(report, "peer_alive", 4, "UAV 2 (") if t > restart_t]
-    settled = [t for t in _event(report, "settled", 4, "UAV 2 (radius") if t > restart_t]
-    back = [t for t in _event(report, "reassigned", 4, "frontal 2,") if t > restart_t]
-    assert heard and settled and back and back[0] == settled[0] > heard[0]
+    heard, settled, back = _uav_2_back(report, restart_t)
+    assert back[0] == settled[0] > heard[0]
     err = slot_errors(tracks, run.sc.formation)
     for uav in (2, 4):
         assert err[uav][t > settled[0] + 3.0].max() < 3.0, uav
