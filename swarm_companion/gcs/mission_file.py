@@ -26,7 +26,6 @@ import json
 import math
 import os
 import struct
-import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -34,6 +33,8 @@ from pathlib import Path
 from typing import Any
 
 import pymap3d
+
+from swarm_companion.files import replaced
 
 
 class MavCmd(IntEnum):
@@ -539,25 +540,11 @@ def mission_text(mission: Mission, path: str | os.PathLike[str]) -> str:
 
 
 def save_mission(mission: Mission, path: str | os.PathLike[str]) -> None:
-    """Write atomically: a temp file in the same directory, fsync, then rename over `path`.
-
-    On any failure the temp file is removed and `path` is left as it was.
-    """
+    """Write atomically (`swarm_companion.files.replaced`): a temporary file beside `path`,
+    flushed to disk and renamed over it. On any failure `path` is left as it was."""
     text = mission_text(mission, path)
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with replaced(Path(path)) as f:
+        f.write(text)
 
 
 # --- comparison ------------------------------------------------------------------------------
