@@ -373,14 +373,9 @@ def run_server(argv: Sequence[str]) -> int:
     sysid, bind = resolve_endpoint(args.instance, args.sysid, args.mavlink)
     if args.require_signing and args.signing_key is None:
         parser.error("--require-signing needs --signing-key FILE")
-    key = None
-    if args.signing_key is not None:
-        from swarm_companion.signing import SigningKeyError, read_key
+    from swarm_companion.signing import key_argument
 
-        try:
-            key = read_key(args.signing_key)
-        except SigningKeyError as e:
-            parser.error(f"--signing-key: {e}")
+    key = key_argument(parser, args.signing_key)
     if _missing("sim", "sim-autopilot"):
         return 2
 

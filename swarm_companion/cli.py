@@ -222,14 +222,9 @@ def run_daemon(argv: Sequence[str]) -> int:
             losses[side] = None if text is None else parse_loss(text)
         except ValueError as e:
             p.error(f"--{side}-loss: {e}")
-    key = None
-    if a.signing_key is not None:
-        from .signing import SigningKeyError, read_key
+    from .signing import key_argument
 
-        try:
-            key = read_key(a.signing_key)
-        except SigningKeyError as e:
-            p.error(f"--signing-key: {e}")
+    key = key_argument(p, a.signing_key)
     rate = 50.0 if a.rate_hz is None else a.rate_hz
     if not 1.0 <= rate <= 400.0:
         p.error(f"--rate-hz must be within 1..400, got {rate}")

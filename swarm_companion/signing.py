@@ -21,6 +21,7 @@ owner only: ``swarm-gcs keygen FILE`` writes one.
 
 from __future__ import annotations
 
+import argparse
 import enum
 import hashlib
 import hmac
@@ -96,6 +97,19 @@ def read_key(path: str | os.PathLike[str]) -> bytes:
     except ValueError:
         bad = next(c for c in text if c not in "0123456789abcdefABCDEF")
         raise SigningKeyError(f"signing key {p}: {bad!r} is not a hex digit") from None
+
+
+def key_argument(
+    parser: argparse.ArgumentParser, path: str | os.PathLike[str] | None
+) -> bytes | None:
+    """A command's ``--signing-key`` read with `read_key` (None when not given); a key that
+    cannot be read ends the command through ``parser.error``, naming the option and why."""
+    if path is None:
+        return None
+    try:
+        return read_key(path)
+    except SigningKeyError as e:
+        parser.error(f"--signing-key: {e}")
 
 
 def write_key(
