@@ -245,7 +245,7 @@ class _ModeWorker(threading.Thread):
         link = self._link
         if self._escape_off or not link.engaged or link.mode() is not FlightMode.GUIDED:
             return
-        if link.autopilot_kind is not AutopilotKind.ARDUPILOT:  # PX4 would leave Offboard
+        if link.autopilot_kind is not AutopilotKind.ARDUPILOT:  # PX4 keeps no such point
             return
         own = link.own_state()
         if own is None:

@@ -15,8 +15,11 @@ priority rank, so that no two escaping UAVs share a height). The point is far en
 the climb to end before the loiter circle begins (the climb at ``climb_mps``, then
 ``margin_s`` more, and two loiter radii, where the turn onto the circle begins), since a
 circle begun at the formation's height would cross the paths of the UAVs behind; and a
-companion restarted within that time finds its aircraft still straight on over its slot. PX4 is left alone: a DO_REPOSITION there leaves Offboard for Hold, and its
-own COM_OBL_RC_ACT decides (deploy/README.md).
+companion restarted within that time finds its aircraft still straight on over its slot.
+
+PX4 is left alone. Its commander answers a DO_REPOSITION without the change-mode flag
+UNSUPPORTED and, with it, switches to Hold (AUTO_LOITER): it keeps no fallback point for
+Offboard, and its own COM_OBL_RC_ACT decides (deploy/README.md).
 """
 
 from __future__ import annotations
