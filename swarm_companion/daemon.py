@@ -189,6 +189,7 @@ class _ModeWorker(threading.Thread):
         self._rank: int | None = None
         self._escape_off = not self._escape.enabled
         self._escape_warned: set[str] = set()
+        self._last_try = -math.inf  # wall s of the last mode request (MODE_RETRY_S apart)
 
     def set_escape_rank(self, rank: int | None) -> None:
         """The priority rank to escape by while following (None: not following)."""
@@ -208,13 +209,14 @@ class _ModeWorker(threading.Thread):
             self._cond.notify()
 
     def run(self) -> None:
-        last_try = last_escape = -math.inf
+        last_escape = -math.inf
         while True:
             with self._cond:
                 self._cond.wait(timeout=0.2)
                 if self._halt:
                     return
                 wish = self._wish
+            self._mode_round(wish)  # (first: in each round the mode comes before the point)
             rank = self._rank
             if rank is not None and time.monotonic() - last_escape >= self._escape.period_s:
                 last_escape = time.monotonic()
@@ -222,16 +224,18 @@ class _ModeWorker(threading.Thread):
                     self._send_escape(rank)
                 except Exception:  # an unanswered command must not kill the daemon
                     log.exception("escape point not sent")
-            target = WISH_TO_MODE.get(wish)
-            if target is None or (self._link.mode() is target and not self._adopt(target)):
-                continue
-            if time.monotonic() - last_try < MODE_RETRY_S:
-                continue
-            last_try = time.monotonic()
-            try:
-                self._apply(wish, target)
-            except Exception:  # a refused or failed command must not kill the daemon
-                log.exception("mode change to %s failed", target.name)
+
+    def _mode_round(self, wish: ModeWish) -> None:
+        target = WISH_TO_MODE.get(wish)
+        if target is None or (self._link.mode() is target and not self._adopt(target)):
+            return
+        if time.monotonic() - self._last_try < MODE_RETRY_S:
+            return
+        self._last_try = time.monotonic()
+        try:
+            self._apply(wish, target)
+        except Exception:  # a refused or failed command must not kill the daemon
+            log.exception("mode change to %s failed", target.name)
 
     def _adopt(self, target: FlightMode) -> bool:
         """Ask for GUIDED although the autopilot is in it already? Yes once, for a companion
