@@ -41,10 +41,13 @@ def test_the_closing_follower_yields_up_and_keeps_15_m(tmp_path: Path) -> None:
     assert tracks is not None
     t = tracks.t_s
     up = -(tracks.pos_ned_m[1, :, 2] - tracks.pos_ned_m[0, :, 2])
-    # above the leader while it closes in: its slot 25 m up, climbed to at about 2.5 m/s, so
-    # 15 m up after 6 s; from 8 s to the clear (a yield ended 9.6 s after it began in one CI
-    # run: the end depends on how fast the follower closes, which the seconds before START vary)
-    window = (t > yields[0]["t_s"] + 8.0) & (t < clears[0]["t_s"])
+    # above the leader from 6 s into the yield to its clear, or over the last 0.5 s before the
+    # clear if that comes sooner: its slot is raised 25 m and it climbs there (measured
+    # 16.4-18.6 m up after 5-6 s).
+    # How long it yields depends on how far it has closed in the seconds before START, which
+    # vary: yields of 5.8 s (it was 21.7 m behind at START) to 9.6 s were seen in CI runs
+    t_yield, t_clear = yields[0]["t_s"], clears[0]["t_s"]
+    window = (t >= min(t_yield + 6.0, t_clear - 0.5)) & (t <= t_clear)
     assert window.any(), (yields, clears)
     assert up[window].min() >= 15.0
     assert report["min_separation_m"] >= 15.0
