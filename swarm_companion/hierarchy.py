@@ -56,7 +56,10 @@ chains skip it, as they did while it was lost, and its own frontal is its first 
 ancestor (the acting leader, with the difference of the two leader-frame positions, when it is
 the planned leader). The monitor marks a peer returning on its LOST to ALIVE transition (unless the own UAV heard
 no one until a state timeout before: then it was the one cut off, and the others come back
-as they were); the
+as they were; or unless it was lost for less than `RETURN_MIN_OUTAGE_S`: a peer whose states
+only stalled that briefly, its companion flying on, is where it was, and a planned leader so
+marked would be kept from the lead until the rule's time limit, as one that flapped at
+start-up once was, for two minutes); the
 caller, who knows where the aircraft are, says when it is *settled* (back within a radius of
 its slot, or after a time limit) with :meth:`HierarchyMonitor.settle`. Every UAV judges this
 from the same broadcast states, so they agree without talking, up to a sample's delay. The
@@ -76,6 +79,10 @@ from swarm_companion.formation import Formation, Vec3
 from swarm_companion.state import Role
 
 DEFAULT_STATE_TIMEOUT_S = 0.5
+RETURN_MIN_OUTAGE_S = 1.0
+"""A peer lost for less than this (from its loss to its return, s) is not *returning*. A
+companion restarted, a frozen computer or a cut link silence a UAV for longer; a link that only
+stalls (a burst of loss, a slow start-up) does not move it from its slot."""
 """Default state staleness timeout, s (ArduPilot uses 3 s, Paparazzi 2 s; see module doc)."""
 
 
@@ -427,6 +434,7 @@ class HierarchyMonitor:
         self._formation = formation
         self._assignment = assignment(formation, {self._own_id})
         self._returning: dict[int, float] = {}  # peers back from a loss: since when, s
+        self._lost_at: dict[int, float] = {}  # peers lost: when, s
         self._alive: set[int] = set()  # the ALIVE peers after the last input
         self._alone_end_s = -math.inf  # when this UAV last began to hear someone again, s
 
@@ -474,11 +482,19 @@ class HierarchyMonitor:
                     self._alone_end_s = tr.t_s
                 self._alive.add(tr.uav_id)
                 recent = tr.t_s - self._alone_end_s <= self._tracker.state_timeout_s
-                if tr.old is PeerState.LOST and not recent and tr.uav_id in self._formation:
+                outage = tr.t_s - self._lost_at.pop(tr.uav_id, -math.inf)
+                if (
+                    tr.old is PeerState.LOST
+                    and not recent
+                    and outage >= RETURN_MIN_OUTAGE_S
+                    and tr.uav_id in self._formation
+                ):
                     self._returning[tr.uav_id] = tr.t_s
             else:
                 self._alive.discard(tr.uav_id)
                 self._returning.pop(tr.uav_id, None)
+                if tr.new is PeerState.LOST:
+                    self._lost_at[tr.uav_id] = tr.t_s
         new = assignment(
             self._formation, self._tracker.alive_ids() | {self._own_id}, self._returning
         )

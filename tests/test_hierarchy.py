@@ -14,6 +14,7 @@ from numpy.testing import assert_allclose
 from swarm_companion.formation import Formation, Slot, TrackingMode, load, v_formation
 from swarm_companion.hierarchy import (
     DEFAULT_STATE_TIMEOUT_S,
+    RETURN_MIN_OUTAGE_S,
     Assignment,
     HierarchyMonitor,
     PeerState,
@@ -564,3 +565,27 @@ def test_peers_heard_again_by_a_uav_that_heard_no_one_are_not_returning() -> Non
     monitor.on_state(5, 3.51)  # later than that: the others were here, 5 was the one away
     assert monitor.returning == {5: 3.51}
     assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)
+
+
+def test_a_peer_lost_for_less_than_a_second_is_not_returning() -> None:
+    """As once at a SITL start-up: the leader's states stall past the 0.5 s timeout (lost at
+    0.51 s) and come again 0.05 s later. It never left its place, so it leads at once; lost
+    for 1.0 s (RETURN_MIN_OUTAGE_S) or more, it would be returning (and a planned leader kept
+    from the lead until the rule's time limit)."""
+    monitor = HierarchyMonitor(V5, own_id=2)
+    for peer in (1, 3, 4, 5):
+        monitor.on_state(peer, 0.0)
+    for peer in (3, 4, 5):
+        monitor.on_state(peer, 0.5)
+    lost = monitor.tick(0.51)
+    assert [(tr.uav_id, tr.new) for tr in lost.transitions] == [(1, PeerState.LOST)]
+    assert monitor.own() is not None and monitor.own().role is Role.LEADER  # promoted
+    monitor.on_state(1, 0.56)
+    assert monitor.returning == {}
+    assert monitor.own() == UavAssignment(2, Role.FOLLOWER, 1, (-30.0, -30.0, 0.0), 1, False)
+    # lost again and back after exactly RETURN_MIN_OUTAGE_S: returning this time
+    for peer in (3, 4, 5):
+        monitor.on_state(peer, 1.0)
+    assert [tr.uav_id for tr in monitor.tick(1.07).transitions] == [1]
+    monitor.on_state(1, 1.07 + RETURN_MIN_OUTAGE_S)
+    assert monitor.returning == {1: pytest.approx(2.07)}
