@@ -781,19 +781,7 @@ class MavlinkVehicle:
 
     def _on_command_int(self, msg: Any) -> list[Any]:
         if int(msg.command) == mavlink.MAV_CMD_DO_REPOSITION:  # needs the frame: its own path
-            result = self._reposition(msg)
-            if result == mavlink.MAV_RESULT_DENIED:
-                self.counters.rejected_values += 1
-            return [
-                mavlink.MAVLink_command_ack_message(
-                    mavlink.MAV_CMD_DO_REPOSITION,
-                    result,
-                    0,
-                    0,
-                    msg.get_srcSystem(),
-                    msg.get_srcComponent(),
-                )
-            ]
+            return self._answer(msg, mavlink.MAV_CMD_DO_REPOSITION, self._reposition(msg), [])
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
         return self._command(msg, int(msg.command), tuple(float(p) for p in params))
 
@@ -829,14 +817,16 @@ class MavlinkVehicle:
 
     def _command(self, msg: Any, cmd: int, p: tuple[float, ...]) -> list[Any]:
         handler = self._COMMANDS.get(cmd)
-        extra: list[Any] = []
         if handler is None:
-            result = mavlink.MAV_RESULT_UNSUPPORTED
             self.counters.unsupported_commands += 1
-        else:
-            result, extra = handler(self, p)
-            if result == mavlink.MAV_RESULT_DENIED:
-                self.counters.rejected_values += 1
+            return self._answer(msg, cmd, mavlink.MAV_RESULT_UNSUPPORTED, [])
+        result, extra = handler(self, p)
+        return self._answer(msg, cmd, result, extra)
+
+    def _answer(self, msg: Any, cmd: int, result: int, extra: list[Any]) -> list[Any]:
+        """The COMMAND_ACK for ``msg`` (a DENIED counted as a rejected value), then ``extra``."""
+        if result == mavlink.MAV_RESULT_DENIED:
+            self.counters.rejected_values += 1
         ack = mavlink.MAVLink_command_ack_message(
             cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )

@@ -598,11 +598,8 @@ class SimVehicle:
         (`FS_GUIDED_ACT` = 1); the loiter there turns counter-clockwise if ``ccw``."""
         if self.mode != FlightMode.GUIDED:
             return False
-        c = self.config
-        n, e, _ = pymap3d.geodetic2ned(
-            lat_deg, lon_deg, c.home_alt_m, c.home_lat_deg, c.home_lon_deg, c.home_alt_m
-        )
-        self._guided_wp = _NavTarget(float(n), float(e), float(alt_rel_m))
+        n, e, _ = self._geo.point_to_ned(lat_deg, lon_deg, self.config.home_alt_m)
+        self._guided_wp = _NavTarget(n, e, float(alt_rel_m))
         self._guided_wp_dir = -1.0 if ccw else 1.0
         self._guided_wp_circling = False
         return True

@@ -481,10 +481,11 @@ class CompanionCore:
 
     @property
     def rank(self) -> int | None:
-        """This UAV's priority rank in the current assignment (0 the leader, 1 the first
-        follower, ...; None if it is not a live member)."""
-        uavs = self.monitor.assignment.uavs
-        return list(uavs).index(self.uav_id) if self.uav_id in uavs else None
+        """This UAV's rank in the formation's priority order (0 the planned leader, 1 the first
+        follower, ...: `UavAssignment.rank`, the same whoever else is lost); None if it is not
+        a live member."""
+        own = self.monitor.own()
+        return None if own is None else own.rank
 
     def _isolation(
         self, t_s: float, role: Role

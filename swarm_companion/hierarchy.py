@@ -79,11 +79,11 @@ from swarm_companion.formation import Formation, Vec3
 from swarm_companion.state import Role
 
 DEFAULT_STATE_TIMEOUT_S = 0.5
+"""Default state staleness timeout, s (ArduPilot uses 3 s, Paparazzi 2 s; see module doc)."""
 RETURN_MIN_OUTAGE_S = 1.0
 """A peer lost for less than this (from its loss to its return, s) is not *returning*. A
 companion restarted, a frozen computer or a cut link silence a UAV for longer; a link that only
 stalls (a burst of loss, a slow start-up) does not move it from its slot."""
-"""Default state staleness timeout, s (ArduPilot uses 3 s, Paparazzi 2 s; see module doc)."""
 
 
 class PeerState(enum.Enum):
