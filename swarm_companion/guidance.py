@@ -292,9 +292,13 @@ class SpeedLoop:
     ``τ·ë + (1 + Kd)·ė + Kp·e = 0``: the defaults Kp 0.6 1/s (10 m behind → +6 m/s) and
     Kd 1.2 give ζ ≈ 1 for τ = 2 s (and more damping for the 0.3 s of the default throttle
     loop). Ki 0.01 1/s² removes steady offsets (e.g. in turns).
-    Anti-windup: the integral only runs within ``integral_zone_m`` (10 m) of the slot, only
+    Anti-windup: the integral only runs within ``integral_zone_m`` (3 m) of the slot, only
     when the unclamped command is inside the limits or the error drives it back inside
-    (conditional integration), and is clamped to ±``(max - min)/Ki``. Limits 15–36 m/s (the
+    (conditional integration), and is clamped to ±``(max - min)/Ki``. The zone is narrow
+    because the integral must learn the steady offset, not the join: with a 10 m zone a
+    follower's closing and overshoot inside it wound the integral to −40…−60 m·s in light
+    turbulence, which then held it a metre behind its slot for minutes (−0.6 m/s of command
+    unwinding at about 1 m·s per second). Limits 15–36 m/s (the
     Aerosonde's level top speed is about 37 m/s, docs/aerosonde.md).
 
     Far to the side of its slot the along-track error alone would mislead: a follower level
@@ -317,7 +321,7 @@ class SpeedLoop:
     kp_per_s: float = 0.6
     kd: float = 1.2
     ki_per_s2: float = 0.01
-    integral_zone_m: float = 10.0
+    integral_zone_m: float = 3.0
     min_airspeed_mps: float = 15.0
     max_airspeed_mps: float = 36.0
     cross_gain_per_s: float = 0.3

@@ -122,7 +122,10 @@ def test_a_study_can_give_every_companion_its_controller() -> None:
     assert before.slot_frame.value == "heading" and before.reference.bandwidth_radps == 0.0
     assert before.speed_loop.wind_feedforward is False and before.join.widen_per_m == 0.0
     assert before.speed_loop.brake_mps2 == 0.0 and before.join.carrot_ahead is False
-    assert before.join.layer_m == 0.0
+    assert before.join.layer_m == 0.0 and before.speed_loop.integral_zone_m == 10.0
+    # every row before the last flies the former 10 m integral zone
+    for _, table, _ in ROWS[:-1]:
+        assert sc.formation.guidance.merged(table).config().speed_loop.integral_zone_m == 10.0
     assert ROWS[0][2] is OLD_CONTROLLER and OLD_CONTROLLER.limits.pitch_max_rad < 0.35
     # the last row is today's defaults
     assert ROWS[-1][1] == {} and ROWS[-1][2] is None
@@ -145,3 +148,15 @@ def test_swarm_sim_run_lays_guidance_over_the_scenario(
     assert flown == [0.0, 10.0]
     assert main(["run", scen, "--guidance", "join.layer_x=1"]) == 2
     assert "unknown key 'layer_x'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rows", ["99", "x", "-1"])
+def test_the_side_by_side_refuses_a_row_it_does_not_have(
+    rows: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sim_autopilot.swarm.ablation import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--rows", rows])
+    assert e.value.code == 2
+    assert "--rows must be" in capsys.readouterr().err

@@ -411,8 +411,8 @@ def test_far_abeam_the_cross_track_floor_keeps_the_speed_up() -> None:
     cmd, _ = loop.command(-500.0, 0.0, 20.0, 0.1, z, np.array([40.0, 80.0, 100.0, 1000.0]))
     assert_allclose(cmd, [15.0, 15.0 + 9.0, 15.0 + 15.0, 36.0])
     # close to the slot the floor is far below the along-track command: no effect
-    cmd, _ = loop.command(4.0, -1.0, 20.0, 0.1, SpeedLoopState.zeros(), 45.0)
-    assert_allclose(cmd, 20.0 + 0.6 * 4.0 - 1.2 * 1.0 + 0.01 * 4.0 * 0.1)
+    cmd, _ = loop.command(2.0, -1.0, 20.0, 0.1, SpeedLoopState.zeros(), 45.0)
+    assert_allclose(cmd, 20.0 + 0.6 * 2.0 - 1.2 * 1.0 + 0.01 * 2.0 * 0.1)
 
 
 def test_speed_loop_anti_windup() -> None:
@@ -426,12 +426,31 @@ def test_speed_loop_anti_windup() -> None:
     # the error reverses: the command leaves saturation at once (no stored windup)
     cmd, st = loop.command(-1.0, 0.0, 35.0, 0.1, st)
     assert_allclose(cmd, 35.0 - 0.6 - 0.001)
-    # a steady 5 m error integrates only until the command saturates (23 + 0.01·I = 36)
+    # a steady 2.5 m error integrates only until the command saturates (21.5 + 0.01·I = 36),
+    # 1.25 m·s a step
     st = SpeedLoopState.zeros()
     for _ in range(3000):
-        cmd, st = loop.command(5.0, 0.0, 20.0, 0.5, st)
-    assert 1300.0 <= float(st.integral_m_s) <= 1302.5
+        cmd, st = loop.command(2.5, 0.0, 20.0, 0.5, st)
+    assert 1450.0 <= float(st.integral_m_s) <= 1451.25
     assert float(cmd) == 36.0
+
+
+def test_the_integral_learns_the_steady_offset_not_the_join() -> None:
+    # a follower closes on its slot, overshoots and comes back: 1 s at each error (m). Only the
+    # samples within the 3 m zone count: 2.5 - 2.5 = 0 m·s. The former 10 m zone also took
+    # the join's 10, 5, 3.5 and the overshoot's -4, -8: 6.5 m·s, which then held the follower
+    # behind its slot until it unwound
+    errors = [10.0, 5.0, 3.5, 2.5, -2.5, -4.0, -8.0]
+    for loop, want in ((SpeedLoop(), 0.0), (SpeedLoop(integral_zone_m=10.0), 6.5)):
+        st = SpeedLoopState.zeros()
+        for e in errors:
+            _, st = loop.command(e, 0.0, 20.0, 1.0, st)
+        assert_allclose(st.integral_m_s, want, atol=1e-12)
+    # the edge: 2.9 m counts, 3.1 m does not
+    _, st = SpeedLoop().command(2.9, 0.0, 20.0, 1.0, SpeedLoopState.zeros())
+    assert_allclose(st.integral_m_s, 2.9)
+    _, st = SpeedLoop().command(3.1, 0.0, 20.0, 1.0, SpeedLoopState.zeros())
+    assert_allclose(st.integral_m_s, 0.0)
 
 
 def test_speed_loop_rejects_bad_config_and_input() -> None:
@@ -481,9 +500,10 @@ def test_guidance_step_hand_case_and_batch_equals_single() -> None:
     assert_allclose(out.along_error_m, 10.0)
     assert_allclose(out.slot_error_m, 10.0)
     # own wind 0 (ground velocity = airspeed along the heading): feed-forward |v_slot| = 20
-    assert_allclose(out.airspeed_cmd_mps, 20.0 + 0.6 * 10.0 + 0.01 * 10.0 * 0.02)
+    # (10 m is outside the 3 m integral zone: no integral term)
+    assert_allclose(out.airspeed_cmd_mps, 20.0 + 0.6 * 10.0)
     assert_allclose(out.accel_ned_mps2, 0.0, atol=1e-12)  # aim dead ahead
-    assert_allclose(st.speed.integral_m_s, 10.0 * 0.02)
+    assert_allclose(st.speed.integral_m_s, 0.0)
     # a batch of three followers equals three single calls
     rng = np.random.default_rng(9)
     pos = rng.normal(0, 100, (3, 3))

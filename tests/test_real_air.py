@@ -84,17 +84,12 @@ def test_steady_wind_and_any_start_heading(name: str) -> None:
     assert_formed_and_safe(rep, rms_max_m=0.8)
 
 
-# where the light-turbulence floor of 1.5 m rms is not reached yet (open), what is: the
-# straight east run holds at 1.505 m here (1.499 m in the in-process engine, a rounding apart)
-LIGHT_RMS_NOT_YET_M = {"v5_straight_east_light": 1.52}
-
-
 @pytest.mark.parametrize("name", LIGHT)
 def test_the_paper_maneuvers_in_light_turbulence(name: str) -> None:
     rep = fly(name)
     assert rep["environment"]["turbulence"] == "light"
     assert rep["environment"]["gusts"] == "field"
-    assert_formed_and_safe(rep, rms_max_m=LIGHT_RMS_NOT_YET_M.get(name, 1.5))
+    assert_formed_and_safe(rep, rms_max_m=1.5)
 
 
 @pytest.mark.parametrize("name", MODERATE)

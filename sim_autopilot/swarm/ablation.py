@@ -1,7 +1,7 @@
 """The guidance's real-air measures side by side: the guidance before them, then each added in turn.
 
     python -m sim_autopilot.swarm.ablation [SCENARIO] [--turbulence light] [--seeds 1,2,3]
-        [--duration-s 330] [--after-s 200] [--workers 2]
+        [--duration-s 330] [--after-s 200] [--workers 2] [--rows K,K,...]
 
 Each row flies the scenario in-process (`engine.InProcessRun`) in the shared turbulence field
 with some of today's defaults taken back: the ``[guidance]`` tables of the row are laid over
@@ -45,8 +45,9 @@ and pitch within ±20°."""
 PITCH_20_CONTROLLER = SetpointController(limits=_PITCH_20)
 """Today's throttle loop with the pitch limits of before (±20°)."""
 
-_OLD_SPEED = {"wind_feedforward": False, "kp_per_s": 0.3, "kd": 0.5, "brake_mps2": 0.0}
-_NO_BRAKE = {"brake_mps2": 0.0}
+_ZONE_10 = {"integral_zone_m": 10.0}
+_OLD_SPEED = {"wind_feedforward": False, "kp_per_s": 0.3, "kd": 0.5, "brake_mps2": 0.0, **_ZONE_10}
+_NO_BRAKE = {"brake_mps2": 0.0, **_ZONE_10}
 _NO_LAYER = {"layer_m": 0.0}
 _NO_WIDEN = {"widen_per_m": 0.0, "carrot_ahead": False, **_NO_LAYER}
 _NO_CARROT = {"carrot_ahead": False, **_NO_LAYER}
@@ -88,10 +89,15 @@ ROWS: tuple[tuple[str, dict[str, Any], SetpointController | None], ...] = (
         PITCH_20_CONTROLLER,
     ),
     ("+ pitch limits 25 deg", {**_COURSE, "speed": _NO_BRAKE, "join": _NO_CARROT}, None),
-    ("+ braking curve", {**_COURSE, "join": _NO_CARROT}, None),
-    ("+ carrot ahead of a follower past its slot", {**_COURSE, "join": _NO_LAYER}, None),
-    ("+ formation frame", {"join": _NO_LAYER}, None),
-    ("+ join layers (the defaults)", {}, None),
+    ("+ braking curve", {**_COURSE, "speed": _ZONE_10, "join": _NO_CARROT}, None),
+    (
+        "+ carrot ahead of a follower past its slot",
+        {**_COURSE, "speed": _ZONE_10, "join": _NO_LAYER},
+        None,
+    ),
+    ("+ formation frame", {"speed": _ZONE_10, "join": _NO_LAYER}, None),
+    ("+ join layers", {"speed": _ZONE_10}, None),
+    ("+ speed integral within 3 m (the defaults)", {}, None),
 )
 """(label, [guidance] laid over the formation's, every companion's controller (None: the
 default one))."""
@@ -146,7 +152,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=330.0)
     p.add_argument("--after-s", type=float, default=200.0)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--rows", metavar="K,K,...", help="fly only these rows (0: the first; default: all)"
+    )
     a = p.parse_args(argv)
+    rows = list(range(len(ROWS)))
+    if a.rows is not None:
+        try:
+            rows = [int(x) for x in a.rows.split(",")]
+        except ValueError:
+            p.error(f"--rows must be comma-separated row numbers, got {a.rows!r}")
+        if not all(0 <= r < len(ROWS) for r in rows):
+            p.error(f"--rows must be within 0..{len(ROWS) - 1}, got {a.rows!r}")
     try:
         seeds = [int(x) for x in a.seeds.split(",")]
     except ValueError:
@@ -157,11 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--after-s must be within 0..--duration-s, got {a.after_s}")
     if a.workers < 1:
         p.error(f"--workers must be >= 1, got {a.workers}")
-    tasks = [
-        (a.scenario, r, a.turbulence, s, a.duration_s, a.after_s)
-        for r in range(len(ROWS))
-        for s in seeds
-    ]
+    tasks = [(a.scenario, r, a.turbulence, s, a.duration_s, a.after_s) for r in rows for s in seeds]
     with ProcessPoolExecutor(max_workers=a.workers) as pool:
         for out in pool.map(_fly, tasks):
             extra = ""
