@@ -113,8 +113,9 @@ def test_the_level_turn_in_moderate_turbulence_forms_and_holds() -> None:
 def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -> None:
     # the stress option: every UAV in its own gust stream (the differential gust between
     # neighbours about 2.5 x the shared field's). Floors met: no collision, >= 10 m apart
-    # (35-36 m today). Not met yet: a second-row follower whose stream pushes it at its
-    # minimum airspeed faster than its frontal UAV drifts up to 190 m ahead of its slot
+    # (35-36 m today). Not met yet: a follower whose own stream gives it an updraft and a
+    # tailwind its frontal UAV does not get drifts up to 170 m ahead of its slot (350 m at
+    # seed 3)
     rep = _group(STREAMS, 10.0, "streams")[name]
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0
