@@ -5,8 +5,9 @@
 
 Each row flies the scenario in-process (`engine.InProcessRun`) in the shared turbulence field
 with some of today's defaults taken back: the ``[guidance]`` tables of the row are laid over
-the formation's, the rows before the throttle change fly the controller's old gains, and the
-rows before the pitch change its old ±20° limits. It prints, per row and seed, the slot error
+the formation's, the rows before the throttle change fly the controller's old gains, the
+rows before the pitch change its old ±20° limits, and every row before the last the speed
+integral's old 10 m zone. It prints, per row and seed, the slot error
 of every follower after ``--after-s`` (rms and max; the slot at its frontal UAV's position,
 turned by the leader's course, `SlotFrame.FORMATION`, the same yardstick for every row), the
 closest approach of any two UAVs over the whole run, and for the first row the leader's
