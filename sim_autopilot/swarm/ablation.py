@@ -159,12 +159,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = p.parse_args(argv)
     rows = list(range(len(ROWS)))
     if a.rows is not None:
-        try:
-            rows = [int(x) for x in a.rows.split(",")]
-        except ValueError:
-            p.error(f"--rows must be comma-separated row numbers, got {a.rows!r}")
-        if not all(0 <= r < len(ROWS) for r in rows):
-            p.error(f"--rows must be within 0..{len(ROWS) - 1}, got {a.rows!r}")
+        from .cli import _number_list
+
+        rows = [int(r) for r in _number_list(p, "--rows", a.rows, 0, len(ROWS) - 1, whole=True)]
     try:
         seeds = [int(x) for x in a.seeds.split(",")]
     except ValueError:

@@ -270,22 +270,21 @@ def apply_wish(v: SimVehicle, d: Decision) -> None:
 
 def keep_escape(
     v: SimVehicle, core: CompanionCore, d: Decision, own: OwnSample, rule: GuidedEscape
-) -> bool:
+) -> None:
     """The daemon's escape point (`swarm_companion.escape`), kept as its mode worker keeps it:
-    an engaged follower in GUIDED moves the guided waypoint there; True if it did. Skipped for
-    an autopilot that never flies the guided waypoint (FS_GUIDED_ACT 0: same flight)."""
+    an engaged follower in GUIDED moves the guided waypoint there. Skipped for an autopilot
+    that never flies the guided waypoint (FS_GUIDED_ACT 0: same flight)."""
     if not (d.engaged and d.role is Role.FOLLOWER and v.mode == FlightMode.GUIDED):
-        return False
+        return
     rank = core.rank
     if rank is None or v.params["FS_GUIDED_ACT"] < 0.5:
-        return False
+        return
     point = escape_point(
         own.lat_deg, own.lon_deg, own.alt_m, own.vel_ned_mps, rank, core.fallback.layer_m, rule
     )
-    if point is None:
-        return False
-    lat, lon, alt_amsl = point
-    return v.reposition(lat, lon, alt_amsl - v.config.home_alt_m, False)
+    if point is not None:
+        lat, lon, alt_amsl = point
+        v.reposition(lat, lon, alt_amsl - v.config.home_alt_m, False)
 
 
 @dataclass
@@ -451,8 +450,9 @@ class InProcessRun:
                                 )  # fmt: skip
                     v = self.vehicles[u]
                     apply_wish(v, d)
-                    if t >= next_escape[u] and keep_escape(v, core, d, owns[u], escape):
+                    if t >= next_escape[u]:  # once a period, tried or not, as the daemon
                         next_escape[u] = t + escape.period_s
+                        keep_escape(v, core, d, owns[u], escape)
                     if d.setpoint is not None:
                         sp = d.setpoint
                         if v.set_attitude_target(sp.q_body_to_ned, sp.body_rates_radps, sp.thrust):
