@@ -680,6 +680,7 @@ class CompanionCore:
             turn_rate_ff_radps=g.turn_rate_ff_radps,
             gamma_ref_rad=gamma_ref,
             euler_rate_cmd_radps=g.euler_rate_cmd_radps if self._coordinating else None,
+            along_error_m=g.along_error_m,
         )
         self._fstate = (g.speed_integral_m_s, g.frontal_euler_rate_radps, cstate, law_integral)
         return sp, g.slot_error_m, g.slot_ned_m
@@ -709,6 +710,7 @@ class CompanionCore:
             turn_rate_ff_radps=out.turn_rate_ff_radps,
             gamma_ref_rad=gamma_ref,
             euler_rate_cmd_radps=out.euler_rate_cmd_radps if self._coordinating else None,
+            along_error_m=out.along_error_m,
         )
         s0, s1, s2 = np.asarray(out.slot_ned_m, dtype=float).tolist()
         return ScalarSetpoint.from_setpoint(sp), float(out.slot_error_m), (s0, s1, s2)

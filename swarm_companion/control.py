@@ -142,7 +142,16 @@ class ThrottleGains:
     most the maximum: thrust can take no more energy out, so height takes it, and the
     guidance brings the height back when the speed is down (the way TECS gives speed priority
     when the throttle saturates). Unbounded, it pitched a follower 20° up in moderate
-    turbulence. ``flight_path_tau_s``: the pitch
+    turbulence.
+
+    ``speed_priority_ahead_m`` (10 m): speed priority for a follower that has overshot. While
+    it trades (throttle at its minimum, too fast) *and* is more than this far ahead of its
+    slot along the track (``along_error_m`` below −10 m, given by the guidance), the
+    guidance's call to descend toward a slot below it is dropped: diving turns height into
+    the speed that carries it farther ahead, and at idle nothing takes that speed out again.
+    It holds or gains height instead and sheds the speed. Nearer the slot height keeps its
+    priority (tried from the slot on, it shook the light-turbulence V: slot rms 0.89 → 1.12 m
+    in `v5_straight_east_light`). ``inf`` turns it off. ``flight_path_tau_s``: the pitch
     loop's time constant used to turn a vertical acceleration into a flight-path change,
     ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
     """
@@ -154,8 +163,16 @@ class ThrottleGains:
     energy_trade_rad_per_mps: float = 0.05
     energy_trade_margin_mps: float = 0.5
     energy_trade_max_rad: float = 0.15
+    speed_priority_ahead_m: float = 10.0
     flight_path_tau_s: float = 1.0
     g_mps2: float = G_MPS2
+
+    def __post_init__(self) -> None:
+        if not self.speed_priority_ahead_m >= 0.0:  # NaN fails too
+            raise ValueError(
+                "ThrottleGains.speed_priority_ahead_m must be >= 0 (inf: off), got "
+                f"{self.speed_priority_ahead_m}"
+            )
 
 
 def trim_throttle(airspeed_mps: ArrayLike) -> FloatArray:
@@ -329,13 +346,16 @@ class SetpointController:
         turn_rate_ff_radps: ArrayLike | None = None,
         gamma_ref_rad: ArrayLike | None = None,
         euler_rate_cmd_radps: ArrayLike | None = None,
+        along_error_m: ArrayLike | None = None,
     ) -> tuple[AttitudeSetpoint, ControlState]:
         """One control step of ``dt_s`` seconds.
 
         ``turn_rate_ff_radps``: feed-forward turn rate (rad/s, + right), normally the frontal
         UAV's filtered course rate; ``gamma_ref_rad``: reference flight-path angle (default the
         own one); ``euler_rate_cmd_radps``: attitude-coordination rate command (guidance
-        `AttitudeCoordination`), sent as body rates when given.
+        `AttitudeCoordination`), sent as body rates when given; ``along_error_m``: the
+        guidance's along-track slot error (m, + behind), for the speed priority of
+        `ThrottleGains` (None: not applied).
         """
         accel = np.asarray(accel_ned_mps2, dtype=np.float64)
         v_cmd = np.asarray(airspeed_cmd_mps, dtype=np.float64)
@@ -350,6 +370,7 @@ class SetpointController:
             and (turn_rate_ff_radps is None or np.ndim(turn_rate_ff_radps) == 0)
             and (gamma_ref_rad is None or np.ndim(gamma_ref_rad) == 0)
             and (euler_rate_cmd_radps is None or np.shape(euler_rate_cmd_radps) == (3,))
+            and (along_error_m is None or np.ndim(along_error_m) == 0)
         ):
             return self._step_single(  # `step_floats` checks dt and finiteness
                 accel,
@@ -360,6 +381,7 @@ class SetpointController:
                 turn_rate_ff_radps,
                 gamma_ref_rad,
                 euler_rate_cmd_radps,
+                along_error_m,
             )
         if not math.isfinite(dt_s) or dt_s < 0.0:
             raise ValueError(f"SetpointController.step: dt_s must be finite and >= 0, got {dt_s}")
@@ -405,6 +427,11 @@ class SetpointController:
                 np.minimum(gains.energy_trade_rad_per_mps * excess, gains.energy_trade_max_rad),
                 0.0,
             )
+            if along_error_m is not None:  # overshot and trading: no descent for height
+                ahead = np.asarray(along_error_m, dtype=np.float64) < -gains.speed_priority_ahead_m
+                trade = trade + np.where(
+                    trading & ahead, np.maximum(gamma_ref - gamma_cmd, 0.0), 0.0
+                )
             pushing_out = ((raw >= lim.thrust_max) & (err > 0.0)) | (
                 (raw <= lim.thrust_min) & (err < 0.0)
             )
@@ -463,6 +490,7 @@ class SetpointController:
         turn_rate_ff_radps: ArrayLike | None,
         gamma_ref_rad: ArrayLike | None,
         euler_rate_cmd_radps: ArrayLike | None,
+        along_error_m: ArrayLike | None = None,
     ) -> tuple[AttitudeSetpoint, ControlState]:
         """`step` for one vehicle: `step_floats` wrapped in arrays."""
         a_n, a_e, a_d = accel.tolist()
@@ -486,6 +514,7 @@ class SetpointController:
             else _as_float(turn_rate_ff_radps),
             gamma_ref_rad=None if gamma_ref_rad is None else _as_float(gamma_ref_rad),
             euler_rate_cmd_radps=rates,
+            along_error_m=None if along_error_m is None else _as_float(along_error_m),
         )
         new_state = ControlState(
             bank_rad=np.array(nxt.bank_rad),
@@ -506,6 +535,7 @@ class SetpointController:
         turn_rate_ff_radps: float | None = None,
         gamma_ref_rad: float | None = None,
         euler_rate_cmd_radps: Vec3 | None = None,
+        along_error_m: float | None = None,
     ) -> tuple[ScalarSetpoint, ScalarControlState]:
         """`step` for one vehicle with floats: the array code's equations in the same order."""
         v_cmd = airspeed_cmd_mps
@@ -563,6 +593,9 @@ class SetpointController:
             excess = -err - gains.energy_trade_margin_mps
             if raw <= lim.thrust_min and excess > 0.0:
                 trade = min(gains.energy_trade_rad_per_mps * excess, gains.energy_trade_max_rad)
+                ahead = along_error_m is not None and along_error_m < -gains.speed_priority_ahead_m
+                if ahead and dgamma < 0.0:  # overshot and trading: no descent for height
+                    trade -= dgamma
             pushing_out = (raw >= lim.thrust_max and err > 0.0) or (
                 raw <= lim.thrust_min and err < 0.0
             )

@@ -291,6 +291,7 @@ class FollowerBatch:
             turn_rate_ff_radps=out.turn_rate_ff_radps,
             gamma_ref_rad=gamma_ref,
             euler_rate_cmd_radps=out.euler_rate_cmd_radps if cfg.coordination.enabled else None,
+            along_error_m=out.along_error_m,
         )
         self._gstate = _keep_tree(on, gnext, gstate)
         self._cstate = _keep_tree(on, cnext, self._cstate)

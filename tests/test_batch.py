@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from sim_autopilot.swarm.batch import BatchOptions, BatchRun
-from sim_autopilot.swarm.cli import main
+from sim_autopilot.swarm.cli import _fmt, main
 from sim_autopilot.swarm.engine import EngineOptions, InProcessRun
 from sim_autopilot.swarm.scenario import load_scenario
 
@@ -155,6 +155,11 @@ def test_swarm_sim_batch_prints_each_run_and_writes_the_reports(
     assert [r["seed"] for r in doc["reports"]] == [40, 41, 42]
     assert all(r["mode"] == "batch" and r["sim_time_s"] == 20.0 for r in doc["reports"])
     assert doc["aircraft_steps_per_s"] > 0
+    # the farthest from its slot once reached, as the report has it (it starts formed)
+    assert "since m" in text
+    for row, rep in zip(rows[:3], doc["reports"], strict=True):
+        since = rep["formation"]["slot_error_max_since_reached_m"]
+        assert since is not None and row[5] == _fmt(since)
 
 
 def test_swarm_sim_batch_plots_every_run_from_its_kept_tracks(

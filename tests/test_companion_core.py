@@ -360,6 +360,7 @@ class _BatchedController(SetpointController):
         turn_rate_ff_radps: Any = None,
         gamma_ref_rad: Any = None,
         euler_rate_cmd_radps: Any = None,
+        along_error_m: Any = None,
     ) -> tuple[AttitudeSetpoint, ControlState]:
         def batch(x: Any, ndim: int) -> Any:
             return None if x is None else _add_axis(x, ndim)
@@ -373,6 +374,7 @@ class _BatchedController(SetpointController):
             turn_rate_ff_radps=batch(turn_rate_ff_radps, 0),
             gamma_ref_rad=batch(gamma_ref_rad, 0),
             euler_rate_cmd_radps=batch(euler_rate_cmd_radps, 1),
+            along_error_m=batch(along_error_m, 0),
         )
         assert sp.q_body_to_ned.shape == (1, 4) and nxt.bank_rad.shape == (1,)
         type(self).calls += 1

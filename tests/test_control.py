@@ -382,3 +382,54 @@ def test_climb_feedforward_and_energy_trade_hand_values(scalar: bool) -> None:
     thrust, pitch = step([20.4, 0, 0], 20.4, 20.0, [0, 0, 0])
     assert_allclose(thrust, 0.555 - 0.8 * 0.4, atol=1e-9)
     assert_allclose(pitch, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scalar", [True, False])
+def test_a_follower_far_past_its_slot_at_idle_does_not_dive_for_height(scalar: bool) -> None:
+    """Hand-worked: the speed priority of `ThrottleGains.speed_priority_ahead_m` (10 m). 3 m/s
+    too fast at 23 m/s, the guidance asking for 1 m/s² down (a slot below): Δγ = −1·1/23 =
+    −0.0434783 rad, and the energy trade adds 0.05·2.5 = 0.125 rad (the throttle at 0)."""
+    lim = ControlLimits(thrust_rate_max_per_s=100.0, pitch_rate_max_radps=100.0)
+    ctrl = SetpointController(limits=lim, gains=ThrottleGains(ki_per_m=0.0))
+
+    def step(airspeed: float, a_down: float, along: float | None) -> tuple[float, float]:
+        own = own_state([airspeed, 0, 0], airspeed=airspeed)
+        accel = [0.0, 0.0, a_down]
+        if scalar:
+            sp, _ = ctrl.step_floats(
+                (0.0, 0.0, a_down), own.scalar(), 20.0, 0.02,
+                ScalarControlState.initial(own.scalar()), along_error_m=along,
+            )  # fmt: skip
+            return float(sp.thrust), float(sp.pitch_rad)  # type: ignore[arg-type]
+        spa, _ = ctrl.step(
+            accel, own, 20.0, 0.02, ControlState.initial(own),
+            along_error_m=None if along is None else np.array(along),
+        )  # fmt: skip
+        return float(spa.thrust), float(spa.pitch_rad)  # type: ignore[arg-type]
+
+    dgamma = -1.0 / 23.0
+    # no along-track error given, or 5 m ahead, or exactly 10 m ahead: height keeps priority
+    for along in (None, -5.0, -10.0):
+        thrust, pitch = step(23.0, 1.0, along)
+        assert thrust == 0.0
+        assert_allclose(pitch, dgamma + 0.125, atol=1e-9)
+    # 11 m ahead: the descent is dropped, the trade alone is left
+    thrust, pitch = step(23.0, 1.0, -11.0)
+    assert thrust == 0.0
+    assert_allclose(pitch, 0.125, atol=1e-9)
+    # a climb is kept: 1 m/s² up at 11 m ahead
+    _, pitch = step(23.0, -1.0, -11.0)
+    assert_allclose(pitch, -dgamma + 0.125, atol=1e-9)
+    # not trading (0.4 m/s fast, throttle 0.555 − 0.32 − 2.2/20.4 > 0): it descends as asked
+    thrust, pitch = step(20.4, 1.0, -50.0)
+    assert_allclose(thrust, 0.555 - 0.8 * 0.4 - 2.2 / 20.4, atol=1e-9)
+    assert_allclose(pitch, -1.0 / 20.4, atol=1e-9)
+    # behind its slot (along > 0) nothing changes
+    _, pitch = step(23.0, 1.0, 30.0)
+    assert_allclose(pitch, dgamma + 0.125, atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.nan])
+def test_a_negative_or_nan_speed_priority_distance_is_refused(bad: float) -> None:
+    with pytest.raises(ValueError, match="speed_priority_ahead_m must be >= 0"):
+        ThrottleGains(speed_priority_ahead_m=bad)

@@ -4,6 +4,7 @@ simulated autopilots joined by function calls, judged on the run report."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -123,12 +124,17 @@ def test_a_study_can_give_every_companion_its_controller() -> None:
     assert before.speed_loop.wind_feedforward is False and before.join.widen_per_m == 0.0
     assert before.speed_loop.brake_mps2 == 0.0 and before.join.carrot_ahead is False
     assert before.join.layer_m == 0.0 and before.speed_loop.integral_zone_m == 10.0
-    # every row before the last flies the former 10 m integral zone
-    for _, table, _ in ROWS[:-1]:
+    # every row before the last two flies the former 10 m integral zone, every row before
+    # the last no speed priority
+    for _, table, _ in ROWS[:-2]:
         assert sc.formation.guidance.merged(table).config().speed_loop.integral_zone_m == 10.0
+    assert sc.formation.guidance.merged(ROWS[-2][1]).config().speed_loop.integral_zone_m == 3.0
+    for _, _, controller in ROWS[:-1]:
+        assert controller is not None and controller.gains.speed_priority_ahead_m == math.inf
     assert ROWS[0][2] is OLD_CONTROLLER and OLD_CONTROLLER.limits.pitch_max_rad < 0.35
     # the last row is today's defaults
     assert ROWS[-1][1] == {} and ROWS[-1][2] is None
+    assert default.cores[2].controller.gains.speed_priority_ahead_m == 10.0
 
 
 def test_swarm_sim_run_lays_guidance_over_the_scenario(

@@ -141,7 +141,8 @@ def _state_at(t: float, uid: int, rng: np.random.Generator) -> tuple:
         1: (0.0, 0.0, 0.0),
         2: (-30.0, -30.0, 0.0),
         3: (-30.0, 30.0, 0.0),
-        4: (-40.0, -70.0, 5.0),  # 20 m ahead of its slot (-60, -60): widened
+        4: (-40.0, -70.0, -5.0),  # 20 m ahead of its slot (-60, -60), 5 m above: widened,
+        # and at idle too fast: the speed priority drops its descent
         5: (-420.0, 150.0, 20.0),  # far behind and below: layered
     }[uid]
     c, s = math.cos(yaw), math.sin(yaw)

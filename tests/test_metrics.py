@@ -603,6 +603,7 @@ def test_report_of_a_converging_flight() -> None:
         "slot_error_p95_m": 0.0,  # 96 zeros, two 3.5: index 0.95·97 = 92.15 is a zero
         "shape_error_rms_m": pytest.approx(math.sqrt(0.125), abs=1e-12),  # sqrt(3.5² / 98)
         "shape_error_max_m": 3.5,
+        "slot_error_max_since_reached_m": 3.5,
         "min_separation_after_convergence_m": pytest.approx(math.sqrt(1602.25), abs=1e-9),
         "tracking": "priority",
         "slot_frame": "heading",
@@ -623,6 +624,8 @@ def test_report_of_a_converging_flight() -> None:
         "shape_error_rms_m": None,
         "shape_error_max_m": None,
         "initial_slot_distance_m": None,
+        "reached_slot_s": None,
+        "slot_error_max_since_reached_m": None,
         "guided_from_s": None,
         "setpoints_received": None,
         "setpoint_rate_hz": None,
@@ -645,6 +648,8 @@ def test_report_of_a_converging_flight() -> None:
         "shape_error_rms_m": pytest.approx(0.5, abs=1e-12),
         "shape_error_max_m": 3.5,
         "initial_slot_distance_m": pytest.approx(initial, abs=1e-9),
+        "reached_slot_s": 8.0,  # 7 m at 7.75 s, 3.5 m at 8 s
+        "slot_error_max_since_reached_m": 3.5,
         "guided_from_s": 1.0,  # first GUIDED sample at t >= 0
         "setpoints_received": 1217,  # 1 + k/64 for k = 0 .. 1216
         "setpoint_rate_hz": pytest.approx(1217.0 / 19.0, abs=1e-12),  # over 1 .. 20 s
@@ -667,6 +672,8 @@ def test_report_of_a_converging_flight() -> None:
         "shape_error_rms_m": 0.0,
         "shape_error_max_m": 0.0,
         "initial_slot_distance_m": pytest.approx(initial, abs=1e-9),
+        "reached_slot_s": 8.0,
+        "slot_error_max_since_reached_m": 3.5,
         "guided_from_s": 0.0,  # GUIDED before START too, but counted from t = 0
         # 0 .. 10 s: k = 0 .. 639 (640), 12 .. 20 s: k = 768 .. 1280 (513): 1153 in 20 s
         "setpoints_received": 1153,

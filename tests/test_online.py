@@ -124,6 +124,52 @@ def test_a_follower_that_leaves_its_radius_starts_its_sums_again() -> None:
 _KW_2: dict[str, Any] = {"scenario": "x", "mode": "unit", "seed": 0, "wall_time_s": 1.0}
 
 
+def _thrown_out() -> Any:
+    """Leader 1 north at 20 m/s; 2 follows 1 and 3 follows 2, each 30 m behind (offset
+    (-30, 0, 0)); samples every 0.25 s, 0 .. 20 s. 2's slot error: 50 m to 1.75 s, exactly 5 m
+    (the radius) at 2 .. 4.75 s, 120 m at 5 .. 7.75 s (thrown out), 1 m from 8 s. 3 sits 6 m
+    behind its slot throughout (its slot moves with 2)."""
+    t = np.arange(0, 81) * 0.25
+    lead = np.stack([20.0 * t, np.zeros_like(t), np.full_like(t, -100.0)], axis=-1)
+    err = np.select([t < 2.0, t < 5.0, t < 8.0], [50.0, 5.0, 120.0], 1.0)
+    two = lead + np.stack([-30.0 - err, np.zeros_like(t), np.zeros_like(t)], axis=-1)
+    three = two + np.array([-36.0, 0.0, 0.0])
+    return make_tracks(t, {1: lead, 2: two, 3: three})
+
+
+THROWN = Formation(
+    "c", (1, 2, 3), {2: Slot(2, 1, (-30.0, 0.0, 0.0)), 3: Slot(3, 2, (-30.0, 0.0, 0.0))}
+)
+
+
+@pytest.mark.parametrize("engine", ["tracks", "online"])
+def test_how_far_a_follower_is_thrown_once_it_had_its_slot(engine: str) -> None:
+    """2 first reaches its slot at 2 s (an error of exactly the 5 m radius counts), is thrown
+    120 m from it at 5 s, and converges at 8 s: reached 2 s, max since 120 m (its max after
+    convergence is 1 m). 3, always 6 m off, never reaches its slot: None, None. The
+    formation's figure is the largest of those that reached: 120 m."""
+    args: dict[str, Any] = {"top_speed_mps": 36.0, **_KW_2}
+    if engine == "tracks":
+        rep = build_report(_thrown_out(), THROWN, **args)
+    else:
+        rep, _ = report_from_tracks(_thrown_out(), THROWN, **args)
+    v1, v2, v3 = rep["vehicles"]
+    assert (v1["reached_slot_s"], v1["slot_error_max_since_reached_m"]) == (None, None)
+    assert (v2["reached_slot_s"], v2["slot_error_max_since_reached_m"]) == (2.0, 120.0)
+    assert (v2["convergence_time_s"], v2["slot_error_max_m"]) == (8.0, 1.0)
+    assert (v3["reached_slot_s"], v3["slot_error_max_since_reached_m"]) == (None, None)
+    assert rep["formation"]["slot_error_max_since_reached_m"] == 120.0
+    # a 4.9 m radius: 2 first within it at 8 s, and never more than 1 m off since
+    rep = build_report(_thrown_out(), THROWN, converge_radius_m=4.9, **args)
+    assert (
+        rep["vehicles"][1]["reached_slot_s"],
+        rep["formation"]["slot_error_max_since_reached_m"],
+    ) == (8.0, 1.0)
+    # no follower ever within 0.5 m: the formation has no such figure
+    rep = build_report(_thrown_out(), THROWN, converge_radius_m=0.5, **args)
+    assert rep["formation"]["slot_error_max_since_reached_m"] is None
+
+
 def test_the_p95_of_evenly_spread_errors_is_read_from_the_histogram() -> None:
     """Follower 2's error grows from 0 to 4 m in 101 samples (0.04 m apart, t = 0 .. 25 s):
     always within 5 m, so converged at 0 with all 101 errors after it. numpy's 95th

@@ -113,13 +113,15 @@ def test_the_level_turn_in_moderate_turbulence_forms_and_holds() -> None:
 def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -> None:
     # the stress option: every UAV in its own gust stream (the differential gust between
     # neighbours about 2.5 x the shared field's). Floors met: no collision, >= 10 m apart
-    # (35-36 m today). Not met yet: a follower whose own stream gives it an updraft and a
-    # tailwind its frontal UAV does not get drifts up to 170 m ahead of its slot (350 m at
-    # seed 3)
+    # (36 m today). Not met yet, the floor of 100 m from its slot once reached: a follower
+    # whose own stream gives it an updraft or a tailwind its frontal UAV does not get, with
+    # its throttle at idle and its airspeed at the minimum, is carried 114 m (straight) and
+    # 131 m (helical) from its slot at this seed (207 m at seed 3, 150 m of it height)
     rep = _group(STREAMS, 10.0, "streams")[name]
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0
     assert rep["min_separation_m"] >= 10.0
+    assert rep["formation"]["slot_error_max_since_reached_m"] <= 140.0  # not 100 m yet
 
 
 def test_the_braking_curve_asks_no_more_than_drag_gives_at_idle() -> None:

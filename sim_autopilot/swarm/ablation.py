@@ -6,8 +6,9 @@
 Each row flies the scenario in-process (`engine.InProcessRun`) in the shared turbulence field
 with some of today's defaults taken back: the ``[guidance]`` tables of the row are laid over
 the formation's, the rows before the throttle change fly the controller's old gains, the
-rows before the pitch change its old ±20° limits, and every row before the last the speed
-integral's old 10 m zone. It prints, per row and seed, the slot error
+rows before the pitch change its old ±20° limits, every row before the last two the speed
+integral's old 10 m zone, and every row before the last no speed priority for a follower
+that has overshot (`ThrottleGains.speed_priority_ahead_m`). It prints, per row and seed, the slot error
 of every follower after ``--after-s`` (rms and max; the slot at its frontal UAV's position,
 turned by the leader's course, `SlotFrame.FORMATION`, the same yardstick for every row), the
 closest approach of any two UAVs over the whole run, and for the first row the leader's
@@ -35,16 +36,23 @@ from .engine import EngineOptions, InProcessRun
 from .scenario import load_scenario
 
 _PITCH_20 = ControlLimits(pitch_min_rad=math.radians(-20.0), pitch_max_rad=math.radians(20.0))
+_NO_PRIORITY = ThrottleGains(speed_priority_ahead_m=math.inf)
 OLD_CONTROLLER = SetpointController(
     limits=dataclasses.replace(_PITCH_20, thrust_rate_max_per_s=0.5),
-    gains=ThrottleGains(
-        kp_per_mps=0.1, ki_per_m=0.02, climb_ff_per_rad=0.0, energy_trade_rad_per_mps=0.0
+    gains=dataclasses.replace(
+        _NO_PRIORITY,
+        kp_per_mps=0.1,
+        ki_per_m=0.02,
+        climb_ff_per_rad=0.0,
+        energy_trade_rad_per_mps=0.0,
     ),
 )
 """The throttle loop before the real-air work: 0.1 per m/s, no climb share, no energy trade,
-and pitch within ±20°."""
-PITCH_20_CONTROLLER = SetpointController(limits=_PITCH_20)
-"""Today's throttle loop with the pitch limits of before (±20°)."""
+no speed priority, and pitch within ±20°."""
+PITCH_20_CONTROLLER = SetpointController(limits=_PITCH_20, gains=_NO_PRIORITY)
+"""Today's throttle loop with the pitch limits of before (±20°), without the speed priority."""
+NO_PRIORITY_CONTROLLER = SetpointController(gains=_NO_PRIORITY)
+"""Today's controller without the speed priority of a follower that has overshot."""
 
 _ZONE_10 = {"integral_zone_m": 10.0}
 _OLD_SPEED = {"wind_feedforward": False, "kp_per_s": 0.3, "kd": 0.5, "brake_mps2": 0.0, **_ZONE_10}
@@ -89,16 +97,25 @@ ROWS: tuple[tuple[str, dict[str, Any], SetpointController | None], ...] = (
         {**_COURSE, "speed": _NO_BRAKE, "join": _NO_CARROT},
         PITCH_20_CONTROLLER,
     ),
-    ("+ pitch limits 25 deg", {**_COURSE, "speed": _NO_BRAKE, "join": _NO_CARROT}, None),
-    ("+ braking curve", {**_COURSE, "speed": _ZONE_10, "join": _NO_CARROT}, None),
+    (
+        "+ pitch limits 25 deg",
+        {**_COURSE, "speed": _NO_BRAKE, "join": _NO_CARROT},
+        NO_PRIORITY_CONTROLLER,
+    ),
+    (
+        "+ braking curve",
+        {**_COURSE, "speed": _ZONE_10, "join": _NO_CARROT},
+        NO_PRIORITY_CONTROLLER,
+    ),
     (
         "+ carrot ahead of a follower past its slot",
         {**_COURSE, "speed": _ZONE_10, "join": _NO_LAYER},
-        None,
+        NO_PRIORITY_CONTROLLER,
     ),
-    ("+ formation frame", {"speed": _ZONE_10, "join": _NO_LAYER}, None),
-    ("+ join layers", {"speed": _ZONE_10}, None),
-    ("+ speed integral within 3 m (the defaults)", {}, None),
+    ("+ formation frame", {"speed": _ZONE_10, "join": _NO_LAYER}, NO_PRIORITY_CONTROLLER),
+    ("+ join layers", {"speed": _ZONE_10}, NO_PRIORITY_CONTROLLER),
+    ("+ speed integral within 3 m", {}, NO_PRIORITY_CONTROLLER),
+    ("+ speed priority past 10 m ahead (the defaults)", {}, None),
 )
 """(label, [guidance] laid over the formation's, every companion's controller (None: the
 default one))."""

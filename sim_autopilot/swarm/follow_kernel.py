@@ -50,7 +50,7 @@ from swarm_companion.reference import MAX_SUBSTEP_S
 STATE_COLS = 17
 MEM_COLS = 25
 OUT_COLS = 10
-P_COLS = 49
+P_COLS = 50
 LAW_PP, LAW_PN, LAW_NGL, LAW_PID = 0.0, 1.0, 2.0, 3.0
 _FRAMES = {SlotFrame.BODY: 0.0, SlotFrame.HEADING: 1.0, SlotFrame.COURSE: 2.0}
 _FRAMES[SlotFrame.FORMATION] = 3.0
@@ -81,7 +81,7 @@ def _law_row(law: object) -> tuple[float, float, float, float, float]:
 
 def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray:
     """The configuration as the kernel reads it, one row of `P_COLS` (the order below; the
-    law's kind and coefficients at 26 and 45-48)."""
+    law's kind and coefficients at 26 and 45-48, the speed priority's distance at 49)."""
     g, c = guidance, controller
     sl, co, j, lim, gn = g.speed_loop, g.coordination, g.join, c.limits, c.gains
     kind, la, lb, lc, ld = _law_row(g.law)
@@ -141,6 +141,7 @@ def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray
             lb,
             lc,
             ld,
+            gn.speed_priority_ahead_m,
         ]
     )
 
@@ -457,6 +458,8 @@ def follow_step(
             excess = -err - p[40]
             if raw_t <= p[32] and excess > 0.0:
                 trade = min(p[39] * excess, p[41])
+                if along < -p[49] and dgamma < 0.0:  # overshot and trading: no descent
+                    trade -= dgamma
             pushing_t = (raw_t >= p[33] and err > 0.0) or (raw_t <= p[32] and err < 0.0)
             if not pushing_t:
                 t_int = t_int + err * dt

@@ -32,6 +32,12 @@ stretch lasts at least `converge_hold_s` (10 s). A follower at its slot from 100
 300 s run has not converged. The formation has converged when every follower has, at the latest
 of their times.
 
+Reached: a follower first reached its slot at `reached_slot_s`, its first sample with a slot
+error of at most `converge_radius_m`, whether it stayed or not. `slot_error_max_since_reached_m`
+is its largest slot error from then to the end: how far a follower that once had its slot was
+thrown from it again (None for both when it never got there). The formation's is the largest
+over the followers that reached their slots.
+
 `convergence_bound_s` of a follower: the earliest time at which an aircraft leaving the
 follower's position at t = 0 in a straight line at `top_speed_mps` could be within
 `converge_radius_m` of the follower's shape slot, moving as it moved with the leader's recorded
@@ -684,6 +690,8 @@ _FOLLOWER_FIELDS = (
     "shape_error_rms_m",
     "shape_error_max_m",
     "initial_slot_distance_m",
+    "reached_slot_s",
+    "slot_error_max_since_reached_m",
     "guided_from_s",
     "setpoints_received",
     "setpoint_rate_hz",
@@ -710,6 +718,17 @@ def _ratio(num: float | None, den: float | None) -> float | None:
 
 def _max(x: np.ndarray) -> float | None:
     return float(x.max()) if x.size else None
+
+
+def reached_figures(t: np.ndarray, e: np.ndarray, radius_m: float) -> dict[str, float | None]:
+    """A follower's ``reached_slot_s`` (its first sample within ``radius_m`` of its slot) and
+    ``slot_error_max_since_reached_m`` (its largest slot error from that sample to the end,
+    however briefly it stayed); both None when it never came within the radius."""
+    inside = np.flatnonzero(e <= radius_m)
+    if not inside.size:
+        return {"reached_slot_s": None, "slot_error_max_since_reached_m": None}
+    k = int(inside[0])
+    return {"reached_slot_s": float(t[k]), "slot_error_max_since_reached_m": float(e[k:].max())}
 
 
 def build_report(
@@ -751,10 +770,11 @@ def build_report(
         convergence_time_s, convergence_bound_s, convergence_ratio, converge_radius_m,
         converge_hold_s, slot_error_rms_m, slot_error_max_m, slot_error_p95_m, shape_error_rms_m,
         shape_error_max_m (all followers, t >= the formation's convergence),
-        min_separation_after_convergence_m, tracking, slot_frame, guidance}; vehicles [{id, role,
+        slot_error_max_since_reached_m, min_separation_after_convergence_m, tracking, slot_frame, guidance}; vehicles [{id, role,
         frontal_id, guided_from_s, convergence_time_s, convergence_bound_s, convergence_ratio,
         slot_error_rms_m, slot_error_max_m, shape_error_rms_m, shape_error_max_m (t >= its own
-        convergence), initial_slot_distance_m, setpoints_received, setpoint_rate_hz,
+        convergence), initial_slot_distance_m, reached_slot_s,
+        slot_error_max_since_reached_m, setpoints_received, setpoint_rate_hz,
         setpoint_rate_min_1s_hz, setpoint_gap_max_s, setpoint_deadline_misses, failsafes,
         lost_at_s (None unless `Tracks.alive` has it lost), extras}]
         (the same keys in every entry, None where they do not apply: the leader has no slot and
@@ -801,6 +821,7 @@ def build_report(
             shape_error_rms_m=_rms(sh[own]),
             shape_error_max_m=_max(sh[own]),
             initial_slot_distance_m=float(e[0]),
+            **reached_figures(t, e, converge_radius_m),
         )
         g0 = (guided_from_s or {}).get(fid)
         if g0 is None:
@@ -1013,6 +1034,9 @@ def report_from_figures(
             "slot_error_p95_m": p95,
             "shape_error_rms_m": figures.shape_after[0],
             "shape_error_max_m": figures.shape_after[1],
+            "slot_error_max_since_reached_m": _max_of(
+                f.get("slot_error_max_since_reached_m") for f in fol.values()
+            ),
             "min_separation_after_convergence_m": sep["holding"]["min_separation_m"],
             "tracking": formation.tracking.value,
             "slot_frame": slot_frame.value,
@@ -1022,6 +1046,12 @@ def report_from_figures(
         "replanned": figures.replanned,
         "events": ev,
     }
+
+
+def _max_of(values: Any) -> float | None:
+    """The largest of the values that are not None; None when all are."""
+    got = [v for v in values if v is not None]
+    return max(got) if got else None
 
 
 def _rms(x: np.ndarray) -> float | None:

@@ -7,7 +7,8 @@ by the definitions of `metrics` (every distance still exact for straight-line mo
 samples). What is kept per run instead of its tracks:
 
 - per follower, the sums of its slot and shape errors since it last left its radius (its
-  convergence time is the start of that stretch, its rms and max those sums'), its start
+  convergence time is the start of that stretch, its rms and max those sums'), the first time
+  it was within its radius and its largest slot error since, its start
   position and the first time its shape slot came within reach (`convergence_bound_s`,
   searched interval by interval), its first GUIDED sample and its setpoint stream (count,
   first second, longest gap, deadline misses, and the arrivals of the last second, for the
@@ -95,7 +96,8 @@ _I_COLS = 4
     _F_W_AZ_M2,
 ) = range(12)
 _F_P0, _F_QREL = 12, 15  # start position (3), last shape slot - start (3)
-_F_COLS = 18
+_F_REACHED_T, _F_SINCE_MAX = 18, 19  # first time within the radius (nan: never), max since
+_F_COLS = 20
 # run columns: integers (ri) and floats (rf)
 _R_START, _R_N, _R_MIN_PAIR = 0, 1, 2
 _R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0, _R_MIN, _R_GATHER, _R_HOLD, _R_MIN_T = range(9)
@@ -326,6 +328,13 @@ def _step(
                     if math.isfinite(tau):
                         ff[f, _F_BOUND] = t_prev + tau
             ff[f, _F_QREL], ff[f, _F_QREL + 1], ff[f, _F_QREL + 2] = q1x, q1y, q1z
+            # reached: the first sample within the radius, and the largest error since
+            if math.isnan(ff[f, _F_REACHED_T]):
+                if e <= rc:
+                    ff[f, _F_REACHED_T] = t
+                    ff[f, _F_SINCE_MAX] = e
+            else:
+                ff[f, _F_SINCE_MAX] = max(ff[f, _F_SINCE_MAX], e)
             # convergence: sums since the follower last left its radius
             if e <= rc:
                 _add_errors(ff[f], fi[f, _I_N_OWN], t, e, sh)
@@ -562,6 +571,7 @@ class OnlineMetrics:
         self._fi[:, _I_GUIDED_K] = -1
         self._ff = np.zeros((n_f, _F_COLS))
         self._ff[:, _F_BOUND] = np.nan
+        self._ff[:, _F_REACHED_T] = np.nan
         self._ri = np.zeros((n_r, 3), dtype=np.int64)
         self._rf = np.zeros((n_r, 9))
         self._rf[:, _R_MIN : _R_HOLD + 1] = math.inf
@@ -673,6 +683,7 @@ class OnlineMetrics:
             fi, ff = self._fi[f], self._ff[f]
             n_own = int(fi[_I_N_OWN])
             conv = float(ff[_F_T0]) if n_own and t_end - ff[_F_T0] >= hold else None
+            never = math.isnan(ff[_F_REACHED_T])  # never within its radius
             entry: dict[str, Any] = {
                 "convergence_time_s": conv,
                 "convergence_bound_s": None if math.isnan(ff[_F_BOUND]) else float(ff[_F_BOUND]),
@@ -681,6 +692,8 @@ class OnlineMetrics:
                 "shape_error_rms_m": math.sqrt(ff[_F_SSUM2] / n_own) if conv is not None else None,
                 "shape_error_max_m": float(ff[_F_SMAX]) if conv is not None else None,
                 "initial_slot_distance_m": float(ff[_F_INITIAL]),
+                "reached_slot_s": None if never else float(ff[_F_REACHED_T]),
+                "slot_error_max_since_reached_m": None if never else float(ff[_F_SINCE_MAX]),
                 "guided_from_s": float(ff[_F_GUIDED_T]) if fi[_I_GUIDED_K] >= 0 else None,
             }
             if fi[_I_GUIDED_K] >= 0:
