@@ -146,12 +146,15 @@ class ThrottleGains:
 
     ``speed_priority_ahead_m`` (10 m): speed priority for a follower that has overshot. While
     it trades (throttle at its minimum, too fast) *and* is more than this far ahead of its
-    slot along the track (``along_error_m`` below −10 m, given by the guidance), the
+    slot along the track (``along_error_m``, given by the guidance, low-passed with the time
+    constant ``speed_priority_tau_s``, 1 s, below −10 m), the
     guidance's call to descend toward a slot below it is dropped: diving turns height into
     the speed that carries it farther ahead, and at idle nothing takes that speed out again.
     It holds or gains height instead and sheds the speed. Nearer the slot height keeps its
     priority (tried from the slot on, it shook the light-turbulence V: slot rms 0.89 → 1.12 m
-    in `v5_straight_east_light`). ``inf`` turns it off. ``flight_path_tau_s``: the pitch
+    in `v5_straight_east_light`). The filter keeps noise on the measured slot from firing it:
+    unfiltered, 30 % noise on the frontal UAV's measured position (12.7 m) raised the slot rms
+    of `swarm-sim sensitivity` from 5.5 to 7.9 m (pure pursuit). ``inf`` turns it off. ``flight_path_tau_s``: the pitch
     loop's time constant used to turn a vertical acceleration into a flight-path change,
     ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
     """
@@ -164,6 +167,7 @@ class ThrottleGains:
     energy_trade_margin_mps: float = 0.5
     energy_trade_max_rad: float = 0.15
     speed_priority_ahead_m: float = 10.0
+    speed_priority_tau_s: float = 1.0
     flight_path_tau_s: float = 1.0
     g_mps2: float = G_MPS2
 
@@ -172,6 +176,11 @@ class ThrottleGains:
             raise ValueError(
                 "ThrottleGains.speed_priority_ahead_m must be >= 0 (inf: off), got "
                 f"{self.speed_priority_ahead_m}"
+            )
+        if not (math.isfinite(self.speed_priority_tau_s) and self.speed_priority_tau_s > 0.0):
+            raise ValueError(
+                "ThrottleGains.speed_priority_tau_s must be finite and > 0, got "
+                f"{self.speed_priority_tau_s}"
             )
 
 
@@ -310,6 +319,8 @@ class ControlState:
     pitch_rad: FloatArray
     thrust: FloatArray
     airspeed_integral_m: FloatArray
+    along_filtered_m: FloatArray = field(default_factory=lambda: np.array(math.nan))
+    """The along-track error low-passed for the speed priority (NaN: none yet)."""
 
     @staticmethod
     def initial(own: KinematicState, thrust: ArrayLike | None = None) -> ControlState:
@@ -324,6 +335,7 @@ class ControlState:
             pitch_rad=pitch,
             thrust=np.broadcast_to(np.asarray(thr, dtype=np.float64), roll.shape).copy(),
             airspeed_integral_m=np.zeros(roll.shape),
+            along_filtered_m=np.full(roll.shape, math.nan),
         )
 
 
@@ -413,6 +425,11 @@ class SetpointController:
 
         integral = state.airspeed_integral_m
         trade = np.zeros(np.shape(pitch_raw))
+        along_f = np.asarray(state.along_filtered_m, dtype=np.float64)
+        if along_error_m is not None:
+            along = np.asarray(along_error_m, dtype=np.float64)
+            k = min(dt_s / gains.speed_priority_tau_s, 1.0)
+            along_f = np.where(np.isnan(along_f), along, along_f + (along - along_f) * k)
         thrust_out: FloatArray | None
         if self.thrust_mode is ThrustMode.THROTTLE:
             err = v_cmd - own.airspeed_mps
@@ -428,7 +445,7 @@ class SetpointController:
                 0.0,
             )
             if along_error_m is not None:  # overshot and trading: no descent for height
-                ahead = np.asarray(along_error_m, dtype=np.float64) < -gains.speed_priority_ahead_m
+                ahead = along_f < -gains.speed_priority_ahead_m
                 trade = trade + np.where(
                     trading & ahead, np.maximum(gamma_ref - gamma_cmd, 0.0), 0.0
                 )
@@ -477,6 +494,7 @@ class SetpointController:
             pitch_rad=np.asarray(pitch_cmd, dtype=np.float64),
             thrust=np.asarray(thrust, dtype=np.float64),
             airspeed_integral_m=np.asarray(integral, dtype=np.float64),
+            along_filtered_m=np.broadcast_to(along_f, np.shape(bank)).astype(np.float64),
         )
         return setpoint, new_state
 
@@ -508,6 +526,7 @@ class SetpointController:
                 float(state.pitch_rad),
                 float(state.thrust),
                 float(state.airspeed_integral_m),
+                float(state.along_filtered_m),
             ),
             turn_rate_ff_radps=None
             if turn_rate_ff_radps is None
@@ -521,6 +540,7 @@ class SetpointController:
             pitch_rad=np.array(nxt.pitch_rad),
             thrust=np.array(nxt.thrust),
             airspeed_integral_m=np.array(nxt.airspeed_integral_m),
+            along_filtered_m=np.array(nxt.along_filtered_m),
         )
         return sp.to_setpoint(), new_state
 
@@ -582,6 +602,12 @@ class SetpointController:
         thrust = state.thrust
         thrust_out: float | None = None
         trade = 0.0
+        along_f = state.along_filtered_m
+        if along_error_m is not None:
+            if math.isnan(along_f):
+                along_f = along_error_m
+            else:
+                along_f += (along_error_m - along_f) * min(dt_s / gains.speed_priority_tau_s, 1.0)
         if self.thrust_mode is ThrustMode.THROTTLE:
             err = v_cmd - own.airspeed_mps
             base = (
@@ -593,7 +619,7 @@ class SetpointController:
             excess = -err - gains.energy_trade_margin_mps
             if raw <= lim.thrust_min and excess > 0.0:
                 trade = min(gains.energy_trade_rad_per_mps * excess, gains.energy_trade_max_rad)
-                ahead = along_error_m is not None and along_error_m < -gains.speed_priority_ahead_m
+                ahead = along_error_m is not None and along_f < -gains.speed_priority_ahead_m
                 if ahead and dgamma < 0.0:  # overshot and trading: no descent for height
                     trade -= dgamma
             pushing_out = (raw >= lim.thrust_max and err > 0.0) or (
@@ -637,7 +663,7 @@ class SetpointController:
             rates_out,
             v_cmd,
         )
-        return setpoint, ScalarControlState(bank, pitch_cmd, thrust, integral)
+        return setpoint, ScalarControlState(bank, pitch_cmd, thrust, integral, along_f)
 
 
 class ScalarControlState(NamedTuple):
@@ -647,6 +673,7 @@ class ScalarControlState(NamedTuple):
     pitch_rad: float
     thrust: float
     airspeed_integral_m: float
+    along_filtered_m: float = math.nan
 
     @staticmethod
     def initial(own: ScalarKinematics, thrust: float | None = None) -> ScalarControlState:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -430,6 +431,52 @@ def test_a_follower_far_past_its_slot_at_idle_does_not_dive_for_height(scalar: b
 
 
 @pytest.mark.parametrize("bad", [-1.0, math.nan])
-def test_a_negative_or_nan_speed_priority_distance_is_refused(bad: float) -> None:
+def test_a_negative_or_nan_speed_priority_setting_is_refused(bad: float) -> None:
     with pytest.raises(ValueError, match="speed_priority_ahead_m must be >= 0"):
         ThrottleGains(speed_priority_ahead_m=bad)
+    with pytest.raises(ValueError, match="speed_priority_tau_s must be finite and > 0"):
+        ThrottleGains(speed_priority_tau_s=bad)
+    with pytest.raises(ValueError, match="speed_priority_tau_s"):
+        ThrottleGains(speed_priority_tau_s=0.0)
+
+
+@pytest.mark.parametrize("scalar", [True, False])
+def test_the_speed_priority_reads_the_along_track_error_low_passed(scalar: bool) -> None:
+    """Hand-worked: the filter of `ThrottleGains.speed_priority_tau_s` (1 s). From 0 m, a
+    steady −20 m at 0.02 s steps: after n steps −20·(1 − 0.98ⁿ), −9.938 m at n = 34 (the
+    descent kept), −10.139 m at n = 35 (dropped). A single noisy −50 m sample moves it 1 m."""
+    lim = ControlLimits(thrust_rate_max_per_s=100.0, pitch_rate_max_radps=100.0)
+    ctrl = SetpointController(limits=lim, gains=ThrottleGains(ki_per_m=0.0))
+    own = own_state([23.0, 0, 0], airspeed=23.0)
+    dgamma = -1.0 / 23.0
+    s_state = ScalarControlState.initial(own.scalar())._replace(along_filtered_m=0.0)
+    a_state = dataclasses.replace(ControlState.initial(own), along_filtered_m=np.array(0.0))
+
+    def step(along: float) -> tuple[float, float]:
+        nonlocal s_state, a_state
+        if scalar:
+            sp, s_state = ctrl.step_floats(
+                (0.0, 0.0, 1.0), own.scalar(), 20.0, 0.02, s_state, along_error_m=along
+            )
+            return float(sp.pitch_rad), s_state.along_filtered_m
+        spa, a_state = ctrl.step(
+            [0.0, 0.0, 1.0], own, 20.0, 0.02, a_state, along_error_m=np.array(along)
+        )
+        return float(spa.pitch_rad), float(a_state.along_filtered_m)
+
+    pitch, filt = step(-50.0)  # one outlier: 0 + (−50 − 0)·0.02
+    assert_allclose(filt, -1.0, atol=1e-12)
+    assert_allclose(pitch, dgamma + 0.125, atol=1e-9)
+    s_state = s_state._replace(along_filtered_m=0.0)
+    a_state = dataclasses.replace(a_state, along_filtered_m=np.array(0.0))
+    for n in range(1, 36):
+        pitch, filt = step(-20.0)
+        assert_allclose(filt, -20.0 * (1.0 - 0.98**n), atol=1e-9)
+        if n <= 34:
+            assert_allclose(pitch, dgamma + 0.125, atol=1e-9)
+    assert_allclose(pitch, 0.125, atol=1e-9)  # n = 35: below −10 m
+    # no state yet (NaN): the first error is taken as it is
+    fresh = ScalarControlState.initial(own.scalar())
+    assert math.isnan(fresh.along_filtered_m)
+    _, nxt = ctrl.step_floats((0.0, 0.0, 1.0), own.scalar(), 20.0, 0.02, fresh, along_error_m=-11.0)
+    assert nxt.along_filtered_m == -11.0

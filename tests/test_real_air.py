@@ -115,8 +115,8 @@ def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -
     # neighbours about 2.5 x the shared field's). Floors met: no collision, >= 10 m apart
     # (36 m today). Not met yet, the floor of 100 m from its slot once reached: a follower
     # whose own stream gives it an updraft or a tailwind its frontal UAV does not get, with
-    # its throttle at idle and its airspeed at the minimum, is carried 114 m (straight) and
-    # 131 m (helical) from its slot at this seed (207 m at seed 3, 150 m of it height)
+    # its throttle at idle and its airspeed at the minimum, is carried 119 m (straight) and
+    # 133 m (helical) from its slot at this seed (208 m at seed 3, 150 m of it height)
     rep = _group(STREAMS, 10.0, "streams")[name]
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0

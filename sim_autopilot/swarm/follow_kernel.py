@@ -24,7 +24,7 @@ batch may fly different laws and coefficients (the runs of `swarm-sim sensitivit
 Layouts: a state row is `STATE_COLS` wide (pos 3, vel 3, q 4, omega 3, airspeed, euler 3); a
 follower's memory `MEM_COLS` (v̂ 3, â 3, leader v̂ 3, leader â 3, started, leader on, speed
 integral, frontal Euler-rate filter 3, bank, pitch, thrust, throttle integral, PID integral
-3); its output `OUT_COLS` (roll, pitch, thrust (−1: none), body rates 3 (NaN: none), slot
+3, the along-track error filtered for the speed priority); its output `OUT_COLS` (roll, pitch, thrust (−1: none), body rates 3 (NaN: none), slot
 error, slot 3).
 """
 
@@ -48,9 +48,9 @@ from swarm_companion.laws import (
 from swarm_companion.reference import MAX_SUBSTEP_S
 
 STATE_COLS = 17
-MEM_COLS = 25
+MEM_COLS = 26
 OUT_COLS = 10
-P_COLS = 50
+P_COLS = 51
 LAW_PP, LAW_PN, LAW_NGL, LAW_PID = 0.0, 1.0, 2.0, 3.0
 _FRAMES = {SlotFrame.BODY: 0.0, SlotFrame.HEADING: 1.0, SlotFrame.COURSE: 2.0}
 _FRAMES[SlotFrame.FORMATION] = 3.0
@@ -81,7 +81,7 @@ def _law_row(law: object) -> tuple[float, float, float, float, float]:
 
 def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray:
     """The configuration as the kernel reads it, one row of `P_COLS` (the order below; the
-    law's kind and coefficients at 26 and 45-48, the speed priority's distance at 49)."""
+    law's kind and coefficients at 26 and 45-48, the speed priority's distance and time constant at 49-50)."""
     g, c = guidance, controller
     sl, co, j, lim, gn = g.speed_loop, g.coordination, g.join, c.limits, c.gains
     kind, la, lb, lc, ld = _law_row(g.law)
@@ -142,6 +142,7 @@ def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray
             lc,
             ld,
             gn.speed_priority_ahead_m,
+            gn.speed_priority_tau_s,
         ]
     )
 
@@ -432,8 +433,10 @@ def follow_step(
         if fresh:
             bank0, pitch0 = roll_o, pitch_o
             thrust0, t_int = _trim(o[13], _TRIM_V, _TRIM_T), 0.0
+            ahead_f = along
         else:
             bank0, pitch0, thrust0, t_int = m[18], m[19], m[20], m[21]
+            ahead_f = m[25] + (along - m[25]) * min(dt / p[50], 1.0)
         v_h = math.hypot(vo0, vo1)
         if v_h > EPS_SPEED_MPS:
             a_lat = a0 * (-vo1 / v_h) + a1 * (vo0 / v_h)
@@ -458,7 +461,7 @@ def follow_step(
             excess = -err - p[40]
             if raw_t <= p[32] and excess > 0.0:
                 trade = min(p[39] * excess, p[41])
-                if along < -p[49] and dgamma < 0.0:  # overshot and trading: no descent
+                if ahead_f < -p[49] and dgamma < 0.0:  # overshot and trading: no descent
                     trade -= dgamma
             pushing_t = (raw_t >= p[33] and err > 0.0) or (raw_t <= p[32] and err < 0.0)
             if not pushing_t:
@@ -489,4 +492,5 @@ def follow_step(
             m[15], m[16], m[17] = fl0, fl1, fl2
             m[18], m[19], m[20], m[21] = bank, pitch_cmd, thrust, t_int
             m[22], m[23], m[24] = i0, i1, i2
+            m[25] = ahead_f
             mem[i, :] = m
