@@ -147,16 +147,17 @@ class ThrottleGains:
     ``speed_priority_ahead_m`` (10 m): speed priority for a follower that has overshot. While
     it trades (throttle at its minimum, too fast) *and* is more than this far ahead of its
     slot along the track (``along_error_m``, given by the guidance, low-passed with the time
-    constant ``speed_priority_tau_s``, 1 s, below −10 m), the
-    guidance's call to descend toward a slot below it is dropped: diving turns height into
+    constant ``speed_priority_tau_s``, 1 s, below −10 m), the guidance's call to descend
+    toward a slot below it is dropped: diving turns height into
     the speed that carries it farther ahead, and at idle nothing takes that speed out again.
     It holds or gains height instead and sheds the speed. Nearer the slot height keeps its
     priority (tried from the slot on, it shook the light-turbulence V: slot rms 0.89 → 1.12 m
     in `v5_straight_east_light`). The filter keeps noise on the measured slot from firing it:
     unfiltered, 30 % noise on the frontal UAV's measured position (12.7 m) raised the slot rms
-    of `swarm-sim sensitivity` from 5.5 to 7.9 m (pure pursuit). ``inf`` turns it off. ``flight_path_tau_s``: the pitch
-    loop's time constant used to turn a vertical acceleration into a flight-path change,
-    ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
+    of `swarm-sim sensitivity` from 5.5 to 7.9 m (pure pursuit). ``inf`` turns it off.
+
+    ``flight_path_tau_s``: the pitch loop's time constant used to turn a vertical acceleration
+    into a flight-path change, ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
     """
 
     kp_per_mps: float = 0.8
