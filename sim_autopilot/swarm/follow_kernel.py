@@ -24,8 +24,8 @@ batch may fly different laws and coefficients (the runs of `swarm-sim sensitivit
 Layouts: a state row is `STATE_COLS` wide (pos 3, vel 3, q 4, omega 3, airspeed, euler 3); a
 follower's memory `MEM_COLS` (v̂ 3, â 3, leader v̂ 3, leader â 3, started, leader on, speed
 integral, frontal Euler-rate filter 3, bank, pitch, thrust, throttle integral, PID integral
-3, the along-track error filtered for the speed priority); its output `OUT_COLS` (roll, pitch, thrust (−1: none), body rates 3 (NaN: none), slot
-error, slot 3).
+3, the along-track error filtered for the speed priority); its output `OUT_COLS` (roll,
+pitch, thrust (−1: none), body rates 3 (NaN: none), slot error, slot 3).
 """
 
 from __future__ import annotations
@@ -81,7 +81,8 @@ def _law_row(law: object) -> tuple[float, float, float, float, float]:
 
 def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray:
     """The configuration as the kernel reads it, one row of `P_COLS` (the order below; the
-    law's kind and coefficients at 26 and 45-48, the speed priority's distance and time constant at 49-50)."""
+    law's kind and coefficients at 26 and 45-48, the speed priority's distance and time
+    constant at 49-50)."""
     g, c = guidance, controller
     sl, co, j, lim, gn = g.speed_loop, g.coordination, g.join, c.limits, c.gains
     kind, la, lb, lc, ld = _law_row(g.law)

@@ -770,7 +770,8 @@ def build_report(
         convergence_time_s, convergence_bound_s, convergence_ratio, converge_radius_m,
         converge_hold_s, slot_error_rms_m, slot_error_max_m, slot_error_p95_m, shape_error_rms_m,
         shape_error_max_m (all followers, t >= the formation's convergence),
-        slot_error_max_since_reached_m, min_separation_after_convergence_m, tracking, slot_frame, guidance}; vehicles [{id, role,
+        slot_error_max_since_reached_m, min_separation_after_convergence_m,
+        tracking, slot_frame, guidance}; vehicles [{id, role,
         frontal_id, guided_from_s, convergence_time_s, convergence_bound_s, convergence_ratio,
         slot_error_rms_m, slot_error_max_m, shape_error_rms_m, shape_error_max_m (t >= its own
         convergence), initial_slot_distance_m, reached_slot_s,
