@@ -49,22 +49,23 @@ difference of their leader-frame positions, so the whole shape is kept, translat
 leader. When a UAV comes back it takes its original rank and flies to its slot behind its
 planned frontal UAV again (or the first live one up its chain).
 
-A UAV that comes back after being lost (LOST to ALIVE: a restarted companion, a healed link)
-may be far from its slot, and a follower that re-attached to it at once would be pulled out
-of the formation after it. So a *returning* UAV leads no one until it is back: the others'
-chains skip it, as they did while it was lost, and its own frontal is its first settled
-ancestor (the acting leader, with the difference of the two leader-frame positions, when it is
-the planned leader). The monitor marks a peer returning on its LOST to ALIVE transition (unless the own UAV heard
-no one until a state timeout before: then it was the one cut off, and the others come back
-as they were; or unless it was lost for less than `RETURN_MIN_OUTAGE_S`: a peer whose states
-only stalled that briefly, its companion flying on, is where it was, and a planned leader so
-marked would be kept from the lead until the rule's time limit, as one that flapped at
-start-up once was, for two minutes); the
-caller, who knows where the aircraft are, says when it is *settled* (back within a radius of
-its slot, or after a time limit) with :meth:`HierarchyMonitor.settle`. Every UAV judges this
-from the same broadcast states, so they agree without talking, up to a sample's delay. The
-own UAV is always settled in its own view. A UAV seen for the first time (UNKNOWN to ALIVE, as
-at the start, when the formation is still to be gathered) is settled at once.
+A UAV that comes back after being lost (LOST to ALIVE: a restarted companion, a healed link) may be
+far from its slot, and a follower that re-attached to it at once would be pulled out of the
+formation after it. So a *returning* UAV leads no one until it is back: the others' chains skip it,
+as they did while it was lost, and its own frontal is its first settled ancestor (the acting leader,
+with the difference of the two leader-frame positions, when it is the planned leader). The monitor
+marks a peer returning on its LOST to ALIVE transition (unless the own UAV heard no one until a
+state timeout before: then it was the one cut off, and the others come back as they were; or unless
+it was lost for less than `RETURN_MIN_OUTAGE_S`: a peer whose states only stalled that briefly, its
+companion flying on, is where it was, and a planned leader so marked would be kept from the lead
+until the rule's time limit, as one that flapped at start-up once was, for two minutes; but a peer
+lost again while it was returning, as a restarted companion's first states may stall on a loaded
+computer, is returning again however short the gap, since its first return: it has not been seen in
+its slot); the caller, who knows where the aircraft are, says when it is *settled* (back within a
+radius of its slot, or after a time limit) with :meth:`HierarchyMonitor.settle`. Every UAV judges
+this from the same broadcast states, so they agree without talking, up to a sample's delay. The own
+UAV is always settled in its own view. A UAV seen for the first time (UNKNOWN to ALIVE, as at the
+start, when the formation is still to be gathered) is settled at once.
 """
 
 from __future__ import annotations
@@ -435,6 +436,7 @@ class HierarchyMonitor:
         self._assignment = assignment(formation, {self._own_id})
         self._returning: dict[int, float] = {}  # peers back from a loss: since when, s
         self._lost_at: dict[int, float] = {}  # peers lost: when, s
+        self._lost_returning: dict[int, float] = {}  # peers lost while returning: since when, s
         self._alive: set[int] = set()  # the ALIVE peers after the last input
         self._alone_end_s = -math.inf  # when this UAV last began to hear someone again, s
 
@@ -483,7 +485,12 @@ class HierarchyMonitor:
                 self._alive.add(tr.uav_id)
                 recent = tr.t_s - self._alone_end_s <= self._tracker.state_timeout_s
                 outage = tr.t_s - self._lost_at.pop(tr.uav_id, -math.inf)
-                if (
+                since = self._lost_returning.pop(tr.uav_id, None)
+                if tr.old is PeerState.LOST and since is not None and tr.uav_id in self._formation:
+                    # lost again before it was back: however short the gap, it is not in its
+                    # slot yet, and its time limit runs on from its first return
+                    self._returning[tr.uav_id] = since
+                elif (
                     tr.old is PeerState.LOST
                     and not recent
                     and outage >= RETURN_MIN_OUTAGE_S
@@ -492,9 +499,11 @@ class HierarchyMonitor:
                     self._returning[tr.uav_id] = tr.t_s
             else:
                 self._alive.discard(tr.uav_id)
-                self._returning.pop(tr.uav_id, None)
+                since = self._returning.pop(tr.uav_id, None)
                 if tr.new is PeerState.LOST:
                     self._lost_at[tr.uav_id] = tr.t_s
+                    if since is not None:
+                        self._lost_returning[tr.uav_id] = since
         new = assignment(
             self._formation, self._tracker.alive_ids() | {self._own_id}, self._returning
         )

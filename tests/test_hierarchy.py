@@ -589,3 +589,35 @@ def test_a_peer_lost_for_less_than_a_second_is_not_returning() -> None:
     assert [tr.uav_id for tr in monitor.tick(1.07).transitions] == [1]
     monitor.on_state(1, 1.07 + RETURN_MIN_OUTAGE_S)
     assert monitor.returning == {1: pytest.approx(2.07)}
+
+
+def test_a_returning_peer_that_stalls_again_is_still_returning() -> None:
+    """As in a clean-clone SITL run: UAV 2's restarted companion is heard at 35.29 s, its
+    states stall past the state timeout (lost at 35.80 s) and come again at 35.90 s. A gap of
+    0.1 s alone would not make it returning (RETURN_MIN_OUTAGE_S), but it had not been back in
+    its slot: it stays returning, since 35.29 s (its time limit runs on), and UAV 4 keeps
+    following the leader until it is settled."""
+    monitor = HierarchyMonitor(V5, own_id=4)
+    for peer in (1, 2, 3, 5):
+        monitor.on_state(peer, 0.0)
+    monitor.on_liveliness(2, False, 15.0)  # the companion killed
+    monitor.on_liveliness(2, True, 35.29)
+    monitor.on_state(2, 35.29)
+    assert monitor.returning == {2: 35.29}
+    for peer in (1, 3, 5):
+        monitor.on_state(peer, 35.79)
+    lost = monitor.tick(35.80)  # 0.51 s after 2's last state
+    assert [(tr.uav_id, tr.new) for tr in lost.transitions] == [(2, PeerState.LOST)]
+    assert monitor.returning == {}
+    monitor.on_state(2, 35.90)
+    assert monitor.returning == {2: 35.29}
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 1, (-60.0, -60.0, 0.0), 3, True)
+    monitor.settle(2)
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)
+    # settled, then a short stall: not returning (RETURN_MIN_OUTAGE_S), it is where it was
+    for peer in (1, 3, 5):
+        monitor.on_state(peer, 36.40)
+    monitor.tick(36.41)
+    monitor.on_state(2, 36.50)
+    assert monitor.returning == {}
+    assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)

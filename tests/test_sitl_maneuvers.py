@@ -11,10 +11,10 @@ turbulence) also the floors of formation flight in real air: formed within 1.5 x
 60 s, slot rms <= 1.5 m, no two UAVs within 10 m over the whole run, gathering included.
 
 The report is then checked against the tlogs through an independent path: pymavlink's own log
-reader, each vehicle's stamps put on the tlogs' receive clock by a least-squares line (the
-harness uses an upper envelope instead), positions and headings interpolated there, pymap3d, and
-the slot geometry written out here. The metrics themselves are proven on hand-worked cases in
-tests/test_metrics.py.
+reader, each vehicle's stamps put on the tlogs' receive clock by a least-squares line (the harness
+follows each vehicle's lag with a running median instead: `recorder.BootClock`), positions and
+headings interpolated there, pymap3d, and the slot geometry written out here. The metrics themselves
+are proven on hand-worked cases in tests/test_metrics.py.
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import pymap3d
+from scipy.ndimage import median_filter
 
 from swarm_companion import signing
 from swarm_companion.frames import euler_from_unit_quat, unit_quat
@@ -191,23 +192,63 @@ class Recorder(threading.Thread):
                 self.last_boot_s = boot
 
 
-@dataclass(frozen=True)
-class BootClock:
-    """One autopilot's clock on the common time base: ``boot = rate·(wall − wall0) + offset``.
+CLOCK_WINDOW_WALL_S = 2.0
+"""Span of the running median that follows an autopilot's lag behind its own schedule, wall s:
+long against the recorder's delays (a few ms, tens now and then), short against a change of
+the simulator's pace (a resynchronisation after it fell behind is a step)."""
 
-    The rate is the speed-up that autopilot really ran at; the offset is the upper envelope of
-    its stamps against their arrival (a stamp is never later than its arrival).
+
+@dataclass(frozen=True, eq=False)
+class BootClock:
+    """One autopilot's clock on the common time base: its stamps and the wall times at which
+    they happened, ``wall = boot / speedup + lag`` with the lag the running median
+    (`CLOCK_WINDOW_WALL_S`) of the stamps' arrival after their own schedule.
+
+    A simulator paces its steps on the wall clock at the run's speed-up, so between
+    resynchronisations its stamps advance exactly as fast as its arrivals; what varies is its lag
+    (behind its schedule on a loaded machine, a step when it gives up and resynchronises) and the
+    recorder's own delay. A single line through all the stamps (least squares, or its upper
+    envelope) puts a vehicle whose lag changed during the flight, or differs from the others',
+    where it was not when the others flew beside it; the running median follows the lag and
+    leaves out the recorder's short delays. Stamps outside the recorded ones are carried on at
+    the speed-up.
     """
 
-    rate: float  # autopilot seconds per wall second
-    offset_s: float  # autopilot time at wall0
-    wall0_s: float
+    boot_s: np.ndarray  # the recorded stamps, s since the autopilot's boot (increasing)
+    wall_s: np.ndarray  # when each happened, time.monotonic() (non-decreasing)
     t_start_wall_s: float  # wall time of START: common time 0
     speedup: float  # common (simulated) seconds per wall second
 
+    @classmethod
+    def fit(
+        cls, boot_s: np.ndarray, arrival_wall_s: np.ndarray, t_start_wall_s: float, speedup: float
+    ) -> BootClock:
+        """The clock of stamps ``boot_s`` received at ``arrival_wall_s`` (one per stamp)."""
+        boot = np.asarray(boot_s, dtype=float)
+        arrival = np.asarray(arrival_wall_s, dtype=float)
+        if boot.shape != arrival.shape or boot.ndim != 1 or len(boot) < 2:
+            raise ValueError("a clock needs two or more stamps, each with its arrival")
+        lag = arrival - boot / speedup
+        span = float(arrival[-1] - arrival[0])
+        per_s = (len(boot) - 1) / span if span > 0.0 else 1.0
+        size = min(max(1, round(CLOCK_WINDOW_WALL_S * per_s)), len(lag))
+        size -= 1 - size % 2  # odd: centred on each stamp
+        smooth = median_filter(lag, size=size, mode="mirror")
+        wall = np.maximum.accumulate(boot / speedup + smooth)
+        return cls(boot, wall, t_start_wall_s, speedup)
+
+    def wall_of(self, boot_s: np.ndarray) -> np.ndarray:
+        """When stamps ``boot_s`` happened, wall s (time.monotonic())."""
+        b = np.asarray(boot_s, dtype=float)
+        wall = np.interp(b, self.boot_s, self.wall_s)
+        before, after = b < self.boot_s[0], b > self.boot_s[-1]
+        wall[before] = self.wall_s[0] + (b[before] - self.boot_s[0]) / self.speedup
+        wall[after] = self.wall_s[-1] + (b[after] - self.boot_s[-1]) / self.speedup
+        return np.asarray(wall, dtype=float)
+
     def common_s(self, boot_s: np.ndarray) -> np.ndarray:
         """Autopilot times (s since its boot) as common simulated time since START, s."""
-        wall = (np.asarray(boot_s, dtype=float) - self.offset_s) / self.rate + self.wall0_s
+        wall = self.wall_of(np.atleast_1d(boot_s))
         return np.asarray(self.speedup * (wall - self.t_start_wall_s), dtype=float)
 
 
@@ -221,10 +262,9 @@ def align_tracks(
 ) -> tuple[Tracks, dict[int, BootClock]]:
     """Put every vehicle's samples on one grid of common simulated time since START.
 
-    Each autopilot's clock started when its process did; a straight line fitted through
-    (receive wall time, time_boot) per vehicle maps its stamps onto the wall clock, and so onto
-    the common time `speedup · (wall − t_start_wall)` (that vehicle's `BootClock`, returned
-    too, for anything else it stamped). Samples are then interpolated on the grid by their own
+    Each autopilot's clock started when its process did; its `BootClock` (returned too, for
+    anything else it stamped) maps its stamps onto the wall clock, and so onto the common time
+    `speedup · (wall − t_start_wall)`. Samples are then interpolated on the grid by their own
     stamps (not by the jittery receive times). A vehicle in ``lost`` (its processes killed) is
     alive (`Tracks.alive`) up to its last report and not after.
     """
@@ -264,9 +304,7 @@ def align_tracks(
             sf = np.array(d.surfaces, dtype=float)
         if len(boot) < 10:
             raise RuntimeError(f"autopilot {uid}: only {len(boot)} position reports recorded")
-        k = float(np.polyfit(wall - wall[0], boot, 1)[0])
-        b = float(np.max(boot - k * (wall - wall[0])))
-        clocks[uid] = BootClock(k, b, float(wall[0]), t_start_wall, speedup)
+        clocks[uid] = BootClock.fit(boot, wall, t_start_wall, speedup)
         common = clocks[uid].common_s(boot)
         n_, e_, d_ = pymap3d.geodetic2ned(lat, lon, alt + h[2], h[0], h[1], h[2])
         pos[i] = np.stack([np.interp(grid, common, c) for c in (n_, e_, d_)], axis=-1)
