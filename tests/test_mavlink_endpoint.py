@@ -8,6 +8,7 @@ and the SIGTERM exit run their own processes.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import subprocess
@@ -60,6 +61,12 @@ class Sitl:
 
 @pytest.fixture(scope="module")
 def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
+    with _sitl_at(SPEEDUP, tmp_path_factory) as s:
+        yield s
+
+
+@contextlib.contextmanager
+def _sitl_at(speedup: float, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
     port = free_udp_port()
     out_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -74,7 +81,7 @@ def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
             "--heading-deg", "90",
             "--airspeed-mps", "20",
         ]  # fmt: skip
-        with sim_autopilot(port, args, log, speedup=SPEEDUP) as proc:
+        with sim_autopilot(port, args, log, speedup=speedup) as proc:
             with Gcs(port, target=SYSID, proc=proc) as probe:
                 probe.connect()  # fail fast, with the log, if the process did not start
             yield Sitl(port, out_sock, proc)
@@ -88,6 +95,21 @@ def gcs(sitl: Sitl) -> Iterator[Gcs]:
     with Gcs(sitl.port, target=SYSID, proc=sitl.proc) as g:
         g.connect()
         yield g
+
+
+GUIDED_SPEEDUP = 2.0
+"""The speed-up of the GUIDED stream test: its 1 s GUIDED timeout is 0.5 s of wall time, so only
+a stall that long of the test's own process ends GUIDED (at 10, a 0.1 s stall on a loaded
+machine once did, and the roll never came)."""
+
+
+@pytest.fixture
+def guided_gcs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Gcs]:
+    """A ground station of a vehicle of its own at `GUIDED_SPEEDUP`."""
+    with _sitl_at(GUIDED_SPEEDUP, tmp_path_factory) as s:
+        with Gcs(s.port, target=SYSID, proc=s.proc) as g:
+            g.connect()
+            yield g
 
 
 @pytest.mark.process
@@ -351,10 +373,11 @@ def test_two_clients_and_out_destination_all_get_telemetry(sitl: Sitl, gcs: Gcs)
 
 
 @pytest.mark.process
-def test_guided_attitude_stream_then_timeout_to_loiter(gcs: Gcs) -> None:
+def test_guided_attitude_stream_then_timeout_to_loiter(guided_gcs: Gcs) -> None:
     """The GUIDED acceptance check through the endpoint: 50 Hz SET_ATTITUDE_TARGET for 20 deg bank and
     thrust 0.7 gives ATTITUDE roll within 2 deg of 20 within 3 s of simulated time; when the
     stream stops the mode is LOITER within GUIDED_TIMEOUT_S (1 s) + 0.2 s."""
+    gcs = guided_gcs
     c = mavlink
     assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
     bank = math.radians(20.0)
@@ -381,7 +404,7 @@ def test_guided_attitude_stream_then_timeout_to_loiter(gcs: Gcs) -> None:
     hb = gcs.wait("HEARTBEAT", pred=lambda m: m.custom_mode != FlightMode.GUIDED)
     assert hb.custom_mode == FlightMode.LOITER
     t_loiter = gcs.sim_time_ms()  # the ATTITUDE right after the mode-change heartbeat
-    assert 800 <= t_loiter - t_stop <= 1200 + 100  # 100 ms: one UDP hop at speed-up 10
+    assert 800 <= t_loiter - t_stop <= 1200 + 100  # 100 ms: a UDP hop and a stream period
     assert gcs.command(c.MAV_CMD_DO_SET_MODE, 1, FlightMode.CRUISE).result == 0
     assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == 0
 
