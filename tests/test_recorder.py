@@ -83,7 +83,7 @@ def test_the_clock_follows_a_resynchronised_simulator_and_ignores_the_recorders_
     assert clock.common_s(np.array([9.98, 10.0, 19.98])) == pytest.approx(
         [7.98, 9.2, 19.18], abs=1e-6
     )
-    # a single line cannot: least squares puts both halves 0.3 s of wall time off
+    # a single line cannot: least squares puts the first stamp 0.16 s of wall time early
     k, c = np.polyfit(arrival, boot, 1)
     assert abs((boot[0] - c) / k - 100.0) > 0.1
 
