@@ -93,35 +93,37 @@ def test_the_paper_maneuvers_in_light_turbulence(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", MODERATE)
-def test_the_paper_maneuvers_in_moderate_turbulence_stay_apart(name: str) -> None:
-    # the V is not held within 10 m in every moderate scenario yet (open); what holds in all
-    # five is the separation floor of the whole run, gathering included (27-38 m today)
+def test_the_paper_maneuvers_in_moderate_turbulence_form_in_time_and_stay_apart(name: str) -> None:
+    # flown at 25 m/s (the scenarios' ARSPD_CRUISE): every one formed (10 m) within
+    # 1.5 x bound + 60 s (183-259 s against bounds of 108-192 s), 38-41 m apart at the closest
     rep = fly(name, radius_m=10.0)
     assert rep["formation"]["converge_radius_m"] == 10.0
-    assert rep["collisions"] == 0
-    assert rep["min_separation_m"] >= 10.0
-    assert rep["gathering"]["min_separation_m"] >= 10.0
+    assert rep["environment"]["turbulence"] == "moderate"
+    assert rep["environment"]["gusts"] == "field"
+    assert_formed_and_safe(rep, rms_max_m=4.0)
 
 
-def test_the_level_turn_in_moderate_turbulence_forms_and_holds() -> None:
-    # the one moderate scenario that meets every floor today: formed (10 m) within
-    # 1.5 x bound + 60 s, slot rms <= 3 m (1.8 m), no collision, 10 m apart
-    assert_formed_and_safe(fly("v5_level_turn_moderate", radius_m=10.0), rms_max_m=3.0)
+@pytest.mark.parametrize(
+    "name", ["v5_straight_north_moderate", "v5_level_turn_moderate", "v5_helical_moderate"]
+)
+def test_the_turns_in_moderate_turbulence_hold_within_the_floor(name: str) -> None:
+    # slot rms 1.9-2.2 m against the 3 m floor; the straight line holds at 2.97 m and the climb
+    # at 3.5 m (not met yet), so those two are held to the 4 m of the test above
+    assert_formed_and_safe(fly(name, radius_m=10.0), rms_max_m=3.0)
 
 
 @pytest.mark.parametrize("name", STREAMS)
 def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -> None:
     # the stress option: every UAV in its own gust stream (the differential gust between
-    # neighbours about 2.5 x the shared field's). Floors met: no collision, >= 10 m apart
-    # (36 m today). Not met yet, the floor of 100 m from its slot once reached: a follower
-    # whose own stream gives it an updraft or a tailwind its frontal UAV does not get, with
-    # its throttle at idle and its airspeed at the minimum, is carried 119 m (straight) and
-    # 133 m (helical) from its slot at this seed (208 m at seed 3, 150 m of it height)
+    # neighbours about 2.5 x the shared field's). The floors: no collision, >= 10 m apart
+    # (36 m), and no follower farther than 100 m from its slot once it had reached it: 37 m
+    # (straight) and 34 m (helical) at this seed. Not at every seed yet: 132 m and 111 m at
+    # seed 3, where a follower's own stream gives it an updraft its frontal UAV does not get
     rep = _group(STREAMS, 10.0, "streams")[name]
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0
     assert rep["min_separation_m"] >= 10.0
-    assert rep["formation"]["slot_error_max_since_reached_m"] <= 140.0  # not 100 m yet
+    assert rep["formation"]["slot_error_max_since_reached_m"] <= 100.0
 
 
 def test_the_braking_curve_asks_no_more_than_drag_gives_at_idle() -> None:
