@@ -396,3 +396,29 @@ def test_maneuvers_of_different_autopilot_parameters_share_a_batch() -> None:
         (alone,) = BatchRun([sc], opts).run()
         assert _figures(rep) == _figures(alone)
     assert both._gains.shape[0] == 10 and not (both._gains[0] == both._gains[5]).all()
+
+
+@pytest.mark.parametrize(
+    ("command", "extra", "radius_m"),
+    [
+        ("batch", ["--turbulence", "moderate"], 10.0),
+        ("batch", ["--turbulence", "severe"], 10.0),
+        ("batch", ["--turbulence", "light"], 5.0),
+        ("batch", [], 5.0),  # the scenario's own air: calm
+        ("batch", ["--turbulence", "moderate", "--converge-radius-m", "7"], 7.0),
+        ("run", ["--turbulence", "moderate"], 10.0),
+        ("run", ["--turbulence", "light"], 5.0),
+        ("run", ["--converge-radius-m", "7"], 7.0),
+    ],
+)
+def test_the_convergence_radius_follows_the_turbulence_flown_unless_given(
+    command: str, extra: list[str], radius_m: float, tmp_path: Path
+) -> None:
+    """5 m in calm air and light turbulence, 10 m in moderate and severe (the floors of
+    formation flight in real air), what --converge-radius-m gives otherwise."""
+    out = tmp_path / "r.json"
+    argv = [command, str(SCENARIOS / "v2_formed.toml"), "--duration-s", "2", *extra]
+    assert main([*argv, "--report", str(out), "--no-progress"]) == 0
+    doc = json.loads(out.read_text())
+    reports = doc["reports"] if command == "batch" else [doc]
+    assert [r["formation"]["converge_radius_m"] for r in reports] == [radius_m] * len(reports)

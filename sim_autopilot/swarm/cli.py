@@ -17,10 +17,13 @@ import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..cli import endpoint_arg, field_modes_arg, join_negative_lists, number_list_arg, seed_arg
 from ..extras import missing_extra
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 
 def _summary(report: dict[str, Any]) -> str:
@@ -399,6 +402,13 @@ def _faults_given(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[An
         p.error(str(e))
 
 
+def _converge_radius_m(given: float | None, sc: Scenario) -> float:
+    """The convergence radius asked for, else the one of the turbulence the scenario flies."""
+    from .metrics import CONVERGE_RADIUS_BY_TURBULENCE_M
+
+    return given if given is not None else CONVERGE_RADIUS_BY_TURBULENCE_M[sc.turbulence]
+
+
 def run_inprocess(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(
         prog="swarm-sim run",
@@ -411,7 +421,8 @@ def run_inprocess(argv: Sequence[str]) -> int:
         "--converge-radius-m",
         type=float,
         default=None,
-        help="the report's convergence radius (default 5 m; 10 m suits moderate turbulence)",
+        help="the report's convergence radius (default: 5 m in calm air and light turbulence, "
+        "10 m in moderate and severe, by the turbulence flown)",
     )
     p.add_argument("--report", type=Path, help="write the JSON run report here")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write plots into DIR")
@@ -443,7 +454,7 @@ def run_inprocess(argv: Sequence[str]) -> int:
             sc,
             EngineOptions(
                 duration_s=a.duration_s,
-                converge_radius_m=a.converge_radius_m,
+                converge_radius_m=_converge_radius_m(a.converge_radius_m, sc),
                 progress=not a.no_progress,
                 faults=faults,
             ),
@@ -495,7 +506,11 @@ def run_batch(argv: Sequence[str]) -> int:
         help="probability that a state is lost on its way to each follower (default 0)",
     )
     p.add_argument(
-        "--converge-radius-m", type=float, default=None, help="the reports' convergence radius"
+        "--converge-radius-m",
+        type=float,
+        default=None,
+        help="the reports' convergence radius (default: 5 m in calm air and light turbulence, "
+        "10 m in moderate and severe, by the turbulence flown)",
     )
     p.add_argument("--report", type=Path, help="write the JSON of every run's report here")
     p.add_argument(
@@ -541,7 +556,7 @@ def run_batch(argv: Sequence[str]) -> int:
             duration_s=a.duration_s,
             latency_cycles=a.latency_cycles,
             loss=a.loss,
-            converge_radius_m=a.converge_radius_m,
+            converge_radius_m=_converge_radius_m(a.converge_radius_m, sc),
             progress=not a.no_progress,
         ),
     )

@@ -29,11 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from .batch import BatchOptions, BatchRun
+from .metrics import CONVERGE_RADIUS_BY_TURBULENCE_M
 from .scenario import Scenario, load_scenario
 from .studies import worker_threads
-
-CONVERGE_RADIUS_M = {"none": 5.0, "light": 5.0, "moderate": 10.0, "severe": 10.0}
-"""The convergence radius each turbulence level is judged with (the issue's floors)."""
 
 
 @dataclass(frozen=True)
@@ -67,7 +65,7 @@ def fly_cells(sc: Scenario, cells: Sequence[Cell], duration_s: float) -> list[di
     out: dict[int, dict[str, Any]] = {}
     for turb in dict.fromkeys(c.turbulence for c in cells):
         idx = [k for k, c in enumerate(cells) if c.turbulence == turb]
-        radius = CONVERGE_RADIUS_M[turb]
+        radius = CONVERGE_RADIUS_BY_TURBULENCE_M[turb]
         runs = [_flown(sc, cells[k]) for k in idx]
         opts = BatchOptions(duration_s=duration_s, converge_radius_m=radius, track_hz=0.0)
         for k, rep in zip(idx, BatchRun(runs, opts).run(), strict=True):

@@ -109,6 +109,10 @@ from swarm_companion.modes import ArduPlaneMode
 COLLISION_RADIUS_M = 3.0
 NEAR_MISS_M = 10.0
 CONVERGE_RADIUS_M = 5.0
+CONVERGE_RADIUS_BY_TURBULENCE_M = {"none": 5.0, "light": 5.0, "moderate": 10.0, "severe": 10.0}
+"""The convergence radius a flight in each turbulence level is judged with, m (the floors of
+formation flight in real air): what `swarm-sim run`, `batch`, `sitl` and `envelope` use when no
+radius is given."""
 CONVERGE_HOLD_S = 10.0
 REPLAN_SETTLE_S = 30.0
 SETPOINT_PERIOD_S = 0.02

@@ -56,7 +56,7 @@ from ..mav import mavutil
 from ..setpoint_log import read_setpoint_log
 from .faults import Fault, check_faults, core_event
 from .files import replaced
-from .metrics import Tracks, build_report
+from .metrics import CONVERGE_RADIUS_BY_TURBULENCE_M, Tracks, build_report
 from .recorder import Recorder, align_tracks
 from .scenario import Scenario, top_speed_mps
 
@@ -597,6 +597,7 @@ class SitlRun:
             per_vehicle=per,
             events=list(self.action_log) + daemon_events,
             guided_until_s=promoted_at(daemon_events),
+            converge_radius_m=CONVERGE_RADIUS_BY_TURBULENCE_M[self.sc.turbulence],
         )
         report["speedup"] = self.speedup
         report["guard"] = guard_summary(
