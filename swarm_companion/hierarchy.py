@@ -60,12 +60,13 @@ it was lost for less than `RETURN_MIN_OUTAGE_S`: a peer whose states only stalle
 companion flying on, is where it was, and a planned leader so marked would be kept from the lead
 until the rule's time limit, as one that flapped at start-up once was, for two minutes; but a peer
 lost again while it was returning, as a restarted companion's first states may stall on a loaded
-computer, is returning again however short the gap, since its first return: it has not been seen in
-its slot); the caller, who knows where the aircraft are, says when it is *settled* (back within a
-radius of its slot, or after a time limit) with :meth:`HierarchyMonitor.settle`. Every UAV judges
-this from the same broadcast states, so they agree without talking, up to a sample's delay. The own
-UAV is always settled in its own view. A UAV seen for the first time (UNKNOWN to ALIVE, as at the
-start, when the formation is still to be gathered) is settled at once.
+computer, is returning again however short the gap, since its first return (since the new one after
+a real outage): it has not been seen in its slot); the caller, who knows where the aircraft are,
+says when it is *settled* (back within a radius of its slot, or after a time limit) with
+:meth:`HierarchyMonitor.settle`. Every UAV judges this from the same broadcast states, so they agree
+without talking, up to a sample's delay. The own UAV is always settled in its own view. A UAV seen
+for the first time (UNKNOWN to ALIVE, as at the start, when the formation is still to be gathered)
+is settled at once.
 """
 
 from __future__ import annotations
@@ -486,17 +487,15 @@ class HierarchyMonitor:
                 recent = tr.t_s - self._alone_end_s <= self._tracker.state_timeout_s
                 outage = tr.t_s - self._lost_at.pop(tr.uav_id, -math.inf)
                 since = self._lost_returning.pop(tr.uav_id, None)
-                if tr.old is PeerState.LOST and since is not None and tr.uav_id in self._formation:
-                    # lost again before it was back: however short the gap, it is not in its
-                    # slot yet, and its time limit runs on from its first return
-                    self._returning[tr.uav_id] = since
-                elif (
-                    tr.old is PeerState.LOST
-                    and not recent
-                    and outage >= RETURN_MIN_OUTAGE_S
-                    and tr.uav_id in self._formation
-                ):
-                    self._returning[tr.uav_id] = tr.t_s
+                if tr.old is PeerState.LOST and tr.uav_id in self._formation:
+                    if since is not None:
+                        # lost again before it was back in its slot: returning however short
+                        # the gap; after a short one its time limit runs on from its first
+                        # return, after a real outage from this one
+                        short = outage < RETURN_MIN_OUTAGE_S
+                        self._returning[tr.uav_id] = since if short else tr.t_s
+                    elif not recent and outage >= RETURN_MIN_OUTAGE_S:
+                        self._returning[tr.uav_id] = tr.t_s
             else:
                 self._alive.discard(tr.uav_id)
                 since = self._returning.pop(tr.uav_id, None)

@@ -621,3 +621,13 @@ def test_a_returning_peer_that_stalls_again_is_still_returning() -> None:
     monitor.on_state(2, 36.50)
     assert monitor.returning == {}
     assert monitor.own() == UavAssignment(4, Role.FOLLOWER, 2, (-30.0, -30.0, 0.0), 3, False)
+    # back from a real loss, then lost again while returning for 60 s (not a stall): returning
+    # since its new return, so its time limit is not already used up by the first one
+    monitor.on_liveliness(2, False, 40.0)
+    monitor.on_liveliness(2, True, 45.0)
+    monitor.on_state(2, 45.0)
+    assert monitor.returning == {2: 45.0}
+    monitor.on_liveliness(2, False, 46.0)
+    monitor.on_liveliness(2, True, 106.0)
+    monitor.on_state(2, 106.0)
+    assert monitor.returning == {2: 106.0}

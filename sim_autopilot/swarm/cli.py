@@ -402,6 +402,12 @@ def _faults_given(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[An
         p.error(str(e))
 
 
+_RADIUS_HELP = (
+    "the report's convergence radius (default: 5 m in calm air and light turbulence, "
+    "10 m in moderate and severe, by the turbulence flown)"
+)
+
+
 def _converge_radius_m(given: float | None, sc: Scenario) -> float:
     """The convergence radius asked for, else the one of the turbulence the scenario flies."""
     from .metrics import CONVERGE_RADIUS_BY_TURBULENCE_M
@@ -421,8 +427,7 @@ def run_inprocess(argv: Sequence[str]) -> int:
         "--converge-radius-m",
         type=float,
         default=None,
-        help="the report's convergence radius (default: 5 m in calm air and light turbulence, "
-        "10 m in moderate and severe, by the turbulence flown)",
+        help=_RADIUS_HELP,
     )
     p.add_argument("--report", type=Path, help="write the JSON run report here")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write plots into DIR")
@@ -509,8 +514,7 @@ def run_batch(argv: Sequence[str]) -> int:
         "--converge-radius-m",
         type=float,
         default=None,
-        help="the reports' convergence radius (default: 5 m in calm air and light turbulence, "
-        "10 m in moderate and severe, by the turbulence flown)",
+        help=_RADIUS_HELP,
     )
     p.add_argument("--report", type=Path, help="write the JSON of every run's report here")
     p.add_argument(
