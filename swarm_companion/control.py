@@ -32,6 +32,8 @@ from swarm_companion.frames import FloatArray, euler_to_quat, euler_to_unit_quat
 from swarm_companion.kinematics import KinematicState, ScalarKinematics, Vec3
 
 __all__ = [
+    "ALPHA_MAX_RAD",
+    "ALPHA_MIN_RAD",
     "TRIM_THROTTLE_TABLE",
     "AttitudeSetpoint",
     "ControlLimits",
@@ -420,7 +422,7 @@ class SetpointController:
 
         gamma_own = flight_path_angle_rad(vel)
         gamma_ref = gamma_own if gamma_ref_rad is None else np.asarray(gamma_ref_rad)
-        alpha = np.clip(pitch - gamma_own, _ALPHA_MIN_RAD, _ALPHA_MAX_RAD)
+        alpha = np.clip(pitch - gamma_own, ALPHA_MIN_RAD, ALPHA_MAX_RAD)
         pitch_raw = pitch_from_vertical_accel(accel, vel, gamma_ref, alpha, gains.flight_path_tau_s)
         gamma_cmd = pitch_raw - alpha  # the commanded flight path
 
@@ -592,7 +594,7 @@ class SetpointController:
         # the commanded flight path: the reference's plus the vertical acceleration's share
         gamma_own = math.atan2(-v_d, v_h)
         gamma_r = gamma_own if gamma_ref_rad is None else gamma_ref_rad
-        alpha = min(max(pitch - gamma_own, _ALPHA_MIN_RAD), _ALPHA_MAX_RAD)
+        alpha = min(max(pitch - gamma_own, ALPHA_MIN_RAD), ALPHA_MAX_RAD)
         speed = math.sqrt(v_n * v_n + v_e * v_e + v_d * v_d)
         dgamma = -a_d * gains.flight_path_tau_s / speed if speed > _EPS_SPEED_MPS else 0.0
         gamma_cmd = gamma_r + dgamma
@@ -731,8 +733,18 @@ def _as_float(x: ArrayLike) -> float:
     return float(np.asarray(x, dtype=np.float64))
 
 
-_ALPHA_MIN_RAD = math.radians(-5.0)
-_ALPHA_MAX_RAD = math.radians(15.0)
+ALPHA_MIN_RAD = math.radians(-20.0)
+ALPHA_MAX_RAD = math.radians(15.0)
+"""The range of the measured ``α = θ − γ`` (pitch minus the *inertial* flight path) that the
+pitch command adds to the commanded flight path. In still air it is the angle of attack, a
+few degrees; in a vertical gust ``w`` it also holds the gust's share, about ``−w/V``: to fly
+level through a 6 m/s updraft at 25 m/s the nose must sit some 14° below the flight path,
+and the command must follow it there. The floor was −5° (calm-air angles of attack); in
+moderate turbulence it cut the pitch command off in every strong updraft, so the follower
+rose with the air, 4–9 m above its slot (`v5_straight_east_moderate`, seed 1: height error
+2.8 → 1.7 m standard deviation for UAV 2 with −20°). −20° covers an updraft of about 10 m/s
+at 25 m/s (3σ of moderate turbulence); the pitch limits (±25°) bound the command anyway. The
+ceiling stays at 15°: near the stall a larger reading must not raise the nose further."""
 
 
 def _rate_limit_single(previous: float, target: float, rate_max_per_s: float, dt_s: float) -> float:

@@ -10,6 +10,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from swarm_companion.control import (
+    ALPHA_MAX_RAD,
+    ALPHA_MIN_RAD,
     ControlLimits,
     ControlState,
     ScalarControlState,
@@ -383,6 +385,36 @@ def test_climb_feedforward_and_energy_trade_hand_values(scalar: bool) -> None:
     thrust, pitch = step([20.4, 0, 0], 20.4, 20.0, [0, 0, 0])
     assert_allclose(thrust, 0.555 - 0.8 * 0.4, atol=1e-9)
     assert_allclose(pitch, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scalar", [True, False])
+def test_the_pitch_command_keeps_the_nose_down_through_an_updraft(scalar: bool) -> None:
+    """Hand-worked: level inertial flight at 25 m/s (γ = 0) on speed, nothing commanded, the
+    nose held at θ below the flight path by an updraft (θ − γ = θ). The pitch target is
+    γ_ref + α = θ while α = θ stays within `ALPHA_MIN_RAD`..`ALPHA_MAX_RAD` (−20°..15°),
+    and the nearer bound beyond them. With the old floor of −5° a follower holding level
+    at −14° was commanded −5°: the updraft took it up."""
+    lim = ControlLimits(pitch_rate_max_radps=100.0)
+    ctrl = SetpointController(limits=lim, gains=ThrottleGains(ki_per_m=0.0))
+
+    def pitch_cmd(theta_deg: float) -> float:
+        own = own_state([25.0, 0, 0], pitch=theta_deg * DEG, airspeed=25.0)
+        if scalar:
+            sp, _ = ctrl.step_floats(
+                (0.0, 0.0, 0.0), own.scalar(), 25.0, 0.02,
+                ScalarControlState.initial(own.scalar()), gamma_ref_rad=0.0,
+            )  # fmt: skip
+            return float(sp.pitch_rad) / DEG
+        spa, _ = ctrl.step([0.0, 0.0, 0.0], own, 25.0, 0.02, ControlState.initial(own),
+                           gamma_ref_rad=np.array(0.0))  # fmt: skip
+        return float(spa.pitch_rad) / DEG
+
+    assert ALPHA_MIN_RAD == pytest.approx(-20.0 * DEG) and ALPHA_MAX_RAD == pytest.approx(15 * DEG)
+    assert pitch_cmd(-14.0) == pytest.approx(-14.0, abs=1e-9)  # a 6 m/s updraft at 25 m/s
+    assert pitch_cmd(-3.0) == pytest.approx(-3.0, abs=1e-9)
+    assert pitch_cmd(-24.0) == pytest.approx(-20.0, abs=1e-9)  # beyond the floor: the floor
+    assert pitch_cmd(12.0) == pytest.approx(12.0, abs=1e-9)
+    assert pitch_cmd(20.0) == pytest.approx(15.0, abs=1e-9)  # beyond the ceiling: the ceiling
 
 
 @pytest.mark.parametrize("scalar", [True, False])

@@ -95,7 +95,7 @@ def test_the_paper_maneuvers_in_light_turbulence(name: str) -> None:
 @pytest.mark.parametrize("name", MODERATE)
 def test_the_paper_maneuvers_in_moderate_turbulence_form_in_time_and_stay_apart(name: str) -> None:
     # flown at 25 m/s (the scenarios' ARSPD_CRUISE): every one formed (10 m) within
-    # 1.5 x bound + 60 s (183-259 s against bounds of 108-192 s), 38-41 m apart at the closest
+    # 1.5 x bound + 60 s (183-259 s against bounds of 108-192 s), 37-41 m apart at the closest
     rep = fly(name, radius_m=10.0)
     assert rep["formation"]["converge_radius_m"] == 10.0
     assert rep["environment"]["turbulence"] == "moderate"
@@ -104,11 +104,19 @@ def test_the_paper_maneuvers_in_moderate_turbulence_form_in_time_and_stay_apart(
 
 
 @pytest.mark.parametrize(
-    "name", ["v5_straight_north_moderate", "v5_level_turn_moderate", "v5_helical_moderate"]
+    "name",
+    [
+        "v5_straight_east_moderate",
+        "v5_straight_north_moderate",
+        "v5_level_turn_moderate",
+        "v5_helical_moderate",
+    ],
 )
-def test_the_turns_in_moderate_turbulence_hold_within_the_floor(name: str) -> None:
-    # slot rms 1.9-2.2 m against the 3 m floor; the straight line holds at 2.97 m and the climb
-    # at 3.5 m (not met yet), so those two are held to the 4 m of the test above
+def test_the_moderate_turbulence_maneuvers_hold_within_the_floor(name: str) -> None:
+    # slot rms 1.8-2.3 m against the 3 m floor (the straight line 2.34 m: 2.97 m while the
+    # pitch command stopped at 5 degrees below the flight path in updrafts, see
+    # swarm_companion.control.ALPHA_MIN_RAD); the climb holds at 3.2 m (not met yet), so it
+    # is held to the 4 m of the test above
     assert_formed_and_safe(fly(name, radius_m=10.0), rms_max_m=3.0)
 
 
@@ -116,9 +124,10 @@ def test_the_turns_in_moderate_turbulence_hold_within_the_floor(name: str) -> No
 def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -> None:
     # the stress option: every UAV in its own gust stream (the differential gust between
     # neighbours about 2.5 x the shared field's). The floors: no collision, >= 10 m apart
-    # (36 m), and no follower farther than 100 m from its slot once it had reached it: 37 m
-    # (straight) and 34 m (helical) at this seed. Not at every seed yet: 132 m and 111 m at
-    # seed 3, where a follower's own stream gives it an updraft its frontal UAV does not get
+    # (36 m), and no follower farther than 100 m from its slot once it had reached it: 39 m
+    # (straight) and 36 m (helical) at this seed. Not at every seed yet: 130 m and 109 m at
+    # seed 3, where a follower's own stream lifts it at 2-5 m/s for 40 s, its frontal UAV
+    # not: at idle the Aerosonde sinks about 2 m/s through the air at 20 m/s
     rep = _group(STREAMS, 10.0, "streams")[name]
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0

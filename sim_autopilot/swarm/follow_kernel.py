@@ -35,7 +35,13 @@ import math
 import numba
 import numpy as np
 
-from swarm_companion.control import TRIM_THROTTLE_TABLE, SetpointController, ThrustMode
+from swarm_companion.control import (
+    ALPHA_MAX_RAD,
+    ALPHA_MIN_RAD,
+    TRIM_THROTTLE_TABLE,
+    SetpointController,
+    ThrustMode,
+)
 from swarm_companion.guidance import GuidanceConfig, SlotFrame
 from swarm_companion.kinematics import EPS_RANGE_M, EPS_SIN, EPS_SPEED_MPS, MIN_COURSE_SPEED_MPS
 from swarm_companion.laws import (
@@ -56,8 +62,8 @@ _FRAMES = {SlotFrame.BODY: 0.0, SlotFrame.HEADING: 1.0, SlotFrame.COURSE: 2.0}
 _FRAMES[SlotFrame.FORMATION] = 3.0
 _TRIM_V = np.array([p[0] for p in TRIM_THROTTLE_TABLE])
 _TRIM_T = np.array([p[1] for p in TRIM_THROTTLE_TABLE])
-_ALPHA_MIN_RAD = math.radians(-5.0)  # control._ALPHA_MIN_RAD / _MAX_RAD
-_ALPHA_MAX_RAD = math.radians(15.0)
+_ALPHA_MIN_RAD = ALPHA_MIN_RAD  # the measured angle's range of swarm_companion.control
+_ALPHA_MAX_RAD = ALPHA_MAX_RAD
 
 
 def supports(guidance: GuidanceConfig, controller: SetpointController) -> bool:
