@@ -185,15 +185,17 @@ class CompanionCore:
         """``guidance`` fixes the guidance whatever the formation says (tests, the batch
         engine); without it the core flies the formation's ``[guidance]`` with
         ``guidance_overrides`` (the companion's own ``[guidance]`` table) laid over it, and
-        follows a new formation's. Raises `GuidanceSpecError` for overrides that cannot be
-        flown."""
+        follows a new formation's. ``controller`` likewise fixes the setpoint controller;
+        without it the core flies the stock one with the guidance's ``[guidance.throttle]``
+        gains. Raises `GuidanceSpecError` for overrides that cannot be flown."""
         self.uav_id = uav_id
         self.monitor = HierarchyMonitor(formation, uav_id, state_timeout_s)
         self._fixed_guidance = guidance
         self._guidance_overrides: Mapping[str, Any] = dict(guidance_overrides or {})
         self.guidance_spec = formation.guidance.merged(self._guidance_overrides, "[guidance]")
         self.guidance = guidance if guidance is not None else self.guidance_spec.config()
-        self.controller = controller if controller is not None else SetpointController()
+        self._fixed_controller = controller
+        self.controller = controller if controller is not None else self.guidance_spec.controller()
         self.state_timeout_s = state_timeout_s
         # a follower that takes the lead holds course and altitude by default: if the swarm is
         # partitioned every piece gets a leader, and leaders flying one mission would converge
@@ -246,6 +248,11 @@ class CompanionCore:
                 self._fstate = None
                 self._rstate = None
                 self._lstate = None
+            controller = spec.controller()
+            if self._fixed_controller is None and controller != self.controller:
+                self.controller = controller  # new throttle gains: restart the control memory
+                self._cstate = None
+                self._fstate = None
 
     def on_own(self, s: OwnSample) -> None:
         self._own = s

@@ -738,8 +738,9 @@ ALPHA_MAX_RAD = math.radians(15.0)
 """The range of the measured ``α = θ − γ`` (pitch minus the *inertial* flight path) that the
 pitch command adds to the commanded flight path. In still air it is the angle of attack, a
 few degrees; in a vertical gust ``w`` it also holds the gust's share, about ``−w/V``: to fly
-level through a 6 m/s updraft at 25 m/s the nose must sit some 14° below the flight path,
-and the command must follow it there. The floor was −5° (calm-air angles of attack); in
+level through a 6 m/s updraft at 25 m/s the air meets the wing 14° from below, so the nose
+sits about 11° below the flight path (14° less a 3° angle of attack), and the command must
+follow it there. The floor was −5° (calm-air angles of attack); in
 moderate turbulence it cut the pitch command off in every strong updraft, so the follower
 rose with the air, 4–9 m above its slot (`v5_straight_east_moderate`, seed 1: height error
 2.8 → 1.7 m standard deviation for UAV 2 with −20°). −20° covers an updraft of about 10 m/s

@@ -23,6 +23,8 @@ over the formation's, for that vehicle only)::
     integral_limit_m_s = 200.0
     [guidance.speed]         # the along-track speed loop (`swarm_companion.guidance.SpeedLoop`)
     kp_per_s = 0.3
+    [guidance.throttle]      # airspeed -> throttle, energy trade, speed priority
+    kp_per_mps = 0.8         # (`swarm_companion.control.ThrottleGains`)
     [guidance.coordination]  # attitude coordination, Eq. 20-22 (off by default)
     enabled = false
     [guidance.guard]         # the separation guard (`swarm_companion.guard`, off by default)
@@ -43,6 +45,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from swarm_companion.control import SetpointController, ThrottleGains
 from swarm_companion.guard import SeparationGuard
 from swarm_companion.guidance import (
     AttitudeCoordination,
@@ -69,6 +72,7 @@ _COMPONENTS: Mapping[str, type] = {
     "reference": ReferenceFilter,
     "join": JoinRules,
     "guard": SeparationGuard,
+    "throttle": ThrottleGains,
 }
 _TOP_KEYS = ("law", "lead_time_s", "slot_frame", *_COMPONENTS)
 
@@ -79,9 +83,12 @@ class GuidanceSpecError(ValueError):
     """A ``[guidance]`` table that cannot be flown; the message names where, the key and why."""
 
 
+_NOT_CONFIGURABLE = ("name", "g_mps2")  # a law's label; gravity (`ThrottleGains`)
+
+
 def _fields(cls: type) -> dict[str, Any]:
     """The configurable fields of a component class and their defaults (not its label)."""
-    return {f.name: f.default for f in dataclasses.fields(cls) if f.name != "name"}
+    return {f.name: f.default for f in dataclasses.fields(cls) if f.name not in _NOT_CONFIGURABLE}
 
 
 def _fields_of(obj: Any) -> dict[str, Any]:
@@ -101,7 +108,7 @@ class GuidanceSpec:
     """A validated guidance choice; `config` builds the `GuidanceConfig` the companion flies.
 
     ``params`` holds only the parameters a file gave, per component (a law name, ``speed``,
-    ``coordination``), sorted, so that equal choices compare and hash equal.
+    ``coordination``, ``throttle``, ...), sorted, so that equal choices compare and hash equal.
     """
 
     law: str = "pp"
@@ -184,6 +191,10 @@ class GuidanceSpec:
             guard=self._component("guard"),
         )
 
+    def controller(self) -> SetpointController:
+        """The setpoint controller of this choice: the stock one with its ``throttle`` gains."""
+        return SetpointController(gains=self._component("throttle"))
+
     def to_table(self) -> dict[str, Any]:
         """The ``[guidance]`` table of this choice: what `from_table` reads back to it."""
         out: dict[str, Any] = {
@@ -208,6 +219,7 @@ class GuidanceSpec:
             "reference": _fields_of(self._component("reference")),
             "join": _fields_of(self._component("join")),
             "guard": _fields_of(self._component("guard")),
+            "throttle": _fields_of(self._component("throttle")),
         }
 
     def toml_lines(self) -> list[str]:

@@ -422,3 +422,32 @@ def test_the_convergence_radius_follows_the_turbulence_flown_unless_given(
     doc = json.loads(out.read_text())
     reports = doc["reports"] if command == "batch" else [doc]
     assert [r["formation"]["converge_radius_m"] for r in reports] == [radius_m] * len(reports)
+
+
+def test_a_throttle_table_is_flown_by_both_engines_alike() -> None:
+    """A follower's ``[guidance.throttle]`` (0.05 throttle per m/s, a sixteenth of the stock
+    gain, no integral, no climb's share of thrust) reaches the compiled batch kernel as it
+    reaches the companion core: two runs of a pair in light turbulence in one batch, one with
+    the stock gains and one with the table, each against the in-process engine flying the
+    same; the follower within 5 cm of the engine's for the 30 s. The table changes the flight:
+    the two batch runs' followers come more than 3 m apart."""
+    import numpy as np
+
+    base = load_scenario(SCENARIOS / "v2_formed.toml")
+    scs = [dataclasses.replace(base, turbulence="light", seed=20) for _ in range(2)]
+    soft = {2: {"throttle": {"kp_per_mps": 0.05, "ki_per_m": 0.0, "climb_ff_per_rad": 0.0}}}
+    guidance: list[dict[int, dict[str, Any]]] = [{}, soft]
+    batch = BatchRun(scs, BatchOptions(duration_s=30.0, track_hz=50.0), guidance_per_uav=guidance)
+    assert batch.compiled
+    mine = batch.run()
+    for sc, g, b, tracks in zip(scs, guidance, mine, batch.tracks, strict=True):
+        one = InProcessRun(sc, EngineOptions(duration_s=30.0, guidance_per_uav=g))
+        a = one.run()
+        assert one.tracks is not None
+        kp = b["vehicles"][1]["guidance"]["throttle"]["kp_per_mps"]
+        assert kp == a["vehicles"][1]["guidance"]["throttle"]["kp_per_mps"] == (0.05 if g else 0.8)
+        apart = np.linalg.norm(tracks.pos_ned_m[1] - one.tracks.pos_ned_m[1], axis=1)
+        assert apart.max() < 0.05
+    stock, soft_tracks = batch.tracks
+    gap = np.linalg.norm(stock.pos_ned_m[1] - soft_tracks.pos_ned_m[1], axis=1)
+    assert gap.max() > 3.0  # 6.6 m

@@ -410,7 +410,7 @@ def test_the_pitch_command_keeps_the_nose_down_through_an_updraft(scalar: bool) 
         return float(spa.pitch_rad) / DEG
 
     assert ALPHA_MIN_RAD == pytest.approx(-20.0 * DEG) and ALPHA_MAX_RAD == pytest.approx(15 * DEG)
-    assert pitch_cmd(-14.0) == pytest.approx(-14.0, abs=1e-9)  # a 6 m/s updraft at 25 m/s
+    assert pitch_cmd(-14.0) == pytest.approx(-14.0, abs=1e-9)  # about 7 m/s of updraft
     assert pitch_cmd(-3.0) == pytest.approx(-3.0, abs=1e-9)
     assert pitch_cmd(-24.0) == pytest.approx(-20.0, abs=1e-9)  # beyond the floor: the floor
     assert pitch_cmd(12.0) == pytest.approx(12.0, abs=1e-9)

@@ -13,6 +13,7 @@ import pytest
 from sim_autopilot.swarm.scenario import ScenarioError, load_scenario
 from swarm_companion import cli
 from swarm_companion.companion import CompanionCore, OwnSample
+from swarm_companion.control import SetpointController, ThrottleGains
 from swarm_companion.formation import FormationError, from_bytes, loads, v_formation
 from swarm_companion.frames import GeoOrigin, euler_to_unit_quat
 from swarm_companion.guidance import AttitudeCoordination, SlotFrame, SpeedLoop
@@ -101,6 +102,13 @@ def test_describe_gives_every_parameter_flown_defaults_included() -> None:
         ({"coordination": {"enabled": 1}}, "enabled must be true or false, got 1"),
         ({"coordination": {"tau_yaw_s": 0}}, "[guidance].coordination: AttitudeCoordination:"),
         ({"speed": {"min_airspeed_mps": 40}}, "[guidance].speed: SpeedLoop: need 0 <"),
+        ({"throttle": {"kp": 1}}, "[guidance].throttle: unknown key 'kp' (known: kp_per_mps,"),
+        ({"throttle": {"g_mps2": 9.8}}, "[guidance].throttle: unknown key 'g_mps2'"),
+        ({"throttle": {"ki_per_m": -0.1}}, "[guidance].throttle: ki_per_m must be >= 0"),
+        (
+            {"throttle": {"speed_priority_tau_s": 0}},
+            "[guidance].throttle: ThrottleGains.speed_priority_tau_s must be finite and > 0",
+        ),
     ],
 )
 def test_bad_tables_are_refused_naming_the_key(table: dict, message: str) -> None:
@@ -224,3 +232,32 @@ def test_start_is_what_engages_a_follower_whatever_the_law() -> None:
     assert _fly_one_step(core).setpoint is None  # type: ignore[attr-defined]
     core.on_command(SwarmCommand.START)
     assert _fly_one_step(core, 0.04).setpoint is not None  # type: ignore[attr-defined]
+
+
+def test_the_throttle_table_builds_the_controller_the_core_flies() -> None:
+    """``[guidance.throttle]`` gives the stock controller its gains (the keys left out keep
+    `ThrottleGains`' defaults); the report's guidance lists them all; a companion flies its
+    formation's table and a new formation's, and a fixed controller (studies) wins."""
+    spec = GuidanceSpec.from_table({"throttle": {"kp_per_mps": 0.4, "energy_trade_max_rad": 0.1}})
+    want = ThrottleGains(kp_per_mps=0.4, energy_trade_max_rad=0.1)
+    assert spec.controller() == SetpointController(gains=want)
+    assert DEFAULT_GUIDANCE.controller() == SetpointController()
+    d = spec.describe()["throttle"]
+    assert (d["kp_per_mps"], d["energy_trade_max_rad"], d["ki_per_m"]) == (0.4, 0.1, 0.3)
+    assert "g_mps2" not in d and len(d) == 10
+    assert loads(loads(PAIR + spec_toml(spec)).to_toml()).guidance == spec
+    plain = v_formation(2, 30.0, 30.0, "a")
+    soft = dataclasses.replace(plain, guidance=spec)
+    core = CompanionCore(2, soft, autostart=True)
+    assert core.controller.gains == want
+    assert _fly_one_step(core).setpoint is not None  # type: ignore[attr-defined]
+    core.set_formation(plain)
+    assert core.controller == SetpointController()
+    fixed = SetpointController(gains=ThrottleGains(kp_per_mps=0.1))
+    studied = CompanionCore(2, soft, controller=fixed)
+    studied.set_formation(plain)
+    assert studied.controller is fixed
+
+
+def spec_toml(spec: GuidanceSpec) -> str:
+    return "\n".join(spec.toml_lines()) + "\n"

@@ -87,6 +87,7 @@ class BatchOptions:
     collision_radius_m: float | None = None
     near_miss_m: float | None = None
     progress: bool = False
+    # every follower's controller (None: the stock one with its guidance's [guidance.throttle])
     controller: SetpointController | None = None
     # each published state is lost on its way to each follower with this probability
     loss: float = 0.0
@@ -387,15 +388,21 @@ class BatchRun:
         self._offsets = np.array(offsets, dtype=np.float64).reshape(-1, 3)
         self._far = np.array(far, dtype=bool)
         self._bank_limit = np.array([math.radians(vs[i].params["LIM_ROLL_DEG"]) for i in followers])
-        controller = opt.controller if opt.controller is not None else SetpointController()
         self._ranks = np.array(ranks, dtype=np.float64)
         self._layer_ranks = self._ranks  # the ranks the join layers are flown at this cycle
         # each follower's guidance (one config object per distinct choice)
         specs = [self._specs[i // n_uav][self.ids[i % n_uav]] for i in followers]
         configs = {spec: spec.config() for spec in dict.fromkeys(specs)}
+        # each choice's controller: the options' for every follower, or its own throttle gains
+        controllers = {
+            spec: opt.controller if opt.controller is not None else spec.controller()
+            for spec in configs
+        }
         self._kernel_p: np.ndarray | None = None
-        if opt.compiled and all(follow_kernel.supports(g, controller) for g in configs.values()):
-            rows = {spec: follow_kernel.pack(g, controller) for spec, g in configs.items()}
+        if opt.compiled and all(
+            follow_kernel.supports(g, controllers[spec]) for spec, g in configs.items()
+        ):
+            rows = {spec: follow_kernel.pack(g, controllers[spec]) for spec, g in configs.items()}
             self._kernel_p = np.array([rows[spec] for spec in specs]).reshape(
                 -1, follow_kernel.P_COLS
             )
@@ -429,6 +436,11 @@ class BatchRun:
         self.guard_yields = np.zeros(self.n_runs, dtype=np.int64)  # per run: yields begun
         self.guard_yield_s = np.zeros(self.n_runs)  # ... and follower-seconds spent yielding
         guidance = next(iter(configs.values())) if configs else first.formation.guidance.config()
+        controller = (
+            next(iter(controllers.values()))
+            if controllers
+            else (opt.controller or first.formation.guidance.controller())
+        )
         self.companions = FollowerBatch(guidance, controller, self._ranks, self._far)
         self.compiled = self._kernel_p is not None
         # measurement noise: per follower its run's SDs, per noisy run its generator

@@ -71,7 +71,8 @@ class EngineOptions:
     collision_radius_m: float | None = None  # default: the report's (3 m)
     near_miss_m: float | None = None  # default: the report's (10 m)
     progress: bool = False
-    # every companion's setpoint controller (None: the daemon's default), for studies
+    # every companion's setpoint controller, for studies (None: as the daemon, the stock one
+    # with the [guidance.throttle] gains of each companion's guidance)
     controller: SetpointController | None = None
     # per UAV, a [guidance] table laid over the formation's (the companion's own overrides)
     guidance_per_uav: Mapping[int, Mapping[str, Any]] = field(default_factory=dict)
