@@ -133,7 +133,9 @@ def test_the_array_forms_give_the_float_functions_numbers() -> None:
 def _state_at(t: float, uid: int, rng: np.random.Generator) -> tuple:
     """UAV ``uid``'s (pos NED, vel NED, q, omega, airspeed) at ``t``: the leader turns right at
     0.03 rad/s and climbs at 1 m/s; the others fly offsets of it; every state jitters as in
-    gusts (velocity ±0.8 m/s, attitude ±2°)."""
+    gusts (velocity ±0.8 m/s, attitude ±2°). UAV 3 holds its nose 14° down, as in an updraft:
+    its pitch less its flight path, about −17°, is inside `control.ALPHA_MIN_RAD` (−20°) and
+    beyond the old −5°."""
     yaw = math.pi / 2 + 0.03 * t
     r = 20.0 / 0.03
     n0, e0 = -r * math.cos(yaw) + r * 0.0, r * math.sin(yaw)
@@ -155,7 +157,8 @@ def _state_at(t: float, uid: int, rng: np.random.Generator) -> tuple:
     )
     vel = np.array([20.0 * c, 20.0 * s, -1.0]) + rng.normal(0, 0.8, 3)
     ang = rng.normal(0, math.radians(2), 3)
-    q = _quat(0.35 + ang[0], 0.05 + ang[1], yaw + ang[2])
+    pitch = -0.25 if uid == 3 else 0.05
+    q = _quat(0.35 + ang[0], pitch + ang[1], yaw + ang[2])
     omega = np.array([0.0, 0.0, 0.03]) + rng.normal(0, 0.05, 3)
     return pos, vel, q, tuple(float(x) for x in omega), float(20.0 + rng.normal(0, 0.5))
 
@@ -231,7 +234,7 @@ def test_a_batch_of_followers_decides_as_the_companion_cores_do(
     rng = np.random.default_rng(11)
     origins: dict[int, GeoOrigin] = {}
     worst = {"roll": 0.0, "pitch": 0.0, "thrust": 0.0, "slot": 0.0}
-    widened = layered = 0
+    widened = layered = nose_down = 0
     for i in range(300):
         t = 0.02 * i
         raw = {u: _state_at(t, u, rng) for u in (1, 2, 3, 4, 5)}
@@ -282,6 +285,10 @@ def test_a_batch_of_followers_decides_as_the_companion_cores_do(
             worst["slot"] = max(worst["slot"], abs(out.slot_error_m[j] - d.slot_error_m))
         widened += out.slot_error_m[2] > 10.0
         layered += out.slot_error_m[3] > 300.0
+        own3 = arrays(list(followers))
+        gamma3 = math.atan2(-own3.vel[1, 2], math.hypot(own3.vel[1, 0], own3.vel[1, 1]))
+        nose_down += -20.0 < math.degrees(own3.euler[1, 1] - gamma3) < -5.0
     assert worst["roll"] < 1e-6 and worst["pitch"] < 1e-6, worst
     assert worst["thrust"] < 1e-6 and worst["slot"] < 1e-6, worst
     assert widened > 100 and layered > 100  # the join rules were at work throughout
+    assert nose_down > 250  # and UAV 3's measured angle below the old floor of -5 degrees

@@ -245,9 +245,9 @@ def test_the_throttle_table_builds_the_controller_the_core_flies() -> None:
     d = spec.describe()["throttle"]
     assert (d["kp_per_mps"], d["energy_trade_max_rad"], d["ki_per_m"]) == (0.4, 0.1, 0.3)
     assert "g_mps2" not in d and len(d) == 10
-    assert loads(loads(PAIR + spec_toml(spec)).to_toml()).guidance == spec
     plain = v_formation(2, 30.0, 30.0, "a")
     soft = dataclasses.replace(plain, guidance=spec)
+    assert loads(soft.to_toml()).guidance == spec  # through a formation file and back
     core = CompanionCore(2, soft, autostart=True)
     assert core.controller.gains == want
     assert _fly_one_step(core).setpoint is not None  # type: ignore[attr-defined]
@@ -257,7 +257,3 @@ def test_the_throttle_table_builds_the_controller_the_core_flies() -> None:
     studied = CompanionCore(2, soft, controller=fixed)
     studied.set_formation(plain)
     assert studied.controller is fixed
-
-
-def spec_toml(spec: GuidanceSpec) -> str:
-    return "\n".join(spec.toml_lines()) + "\n"

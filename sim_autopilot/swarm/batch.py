@@ -53,6 +53,7 @@ import numpy as np
 from swarm_companion.control import SetpointController
 from swarm_companion.follow_batch import FollowerBatch, PeerArrays
 from swarm_companion.guard import GuardState, SeparationGuard, guard_step, layer_share
+from swarm_companion.guidance_config import GuidanceSpec
 from swarm_companion.hierarchy import DEFAULT_STATE_TIMEOUT_S, assignment
 from swarm_companion.state import Role
 
@@ -393,11 +394,12 @@ class BatchRun:
         # each follower's guidance (one config object per distinct choice)
         specs = [self._specs[i // n_uav][self.ids[i % n_uav]] for i in followers]
         configs = {spec: spec.config() for spec in dict.fromkeys(specs)}
+
         # each choice's controller: the options' for every follower, or its own throttle gains
-        controllers = {
-            spec: opt.controller if opt.controller is not None else spec.controller()
-            for spec in configs
-        }
+        def controller_of(spec: GuidanceSpec) -> SetpointController:
+            return opt.controller if opt.controller is not None else spec.controller()
+
+        controllers = {spec: controller_of(spec) for spec in configs}
         self._kernel_p: np.ndarray | None = None
         if opt.compiled and all(
             follow_kernel.supports(g, controllers[spec]) for spec, g in configs.items()
@@ -439,7 +441,7 @@ class BatchRun:
         controller = (
             next(iter(controllers.values()))
             if controllers
-            else (opt.controller or first.formation.guidance.controller())
+            else controller_of(first.formation.guidance)
         )
         self.companions = FollowerBatch(guidance, controller, self._ranks, self._far)
         self.compiled = self._kernel_p is not None

@@ -56,14 +56,12 @@ from swarm_companion.reference import MAX_SUBSTEP_S
 STATE_COLS = 17
 MEM_COLS = 26
 OUT_COLS = 10
-P_COLS = 51
+P_COLS = 53
 LAW_PP, LAW_PN, LAW_NGL, LAW_PID = 0.0, 1.0, 2.0, 3.0
 _FRAMES = {SlotFrame.BODY: 0.0, SlotFrame.HEADING: 1.0, SlotFrame.COURSE: 2.0}
 _FRAMES[SlotFrame.FORMATION] = 3.0
 _TRIM_V = np.array([p[0] for p in TRIM_THROTTLE_TABLE])
 _TRIM_T = np.array([p[1] for p in TRIM_THROTTLE_TABLE])
-_ALPHA_MIN_RAD = ALPHA_MIN_RAD  # the measured angle's range of swarm_companion.control
-_ALPHA_MAX_RAD = ALPHA_MAX_RAD
 
 
 def supports(guidance: GuidanceConfig, controller: SetpointController) -> bool:
@@ -88,7 +86,9 @@ def _law_row(law: object) -> tuple[float, float, float, float, float]:
 def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray:
     """The configuration as the kernel reads it, one row of `P_COLS` (the order below; the
     law's kind and coefficients at 26 and 45-48, the speed priority's distance and time
-    constant at 49-50)."""
+    constant at 49-50, the measured angle's range of `swarm_companion.control` at 51-52: in
+    the row, not a global of the kernel, because numba's on-disk cache keeps the value a
+    global had when it compiled and does not see it change in another module)."""
     g, c = guidance, controller
     sl, co, j, lim, gn = g.speed_loop, g.coordination, g.join, c.limits, c.gains
     kind, la, lb, lc, ld = _law_row(g.law)
@@ -150,6 +150,8 @@ def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray
             ld,
             gn.speed_priority_ahead_m,
             gn.speed_priority_tau_s,
+            ALPHA_MIN_RAD,
+            ALPHA_MAX_RAD,
         ]
     )
 
@@ -455,7 +457,7 @@ def follow_step(
         bank = min(max(_rate_limit(bank0, bank_t, p[28], dt), -b_max), b_max)
         gamma_own = math.atan2(-vo2, v_h)
         gamma_r = math.atan2(-fv2, math.hypot(fv0, fv1))
-        alpha_a = min(max(pitch_o - gamma_own, _ALPHA_MIN_RAD), _ALPHA_MAX_RAD)
+        alpha_a = min(max(pitch_o - gamma_own, p[51]), p[52])
         dgamma = -a2 * p[42] / speed if speed > EPS_SPEED_MPS else 0.0
         gamma_cmd = gamma_r + dgamma
         trade = 0.0
