@@ -475,21 +475,30 @@ def test_presence_history_alive_then_gone_within_bound(endpoint: str) -> None:
         assert a.alive_peers() == frozenset()
 
 
+def _deliver(sender: SwarmBus, receiver: SwarmBus, state: VehicleState) -> None:
+    """Publish ``state`` until ``receiver`` holds it: the state stream drops rather than
+    queues when its link is busy (2 runs of 25 lost one of three states on a loaded
+    machine), and a state that never arrived may be sent again without being a duplicate."""
+
+    def arrived() -> bool:
+        snap = receiver.latest()
+        return state.uav_id in snap and snap[state.uav_id][0].seq == state.seq
+
+    for _ in range(5):
+        sender.publish_state(state)
+        if wait_until(arrived, receiver, timeout_s=1.0):
+            return
+    raise AssertionError(f"state seq {state.seq} of UAV {state.uav_id} never arrived")
+
+
 def test_rejoined_peer_is_accepted_from_seq_zero(endpoint: str) -> None:
     with SwarmBus("t", 1, make_config(listen=[endpoint])) as a:
         for round_ in range(2):
             with SwarmBus("t", 2, make_config(connect=[endpoint])) as b:
                 assert b.wait_for_peer(1, timeout_s=WAIT_S)
                 assert a.wait_for_peer(2, timeout_s=WAIT_S)
-                for seq in range(3):
-                    b.publish_state(st(2, seq + (0 if round_ else 10)))
-                want = 2 if round_ else 12
-
-                def arrived(w: int = want) -> bool:
-                    snap = a.latest()
-                    return 2 in snap and snap[2][0].seq == w
-
-                assert wait_until(arrived, a)
+                for seq in range(3):  # 10, 11, 12 and then, rejoined, 0, 1, 2
+                    _deliver(b, a, st(2, seq + (0 if round_ else 10)))
             assert a.wait_for_peer(2, alive=False, timeout_s=WAIT_S)
         assert a.counters().drops[DropReason.OLD_SEQ] == 0
         assert a.counters().states_accepted == 6
