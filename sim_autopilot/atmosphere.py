@@ -77,6 +77,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from .jit_cache import keep_fresh
+
 FloatArray = npt.NDArray[np.float64]
 
 RHO_BEARD_KG_M3 = 1.2682
@@ -518,3 +520,6 @@ class Atmosphere:
         out = np.empty(self.n)
         _isa_kernel(_as_vector(alt_m, self.n, "alt_m"), out)
         return out
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed

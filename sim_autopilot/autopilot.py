@@ -44,6 +44,7 @@ from .dynamics import (
     actuate,
     rk4_one,
 )
+from .jit_cache import keep_fresh
 from .params import ParamStore
 from .rotation import quat_to_euler
 from .trim import compute_trim
@@ -612,3 +613,6 @@ def fleet_step_parallel(
 
 
 PARALLEL_MIN_N = 64  # below this, thread start-up costs more than it saves
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed

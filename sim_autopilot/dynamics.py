@@ -24,6 +24,7 @@ import numba as nb
 import numpy as np
 
 from .aerosonde import DEFAULT, IDX, AerosondeParams
+from .jit_cache import keep_fresh
 
 N_STATE = 13
 PN, PE, PD, U, V, W, E0, E1, E2, E3, P, Q, R = range(13)
@@ -419,3 +420,6 @@ def forces_moments_py(
         aux,
     )
     return fm, aux
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed

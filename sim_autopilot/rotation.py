@@ -7,6 +7,8 @@ import math
 import numba as nb
 import numpy as np
 
+from .jit_cache import keep_fresh
+
 
 @nb.njit(cache=True)
 def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
@@ -30,3 +32,6 @@ def quat_to_euler(e0: float, e1: float, e2: float, e3: float) -> tuple[float, fl
     pitch = math.asin(min(1.0, max(-1.0, s)))
     yaw = math.atan2(2.0 * (e0 * e3 + e1 * e2), e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3)
     return roll, pitch, yaw
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed

@@ -101,6 +101,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .atmosphere import _LEVEL_INDEX, Turbulence, _scales
+from .jit_cache import keep_fresh
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -362,3 +363,6 @@ class TurbulenceField:
         out = np.empty((r.shape[0], 3, 3))
         _correlation_kernel(self._modes, r, out)
         return out
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed

@@ -60,6 +60,7 @@ from swarm_companion.state import Role
 from .. import autopilot as ap
 from ..atmosphere import Atmosphere, AtmosphereConfig, Turbulence, _scales
 from ..dynamics import AUX_VA, E0, E3, PD, PN, P, R, U, W
+from ..jit_cache import keep_fresh
 from ..mission import MavCmd, items_from_plan
 from ..modes import FlightMode
 from ..params import ParamStore
@@ -992,3 +993,6 @@ def _peers(s: np.ndarray) -> PeerArrays:
         airspeed=s[:, 13],
         euler=s[:, 14:17],
     )
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed

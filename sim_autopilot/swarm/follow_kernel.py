@@ -53,6 +53,8 @@ from swarm_companion.laws import (
 )
 from swarm_companion.reference import MAX_SUBSTEP_S
 
+from ..jit_cache import keep_fresh
+
 STATE_COLS = 17
 MEM_COLS = 26
 OUT_COLS = 10
@@ -503,3 +505,6 @@ def follow_step(
             m[22], m[23], m[24] = i0, i1, i2
             m[25] = ahead_f
             mem[i, :] = m
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed

@@ -48,6 +48,7 @@ from swarm_companion.guidance import SlotFrame
 from swarm_companion.kinematics import MIN_COURSE_SPEED_MPS
 from swarm_companion.modes import ArduPlaneMode
 
+from ..jit_cache import keep_fresh
 from .metrics import (
     COLLISION_RADIUS_M,
     CONVERGE_HOLD_S,
@@ -926,3 +927,6 @@ def report_from_tracks(
                 e += 1
             om.arrive(a, got)
     return om.report(0, measured=set(setpoint_arrivals_s or {}), **kw), om
+
+
+keep_fresh(globals())  # `jit_cache`: recompile when a source this module imports changed
