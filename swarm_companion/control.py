@@ -156,7 +156,9 @@ class ThrottleGains:
     priority (tried from the slot on, it shook the light-turbulence V: slot rms 0.89 → 1.12 m
     in `v5_straight_east_light`). The filter keeps noise on the measured slot from firing it:
     unfiltered, 30 % noise on the frontal UAV's measured position (12.7 m) raised the slot rms
-    of `swarm-sim sensitivity` from 5.5 to 7.9 m (pure pursuit). ``inf`` turns it off.
+    of `swarm-sim sensitivity` from 5.5 to 7.9 m (pure pursuit). ``inf`` turns it off; a file
+    (`[guidance.throttle]`, finite numbers only) turns it off with a distance no slot error
+    reaches, such as 1e6.
 
     ``flight_path_tau_s``: the pitch loop's time constant used to turn a vertical acceleration
     into a flight-path change, ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
