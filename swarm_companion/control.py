@@ -161,7 +161,15 @@ class ThrottleGains:
     reaches, such as 1e6.
 
     ``flight_path_tau_s``: the pitch loop's time constant used to turn a vertical acceleration
-    into a flight-path change, ``Δγ = a_up·τ/V`` (default 1 s). ``g_mps2`` gravity.
+    into a flight-path change, ``Δγ = a_up·τ/V`` (default 1 s).
+
+    ``alpha_filter_tau_s`` (default 0: off): the measured pitch minus flight path that the pitch
+    command adds, low-passed with this time constant before its range is applied. Unfiltered,
+    the pitch command is the commanded flight path plus the pitch minus the flight path now:
+    the pitch moves until the flight path is the one commanded, an integral action that the
+    flight path's lag behind the pitch makes oscillate (in moderate turbulence the followers'
+    climb rate varies twice as much as the leader's between 0.5 and 1 Hz). Filtered, the
+    command is proportional above ``1/τ`` and integral below it. ``g_mps2`` gravity.
     """
 
     kp_per_mps: float = 0.8
@@ -174,6 +182,7 @@ class ThrottleGains:
     speed_priority_ahead_m: float = 10.0
     speed_priority_tau_s: float = 1.0
     flight_path_tau_s: float = 1.0
+    alpha_filter_tau_s: float = 0.0
     g_mps2: float = G_MPS2
 
     def __post_init__(self) -> None:
@@ -181,6 +190,11 @@ class ThrottleGains:
             raise ValueError(
                 "ThrottleGains.speed_priority_ahead_m must be >= 0 (inf: off), got "
                 f"{self.speed_priority_ahead_m}"
+            )
+        if not (math.isfinite(self.alpha_filter_tau_s) and self.alpha_filter_tau_s >= 0.0):
+            raise ValueError(
+                "ThrottleGains.alpha_filter_tau_s must be finite and >= 0 (0: off), got "
+                f"{self.alpha_filter_tau_s}"
             )
         if not (math.isfinite(self.speed_priority_tau_s) and self.speed_priority_tau_s > 0.0):
             raise ValueError(
@@ -326,6 +340,9 @@ class ControlState:
     airspeed_integral_m: FloatArray
     along_filtered_m: FloatArray = field(default_factory=lambda: np.array(math.nan))
     """The along-track error low-passed for the speed priority (NaN: none yet)."""
+    alpha_filtered_rad: FloatArray = field(default_factory=lambda: np.array(math.nan))
+    """The measured pitch minus flight path as `ThrottleGains.alpha_filter_tau_s` filters it
+    (NaN: none yet)."""
 
     @staticmethod
     def initial(own: KinematicState, thrust: ArrayLike | None = None) -> ControlState:
@@ -341,6 +358,7 @@ class ControlState:
             thrust=np.broadcast_to(np.asarray(thr, dtype=np.float64), roll.shape).copy(),
             airspeed_integral_m=np.zeros(roll.shape),
             along_filtered_m=np.full(roll.shape, math.nan),
+            alpha_filtered_rad=np.full(roll.shape, math.nan),
         )
 
 
@@ -424,7 +442,14 @@ class SetpointController:
 
         gamma_own = flight_path_angle_rad(vel)
         gamma_ref = gamma_own if gamma_ref_rad is None else np.asarray(gamma_ref_rad)
-        alpha = np.clip(pitch - gamma_own, ALPHA_MIN_RAD, ALPHA_MAX_RAD)
+        alpha_m = pitch - gamma_own
+        alpha_f = np.asarray(state.alpha_filtered_rad, dtype=np.float64)
+        if gains.alpha_filter_tau_s > 0.0:
+            k_a = min(dt_s / gains.alpha_filter_tau_s, 1.0)
+            alpha_f = np.where(np.isnan(alpha_f), alpha_m, alpha_f + (alpha_m - alpha_f) * k_a)
+        else:
+            alpha_f = alpha_m
+        alpha = np.clip(alpha_f, ALPHA_MIN_RAD, ALPHA_MAX_RAD)
         pitch_raw = pitch_from_vertical_accel(accel, vel, gamma_ref, alpha, gains.flight_path_tau_s)
         gamma_cmd = pitch_raw - alpha  # the commanded flight path
 
@@ -500,6 +525,7 @@ class SetpointController:
             thrust=np.asarray(thrust, dtype=np.float64),
             airspeed_integral_m=np.asarray(integral, dtype=np.float64),
             along_filtered_m=np.broadcast_to(along_f, np.shape(bank)).astype(np.float64),
+            alpha_filtered_rad=np.broadcast_to(alpha_f, np.shape(bank)).astype(np.float64),
         )
         return setpoint, new_state
 
@@ -532,6 +558,7 @@ class SetpointController:
                 float(state.thrust),
                 float(state.airspeed_integral_m),
                 float(state.along_filtered_m),
+                float(state.alpha_filtered_rad),
             ),
             turn_rate_ff_radps=None
             if turn_rate_ff_radps is None
@@ -546,6 +573,7 @@ class SetpointController:
             thrust=np.array(nxt.thrust),
             airspeed_integral_m=np.array(nxt.airspeed_integral_m),
             along_filtered_m=np.array(nxt.along_filtered_m),
+            alpha_filtered_rad=np.array(nxt.alpha_filtered_rad),
         )
         return sp.to_setpoint(), new_state
 
@@ -596,7 +624,11 @@ class SetpointController:
         # the commanded flight path: the reference's plus the vertical acceleration's share
         gamma_own = math.atan2(-v_d, v_h)
         gamma_r = gamma_own if gamma_ref_rad is None else gamma_ref_rad
-        alpha = min(max(pitch - gamma_own, ALPHA_MIN_RAD), ALPHA_MAX_RAD)
+        alpha_f = pitch - gamma_own
+        if gains.alpha_filter_tau_s > 0.0 and not math.isnan(state.alpha_filtered_rad):
+            prev = state.alpha_filtered_rad
+            alpha_f = prev + (alpha_f - prev) * min(dt_s / gains.alpha_filter_tau_s, 1.0)
+        alpha = min(max(alpha_f, ALPHA_MIN_RAD), ALPHA_MAX_RAD)
         speed = math.sqrt(v_n * v_n + v_e * v_e + v_d * v_d)
         dgamma = -a_d * gains.flight_path_tau_s / speed if speed > _EPS_SPEED_MPS else 0.0
         gamma_cmd = gamma_r + dgamma
@@ -668,7 +700,7 @@ class SetpointController:
             rates_out,
             v_cmd,
         )
-        return setpoint, ScalarControlState(bank, pitch_cmd, thrust, integral, along_f)
+        return setpoint, ScalarControlState(bank, pitch_cmd, thrust, integral, along_f, alpha_f)
 
 
 class ScalarControlState(NamedTuple):
@@ -679,6 +711,7 @@ class ScalarControlState(NamedTuple):
     thrust: float
     airspeed_integral_m: float
     along_filtered_m: float = math.nan
+    alpha_filtered_rad: float = math.nan
 
     @staticmethod
     def initial(own: ScalarKinematics, thrust: float | None = None) -> ScalarControlState:

@@ -430,13 +430,15 @@ def test_a_throttle_table_is_flown_by_both_engines_alike() -> None:
     reaches the companion core: two runs of a pair in light turbulence in one batch, one with
     the stock gains and one with the table, each against the in-process engine flying the
     same; the follower within 5 cm of the engine's for the 30 s. The table changes the flight:
-    the two batch runs' followers come more than 3 m apart."""
+    the two batch runs' followers come more than 3 m apart. A third run filters the measured
+    angle of the pitch command (``alpha_filter_tau_s`` 1 s), which both engines fly alike too."""
     import numpy as np
 
     base = load_scenario(SCENARIOS / "v2_formed.toml")
-    scs = [dataclasses.replace(base, turbulence="light", seed=20) for _ in range(2)]
+    scs = [dataclasses.replace(base, turbulence="light", seed=20) for _ in range(3)]
     soft = {2: {"throttle": {"kp_per_mps": 0.05, "ki_per_m": 0.0, "climb_ff_per_rad": 0.0}}}
-    guidance: list[dict[int, dict[str, Any]]] = [{}, soft]
+    filtered = {2: {"throttle": {"alpha_filter_tau_s": 1.0}}}
+    guidance: list[dict[int, dict[str, Any]]] = [{}, soft, filtered]
     batch = BatchRun(scs, BatchOptions(duration_s=30.0, track_hz=50.0), guidance_per_uav=guidance)
     assert batch.compiled
     mine = batch.run()
@@ -445,9 +447,12 @@ def test_a_throttle_table_is_flown_by_both_engines_alike() -> None:
         a = one.run()
         assert one.tracks is not None
         kp = b["vehicles"][1]["guidance"]["throttle"]["kp_per_mps"]
-        assert kp == a["vehicles"][1]["guidance"]["throttle"]["kp_per_mps"] == (0.05 if g else 0.8)
+        assert kp == a["vehicles"][1]["guidance"]["throttle"]["kp_per_mps"]
+        assert kp == (0.05 if g is soft else 0.8)
         apart = np.linalg.norm(tracks.pos_ned_m[1] - one.tracks.pos_ned_m[1], axis=1)
         assert apart.max() < 0.05
-    stock, soft_tracks = batch.tracks
+    stock, soft_tracks, filtered_tracks = batch.tracks
     gap = np.linalg.norm(stock.pos_ned_m[1] - soft_tracks.pos_ned_m[1], axis=1)
     assert gap.max() > 3.0  # 6.6 m
+    gap = np.linalg.norm(stock.pos_ned_m[1] - filtered_tracks.pos_ned_m[1], axis=1)
+    assert gap.max() > 0.3  # 0.70 m

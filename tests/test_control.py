@@ -418,6 +418,45 @@ def test_the_pitch_command_keeps_the_nose_down_through_an_updraft(scalar: bool) 
 
 
 @pytest.mark.parametrize("scalar", [True, False])
+def test_the_measured_angle_is_low_passed_when_asked(scalar: bool) -> None:
+    """Hand-worked: `ThrottleGains.alpha_filter_tau_s`. Level inertial flight at 25 m/s on
+    speed, nothing commanded, so the pitch target is the angle θ − γ = θ as the filter gives
+    it. The first cycle takes the reading as it is (5°); then the nose is at 15°, and with
+    τ = 1 s and cycles of 0.1 s the angle moves a tenth of the way each cycle: 6°, then 6.9°,
+    the measured value itself where the filter is off (τ = 0, the default)."""
+    lim = ControlLimits(pitch_rate_max_radps=100.0)
+
+    def targets(tau_s: float) -> list[float]:
+        ctrl = SetpointController(
+            limits=lim, gains=ThrottleGains(ki_per_m=0.0, alpha_filter_tau_s=tau_s)
+        )
+        first = own_state([25.0, 0, 0], pitch=5.0 * DEG, airspeed=25.0)
+        s_state = ScalarControlState.initial(first.scalar())
+        a_state = ControlState.initial(first)
+        out = []
+        for theta in (5.0, 15.0, 15.0):
+            own = own_state([25.0, 0, 0], pitch=theta * DEG, airspeed=25.0)
+            if scalar:
+                sp, s_state = ctrl.step_floats(
+                    (0.0, 0.0, 0.0), own.scalar(), 25.0, 0.1, s_state, gamma_ref_rad=0.0
+                )
+                out.append(float(sp.pitch_rad) / DEG)
+            else:
+                spa, a_state = ctrl.step(
+                    [0.0, 0.0, 0.0], own, 25.0, 0.1, a_state, gamma_ref_rad=np.array(0.0)
+                )
+                out.append(float(spa.pitch_rad) / DEG)
+        return out
+
+    assert ThrottleGains().alpha_filter_tau_s == 0.0
+    assert targets(1.0) == pytest.approx([5.0, 6.0, 6.9], abs=1e-9)
+    assert targets(0.0) == pytest.approx([5.0, 15.0, 15.0], abs=1e-9)
+    assert targets(0.05) == pytest.approx([5.0, 15.0, 15.0], abs=1e-9)  # dt > τ: no memory
+    with pytest.raises(ValueError, match="alpha_filter_tau_s"):
+        ThrottleGains(alpha_filter_tau_s=-1.0)
+
+
+@pytest.mark.parametrize("scalar", [True, False])
 def test_a_follower_far_past_its_slot_at_idle_does_not_dive_for_height(scalar: bool) -> None:
     """Hand-worked: the speed priority of `ThrottleGains.speed_priority_ahead_m` (10 m). 3 m/s
     too fast at 23 m/s, the guidance asking for 1 m/s² down (a slot below): Δγ = −1·1/23 =

@@ -244,7 +244,7 @@ def test_the_throttle_table_builds_the_controller_the_core_flies() -> None:
     assert DEFAULT_GUIDANCE.controller() == SetpointController()
     d = spec.describe()["throttle"]
     assert (d["kp_per_mps"], d["energy_trade_max_rad"], d["ki_per_m"]) == (0.4, 0.1, 0.3)
-    assert "g_mps2" not in d and len(d) == 10
+    assert "g_mps2" not in d and len(d) == 11
     plain = v_formation(2, 30.0, 30.0, "a")
     soft = dataclasses.replace(plain, guidance=spec)
     assert loads(soft.to_toml()).guidance == spec  # through a formation file and back
