@@ -19,6 +19,7 @@ on two cores, once after such an edit).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import os
@@ -59,7 +60,8 @@ def _names(text: str) -> list[str]:
     return [part.split()[0] for part in text.split(",") if part.strip()]
 
 
-def _imported(name: str, path: Path, packages: Iterable[str]) -> set[str]:
+@functools.cache  # the modules share most of their sources: each file is read once
+def _imported(name: str, path: Path, packages: tuple[str, ...]) -> frozenset[str]:
     """The modules of ``packages`` that the source ``path`` of module ``name`` imports at its
     top level (the imports a compiled function can use: it cannot import itself)."""
     text = path.read_text(encoding="utf-8")
@@ -72,7 +74,7 @@ def _imported(name: str, path: Path, packages: Iterable[str]) -> set[str]:
         found.add(base)
         # ``from . import follow_kernel`` names a module; ``from .x import K`` a value
         found.update(f"{base}.{alias}" for alias in _names(match.group(2)))
-    return {m for m in found if _ours(m, packages) and _origin(m) is not None}
+    return frozenset(m for m in found if _ours(m, packages) and _origin(m) is not None)
 
 
 def sources(name: str, packages: Iterable[str] = PACKAGES) -> list[Path]:

@@ -59,7 +59,7 @@ from ..jit_cache import keep_fresh
 STATE_COLS = 17
 MEM_COLS = 27
 OUT_COLS = 10
-P_COLS = 54
+P_COLS = 52
 LAW_PP, LAW_PN, LAW_NGL, LAW_PID = 0.0, 1.0, 2.0, 3.0
 _FRAMES = {SlotFrame.BODY: 0.0, SlotFrame.HEADING: 1.0, SlotFrame.COURSE: 2.0}
 _FRAMES[SlotFrame.FORMATION] = 3.0
@@ -89,10 +89,7 @@ def _law_row(law: object) -> tuple[float, float, float, float, float]:
 def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray:
     """The configuration as the kernel reads it, one row of `P_COLS` (the order below; the
     law's kind and coefficients at 26 and 45-48, the speed priority's distance and time
-    constant at 49-50, the measured angle's range of `swarm_companion.control` at 51-52 (in
-    the row, not a global of the kernel, because numba's on-disk cache keeps the value a
-    global had when it compiled and does not see it change in another module), its filter's
-    time constant at 53)."""
+    constant at 49-50, the measured angle's filter time constant at 51)."""
     g, c = guidance, controller
     sl, co, j, lim, gn = g.speed_loop, g.coordination, g.join, c.limits, c.gains
     kind, la, lb, lc, ld = _law_row(g.law)
@@ -154,8 +151,6 @@ def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray
             ld,
             gn.speed_priority_ahead_m,
             gn.speed_priority_tau_s,
-            ALPHA_MIN_RAD,
-            ALPHA_MAX_RAD,
             gn.alpha_filter_tau_s,
         ]
     )
@@ -444,19 +439,18 @@ def follow_step(
             d_theta = fl1 + (pitch_l - pitch_o) / p[22]
             d_psi = fl2 + ((yaw_l - yaw_o + math.pi) % (2.0 * math.pi) - math.pi) / p[23]
         # the setpoint (`SetpointController.step_floats`)
-        gamma_own = math.atan2(-vo2, math.hypot(vo0, vo1))
+        v_h = math.hypot(vo0, vo1)
+        gamma_own = math.atan2(-vo2, v_h)
+        alpha_f = pitch_o - gamma_own
         if fresh:
             bank0, pitch0 = roll_o, pitch_o
             thrust0, t_int = _trim(o[13], _TRIM_V, _TRIM_T), 0.0
             ahead_f = along
-            alpha_f = pitch_o - gamma_own
         else:
             bank0, pitch0, thrust0, t_int = m[18], m[19], m[20], m[21]
             ahead_f = m[25] + (along - m[25]) * min(dt / p[50], 1.0)
-            alpha_f = pitch_o - gamma_own
-            if p[53] > 0.0:
-                alpha_f = m[26] + (alpha_f - m[26]) * min(dt / p[53], 1.0)
-        v_h = math.hypot(vo0, vo1)
+            if p[51] > 0.0:
+                alpha_f = m[26] + (alpha_f - m[26]) * min(dt / p[51], 1.0)
         if v_h > EPS_SPEED_MPS:
             a_lat = a0 * (-vo1 / v_h) + a1 * (vo0 / v_h)
         else:
@@ -466,7 +460,7 @@ def follow_step(
         bank_t = min(max(math.atan2(a_lat, p[43]), -b_max), b_max)
         bank = min(max(_rate_limit(bank0, bank_t, p[28], dt), -b_max), b_max)
         gamma_r = math.atan2(-fv2, math.hypot(fv0, fv1))
-        alpha_a = min(max(alpha_f, p[51]), p[52])
+        alpha_a = min(max(alpha_f, ALPHA_MIN_RAD), ALPHA_MAX_RAD)
         dgamma = -a2 * p[42] / speed if speed > EPS_SPEED_MPS else 0.0
         gamma_cmd = gamma_r + dgamma
         trade = 0.0
