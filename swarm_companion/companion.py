@@ -59,6 +59,7 @@ from swarm_companion.guidance import (
 )
 from swarm_companion.hierarchy import (
     DEFAULT_STATE_TIMEOUT_S,
+    Assignment,
     HierarchyMonitor,
     HierarchyUpdate,
     PeerState,
@@ -213,6 +214,8 @@ class CompanionCore:
         self._rstate: ReferenceState | None = None  # the frontal UAV's smoothed motion
         # the acting leader's smoothed motion (the FORMATION slot frame), and whose it is
         self._lstate: tuple[int, ReferenceState] | None = None
+        # each UAV's place in the acting leader's frame, for the assignment it was worked from
+        self._places: tuple[Assignment, dict[int, Vec3]] | None = None
         self._last_step_s: float | None = None
         self._engaged = False
         self._start_pending = autostart
@@ -642,7 +645,13 @@ class CompanionCore:
             r = 0.0 if w is None else euler_yaw_rate_radps(leader_k.euler_rad, w)
             state = ReferenceState(v, (-r * v[1], r * v[0], 0.0))
         self._lstate = (leader_id, state)
-        return on_leader_course(frontal_k, state)
+        place = None
+        if ref.leader_velocity and frontal_id is not None:
+            a = self.monitor.assignment
+            if self._places is None or self._places[0] is not a:
+                self._places = (a, a.positions_leader_frd_m())
+            place = self._places[1].get(frontal_id)
+        return on_leader_course(frontal_k, state, place)
 
     def _follow_floats(
         self,

@@ -102,16 +102,23 @@ def on_leader_course_arrays(
     leader_v: FloatArray,
     leader_a: FloatArray,
     use: npt.NDArray[np.bool_],
+    place_frd_m: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """`reference.on_leader_course` for B frontal UAVs: their (velocity, body rates), (B, 3)
-    each; rows where ``use`` (B,) is False, or the leader has no course, are unchanged."""
+    each; rows where ``use`` (B,) is False, or the leader has no course, are unchanged.
+    ``place_frd_m`` (B, 3): the frontal UAVs' places in the leader's frame, for
+    `ReferenceFilter.leader_velocity` (None: their own velocity)."""
     vh = np.hypot(leader_v[:, 0], leader_v[:, 1])
     ok = use & (vh >= MIN_COURSE_SPEED_MPS)
     safe = np.where(ok, vh, 1.0)
     un, ue = leader_v[:, 0] / safe, leader_v[:, 1] / safe
-    along = frontal_vel[:, 0] * un + frontal_vel[:, 1] * ue
-    vel = np.stack((along * un, along * ue, frontal_vel[:, 2]), axis=1)
-    omega = turn_body_rates_arrays(frontal_euler, course_rate_arrays(leader_v, leader_a))
+    rate = course_rate_arrays(leader_v, leader_a)
+    if place_frd_m is None:
+        along, down = frontal_vel[:, 0] * un + frontal_vel[:, 1] * ue, frontal_vel[:, 2]
+    else:
+        along, down = vh - rate * place_frd_m[:, 1], leader_v[:, 2]
+    vel = np.stack((along * un, along * ue, down), axis=1)
+    omega = turn_body_rates_arrays(frontal_euler, rate)
     k = ok[:, None]
     return np.where(k, vel, frontal_vel), np.where(k, omega, frontal_omega)
 
@@ -204,6 +211,9 @@ class FollowerBatch:
     core's "frontal state stale") keeps its memory as it was. The leader's filter of a
     FORMATION-frame follower restarts whenever the leader's state comes back after being
     missing (``leader_ok`` False: the core's frontal's own course meanwhile).
+    ``frontal_place_frd_m`` (B, 3): each frontal UAV's place in the leader's frame
+    (`hierarchy.Assignment.positions_leader_frd_m`), for `ReferenceFilter.leader_velocity`;
+    None: zeros.
     """
 
     def __init__(
@@ -212,12 +222,18 @@ class FollowerBatch:
         controller: SetpointController,
         ranks: FloatArray,
         formation_frame: FloatArray,
+        frontal_place_frd_m: FloatArray | None = None,
     ) -> None:
         self.guidance = guidance
         self.controller = controller
         self.ranks = np.asarray(ranks, dtype=np.float64)
         self.b = len(self.ranks)
         self.formation_frame = np.asarray(formation_frame, dtype=bool)
+        self.frontal_place_frd_m = (
+            np.zeros((self.b, 3))
+            if frontal_place_frd_m is None
+            else np.asarray(frontal_place_frd_m, dtype=np.float64).reshape(self.b, 3)
+        )
         self._started = np.zeros(self.b, dtype=bool)
         self._leader_on = np.zeros(self.b, dtype=bool)
         self._v = np.zeros((self.b, 3))
@@ -265,7 +281,10 @@ class FollowerBatch:
                     (-r * leader.vel[:, 1], r * leader.vel[:, 0], np.zeros(self.b)), axis=1
                 )
             self._lv, self._la = _keep(on, lv, self._lv), _keep(on, la, self._la)
-            fvel, fomega = on_leader_course_arrays(fvel, frontal.euler, fomega, lv, la, use_leader)
+            place = self.frontal_place_frd_m if cfg.reference.leader_velocity else None
+            fvel, fomega = on_leader_course_arrays(
+                fvel, frontal.euler, fomega, lv, la, use_leader, place
+            )
         self._leader_on = np.where(on, use_leader, self._leader_on)
         yaw = slot_frame_yaw_arrays(fvel, frontal.euler[:, 2], cfg.slot_frame)
         offset = widened_offset_arrays(own.pos, frontal.pos, yaw, offset_frd_m, cfg.join)

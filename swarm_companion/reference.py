@@ -57,9 +57,22 @@ MAX_SUBSTEP_S = 0.01
 
 @dataclass(frozen=True)
 class ReferenceFilter:
-    """Smoothing of the frontal UAV's velocity (see the module docstring). 0 rad/s: off."""
+    """Smoothing of the frontal UAV's velocity (see the module docstring). 0 rad/s: off.
+
+    ``leader_velocity`` (default True): in the formation frame (`SlotFrame.FORMATION`), a
+    follower whose frontal UAV is not the leader moves its slot with the velocity of the
+    frontal's *place* in the V (the leader's filtered velocity along its course, plus the turn
+    of that place about the leader, and the leader's climb rate), not with the frontal's own
+    ground velocity. The slot stays anchored at the frontal's measured position; only the
+    velocity the follower matches changes. With the frontal's own velocity a second-row
+    follower copied every speed and climb-rate change its frontal made in its own gusts, on
+    top of its own: in moderate turbulence its climb rate varied 1.4-1.5 times as much as the
+    first row's, and at idle in an updraft it could not shed the speed its frontal had just
+    shed (docs/guidance.md, "The second row's velocity").
+    """
 
     bandwidth_radps: float = 2.0
+    leader_velocity: bool = True
     name: str = "reference"
 
     def __post_init__(self) -> None:
@@ -151,11 +164,19 @@ def _turn_body_rates(k: ScalarKinematics, course_rate: float) -> Vec3:
     )
 
 
-def on_leader_course(frontal: ScalarKinematics, leader: ReferenceState) -> ScalarKinematics:
+def on_leader_course(
+    frontal: ScalarKinematics, leader: ReferenceState, place_frd_m: Vec3 | None = None
+) -> ScalarKinematics:
     """The frontal UAV in the formation's frame (`SlotFrame.FORMATION`): its position,
     attitude and airspeed, its horizontal velocity projected on the leader's filtered course
     (what it makes good along the formation's track; its weaving across it dropped) with its
     vertical velocity kept, and the body rates of a turn at the leader's filtered course rate.
+
+    ``place_frd_m``, the frontal's place in the leader's frame (x forward, y right, z down;
+    `hierarchy.Assignment.positions_leader_frd_m`), given when `ReferenceFilter.
+    leader_velocity` is on: the velocity is then that place's, ``v_h − r·y`` along the course
+    (``v_h`` the leader's filtered horizontal speed, ``r`` its course rate: a place outside the
+    turn moves faster) and the leader's vertical velocity.
 
     The guidance reads the result as `SlotFrame.COURSE`. With the leader slower than
     `MIN_COURSE_SPEED_MPS` (no course) the frontal is returned unchanged.
@@ -166,11 +187,15 @@ def on_leader_course(frontal: ScalarKinematics, leader: ReferenceState) -> Scala
         return frontal
     un, ue = vl[0] / vh, vl[1] / vh
     vf = frontal.vel_ned_mps
-    along = vf[0] * un + vf[1] * ue
+    rate = course_rate_radps(leader)
+    if place_frd_m is None:
+        along, down = vf[0] * un + vf[1] * ue, vf[2]
+    else:
+        along, down = vh - rate * place_frd_m[1], vl[2]
     return scalar_kinematics(
         frontal.pos_ned_m,
-        (along * un, along * ue, vf[2]),
+        (along * un, along * ue, down),
         frontal.q_body_to_ned,
         frontal.airspeed_mps,
-        _turn_body_rates(frontal, course_rate_radps(leader)),
+        _turn_body_rates(frontal, rate),
     )

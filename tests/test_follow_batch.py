@@ -104,6 +104,8 @@ def test_the_array_forms_give_the_float_functions_numbers() -> None:
     la = a_hat[::-1]
     use = rng.random(b) < 0.7
     cvel, comega = on_leader_course_arrays(vel, euler, omega, lv, la, use)
+    places = np.column_stack((rng.uniform(-60, 0, b), rng.uniform(-60, 60, b), np.zeros(b)))
+    pvel, _ = on_leader_course_arrays(vel, euler, omega, lv, la, use, places)
     widened = layered = 0
     for i, k in enumerate(ks):
         k = k._replace(vel_ned_mps=tuple(vel[i]))
@@ -125,8 +127,11 @@ def test_the_array_forms_give_the_float_functions_numbers() -> None:
             c = on_leader_course(k, ReferenceState(tuple(lv[i]), tuple(la[i])))
             np.testing.assert_allclose(cvel[i], c.vel_ned_mps, rtol=0, atol=1e-12)
             np.testing.assert_allclose(comega[i], c.omega_body_radps, rtol=0, atol=1e-12)
+            cp = on_leader_course(k, ReferenceState(tuple(lv[i]), tuple(la[i])), tuple(places[i]))
+            np.testing.assert_allclose(pvel[i], cp.vel_ned_mps, rtol=0, atol=1e-12)
         else:
             np.testing.assert_array_equal(cvel[i], vel[i])
+            np.testing.assert_array_equal(pvel[i], vel[i])
     assert widened >= 20 and layered >= 50  # both rules fired on many of the samples
 
 
@@ -166,10 +171,11 @@ def _state_at(t: float, uid: int, rng: np.random.Generator) -> tuple:
 class _Compiled:
     """`follow_kernel.follow_step` behind `FollowerBatch.step`'s interface."""
 
-    def __init__(self, guidance: Any, controller: Any, ranks: Any, far: Any) -> None:
+    def __init__(self, guidance: Any, controller: Any, ranks: Any, far: Any, places: Any) -> None:
         from sim_autopilot.swarm import follow_kernel as fk
 
         self.fk = fk
+        self.places = places
         each = guidance if isinstance(guidance, list) else [guidance] * len(ranks)
         self.p = np.array([fk.pack(g, controller) for g in each])
         self.ranks, self.far = ranks, far
@@ -185,7 +191,7 @@ class _Compiled:
         on = np.ones(len(self.ranks), dtype=bool)
         self.fk.follow_step(
             self.p, rows(own), rows(frontal), rows(leader), offsets, self.ranks, self.far,
-            on, on, dt, self.mem, self.out,
+            on, on, self.places, dt, self.mem, self.out,
         )  # fmt: skip
         o = self.out
         sp = SimpleNamespace(roll_rad=o[:, 0], pitch_rad=o[:, 1], thrust=o[:, 2])
@@ -228,6 +234,7 @@ def test_a_batch_of_followers_decides_as_the_companion_cores_do(
         SetpointController(),
         np.array([order.index(u) for u in followers], dtype=float),
         np.array([p.frontal_id != 1 for p in places if p is not None]),
+        np.array([a.positions_leader_frd_m()[p.frontal_id] for p in places if p is not None]),
     )
     offsets = np.array([p.offset_frd_m for p in places if p is not None])
     frontal = [p.frontal_id for p in places if p is not None]

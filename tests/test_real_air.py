@@ -113,10 +113,11 @@ def test_the_paper_maneuvers_in_moderate_turbulence_form_in_time_and_stay_apart(
     ],
 )
 def test_the_moderate_turbulence_maneuvers_hold_within_the_floor(name: str) -> None:
-    # slot rms 1.8-2.3 m against the 3 m floor (the straight line 2.34 m: 2.97 m while the
+    # slot rms 1.5-2.5 m against the 3 m floor (the straight line 2.5 m; 2.97 m while the
     # pitch command stopped at 5 degrees below the flight path in updrafts, see
-    # swarm_companion.control.ALPHA_MIN_RAD); the climb holds at 3.2 m (not met yet), so it
-    # is held to the 4 m of the test above
+    # swarm_companion.control.ALPHA_MIN_RAD); the climb, formed at 284 s, holds its last 16 s
+    # at 3.2 m (not met yet; 2.6 m over its own 330 s), so it is held to the 4 m of the test
+    # above
     assert_formed_and_safe(fly(name, radius_m=10.0), rms_max_m=3.0)
 
 

@@ -104,3 +104,22 @@ def test_on_leader_course_projects_the_frontal_onto_the_formation_track() -> Non
     assert out.omega_body_radps == pytest.approx((0.0, 0.0, 0.01), abs=1e-12)
     # a leader without a course (hovering in a headwind, < 1 m/s): the frontal unchanged
     assert on_leader_course(weaving, ReferenceState((0.3, 0.4, 0.0), (0.0, 0.0, 0.0))) == weaving
+
+
+def test_the_frontals_place_in_the_v_gives_the_velocity_when_asked() -> None:
+    """`ReferenceFilter.leader_velocity`: the velocity is that of the frontal's place in the V,
+    not its own. Leader north at 20 m/s, climbing 1 m/s (v̂ = (20, 0, −1)), turning right at
+    0.1 rad/s (â = (0, 2, 0): (20·2 − 0·0)/400 = 0.1). A place 30 m left of it (y = −30) is
+    outside the turn: 20 + 0.1·30 = 23 m/s along the track; 30 m right, inside: 20 − 3 =
+    17 m/s; 40 m behind on the axis: 20 m/s. The vertical is the leader's climb (−1 down),
+    whatever the frontal's own (+2 down: sinking in a downdraft, 26 m/s east-north-east)."""
+    from swarm_companion.reference import on_leader_course
+
+    frontal = scalar_kinematics((1.0, 2.0, -990.0), (10.0, 24.0, 2.0), Q_EAST, 25.0, (0.0,) * 3)
+    leader = ReferenceState((20.0, 0.0, -1.0), (0.0, 2.0, 0.0))
+    for place, along in (((-40.0, -30.0, 0.0), 23.0), ((-40.0, 30.0, 0.0), 17.0),
+                         ((-40.0, 0.0, 5.0), 20.0)):  # fmt: skip
+        out = on_leader_course(frontal, leader, place)
+        assert out.vel_ned_mps == pytest.approx((along, 0.0, -1.0), abs=1e-12)
+        assert out.pos_ned_m == (1.0, 2.0, -990.0)  # anchored where the frontal is
+    assert ReferenceFilter().leader_velocity  # on by default

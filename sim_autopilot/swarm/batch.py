@@ -356,6 +356,7 @@ class BatchRun:
                     self._field_level[r] = _LEVEL_INDEX[f.turbulence]
         # the hierarchy: who follows whom, with which slot (every UAV alive)
         leaders, followers, frontal, leader_of, offsets, ranks, far = [], [], [], [], [], [], []
+        places = []  # each follower's frontal UAV's place in the leader's frame
         for r, sc in enumerate(self.scenarios):
             a = assignment(sc.formation, sc.ids)
             order = list(a.uavs)
@@ -373,6 +374,7 @@ class BatchRun:
                 frontal.append(index[ua.frontal_id])
                 leader_of.append(index[a.leader_id])
                 offsets.append(ua.offset_frd_m)
+                places.append(a.positions_leader_frd_m()[ua.frontal_id])
                 ranks.append(order.index(uid))
                 far.append(ua.frontal_id != a.leader_id)
         if len(leaders) != self.n_runs:
@@ -389,6 +391,7 @@ class BatchRun:
         self._leader_of = np.array(leader_of, dtype=np.int64)
         self._offsets = np.array(offsets, dtype=np.float64).reshape(-1, 3)
         self._far = np.array(far, dtype=bool)
+        self._places = np.array(places, dtype=np.float64).reshape(-1, 3)
         self._bank_limit = np.array([math.radians(vs[i].params["LIM_ROLL_DEG"]) for i in followers])
         self._ranks = np.array(ranks, dtype=np.float64)
         self._layer_ranks = self._ranks  # the ranks the join layers are flown at this cycle
@@ -444,7 +447,7 @@ class BatchRun:
             if controllers
             else controller_of(first.formation.guidance)
         )
-        self.companions = FollowerBatch(guidance, controller, self._ranks, self._far)
+        self.companions = FollowerBatch(guidance, controller, self._ranks, self._far, self._places)
         self.compiled = self._kernel_p is not None
         # measurement noise: per follower its run's SDs, per noisy run its generator
         # rows of a cycle's variates: per noisy run, its followers' frontal and leader draws
@@ -636,6 +639,7 @@ class BatchRun:
             self._far,
             active,
             leader_ok,
+            self._places,
             dt_s,
             self._kernel_mem,
             o,

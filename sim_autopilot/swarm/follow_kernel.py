@@ -59,7 +59,7 @@ from ..jit_cache import keep_fresh
 STATE_COLS = 17
 MEM_COLS = 27
 OUT_COLS = 10
-P_COLS = 52
+P_COLS = 53
 LAW_PP, LAW_PN, LAW_NGL, LAW_PID = 0.0, 1.0, 2.0, 3.0
 _FRAMES = {SlotFrame.BODY: 0.0, SlotFrame.HEADING: 1.0, SlotFrame.COURSE: 2.0}
 _FRAMES[SlotFrame.FORMATION] = 3.0
@@ -89,7 +89,8 @@ def _law_row(law: object) -> tuple[float, float, float, float, float]:
 def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray:
     """The configuration as the kernel reads it, one row of `P_COLS` (the order below; the
     law's kind and coefficients at 26 and 45-48, the speed priority's distance and time
-    constant at 49-50, the measured angle's filter time constant at 51)."""
+    constant at 49-50, the measured angle's filter time constant at 51, the second row's
+    velocity from the leader (`ReferenceFilter.leader_velocity`) at 52)."""
     g, c = guidance, controller
     sl, co, j, lim, gn = g.speed_loop, g.coordination, g.join, c.limits, c.gains
     kind, la, lb, lc, ld = _law_row(g.law)
@@ -152,6 +153,7 @@ def pack(guidance: GuidanceConfig, controller: SetpointController) -> np.ndarray
             gn.speed_priority_ahead_m,
             gn.speed_priority_tau_s,
             gn.alpha_filter_tau_s,
+            float(g.reference.leader_velocity),
         ]
     )
 
@@ -268,13 +270,15 @@ def follow_step(
     far: np.ndarray,
     active: np.ndarray,
     leader_ok: np.ndarray,
+    place: np.ndarray,
     dt: float,
     mem: np.ndarray,
     out: np.ndarray,
 ) -> None:
     """One companion cycle of ``dt`` for every follower (rows): ``out`` written, ``mem``
     advanced where ``active`` (module docstring for the layouts; ``params`` (B, `P_COLS`),
-    a `pack` row per follower)."""
+    a `pack` row per follower; ``place`` (B, 3) each frontal UAV's place in the leader's frame,
+    read when row column 52 is on)."""
     work = np.empty_like(mem)  # each follower's memory as this cycle leaves it
     for i in numba.prange(own.shape[0]):
         p = params[i]
@@ -303,9 +307,14 @@ def follow_step(
             vh = math.hypot(m[6], m[7])
             if vh >= MIN_COURSE_SPEED_MPS:
                 un, ue = m[6] / vh, m[7] / vh
-                along_l = fv0 * un + fv1 * ue
+                rate = _course_rate(m[6], m[7], m[9], m[10])
+                if p[52] > 0.0:  # the velocity of the frontal's place in the V
+                    along_l = vh - rate * place[i, 1]
+                    fv2 = m[8]
+                else:
+                    along_l = fv0 * un + fv1 * ue
                 fv0, fv1 = along_l * un, along_l * ue
-                fo0, fo1, fo2 = _turn_rates(roll_l, pitch_l, _course_rate(m[6], m[7], m[9], m[10]))
+                fo0, fo1, fo2 = _turn_rates(roll_l, pitch_l, rate)
         m[13] = 1.0 if use_leader else 0.0
         # the join rules on the slot offset
         ox, oy, oz = offset[i, 0], offset[i, 1], offset[i, 2]
