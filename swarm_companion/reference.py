@@ -66,7 +66,7 @@ class ReferenceFilter:
     ground velocity. The slot stays anchored at the frontal's measured position; only the
     velocity the follower matches changes. With the frontal's own velocity a second-row
     follower copied every speed and climb-rate change its frontal made in its own gusts, on
-    top of its own: in moderate turbulence its climb rate varied 1.4-1.5 times as much as the
+    top of its own: in moderate turbulence its climb rate varied about 1.5 times as much as the
     first row's, and at idle in an updraft it could not shed the speed its frontal had just
     shed (docs/guidance.md, "The second row's velocity").
     """
