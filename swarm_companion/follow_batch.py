@@ -212,8 +212,7 @@ class FollowerBatch:
     FORMATION-frame follower restarts whenever the leader's state comes back after being
     missing (``leader_ok`` False: the core's frontal's own course meanwhile).
     ``frontal_place_frd_m`` (B, 3): each frontal UAV's place in the leader's frame
-    (`hierarchy.Assignment.positions_leader_frd_m`), for `ReferenceFilter.leader_velocity`;
-    None: zeros.
+    (`hierarchy.Assignment.positions_leader_frd_m`), for `ReferenceFilter.leader_velocity`.
     """
 
     def __init__(
@@ -222,17 +221,15 @@ class FollowerBatch:
         controller: SetpointController,
         ranks: FloatArray,
         formation_frame: FloatArray,
-        frontal_place_frd_m: FloatArray | None = None,
+        frontal_place_frd_m: FloatArray,
     ) -> None:
         self.guidance = guidance
         self.controller = controller
         self.ranks = np.asarray(ranks, dtype=np.float64)
         self.b = len(self.ranks)
         self.formation_frame = np.asarray(formation_frame, dtype=bool)
-        self.frontal_place_frd_m = (
-            np.zeros((self.b, 3))
-            if frontal_place_frd_m is None
-            else np.asarray(frontal_place_frd_m, dtype=np.float64).reshape(self.b, 3)
+        self.frontal_place_frd_m = np.asarray(frontal_place_frd_m, dtype=np.float64).reshape(
+            self.b, 3
         )
         self._started = np.zeros(self.b, dtype=bool)
         self._leader_on = np.zeros(self.b, dtype=bool)

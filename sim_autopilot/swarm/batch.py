@@ -360,6 +360,7 @@ class BatchRun:
         for r, sc in enumerate(self.scenarios):
             a = assignment(sc.formation, sc.ids)
             order = list(a.uavs)
+            place_of = a.positions_leader_frd_m()
             base = r * n_uav
             index = {uid: base + j for j, uid in enumerate(sc.ids)}
             for uid in sc.ids:
@@ -374,7 +375,7 @@ class BatchRun:
                 frontal.append(index[ua.frontal_id])
                 leader_of.append(index[a.leader_id])
                 offsets.append(ua.offset_frd_m)
-                places.append(a.positions_leader_frd_m()[ua.frontal_id])
+                places.append(place_of[ua.frontal_id])
                 ranks.append(order.index(uid))
                 far.append(ua.frontal_id != a.leader_id)
         if len(leaders) != self.n_runs:
