@@ -160,6 +160,13 @@ def test_swarm_sim_batch_prints_each_run_and_writes_the_reports(
     for row, rep in zip(rows[:3], doc["reports"], strict=True):
         since = rep["formation"]["slot_error_max_since_reached_m"]
         assert since is not None and row[5] == _fmt(since)
+        # how long the V held and how often it broke: a run converged at 0 s held all 20 s
+        # without a break (seeds 40 and 41); seed 42's follower is 5.7 m off near the end
+        f = rep["formation"]
+        assert (row[6], row[7]) == (_fmt(f["held_s"]), str(f["breaks"]))
+        if f["convergence_time_s"] == 0.0:
+            assert (f["first_held_s"], f["held_s"], f["breaks"]) == (0.0, 20.0, 0)
+    assert [r["formation"]["breaks"] for r in doc["reports"]] == [0, 0, 1]
 
 
 def test_swarm_sim_batch_plots_every_run_from_its_kept_tracks(

@@ -605,6 +605,9 @@ def test_report_of_a_converging_flight() -> None:
         "shape_error_max_m": 3.5,
         "slot_error_max_since_reached_m": 3.5,
         "min_separation_after_convergence_m": pytest.approx(math.sqrt(1602.25), abs=1e-9),
+        "first_held_s": 8.0,  # the one hold: every follower within 5 m from 8 s to the end
+        "held_s": 12.0,
+        "breaks": 0,
         "tracking": "priority",
         "slot_frame": "heading",
         "guidance": {"law": "pure_pursuit", "lead_time_s": 2.0},

@@ -21,6 +21,7 @@ from sim_autopilot.swarm.metrics import (
     build_report,
     frontal_in_camera,
     frontal_out_of_view,
+    hold_figures,
     setpoint_stats,
     slot_errors,
 )
@@ -168,6 +169,58 @@ def test_how_far_a_follower_is_thrown_once_it_had_its_slot(engine: str) -> None:
     # no follower ever within 0.5 m: the formation has no such figure
     rep = build_report(_thrown_out(), THROWN, converge_radius_m=0.5, **args)
     assert rep["formation"]["slot_error_max_since_reached_m"] is None
+
+
+def _breaking() -> Any:
+    """Leader 1 north at 20 m/s, follower 2 at slot (-30, 0, 0); samples every 0.25 s,
+    0 .. 60 s. 2's error is 1 m except 8 m at 12 .. 12.75 s, 20 .. 20.75 s and 40 .. 40.75 s:
+    within the 5 m radius from 0 to 11.75 s (11.75 s long), 13 to 19.75 s (6.75 s), 21 to
+    39.75 s (18.75 s) and 41 to 60 s (19 s)."""
+    t = np.arange(0, 241) * 0.25
+    lead = np.stack([20.0 * t, np.zeros_like(t), np.full_like(t, -100.0)], axis=-1)
+    out = ((t >= 12) & (t < 13)) | ((t >= 20) & (t < 21)) | ((t >= 40) & (t < 41))
+    err = np.where(out, 8.0, 1.0)
+    two = lead + np.stack([-30.0 - err, np.zeros_like(t), np.zeros_like(t)], axis=-1)
+    return make_tracks(t, {1: lead, 2: two})
+
+
+@pytest.mark.parametrize("engine", ["tracks", "online"])
+@pytest.mark.parametrize(
+    ("hold_s", "first", "held", "breaks"),
+    [
+        # 10 s: the 11.75 s and 18.75 s stretches are holds that broke, 6.75 s is too short,
+        # the last 19 s is the converged hold (no break): 11.75 + 18.75 + 19 = 49.5 s
+        (10.0, 0.0, 49.5, 2),
+        # 11.75 s exactly still holds (first to last sample)
+        (11.75, 0.0, 49.5, 2),
+        # 12 s: the first stretch is too short; 18.75 + 19 = 37.75 s, one break, from 21 s
+        (12.0, 21.0, 37.75, 1),
+        # 19 s: only the last stretch; it never broke
+        (19.0, 41.0, 19.0, 0),
+        # 20 s: no stretch that long; never converged either
+        (20.0, None, 0.0, 0),
+    ],
+)
+def test_how_often_the_formed_v_breaks(
+    engine: str, hold_s: float, first: float | None, held: float, breaks: int
+) -> None:
+    args: dict[str, Any] = {"top_speed_mps": 36.0, "converge_hold_s": hold_s, **_KW_2}
+    form = two_uav_formation((-30.0, 0.0, 0.0))
+    if engine == "tracks":
+        rep = build_report(_breaking(), form, **args)
+    else:
+        rep, _ = report_from_tracks(_breaking(), form, **args)
+    f = rep["formation"]
+    assert (f["first_held_s"], f["breaks"]) == (first, breaks)
+    assert f["held_s"] == pytest.approx(held, abs=1e-9)
+    assert f["convergence_time_s"] == (41.0 if hold_s <= 19.0 else None)
+
+
+def test_hold_figures_refuse_mismatched_lengths() -> None:
+    with pytest.raises(ValueError, match="3 times but 2 flags"):
+        hold_figures(np.zeros(3), np.ones(2, dtype=bool), 10.0)
+    # no sample inside: no hold
+    assert hold_figures(np.arange(5.0), np.zeros(5, dtype=bool), 1.0) == (None, 0.0, 0)
 
 
 def test_the_p95_of_evenly_spread_errors_is_read_from_the_histogram() -> None:

@@ -38,7 +38,8 @@ def _summary(report: dict[str, Any]) -> str:
         f" slot error after: rms {_fmt(f['slot_error_rms_m'])} m, p95 {_fmt(f['slot_error_p95_m'])}"
         f" m, max {_fmt(f['slot_error_max_m'])} m; shape error rms {_fmt(f['shape_error_rms_m'])}"
         f" m, max {_fmt(f['shape_error_max_m'])} m; farthest from its slot once reached"
-        f" {_fmt(f.get('slot_error_max_since_reached_m'))} m",
+        f" {_fmt(f.get('slot_error_max_since_reached_m'))} m; held {_fmt(f.get('held_s'))} s"
+        f" from {_fmt(f.get('first_held_s'))} s, broke {f.get('breaks', '-')} times",
         f"separation: min {_fmt(report['min_separation_m'])} m, {report['collisions']} collisions"
         f" (< {report['collision_radius_m']:g} m), {report['near_misses']} near misses"
         f" (< {report['near_miss_m']:g} m); gathering min {_fmt(g['min_separation_m'])} m"
@@ -599,10 +600,10 @@ def run_batch(argv: Sequence[str]) -> int:
 
 def _batch_table(reports: Sequence[dict[str, Any]]) -> str:
     """One line per run: seed, convergence, slot rms and max, the farthest from its slot once
-    reached, separation, collisions."""
+    reached, how long the V held and how often it broke, separation, collisions."""
     lines = [
         f"{'run':>4}{'seed':>8}{'conv s':>8}{'rms m':>7}{'max m':>7}{'since m':>8}"
-        f"{'min sep m':>10}{'coll':>5}{'near':>5}"
+        f"{'held s':>8}{'breaks':>7}{'min sep m':>10}{'coll':>5}{'near':>5}"
     ]
     for k, r in enumerate(reports):
         f = r["formation"]
@@ -610,6 +611,7 @@ def _batch_table(reports: Sequence[dict[str, Any]]) -> str:
             f"{k:>4}{r['seed']:>8}{_fmt(f['convergence_time_s']):>8}"
             f"{_fmt(f['slot_error_rms_m']):>7}{_fmt(f['slot_error_max_m']):>7}"
             f"{_fmt(f['slot_error_max_since_reached_m']):>8}"
+            f"{_fmt(f['held_s']):>8}{f['breaks']:>7}"
             f"{_fmt(r['min_separation_m']):>10}{r['collisions']:>5}{r['near_misses']:>5}"
         )
     return "\n".join(lines)

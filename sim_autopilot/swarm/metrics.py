@@ -32,6 +32,14 @@ stretch lasts at least `converge_hold_s` (10 s). A follower at its slot from 100
 300 s run has not converged. The formation has converged when every follower has, at the latest
 of their times.
 
+Holds and breaks: the V holds over a stretch of consecutive samples at which every follower is
+within `converge_radius_m` of its slot, if the stretch lasts at least `converge_hold_s` (from its
+first sample to its last). `first_held_s` is the start of the first such stretch (None without
+one); `held_s` the summed length of all of them; `breaks` the number of them that ended before
+the recording did, each at a sample with some follower outside its radius. A V that has
+converged ends in a hold that starts at its convergence time, which is not a break. In a long
+flight `held_s / breaks` is the mean time the V holds between two breaks.
+
 Reached: a follower first reached its slot at `reached_slot_s`, its first sample with a slot
 error of at most `converge_radius_m`, whether it stayed or not. `slot_error_max_since_reached_m`
 is its largest slot error from then to the end: how far a follower that once had its slot was
@@ -735,6 +743,28 @@ def reached_figures(t: np.ndarray, e: np.ndarray, radius_m: float) -> dict[str, 
     return {"reached_slot_s": float(t[k]), "slot_error_max_since_reached_m": float(e[k:].max())}
 
 
+def hold_figures(
+    t_s: np.ndarray, inside: np.ndarray, hold_s: float
+) -> tuple[float | None, float, int]:
+    """(`first_held_s`, `held_s`, `breaks`) of the samples at times ``t_s`` at which every
+    follower was within its radius (``inside``); see the module docstring."""
+    t = np.asarray(t_s, dtype=np.float64)
+    ok = np.asarray(inside, dtype=np.bool_)
+    if len(t) != len(ok):
+        raise ValueError(f"hold_figures: {len(t)} times but {len(ok)} flags")
+    edges = np.diff(ok.astype(np.int8), prepend=0, append=0)
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    first: float | None = None
+    held, breaks = 0.0, 0
+    for a, b in zip(starts, ends, strict=True):
+        length = float(t[b] - t[a])
+        if length >= hold_s:
+            first = float(t[a]) if first is None else first
+            held += length
+            breaks += int(b < len(t) - 1)
+    return first, held, breaks
+
+
 def build_report(
     tracks: Tracks,
     formation: Formation,
@@ -774,8 +804,8 @@ def build_report(
         convergence_time_s, convergence_bound_s, convergence_ratio, converge_radius_m,
         converge_hold_s, slot_error_rms_m, slot_error_max_m, slot_error_p95_m, shape_error_rms_m,
         shape_error_max_m (all followers, t >= the formation's convergence),
-        slot_error_max_since_reached_m, min_separation_after_convergence_m,
-        tracking, slot_frame, guidance}; vehicles [{id, role,
+        slot_error_max_since_reached_m, min_separation_after_convergence_m, first_held_s,
+        held_s, breaks, tracking, slot_frame, guidance}; vehicles [{id, role,
         frontal_id, guided_from_s, convergence_time_s, convergence_bound_s, convergence_ratio,
         slot_error_rms_m, slot_error_max_m, shape_error_rms_m, shape_error_max_m (t >= its own
         convergence), initial_slot_distance_m, reached_slot_s,
@@ -850,6 +880,11 @@ def build_report(
         failsafes=failsafes,
         slot_after=(_rms(all_after), _max(all_after), _p95(all_after)),
         shape_after=(_rms(shape_after), _max(shape_after)),
+        holds=hold_figures(
+            t, np.all([e <= converge_radius_m for e in errs.values()], axis=0), converge_hold_s
+        )
+        if errs
+        else (None, 0.0, 0),
         separation=separation_summary(whole, t_conv, collision_radius_m, near_miss_m),
         lost_at_s=lost,
         replanned=_replanned(whole, formation, lost, slot_frame, replan_settle_s) if lost else None,
@@ -919,7 +954,8 @@ class Figures:
     ``followers``: per follower the `_FOLLOWER_FIELDS` it has (a missing one is None);
     ``failsafes``: per vehicle; ``slot_after`` (rms, max, p95) and ``shape_after`` (rms, max)
     of every follower's errors from the formation's convergence on (None when it never
-    forms); ``separation``: `separation_summary`'s dict, split at the formation's convergence.
+    forms); ``separation``: `separation_summary`'s dict, split at the formation's convergence;
+    ``holds``: `hold_figures`'.
     """
 
     ids: tuple[int, ...]
@@ -931,6 +967,7 @@ class Figures:
     separation: dict[str, Any]
     lost_at_s: dict[int, float] = field(default_factory=dict)  # lost vehicles: when
     replanned: dict[str, Any] | None = None  # the V re-planned after the last loss
+    holds: tuple[float | None, float, int] = (None, 0.0, 0)  # first_held_s, held_s, breaks
 
 
 def report_from_figures(
@@ -1043,6 +1080,9 @@ def report_from_figures(
                 f.get("slot_error_max_since_reached_m") for f in fol.values()
             ),
             "min_separation_after_convergence_m": sep["holding"]["min_separation_m"],
+            "first_held_s": figures.holds[0],
+            "held_s": figures.holds[1],
+            "breaks": figures.holds[2],
             "tracking": formation.tracking.value,
             "slot_frame": slot_frame.value,
             "guidance": dict(guidance) if guidance is not None else None,

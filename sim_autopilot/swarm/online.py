@@ -14,7 +14,8 @@ samples). What is kept per run instead of its tracks:
   first second, longest gap, deadline misses, and the arrivals of the last second, for the
   fewest in any second);
 - per run, the same sums over every follower since any of them last left its radius (the
-  formation's convergence is the start of that stretch), and their histogram for the 95th
+  formation's convergence is the start of that stretch; the holds and breaks are counted as
+  such stretches end), and their histogram for the 95th
   percentile: those errors are all within the convergence radius, so `HIST_BINS` bins over
   [0, radius] give it to within radius / `HIST_BINS` (0.5 mm for 5 m); ``slot_error_p95_m``
   is the one figure not exact;
@@ -100,8 +101,9 @@ _F_P0, _F_QREL = 12, 15  # start position (3), last shape slot - start (3)
 _F_REACHED_T, _F_SINCE_MAX = 18, 19  # first time within the radius (nan: never), max since
 _F_COLS = 20
 # run columns: integers (ri) and floats (rf)
-_R_START, _R_N, _R_MIN_PAIR = 0, 1, 2
+_R_START, _R_N, _R_MIN_PAIR, _R_BREAKS = 0, 1, 2, 3
 _R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0, _R_MIN, _R_GATHER, _R_HOLD, _R_MIN_T = range(9)
+_R_HELD, _R_FIRST_HELD = 9, 10  # summed length of the holds, start of the first (nan: none)
 assert (_F_SUM2, _F_MAX, _F_SSUM2, _F_SMAX, _F_T0) == (_SUM2, _MAX, _SSUM2, _SMAX, _T0)
 assert (_R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0) == (_SUM2, _MAX, _SSUM2, _SMAX, _T0)
 # setpoint columns: integers (si) and floats (sf)
@@ -353,6 +355,12 @@ def _step(
                 _window_sample(f, me, fr, e, pos, eul, window, fi, ff)
         # 3. the formation: sums over every follower since any last left its radius
         if out:
+            # the stretch that ends here (its last sample k - 1) was a hold if long enough
+            if ri[r, _R_N] > 0 and t_prev - rf[r, _R_T0] >= radii[3]:
+                ri[r, _R_BREAKS] += 1
+                rf[r, _R_HELD] += t_prev - rf[r, _R_T0]
+                if math.isnan(rf[r, _R_FIRST_HELD]):
+                    rf[r, _R_FIRST_HELD] = rf[r, _R_T0]
             ri[r, _R_START] = k + 1
             ri[r, _R_N] = 0
             rf[r, _R_GATHER] = min(rf[r, _R_GATHER], rf[r, _R_HOLD])
@@ -573,8 +581,9 @@ class OnlineMetrics:
         self._ff = np.zeros((n_f, _F_COLS))
         self._ff[:, _F_BOUND] = np.nan
         self._ff[:, _F_REACHED_T] = np.nan
-        self._ri = np.zeros((n_r, 3), dtype=np.int64)
-        self._rf = np.zeros((n_r, 9))
+        self._ri = np.zeros((n_r, 4), dtype=np.int64)
+        self._rf = np.zeros((n_r, 11))
+        self._rf[:, _R_FIRST_HELD] = np.nan
         self._rf[:, _R_MIN : _R_HOLD + 1] = math.inf
         self._hist = np.zeros((n_r, HIST_BINS), dtype=np.int32)
         self._rel = np.zeros((n_p, 3))
@@ -719,6 +728,12 @@ class OnlineMetrics:
         else:
             slot_after, shape_after = (None, None, None), (None, None)
         t_conv = float(rf[_R_T0]) if converged else None
+        # the holds: those that ended, and the stretch open at the end if it is one
+        first_held, held = float(rf[_R_FIRST_HELD]), float(rf[_R_HELD])
+        if n_form and t_end - rf[_R_T0] >= hold:
+            held += t_end - float(rf[_R_T0])
+            first_held = float(rf[_R_T0]) if math.isnan(first_held) else first_held
+        holds = (None if math.isnan(first_held) else first_held, held, int(self._ri[r, _R_BREAKS]))
         leader = plan.formation.leader_id
         failsafes = {
             uid: int(self._loiter[row, 1]) if uid != leader else 0
@@ -732,6 +747,7 @@ class OnlineMetrics:
             slot_after=slot_after,
             shape_after=shape_after,
             separation=self._separation(r, t_conv, t_first, t_end),
+            holds=holds,
         )
 
     def _setpoints(self, f: int, t_end: float) -> dict[str, Any]:
