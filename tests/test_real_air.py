@@ -25,7 +25,7 @@ from sim_autopilot.swarm.batch import BatchOptions, BatchRun
 from sim_autopilot.swarm.scenario import load_scenario
 
 SCEN = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
-DURATION_S = 300.0
+DURATION_S = None  # each scenario's own (330 s)
 
 WIND = (
     "v5_straight_east_crosswind5",
@@ -93,42 +93,26 @@ def test_the_paper_maneuvers_in_light_turbulence(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", MODERATE)
-def test_the_paper_maneuvers_in_moderate_turbulence_form_in_time_and_stay_apart(name: str) -> None:
-    # flown at 25 m/s (the scenarios' ARSPD_CRUISE): every one formed (10 m) within
-    # 1.5 x bound + 60 s (183-259 s against bounds of 108-192 s), 37-41 m apart at the closest
+def test_the_paper_maneuvers_in_moderate_turbulence_form_in_time_and_hold(name: str) -> None:
+    # flown at 25 m/s (the scenarios' ARSPD_CRUISE) with the leader's throttle floored at
+    # 0.55 (README rule 14): formed (10 m) at 189-275 s against bounds of 110-211 s, slot
+    # rms 1.09-1.46 m, 41-42 m apart at the closest. Without the floor the straight line was
+    # not held (a first-row follower 10.3 m from its slot at 326 s) and the climb held at
+    # 3.2 m over its last 16 s
     rep = fly(name, radius_m=10.0)
     assert rep["formation"]["converge_radius_m"] == 10.0
     assert rep["environment"]["turbulence"] == "moderate"
     assert rep["environment"]["gusts"] == "field"
-    assert_formed_and_safe(rep, rms_max_m=4.0)
-
-
-@pytest.mark.parametrize(
-    "name",
-    [
-        "v5_straight_east_moderate",
-        "v5_straight_north_moderate",
-        "v5_level_turn_moderate",
-        "v5_helical_moderate",
-    ],
-)
-def test_the_moderate_turbulence_maneuvers_hold_within_the_floor(name: str) -> None:
-    # slot rms 1.5-2.5 m against the 3 m floor (the straight line 2.5 m; 2.97 m while the
-    # pitch command stopped at 5 degrees below the flight path in updrafts, see
-    # swarm_companion.control.ALPHA_MIN_RAD); the climb, formed at 284 s, holds its last 16 s
-    # at 3.2 m (not met yet; 2.6 m over its own 330 s), so it is held to the 4 m of the test
-    # above
-    assert_formed_and_safe(fly(name, radius_m=10.0), rms_max_m=3.0)
+    assert_formed_and_safe(rep, rms_max_m=3.0)
 
 
 @pytest.mark.parametrize("name", STREAMS)
 def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -> None:
     # the stress option: every UAV in its own gust stream (the differential gust between
     # neighbours about 2.5 x the shared field's). The floors: no collision, >= 10 m apart
-    # (36 m), and no follower farther than 100 m from its slot once it had reached it: 39 m
-    # (straight) and 36 m (helical) at this seed. Not at every seed yet: 130 m and 109 m at
-    # seed 3, where a follower's own stream lifts it at 2-5 m/s for 40 s, its frontal UAV
-    # not: at idle the Aerosonde sinks about 2 m/s through the air at 20 m/s
+    # (38 m), and no follower farther than 100 m from its slot once it had reached it: 31 m
+    # (straight) and 22 m (helical) at this seed. Not at every seed yet: 114 m (straight) at
+    # seed 3, where a follower's own stream lifts it at 2-5 m/s for 40 s, its frontal UAV not
     rep = _group(STREAMS, 10.0, "streams")[name]
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0

@@ -317,7 +317,7 @@ class BatchRun:
             items = items_from_plan(sc.mission.items)
             for uid in sc.ids:
                 p = ParamStore()
-                p.update(dict(sc.params))
+                p.update(sc.params_for(uid))
                 v = SimVehicle(vehicle_config(sc, uid), params=p)
                 v.set_mission(items)
                 self.vehicles.append(v)

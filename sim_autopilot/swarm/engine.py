@@ -318,7 +318,7 @@ class InProcessRun:
         for uid in scenario.ids:
             p = ParamStore()
             p.update(failsafe_params(scenario, uid))
-            p.update(dict(scenario.params))
+            p.update(scenario.params_for(uid))
             v = SimVehicle(vehicle_config(scenario, uid), params=p)
             v.set_mission(items)
             self.vehicles[uid] = v

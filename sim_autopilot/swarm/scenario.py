@@ -32,6 +32,7 @@ A scenario is a TOML file (paths inside it are relative to the file)::
     start_enu_m = [0.0, 0.0, 1025.0]          # East, North, altitude above home (paper Table 4)
     heading_deg = 90.0                        # 90 = East (the paper's ψ = 0 along X = East)
     airspeed_mps = 20.0
+    params = { THR_MIN = 0.45, THR_MAX = 0.9 }  # optional: this UAV's own, over [params]
 
     [[fault]]                                 # optional, any number: `faults.py`
     kind = "kill"                             # kill | kill_companion | restart_companion | freeze
@@ -72,6 +73,7 @@ class UavStart:
     start_enu_m: tuple[float, float, float]
     heading_deg: float
     airspeed_mps: float
+    params: dict[str, float] = field(default_factory=dict)  # over the scenario's [params]
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,11 @@ class Scenario:
 
     def start_of(self, uav_id: int) -> UavStart:
         return next(u for u in self.uavs if u.uav_id == uav_id)
+
+    def params_for(self, uav_id: int) -> dict[str, float]:
+        """The autopilot parameters of UAV ``uav_id``: the scenario's ``[params]`` with its
+        own ``params`` laid over them."""
+        return {**self.params, **self.start_of(uav_id).params}
 
     def turbulence_seed(self, uav_id: int) -> int:
         """The seed UAV ``uav_id``'s simulator is given: the scenario's seed for one shared
@@ -173,7 +180,7 @@ def load_scenario(path: str | Path) -> Scenario:
         if not isinstance(u, dict):
             raise ScenarioError(f"{where}: must be a table")
         for k in u:
-            if k not in ("id", "start_enu_m", "heading_deg", "airspeed_mps"):
+            if k not in ("id", "start_enu_m", "heading_deg", "airspeed_mps", "params"):
                 raise ScenarioError(f"{where}: unknown key {k!r}")
         uid = u.get("id", i)
         if isinstance(uid, bool) or not isinstance(uid, int) or not 1 <= uid <= 250:
@@ -189,7 +196,15 @@ def load_scenario(path: str | Path) -> Scenario:
             raise ScenarioError(f"{where}: airspeed_mps must be within 12..36, got {va!r}")
         if start[2] < 50.0:
             raise ScenarioError(f"{where}: start altitude {start[2]} m is below 50 m above home")
-        uavs.append(UavStart(uid, (start[0], start[1], start[2]), float(hdg), float(va)))
+        own = u.get("params", {})
+        if not isinstance(own, dict):
+            raise ScenarioError(f"{where}: params must be a table of autopilot parameters")
+        try:
+            own = {k: float(v) for k, v in own.items()}
+            ParamStore().update(own)
+        except (ParamError, TypeError, ValueError) as e:
+            raise ScenarioError(f"{where}: params: {e}") from None
+        uavs.append(UavStart(uid, (start[0], start[1], start[2]), float(hdg), float(va), own))
     ids = [u.uav_id for u in uavs]
     if len(set(ids)) != len(ids):
         raise ScenarioError(f"{src}: duplicate uav ids in {ids}")
@@ -269,6 +284,15 @@ def load_scenario(path: str | Path) -> Scenario:
         ParamStore().update({k: float(v) for k, v in params.items()})
     except (ParamError, TypeError, ValueError) as e:
         raise ScenarioError(f"{src}: params: {e}") from None
+    for i, u in enumerate(uavs, start=1):
+        merged = ParamStore()
+        merged.update({k: float(v) for k, v in params.items()})
+        merged.update(u.params)
+        if not merged["THR_MIN"] < merged["THR_MAX"]:
+            raise ScenarioError(
+                f"{src}: uav #{i} (id {u.uav_id}): THR_MIN {merged['THR_MIN']:g} must be below"
+                f" THR_MAX {merged['THR_MAX']:g}"
+            )
     raw_faults = doc.get("fault", [])
     if not isinstance(raw_faults, list):
         raise ScenarioError(f"{src}: fault must be [[fault]] tables")

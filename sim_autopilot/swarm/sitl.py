@@ -400,7 +400,11 @@ class SitlRun:
                 self._make_zenoh_tls()
             for uid in self.sc.ids:
                 params_file = log_dir / f"params-{uid}.toml"
-                params = {**SITL_STREAM_PARAMS, **failsafe_params(self.sc, uid), **self.sc.params}
+                params = {
+                    **SITL_STREAM_PARAMS,
+                    **failsafe_params(self.sc, uid),
+                    **self.sc.params_for(uid),
+                }
                 params_file.write_text("".join(f"{k} = {v}\n" for k, v in params.items()))
                 self._spawn(f"autopilot-{uid}", self._sim_argv(uid, params_file), log_dir)
             self._upload_missions()
