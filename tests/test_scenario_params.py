@@ -11,6 +11,7 @@ import pytest
 from sim_autopilot.swarm.batch import BatchOptions, BatchRun
 from sim_autopilot.swarm.engine import EngineOptions, InProcessRun
 from sim_autopilot.swarm.scenario import ScenarioError, load_scenario
+from sim_autopilot.swarm.sitl import SitlOptions, SitlRun
 
 SCEN = Path(__file__).resolve().parent.parent / "mission_files" / "scenarios"
 
@@ -55,6 +56,10 @@ def test_a_uavs_own_parameters_lie_over_the_scenarios(tmp_path: Path) -> None:
     batch = BatchRun([sc, sc], BatchOptions(duration_s=1.0))
     thr = [(v.params["THR_MIN"], v.params["THR_MAX"]) for v in batch.vehicles]
     assert thr == [(0.45, 0.9), (0.0, 0.95)] * 2
+    # and the SITL processes' parameter files
+    sitl = SitlRun(sc, SitlOptions())
+    assert (sitl.params_of(lead)["THR_MIN"], sitl.params_of(lead)["THR_MAX"]) == (0.45, 0.9)
+    assert "THR_MIN" not in sitl.params_of(other) and sitl.params_of(other)["THR_MAX"] == 0.95
 
 
 @pytest.mark.parametrize(

@@ -244,6 +244,11 @@ class SitlRun:
                 tail = proc.log_path.read_text(errors="replace").splitlines()[-5:]
                 raise RuntimeError(f"{proc.name} exited with code {rc}: " + " | ".join(tail))
 
+    def params_of(self, uid: int) -> dict[str, float]:
+        """The parameters UAV ``uid``'s sim-autopilot process is started with: the stream
+        rates, the SITL failsafe settings, the scenario's and the UAV's own."""
+        return {**SITL_STREAM_PARAMS, **failsafe_params(self.sc, uid), **self.sc.params_for(uid)}
+
     def _sim_argv(self, uid: int, params_file: Path) -> list[str]:
         u = self.sc.start_of(uid)
         h = self.sc.home
@@ -400,11 +405,7 @@ class SitlRun:
                 self._make_zenoh_tls()
             for uid in self.sc.ids:
                 params_file = log_dir / f"params-{uid}.toml"
-                params = {
-                    **SITL_STREAM_PARAMS,
-                    **failsafe_params(self.sc, uid),
-                    **self.sc.params_for(uid),
-                }
+                params = self.params_of(uid)
                 params_file.write_text("".join(f"{k} = {v}\n" for k, v in params.items()))
                 self._spawn(f"autopilot-{uid}", self._sim_argv(uid, params_file), log_dir)
             self._upload_missions()
