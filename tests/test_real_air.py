@@ -49,7 +49,7 @@ MODERATE = (
     "v5_level_turn_moderate",
     "v5_helical_moderate",
 )
-STREAMS = ("v5_straight_east_moderate", "v5_helical_moderate")
+STREAMS = MODERATE
 
 
 @functools.cache
@@ -110,9 +110,11 @@ def test_the_paper_maneuvers_in_moderate_turbulence_form_in_time_and_hold(name: 
 def test_independent_gust_streams_in_moderate_turbulence_stay_apart(name: str) -> None:
     # the stress option: every UAV in its own gust stream (the differential gust between
     # neighbours about 2.5 x the shared field's). The floors: no collision, >= 10 m apart
-    # (38 m), and no follower farther than 100 m from its slot once it had reached it: 31 m
-    # (straight) and 22 m (helical) at this seed. Not at every seed yet: 114 m (straight) at
-    # seed 3, where a follower's own stream lifts it at 2-5 m/s for 40 s, its frontal UAV not
+    # (31-39 m), and no follower farther than 100 m from its slot once it had reached it:
+    # 22-31 m at this seed. Not at every seed yet: 85-114 m at seed 3, where a first-row
+    # follower 25-30 m ahead of its slot, slowed to 17-22 m/s and at idle, rises with an
+    # updraft of its own stream of 5-7 m/s for 30 s (at 20 m/s the Aerosonde sinks
+    # about 3 m/s at idle)
     rep = _group(STREAMS, 10.0, "streams")[name]
     assert rep["environment"]["gusts"] == "streams"
     assert rep["collisions"] == 0
