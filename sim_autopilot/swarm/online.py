@@ -101,9 +101,11 @@ _F_P0, _F_QREL = 12, 15  # start position (3), last shape slot - start (3)
 _F_REACHED_T, _F_SINCE_MAX = 18, 19  # first time within the radius (nan: never), max since
 _F_COLS = 20
 # run columns: integers (ri) and floats (rf)
-_R_START, _R_N, _R_MIN_PAIR, _R_BREAKS = 0, 1, 2, 3
+_R_START, _R_N, _R_MIN_PAIR, _R_BREAKS = range(4)
+_R_ICOLS = 4
 _R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0, _R_MIN, _R_GATHER, _R_HOLD, _R_MIN_T = range(9)
 _R_HELD, _R_FIRST_HELD = 9, 10  # summed length of the holds, start of the first (nan: none)
+_R_FCOLS = 11
 assert (_F_SUM2, _F_MAX, _F_SSUM2, _F_SMAX, _F_T0) == (_SUM2, _MAX, _SSUM2, _SMAX, _T0)
 assert (_R_SUM2, _R_MAX, _R_SSUM2, _R_SMAX, _R_T0) == (_SUM2, _MAX, _SSUM2, _SMAX, _T0)
 # setpoint columns: integers (si) and floats (sf)
@@ -581,8 +583,8 @@ class OnlineMetrics:
         self._ff = np.zeros((n_f, _F_COLS))
         self._ff[:, _F_BOUND] = np.nan
         self._ff[:, _F_REACHED_T] = np.nan
-        self._ri = np.zeros((n_r, 4), dtype=np.int64)
-        self._rf = np.zeros((n_r, 11))
+        self._ri = np.zeros((n_r, _R_ICOLS), dtype=np.int64)
+        self._rf = np.zeros((n_r, _R_FCOLS))
         self._rf[:, _R_FIRST_HELD] = np.nan
         self._rf[:, _R_MIN : _R_HOLD + 1] = math.inf
         self._hist = np.zeros((n_r, HIST_BINS), dtype=np.int32)

@@ -201,8 +201,7 @@ def load_scenario(path: str | Path) -> Scenario:
             raise ScenarioError(f"{where}: params must be a table of autopilot parameters")
         try:
             own = {k: float(v) for k, v in own.items()}
-            ParamStore().update(own)
-        except (ParamError, TypeError, ValueError) as e:
+        except (TypeError, ValueError) as e:
             raise ScenarioError(f"{where}: params: {e}") from None
         uavs.append(UavStart(uid, (start[0], start[1], start[2]), float(hdg), float(va), own))
     ids = [u.uav_id for u in uavs]
@@ -281,13 +280,18 @@ def load_scenario(path: str | Path) -> Scenario:
     if not isinstance(params, dict):
         raise ScenarioError(f"{src}: [params] must be a table")
     try:
-        ParamStore().update({k: float(v) for k, v in params.items()})
+        params = {k: float(v) for k, v in params.items()}
+        ParamStore().update(params)
     except (ParamError, TypeError, ValueError) as e:
         raise ScenarioError(f"{src}: params: {e}") from None
+    # each UAV's own parameters, checked as its autopilot will hold them: over [params]
     for i, u in enumerate(uavs, start=1):
         merged = ParamStore()
-        merged.update({k: float(v) for k, v in params.items()})
-        merged.update(u.params)
+        merged.update(params)
+        try:
+            merged.update(u.params)
+        except ParamError as e:
+            raise ScenarioError(f"{src}: uav #{i}: params: {e}") from None
         if not merged["THR_MIN"] < merged["THR_MAX"]:
             raise ScenarioError(
                 f"{src}: uav #{i} (id {u.uav_id}): THR_MIN {merged['THR_MIN']:g} must be below"
@@ -320,7 +324,7 @@ def load_scenario(path: str | Path) -> Scenario:
         gusts=str(gusts),
         seed=seed,
         field_modes=modes,
-        params={k: float(v) for k, v in params.items()},
+        params=params,
         description=str(doc.get("description", "")),
         faults=faults,
     )
